@@ -1,0 +1,3 @@
+"""fieldcal: laser-tracker accuracy fields, inside/outside consistency and multilateration."""
+
+__version__ = "0.1.0"

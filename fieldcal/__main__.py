@@ -1,0 +1,3 @@
+from fieldcal.cli import run
+
+run()

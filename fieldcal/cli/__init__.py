@@ -1,0 +1,121 @@
+"""The fieldcal command line: a thin shell over the library.
+
+Only typer is imported at module level here and in every command module; numpy, scipy,
+openpyxl and the rest are imported inside the command functions, so ``fieldcal --help``
+and ``fieldcal --version`` stay fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import tempfile
+import time
+import traceback
+
+import typer
+
+from fieldcal import __version__
+from fieldcal.errors import FieldcalError
+
+# Command modules, each exposing ``register(app)``. Order is the order in --help.
+COMMAND_MODULES = (
+    "fieldcal.cli.demo",
+    "fieldcal.cli.fit",
+    "fieldcal.cli.imports",
+    "fieldcal.cli.multilat",
+)
+
+app = typer.Typer(
+    name="fieldcal",
+    help=(
+        "fieldcal: laser-tracker accuracy fields (external and internal), inside/outside "
+        "consistency checks and multilateration self-calibration.\n\n"
+        "Example: fieldcal demo"
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+_state = {"debug": False}
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"fieldcal {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."
+    ),
+    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks instead of one-line errors."),
+) -> None:
+    """fieldcal: laser-tracker accuracy fields and multilateration."""
+    _state["debug"] = debug
+
+
+for _name in COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
+
+
+def _crash_log(exc: BaseException) -> str:
+    folder = os.environ.get("FIELDCAL_CRASH_DIR") or tempfile.gettempdir()
+    path = os.path.join(folder, f"fieldcal-crash-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}.log")
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(f"fieldcal {__version__}\nargv: {sys.argv!r}\n\n")
+        fh.write("".join(traceback.format_exception(exc)))
+    return path
+
+
+def report_error(exc: FieldcalError) -> int:
+    """Print a FieldcalError as one line plus its hint on stderr; return the exit code."""
+    sys.stderr.write(f"error: {exc.one_line()}\n")
+    if exc.hint:
+        sys.stderr.write(f"hint: {exc.hint}\n")
+    return exc.exit_code
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point. Exit codes: 0 ok, 1 failed check, 2 bad input, 3 internal error."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    try:
+        rc = app(args=args, prog_name="fieldcal", standalone_mode=False)
+    except FieldcalError as exc:
+        if debug:
+            traceback.print_exc()
+        return report_error(exc)
+    except typer.Exit as exc:
+        return int(exc.exit_code or 0)
+    except typer.Abort:
+        sys.stderr.write("aborted\n")
+        return 130
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the last line of defence
+        if _is_usage_error(exc):
+            exc.show()  # type: ignore[attr-defined]
+            return 2
+        if debug:
+            traceback.print_exc()
+        path = _crash_log(exc)
+        sys.stderr.write(f"internal error: {type(exc).__name__}: {exc}\n")
+        sys.stderr.write(f"the traceback is in {path}; rerun with --debug to see it here\n")
+        return 3
+    return rc if isinstance(rc, int) else 0
+
+
+def _is_usage_error(exc: BaseException) -> bool:
+    # typer vendors click; its usage errors have .show() and exit_code 2.
+    return hasattr(exc, "show") and getattr(exc, "exit_code", None) == 2
+
+
+def run() -> None:
+    sys.exit(main())

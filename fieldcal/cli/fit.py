@@ -1,0 +1,80 @@
+"""`fieldcal fit`: an ad-hoc best fit of a measured point table onto nominals."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("fit")(fit_command)
+
+
+def fit_command(
+    nominals: str = typer.Argument(..., help="Nominal points (target frame): name,x,y,z in mm, or any importable export."),
+    measured: str = typer.Argument(..., help="Measured points (station frame): name,x,y,z in mm, or any importable export."),
+    dof: str = typer.Option("tx,ty,tz,rx,ry,rz", "--dof", help="Free parameters, from tx,ty,tz,rx,ry,rz,s; the others stay locked."),
+    up: Optional[str] = typer.Option(None, "--up", help="Level: gravity-up X,Y,Z in the station frame (4-DOF fit)."),
+    exclude: Optional[str] = typer.Option(None, "--exclude", help="Points left out of the fit (they still get residuals): P1,P2."),
+    rms_tol: Optional[float] = typer.Option(None, "--rms-tol", help="RMS tolerance, mm."),
+    max_tol: Optional[float] = typer.Option(None, "--max-tol", help="Tolerance on the largest residual, mm."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Best-fit MEASURED onto NOMINALS by point name and print the residuals.
+
+    The transform maps MEASURED into the NOMINALS frame; residual = transformed measured
+    minus nominal, mm. Exit code 1 when a tolerance fails.
+
+    Example: fieldcal fit nominals.csv station3.csv --rms-tol 0.05 --max-tol 0.1
+    """
+    from fieldcal.cli._output import parse_floats, parse_names
+    from fieldcal.fitting import fit_point_tables
+
+    free = parse_names(dof)
+    up_vec = parse_floats(up, 3, "--up") if up else None
+    result = fit_point_tables(
+        nominals, measured, free=free, up=up_vec, exclude=parse_names(exclude), rms_tol=rms_tol, max_tol=max_tol
+    )
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        print_json(result.to_json())
+    else:
+        render_fit(result)
+    if result.fit.outcome == "fail":
+        raise typer.Exit(1)
+
+
+def render_fit(result) -> None:
+    from rich.table import Table
+
+    from fieldcal.cli._output import console, outcome_style
+
+    fr = result.fit
+    out = console()
+    table = Table(title=f"Best fit: {result.measured_path} -> {result.nominals_path} (mm)")
+    for col in ("point", "dx", "dy", "dz", "|d|", "used"):
+        table.add_column(col, justify="left" if col in ("point", "used") else "right")
+    for row in fr.residual_table():
+        table.add_row(
+            row["point"],
+            f"{row['dx']:+.4f}",
+            f"{row['dy']:+.4f}",
+            f"{row['dz']:+.4f}",
+            f"{row['d']:.4f}",
+            "yes" if row["used"] else "excluded",
+            style=None if row["used"] else "dim",
+        )
+    out.print(table)
+    style = outcome_style(fr.outcome)
+    out.print(
+        f"[{style}]{fr.outcome.upper()}[/{style}]  RMS {fr.rms:.4f} mm  max {fr.max_abs:.4f} mm  "
+        f"points {fr.n_points}  dof {fr.dof}  free {','.join(fr.free)}"
+        + (f"  level up {tuple(round(u, 6) for u in fr.up)}" if fr.up else "")
+    )
+    out.print(f"rule: {fr.tolerance.rule()}")
+    if result.only_nominal:
+        out.print(f"only in nominals (not fitted): {', '.join(result.only_nominal)}")
+    if result.only_measured:
+        out.print(f"only in measured (not fitted): {', '.join(result.only_measured)}")

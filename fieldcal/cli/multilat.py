@@ -1,0 +1,9 @@
+"""Multilateration commands: selfcal, layout compare/optimize, multilaterate (issue 6)."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add this module's commands to the app (filled in by the multilateration work)."""

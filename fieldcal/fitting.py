@@ -1,0 +1,65 @@
+"""Library entry for the ad-hoc fit: read two point tables, match by name, best-fit."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from fieldcal.core.bestfit import FitResult, fit
+from fieldcal.core.tolerance import Tolerance
+from fieldcal.errors import GeometryError
+from fieldcal.points import match
+
+
+@dataclass(frozen=True)
+class PointTableFit:
+    nominals_path: str
+    measured_path: str
+    fit: FitResult
+    only_nominal: tuple[str, ...]
+    only_measured: tuple[str, ...]
+
+    def to_json(self) -> dict:
+        fr = self.fit
+        return {
+            "rotation": fr.transform.R.tolist(),
+            "translation": fr.transform.t.tolist(),
+            "scale": fr.transform.scale,
+            "rms": fr.rms,
+            "max": fr.max_abs,
+            "dof": fr.dof,
+            "outcome": fr.outcome,
+            "residuals": {
+                r["point"]: {k: r[k] for k in ("dx", "dy", "dz", "d", "used")} for r in fr.residual_table()
+            },
+            "n_points": fr.n_points,
+            "free": list(fr.free),
+            "up": list(fr.up) if fr.up else None,
+            "rule": fr.tolerance.rule(),
+            "units": "mm",
+            "frame": {"from": "measured (station)", "to": "nominals"},
+            "unmatched": {"nominals": list(self.only_nominal), "measured": list(self.only_measured)},
+        }
+
+
+def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(), rms_tol=None, max_tol=None):
+    from fieldcal.io.pointtable import load_point_table
+
+    nominal = load_point_table(nominals_path)
+    measured = load_point_table(measured_path)
+    common, only_meas, only_nom = match(measured, nominal)
+    if len(common) < 3:
+        raise GeometryError(
+            f"{len(common)} point name(s) in common between {measured_path} and {nominals_path}"
+            f" ({', '.join(common) or 'none'}): a best fit needs at least 3",
+            hint=f"names only in measured: {', '.join(only_meas) or '-'}; only in nominals: {', '.join(only_nom) or '-'}",
+        )
+    result = fit(
+        common,
+        measured.subset(common).xyz,
+        nominal.subset(common).xyz,
+        free=free,
+        up=up,
+        exclude=exclude,
+        tolerance=Tolerance(rms_tol, max_tol),
+    )
+    return PointTableFit(str(nominals_path), str(measured_path), result, tuple(only_nom), tuple(only_meas))

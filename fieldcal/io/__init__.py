@@ -1,0 +1,1 @@
+"""Tracker exports to observations, with provenance. Never computes."""

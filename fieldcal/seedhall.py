@@ -1,0 +1,66 @@
+"""The seed experiment's hall: reference values typed in from the paper.
+
+Source: Yu, Luo, Li, Fan, Qiao, "Research of establishing method for unified accuracy field
+of internal and external regional space", Aeronautical Manufacturing Technology 2017 no. 14
+(doi 10.16080/j.issn1671-833x.2017.14.016), tables 1-7. Assembly frame, mm. M, the midpoint of
+TB1 and TB2, is assigned (3000, 0, 5000) mm. TB1/TB2 positions are not published; the values
+below are a plausible placement on the outer tooling along the direction of motion (x),
+chosen for the demo.
+"""
+
+from __future__ import annotations
+
+ORIGIN_M_MM = (3000.0, 0.0, 5000.0)
+
+# Table 1: outer ERS, mean of 3 rounds; max abs deviation per axis
+OUTER_ERS_MM = {
+    "ERS1": (2021.43, -1560.37, 3483.62),
+    "ERS2": (1771.01, 1498.50, 3498.39),
+    "ERS3": (5348.94, 1849.68, 3587.31),
+    "ERS4": (5445.20, -1574.49, 3545.40),
+}
+OUTER_ERS_MAXDEV_MM = {
+    "ERS1": (0.02, 0.02, 0.01),
+    "ERS2": (0.03, 0.04, 0.03),
+    "ERS3": (0.03, 0.03, 0.05),
+    "ERS4": (0.00, 0.01, 0.05),
+}
+
+# Table 2: inner ERS by method 1 (multi-point positioning)
+INNER_ERS_MM = {
+    "ERS5": (484.85, -942.59, 4477.67),
+    "ERS6": (436.95, 917.72, 4487.41),
+    "ERS7": (7563.59, 1143.83, 4499.35),
+    "ERS8": (7613.02, -722.20, 4488.23),
+}
+# Tables 3 and 4: the same points by methods 2 and 3 (table 4's ERS7 y/z look like typos)
+INNER_ERS_METHOD2_MM = {
+    "ERS5": (484.83, -942.54, 4477.71),
+    "ERS6": (436.92, 917.77, 4487.46),
+    "ERS7": (7563.56, 1143.89, 4499.39),
+    "ERS8": (7613.00, -722.17, 4488.27),
+}
+INNER_ERS_METHOD3_MM = {
+    "ERS5": (484.88, -942.53, 4477.75),
+    "ERS6": (436.96, 917.78, 4487.47),
+    "ERS7": (7563.62, 1143.12, 4500.98),
+    "ERS8": (7612.99, -722.20, 4488.29),
+}
+
+# Table 5: check points measured from outside
+CHECK_POINTS_MM = {
+    "P1": (1427.88, 873.13, 2847.07),
+    "P2": (1896.34, -332.54, 2844.95),
+    "P3": (5560.69, 975.31, 2845.05),
+    "P4": (6550.20, -481.54, 2846.80),
+}
+
+# Direction points (not published; demo placement on the x axis through M, 5 m apart)
+DIRECTION_POINTS_MM = {
+    "TB1": (500.0, 0.0, 5000.0),
+    "TB2": (5500.0, 0.0, 5000.0),
+}
+
+# Table 7 / text: the seed's headline consistency figures
+SEED_MAX_INCONSISTENCY_MM = 0.14
+SEED_MAX_MEAN_DIFF_MM = 0.10
