@@ -103,6 +103,26 @@ def _kabsch(a, b, w, with_scale: bool):
     return R, t, s
 
 
+def rotation_fit(a, b, weights=None) -> tuple[np.ndarray, float]:
+    """Wahba's problem: the rotation R minimising sum w ||b_i - R a_i||^2 (no translation).
+
+    a, b : (N, 3); returns (R, rssd) with rssd = sqrt(sum w ||b_i - R a_i||^2).
+    Equals scipy's Rotation.align_vectors(b, a). Needs two non-parallel vectors.
+    """
+    a = np.asarray(a, dtype=float).reshape(-1, 3)
+    b = np.asarray(b, dtype=float).reshape(-1, 3)
+    w = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=float)
+    H = (a * w[:, None]).T @ b
+    if np.linalg.svd(a, compute_uv=False)[1] < COLLINEAR_RATIO * max(np.abs(a).max(), 1e-300):
+        raise GeometryError("the vectors are (anti)parallel: the rotation is not determined")
+    U, _, Vt = np.linalg.svd(H)
+    V = Vt.T
+    d = np.sign(np.linalg.det(V @ U.T)) or 1.0
+    R = V @ np.diag([1.0, 1.0, d]) @ U.T
+    rssd = float(np.sqrt(np.sum(w * np.sum((b - a @ R.T) ** 2, axis=1))))
+    return R, rssd
+
+
 def _planar(a_lev, b, w, with_scale: bool):
     """Rotation about z (and optional scale) for station points already levelled."""
     W = w / w.sum()
@@ -244,6 +264,11 @@ def fit(
             Rz, t, s = _locked_fit(a_lev, bu, wu, free, init_lev, Transform(Rz0, t0, s0))
         T = Transform(Rz @ R_lev, t, s)
         up_out = tuple(float(x) for x in u)
+    elif not {"tx", "ty", "tz"} & set(free) and {"rx", "ry", "rz"} <= set(free) and not with_scale:
+        # translation locked, rotation free: Wahba about the locked translation, closed form
+        R, _ = rotation_fit(initial.scale * au, bu - initial.t, wu)
+        T = Transform(R, initial.t, initial.scale)
+        up_out = None
     else:
         _check_geometry(names, au, used_names, planar_only=False)
         if set(free) - {"s"} == set(RIGID_DOF):

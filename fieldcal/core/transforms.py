@@ -127,8 +127,9 @@ class Transform:
 
     def rotation_angle(self) -> float:
         """Angle of the rotation, rad (0..pi)."""
-        c = (np.trace(self.R) - 1.0) / 2.0
-        return float(np.arccos(np.clip(c, -1.0, 1.0)))
+        R = self.R
+        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # 2 sin(a) axis
+        return float(np.arctan2(np.linalg.norm(v), np.trace(R) - 1.0))  # precise near 0
 
     def to_dict(self) -> dict:
         return {"rotation": self.R.tolist(), "translation": self.t.tolist(), "scale": self.scale}

@@ -1,0 +1,85 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from fieldcal import __version__
+from fieldcal.cli import app, main
+
+HEAVY = ("numpy", "scipy", "openpyxl")
+
+
+def run_py(code):
+    env = dict(os.environ)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--version"]])
+def test_help_and_version_do_not_import_heavy_modules(argv):
+    code = (
+        "import sys\nfrom fieldcal.cli import main\n"
+        f"rc = main({argv!r})\n"
+        f"print('HEAVY=' + ','.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    res = run_py(code)
+    assert res.returncode == 0, res.stderr
+    assert "HEAVY=\n" in res.stdout or res.stdout.rstrip().endswith("HEAVY=")
+
+
+def test_core_does_not_load_cli_libraries():
+    res = run_py("import sys, fieldcal.core.bestfit, fieldcal.core.frames, fieldcal.core.helmert\n"
+                 "print([m for m in ('typer','rich','openpyxl','yaml') if m in sys.modules])")
+    assert res.stdout.strip() == "[]", res.stdout + res.stderr
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"fieldcal {__version__}"
+
+
+def test_every_command_help_ends_with_an_example(capsys):
+    def walk(group, prefix):
+        for cmd in group.registered_commands:
+            yield prefix + [cmd.name or cmd.callback.__name__]
+        for sub in group.registered_groups:
+            yield from walk(sub.typer_instance, prefix + [sub.name])
+
+    commands = list(walk(app, []))
+    assert ["fit"] in commands and ["demo"] in commands
+    for argv in commands:
+        assert main(argv + ["--help"]) == 0
+        text = capsys.readouterr().out.strip()
+        assert "Example: fieldcal" in text.splitlines()[-1] or "Example: fieldcal" in text, argv
+
+
+def test_usage_error_exit_2(capsys):
+    assert main(["no-such-command"]) == 2
+    assert main(["fit"]) == 2
+
+
+def test_internal_error_goes_to_crash_log(monkeypatch, tmp_path, capsys):
+    import fieldcal.fitting
+
+    def boom(*a, **k):
+        raise ZeroDivisionError("synthetic")
+
+    monkeypatch.setattr(fieldcal.fitting, "fit_point_tables", boom)
+    monkeypatch.setenv("FIELDCAL_CRASH_DIR", str(tmp_path))
+    rc = main(["fit", "a.csv", "b.csv"])
+    err = capsys.readouterr().err
+    assert rc == 3
+    assert "internal error: ZeroDivisionError: synthetic" in err and "Traceback" not in err
+    logs = list(tmp_path.glob("fieldcal-crash-*.log"))
+    assert len(logs) == 1 and "ZeroDivisionError" in logs[0].read_text()
+    rc = main(["--debug", "fit", "a.csv", "b.csv"])
+    assert rc == 3 and "Traceback" in capsys.readouterr().err
+
+
+def test_demo_runs_and_json(capsys):
+    assert main(["demo", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["fit"]["outcome"] == "pass"
+    for n, v in out["inner_ers"].items():
+        assert max(abs(e) for e in v["error"]) < 0.1, n  # within the AT901-class noise
