@@ -1,0 +1,1 @@
+"""Campaigns: a folder with campaign.yaml (the manifest) and fieldcal.db (the store)."""

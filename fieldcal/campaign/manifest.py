@@ -1,0 +1,152 @@
+"""campaign.yaml: the user-facing manifest of a campaign (a contract: keys are kept).
+
+    campaign: HULL-3
+    site: Hull block 3, bay 2
+    operator: {id: jqi, name: Jane Q. Inspector}
+    instrument: {model: Leica AT901, serial: "392108"}
+    procedures:
+      - run: external-field
+        parameters: {origin: [3000, 0, 5000], rounds: 3}
+        stations:
+          OUT:
+            levelled: true            # or level: {up: [ux, uy, uz]}
+                                      # or level: {tilt_x: 0.012, tilt_y: -0.004, unit: mrad}
+            exports: [exports/out-r1.txt, exports/out-r2.txt, exports/out-r3.txt]
+            format: sa
+            rename: {"Point 1": ERS1}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, Optional, Union
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from fieldcal.errors import RecipeError
+from fieldcal.procedure import yamlsrc
+
+MANIFEST = "campaign.yaml"
+STORE = "fieldcal.db"
+
+ANGLE_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6, "deg": 3.141592653589793 / 180.0,
+               "arcsec": 3.141592653589793 / 648000.0, "gon": 3.141592653589793 / 200.0}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Person(_Strict):
+    id: str
+    name: str
+
+
+class Instrument(_Strict):
+    model: str
+    serial: str
+
+
+class Level(_Strict):
+    """One of: up (gravity-up in the station frame), or two tilt readings with their unit."""
+
+    up: Optional[list[float]] = Field(default=None, min_length=3, max_length=3)
+    tilt_x: Optional[float] = None
+    tilt_y: Optional[float] = None
+    unit: Literal["rad", "mrad", "urad", "deg", "arcsec", "gon"] = "mrad"
+
+    @model_validator(mode="after")
+    def _one_form(self):
+        tilts = self.tilt_x is not None or self.tilt_y is not None
+        if self.up is not None and tilts:
+            raise ValueError("give either up or tilt_x/tilt_y, not both")
+        if self.up is None and not (self.tilt_x is not None and self.tilt_y is not None):
+            raise ValueError("give up: [ux, uy, uz] or both tilt_x and tilt_y")
+        return self
+
+
+class StationData(_Strict):
+    levelled: Optional[bool] = None
+    level: Optional[Level] = None
+    exports: list[str] = Field(default_factory=list)
+    format: Optional[str] = None
+    units: Optional[Literal["mm", "m", "in"]] = None
+    profile: Optional[str] = None
+    sheet: Optional[str] = None
+    rename: dict[str, str] = Field(default_factory=dict)
+    distances: Optional[str] = None  # for station self-calibration: a from,to,distance table
+
+    @model_validator(mode="after")
+    def _level_forms(self):
+        if self.levelled and self.level is not None:
+            raise ValueError("give either levelled: true or level: {...}, not both")
+        return self
+
+
+class ProcedureEntry(_Strict):
+    run: str
+    parameters: dict[str, Any] = Field(default_factory=dict)
+    stations: dict[str, StationData] = Field(default_factory=dict)
+
+
+class Manifest(_Strict):
+    campaign: str = Field(min_length=1)
+    site: str = ""
+    operator: Person
+    instrument: Instrument
+    procedures: list[ProcedureEntry] = Field(min_length=1)
+    report: dict[str, Any] = Field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Campaign:
+    folder: Path
+    manifest: Manifest
+    lines: dict = field(repr=False, compare=False)
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.folder / MANIFEST
+
+    @property
+    def store_path(self) -> Path:
+        return self.folder / STORE
+
+    def where(self, *loc: Union[str, int]) -> str:
+        line = yamlsrc.line_of(self.lines, loc)
+        return f"{self.manifest_path}:{line}" if line else str(self.manifest_path)
+
+
+def load_campaign(folder) -> Campaign:
+    folder = Path(folder)
+    path = folder / MANIFEST
+    if not folder.is_dir():
+        raise RecipeError("no such campaign folder", context=str(folder), hint="fieldcal campaign new DIR writes one")
+    if not path.is_file():
+        raise RecipeError(f"no {MANIFEST} in the campaign folder", context=str(folder),
+                          hint="fieldcal campaign new DIR writes a commented template")
+    data, lines = yamlsrc.load(path)
+    if not isinstance(data, dict):
+        raise RecipeError("campaign.yaml must be a mapping (campaign, site, operator, instrument, procedures)",
+                          context=f"{path}:1")
+    try:
+        manifest = Manifest.model_validate(data)
+    except ValidationError as exc:
+        raise yamlsrc.pydantic_error(exc, str(path), lines) from None
+    return Campaign(folder, manifest, lines)
+
+
+def level_up(data: StationData):
+    """(up, source) from a station's level entry, or None when none is given."""
+    from fieldcal.core.frames import up_from_tilts
+
+    if data.levelled:
+        return [0.0, 0.0, 1.0], "levelled station (tilt 0)"
+    if data.level is None:
+        return None
+    if data.level.up is not None:
+        return list(data.level.up), "up vector"
+    k = ANGLE_UNITS[data.level.unit]
+    up = up_from_tilts(data.level.tilt_x * k, data.level.tilt_y * k)
+    return up.tolist(), f"tilts x {data.level.tilt_x:g} y {data.level.tilt_y:g} {data.level.unit}"

@@ -1,0 +1,77 @@
+"""The inside/outside consistency step (domain.md §7)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldcal.core.bestfit import fit
+from fieldcal.core.tolerance import Tolerance
+from fieldcal.procedure.steps import StepOutput, _fit_summary, _tol, _xyz, rounds_of, step_kind, worst
+
+FIELD_PREFIX = "inner/"
+
+
+def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: float) -> dict:
+    """Per point and axis: signed and absolute difference of the means (inside - outside), and
+    the largest absolute difference among all 2N individual measurements, with pass/fail.
+
+    outside_rounds, inside_rounds : lists of {point: [x, y, z]} in the assembly frame, mm
+    """
+    out = {}
+    for n in names:
+        o = np.array([r[n] for r in outside_rounds], dtype=float)
+        i = np.array([r[n] for r in inside_rounds], dtype=float)
+        mean_diff = i.mean(axis=0) - o.mean(axis=0)
+        both = np.vstack([o, i])
+        max_diff = both.max(axis=0) - both.min(axis=0)  # largest |difference| among the 2N values
+        axes = ["pass" if abs(md) <= mean_tol and mx <= all_tol else "fail" for md, mx in zip(mean_diff, max_diff)]
+        out[n] = {
+            "mean_out": o.mean(axis=0).tolist(),
+            "mean_in": i.mean(axis=0).tolist(),
+            "mean_diff": mean_diff.tolist(),
+            "abs_mean_diff": np.abs(mean_diff).tolist(),
+            "max_diff": max_diff.tolist(),
+            "outcome_axes": axes,
+            "outcome": "pass" if all(a == "pass" for a in axes) else "fail",
+        }
+    return out
+
+
+@step_kind("consistency", needs=("average", "measure", "field"), produces="inside vs outside per method")
+def consistency_step(ctx, step) -> StepOutput:
+    mean_tol, all_tol = _tol(step["mean_tol"]), _tol(step["all_tol"])
+    fit_tol = Tolerance(_tol(step["rms_tol"]), _tol(step["max_tol"]))
+    ref, checks = list(step["reference"]), list(step["check_points"])
+    outside = ctx.values[step["outside"]]["rounds"]
+    inside = rounds_of(ctx, step["inside"])
+    methods, skipped, outcomes, parts = {}, [], [], []
+    for m in step["methods"]:
+        name = FIELD_PREFIX + m
+        field = ctx.field(name, required=False)
+        if field is None:
+            skipped.append(m)
+            continue
+        fits, in_rounds, fit_outcomes = [], [], []
+        nominal = _xyz(field, ref)
+        for k, r in enumerate(inside, start=1):
+            res = fit(ref, _xyz(r, ref), nominal, tolerance=fit_tol)
+            fits.append(_fit_summary(res, k))
+            fit_outcomes.append(res.outcome)
+            in_rounds.append(dict(zip(checks, res.transform.apply(_xyz(r, checks)).tolist())))
+        points = compare(outside, in_rounds, checks, mean_tol, all_tol)
+        m_out = worst(*(p["outcome"] for p in points.values()), *fit_outcomes)
+        outcomes.append(m_out)
+        worst_mean = max(max(p["abs_mean_diff"]) for p in points.values())
+        worst_all = max(max(p["max_diff"]) for p in points.values())
+        parts.append(f"{m}: means within {worst_mean:.3f} mm, all within {worst_all:.3f} mm ({m_out})")
+        methods[m] = {"points": points, "fits": fits, "outcome": m_out, "field": name,
+                      "field_provenance": ctx.field_provenance(name), "inside_rounds": in_rounds}
+    rule = (f"per point and axis: |mean inside - mean outside| <= {mean_tol:g} mm and the largest difference "
+            f"among all {2 * len(inside)} measurements <= {all_tol:g} mm passes; otherwise fails")
+    if skipped:
+        parts.append(f"skipped (field not published): {', '.join(skipped)}")
+    outcome = worst(*outcomes) if outcomes else "fail"
+    if skipped and outcome == "pass":
+        outcome = "warn"
+    return StepOutput(outcome, "; ".join(parts) or "no inner field published",
+                      {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol, "all_tol": all_tol})

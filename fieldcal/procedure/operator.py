@@ -1,0 +1,151 @@
+"""The operator interface: where a run gets its data. Batch reads campaign.yaml and exports;
+the guided session (its own module) asks a person. Both feed the same engine."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Protocol
+
+from fieldcal.errors import InputError
+
+
+class Operator(Protocol):
+    actor: str
+
+    def station(self, ctx, step) -> dict: ...
+
+    def level(self, ctx, step) -> dict: ...
+
+    def measurements(self, ctx, step, points: list[str], rounds: int) -> dict: ...
+
+    def show(self, ctx, step, report) -> None: ...
+
+
+def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, station: str, data, actor: str,
+                  where: str) -> int | None:
+    """Import one export file for a station, unless these bytes are already imported there.
+
+    One store transaction per file: the raw bytes, the import row and all its observations.
+    Rounds continue after the rounds already stored for the station. Returns the import id
+    (None when it was already there).
+    """
+    from fieldcal.io import ImportOptions, load_profile, read_export
+
+    path = Path(rel_path)
+    if not path.is_absolute():
+        path = campaign_folder / path
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"export not found: {path}", context=where,
+                         hint="check the path under exports: (relative to the campaign folder)") from None
+    sha = hashlib.sha256(raw).hexdigest()
+    current = store.imports(procedure=procedure, station=station)
+    if any(imp.raw_sha256 == sha for imp in current):
+        return None
+    opts = load_profile(str(campaign_folder / data.profile)) if data.profile else ImportOptions()
+    opts = opts.merged(format=data.format, units=data.units, sheet=data.sheet)
+    result = read_export(str(path), opts)
+    offset = max((o.round for o in store.observations(procedure=procedure, station=station)), default=0)
+    obs = []
+    for i, o in enumerate(result.observations):
+        name = data.rename.get(o.point, o.point)
+        try:
+            col = o.provenance("x").column
+        except KeyError:
+            col = None
+        obs.append({
+            "point": name, "round": offset + int(o.round), "x": o.x, "y": o.y, "z": o.z,
+            "sigma": list(o.sigma) if o.sigma else None, "line": int(o.source.line), "column": col,
+            "text": _line_text(result, i), "time": o.time or None, "comment": o.comment or None,
+        })
+    store.add_raw_file(path.name, raw, actor=actor)
+    return store.add_import(procedure, station, None, sha, result.format, result.units, obs, actor=actor)
+
+
+def _line_text(result, i: int) -> str:
+    try:
+        o = result.observations[i]
+        return " | ".join(f"{k}={p.text}" for k, p in o.values)
+    except Exception:  # noqa: BLE001 - provenance text is best effort, never blocks an import
+        return ""
+
+
+def rounds_from_store(store, procedure: str, station: str, points: list[str], rounds: int, where: str) -> dict:
+    """Per round {point: [x, y, z]} for the station, checked complete for ``rounds`` rounds."""
+    by_round: dict[int, dict] = {}
+    imports = set()
+    for o in store.observations(procedure=procedure, station=station):
+        d = by_round.setdefault(o.round, {})
+        if o.point in d:
+            raise InputError(f"station {station}: point {o.point} twice in round {o.round}", context=where)
+        d[o.point] = [o.x, o.y, o.z]
+        imports.add(o.import_id)
+    if not by_round:
+        raise InputError(f"station {station}: no observations imported", context=where,
+                         hint="list the station's exports in campaign.yaml")
+    out = []
+    for k in sorted(by_round):
+        have = by_round[k]
+        missing = [p for p in points if p not in have]
+        if missing:
+            raise InputError(
+                f"station {station}: round {k} lacks {', '.join(missing)}", context=where,
+                hint="measure the missing points, or map export names with rename: in campaign.yaml",
+            )
+        out.append({p: have[p] for p in points})
+    if len(out) < rounds:
+        raise InputError(f"station {station}: {len(out)} round(s) imported, the recipe asks for {rounds}",
+                         context=where, hint="add the missing rounds' exports")
+    return {"rounds": out, "imports": sorted(imports)}
+
+
+class BatchOperator:
+    """Data from campaign.yaml and its exports; no prompts."""
+
+    actor = "batch"
+
+    def __init__(self, campaign, store) -> None:
+        self.campaign = campaign
+        self.store = store
+
+    def _data(self, ctx, station: str):
+        entry = self.campaign.manifest.procedures[ctx.index]
+        data = entry.stations.get(station)
+        if data is None:
+            raise InputError(
+                f"procedure {ctx.procedure}: no data for station {station} in campaign.yaml",
+                context=self.campaign.where("procedures", ctx.index),
+                hint=f"add stations: {{{station}: {{exports: [...]}}}}",
+            )
+        return data
+
+    def station(self, ctx, step) -> dict:
+        return {}
+
+    def level(self, ctx, step) -> dict:
+        from fieldcal.campaign.manifest import level_up
+
+        data = self._data(ctx, step["station"])
+        lv = level_up(data)
+        if lv is None:
+            raise InputError(
+                f"procedure {ctx.procedure}: station {step['station']} needs a level",
+                context=self.campaign.where("procedures", ctx.index, "stations", step["station"]),
+                hint="add levelled: true, level: {up: [ux, uy, uz]} or level: {tilt_x: .., tilt_y: .., unit: mrad}",
+            )
+        up, source = lv
+        return {"up": up, "source": source}
+
+    def measurements(self, ctx, step, points, rounds) -> dict:
+        station = step["station"]
+        data = self._data(ctx, station)
+        for k, rel in enumerate(data.exports):
+            where = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
+            import_export(self.store, self.campaign.folder, rel, ctx.procedure, station, data, self.actor, where)
+        where = self.campaign.where("procedures", ctx.index, "stations", station)
+        return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
+
+    def show(self, ctx, step, report) -> None:
+        return None

@@ -1,0 +1,232 @@
+"""The step engine: runs a campaign's procedures in order, resumable, one code path for batch
+and guided runs (the operator is injected).
+
+A finished step is not redone: each step's inputs are digested (recipe, resolved step,
+upstream values, operator data); when the latest recorded run has the same digest its stored
+values are reused. ``redo`` retires the named steps' runs first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fieldcal import __version__
+from fieldcal.errors import FieldcalError, InputError, RecipeError
+from fieldcal.procedure.load import LoadedRecipe, check_semantics, load_recipe, parameter_values, resolve_path, resolved_steps
+from fieldcal.procedure.steps import OUTCOME_ORDER, REGISTRY, worst
+
+OPERATOR_KINDS = ("station", "level", "measure")
+
+
+def digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class StepReport:
+    procedure: str
+    id: str
+    kind: str
+    title: str
+    outcome: str
+    message: str
+    reused: bool = False
+
+
+@dataclass
+class RunReport:
+    campaign: str
+    steps: list[StepReport] = field(default_factory=list)
+    fields: dict = field(default_factory=dict)
+    consistency: dict = field(default_factory=dict)
+    details: dict = field(default_factory=dict)  # procedure -> step id -> values
+
+    @property
+    def outcome(self) -> str:
+        return worst(*(s.outcome for s in self.steps)) if self.steps else "pass"
+
+    def to_json(self) -> dict:
+        return {
+            "campaign": self.campaign,
+            "outcome": self.outcome,
+            "steps": [{"procedure": s.procedure, "id": s.id, "kind": s.kind, "outcome": s.outcome,
+                       "message": s.message, "reused": s.reused} for s in self.steps],
+            "fields": self.fields,
+            "consistency": self.consistency,
+            "fieldcal_version": __version__,
+        }
+
+
+class Context:
+    """What a step sees: its procedure, parameters, earlier values, fields, the operator."""
+
+    def __init__(self, index, loaded: LoadedRecipe, params, store, operator, campaign):
+        self.index = index
+        self.procedure = loaded.name
+        self.recipe = loaded
+        self.recipe_sha256 = loaded.sha256
+        self.params = params
+        self.store = store
+        self.operator = operator
+        self.campaign = campaign
+        self.values: dict[str, dict] = {}
+        self.pending_publish = None
+
+    def field(self, name: str, required: bool = True):
+        pts = self.store.field(name)
+        if pts is None and required:
+            raise InputError(f"field {name!r} is not published yet",
+                             hint="run the procedure that publishes it first (earlier in campaign.yaml)")
+        return pts
+
+    def field_provenance(self, name: str):
+        return self.store.field_provenance(name)
+
+    def station_spec(self, name: str):
+        return self.recipe.recipe.stations[name]
+
+
+def plan(campaign) -> list[tuple[LoadedRecipe, dict, list[dict]]]:
+    """Load and check every procedure of the campaign: recipes, parameters, stations, fields."""
+    out, published, seen = [], set(), set()
+    for i, entry in enumerate(campaign.manifest.procedures):
+        where = campaign.where("procedures", i, "run")
+        try:
+            loaded = load_recipe(resolve_path(entry.run, campaign.folder))
+        except RecipeError as exc:
+            if not exc.context:
+                exc.context = where
+            raise
+        if loaded.name in seen:
+            raise RecipeError(f"procedure {loaded.name!r} is listed twice", context=where)
+        seen.add(loaded.name)
+        params = parameter_values(loaded, entry.parameters, campaign.where("procedures", i, "parameters"))
+        check_semantics(loaded, params)
+        for st in entry.stations:
+            if st not in loaded.recipe.stations:
+                raise RecipeError(
+                    f"station {st!r} is not a station of {loaded.name} ({', '.join(loaded.recipe.stations)})",
+                    context=campaign.where("procedures", i, "stations", st))
+        steps = resolved_steps(loaded, params)
+        for k, s in enumerate(steps):
+            if s["kind"] == "locate" and s["field"] not in published:
+                raise RecipeError(
+                    f"step '{s['id']}': field: {s['field']!r} is not published by an earlier procedure",
+                    context=loaded.where(k, "field"),
+                    hint=f"campaign {campaign.where('procedures', i)}: list the procedure that publishes it first")
+            if s["kind"] == "publish":
+                published.add(s["field"])
+        out.append((loaded, params, steps))
+    return out
+
+
+def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
+    """Run every procedure of ``campaign`` against ``store`` with data from ``operator``."""
+    plans = plan(campaign)
+    report = RunReport(campaign.manifest.campaign)
+    if store.meta_get("campaign") != campaign.manifest.campaign:
+        store.meta_set("campaign", campaign.manifest.campaign, actor=operator.actor)
+    _apply_redo(store, plans, redo, operator.actor)
+    for i, (loaded, params, steps) in enumerate(plans):
+        ctx = Context(i, loaded, params, store, operator, campaign)
+        upstream: dict[str, str] = {}
+        for k, step in enumerate(steps):
+            kind = REGISTRY[step["kind"]]
+            try:
+                sr = _run_step(ctx, kind, step, upstream, store, operator)
+            except FieldcalError as exc:
+                where = exc.context or loaded.where(k)
+                msg = f"{exc.message}"
+                store.record_step(loaded.name, step["id"], "error", f"{where}: {msg}", "", {}, actor=operator.actor)
+                if not exc.context:
+                    exc.context = f"{loaded.name}: step '{step['id']}'"
+                else:
+                    exc.message = f"{loaded.name}: step '{step['id']}': {exc.message}"
+                raise
+            report.steps.append(sr)
+            if on_step:
+                on_step(ctx, step, sr)
+        report.details[loaded.name] = dict(ctx.values)
+        for s in steps:
+            if s["kind"] == "consistency":
+                report.consistency.update(_consistency_json(ctx.values[s["id"]]))
+    report.fields = {name: pts for name, pts in store.fields().items()}
+    return report
+
+
+def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
+    refs = []
+    for key in ("level", "measure", "transforms", "source", "target", "outside", "inside"):
+        v = step.get(key)
+        if isinstance(v, str):
+            refs.append(v)
+        elif isinstance(v, list):
+            refs.extend(v)
+    inputs = {"recipe": ctx.recipe_sha256, "step": step, "upstream": {r: upstream.get(r) for r in refs}}
+    if step["kind"] in ("locate", "consistency"):
+        names = [step["field"]] if step["kind"] == "locate" else ["inner/" + m for m in step["methods"]]
+        inputs["fields"] = {n: store.field(n) for n in names}
+    latest = store.latest_step(ctx.procedure, step["id"])
+    out = None
+    if step["kind"] in OPERATOR_KINDS:
+        out = kind.fn(ctx, step)  # operator data (imports are idempotent)
+        inputs["data"] = digest(out.values)
+    d = digest(inputs)
+    reused = latest is not None and latest.inputs_digest == d and latest.outcome != "error"
+    if reused:
+        values = latest.result
+        outcome, message = latest.outcome, latest.message
+        run_id = latest.id
+        if step["kind"] == "publish":
+            kind.fn(ctx, step)
+    else:
+        if out is None:
+            out = kind.fn(ctx, step)
+        values, outcome, message = out.values, out.outcome, out.message
+        run_id = store.record_step(ctx.procedure, step["id"], outcome, message, d, values, actor=operator.actor)
+    if step["kind"] == "publish" and ctx.pending_publish:
+        name, points, prov = ctx.pending_publish
+        prov = dict(prov, inputs_digest=d, step_run_id=run_id)
+        current = store.field_provenance(name) or {}
+        if current.get("inputs_digest") != d or store.field(name) != points:
+            store.publish_field(name, points, prov, run_id, actor=operator.actor)
+        ctx.pending_publish = None
+    ctx.values[step["id"]] = values
+    upstream[step["id"]] = digest(values)
+    sr = StepReport(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
+    operator.show(ctx, step, sr)
+    return sr
+
+
+def _apply_redo(store, plans, redo, actor) -> None:
+    wanted = set(redo)
+    if not wanted:
+        return
+    known = set()
+    for loaded, _, steps in plans:
+        for s in steps:
+            for key in (s["id"], f"{loaded.name}:{s['id']}"):
+                if key in wanted:
+                    known.add(key)
+                    latest = store.latest_step(loaded.name, s["id"])
+                    if latest is not None:
+                        store.supersede_step(latest.id, f"--redo {key}", actor)
+    unknown = wanted - known
+    if unknown:
+        raise InputError(f"--redo: no step {', '.join(sorted(unknown))} in this campaign",
+                         hint="use a step id, or PROCEDURE:STEP; fieldcal campaign status DIR lists them")
+
+
+def _consistency_json(values: dict) -> dict:
+    out = {}
+    for m, res in values.get("methods", {}).items():
+        out[m] = {p: {k: v[k] for k in ("mean_diff", "abs_mean_diff", "max_diff", "mean_out", "mean_in",
+                                         "outcome_axes", "outcome")} for p, v in res["points"].items()}
+    return out
+
+
+def outcome_exit_code(outcome: str) -> int:
+    return 1 if OUTCOME_ORDER[outcome] >= OUTCOME_ORDER["fail"] else 0
