@@ -1,0 +1,307 @@
+"""Readers for multilateration inputs: distance tables and station files.
+
+- Distances between stations: ``from,to,distance[,sigma]``.
+- Distances from stations to targets: ``[target,]station,distance[,sigma]``.
+- Stations: ``name,x,y,z[,sx,sy,sz]`` as CSV, a YAML layout (``stations: {M1: [x, y, z]}``,
+  see templates/layout.yaml) or the JSON printed by ``fieldcal selfcal --json`` (with its
+  covariance).
+
+Delimited text: UTF-8 with or without BOM (Latin-1 fallback), CR/LF/CRLF, comment lines
+(``#``, ``//``, ``;``, ``%``), blank lines, an optional header row, separators ``,`` ``;``
+TAB or runs of spaces. Lengths in mm unless the header says otherwise (``distance_m``,
+``distance [m]``, ``sigma_um`` ...). Every error names ``file:line:col``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+
+from fieldcal.errors import FormatError, InputError
+from fieldcal.io.text import load
+
+UNIT_MM = {"mm": 1.0, "m": 1000.0, "cm": 10.0, "um": 1e-3, "µm": 1e-3, "in": 25.4, "inch": 25.4}
+_HEAD = re.compile(r"^(.*?)[\s_]*[\[(]?\s*(mm|m|cm|um|µm|inch|in)\s*[\])]?$")
+_NUM = re.compile(r"^[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?$")
+
+ALIASES = {
+    "from": ("from", "station_from", "from_station", "a", "station1", "station_a", "i"),
+    "to": ("to", "station_to", "to_station", "b", "station2", "station_b", "j"),
+    "target": ("target", "point", "target_name", "t"),
+    "station": ("station", "stn", "m", "station_name"),
+    "distance": ("distance", "dist", "d", "length", "range"),
+    "sigma": ("sigma", "sd", "std", "u", "uncertainty", "s", "sigma_d"),
+    "name": ("name", "station", "id", "point"),
+    "x": ("x",), "y": ("y",), "z": ("z",),
+    "sx": ("sx", "sigma_x", "ux"), "sy": ("sy", "sigma_y", "uy"), "sz": ("sz", "sigma_z", "uz"),
+}
+
+
+def _is_comment(line: str) -> bool:
+    s = line.strip()
+    return not s or s.startswith(("#", "//", ";", "%"))
+
+
+def _sep(line: str) -> str | None:
+    for s in (",", ";", "\t"):
+        if s in line:
+            return s
+    return None
+
+
+def _cells(line: str, sep: str | None) -> list[tuple[int, str]]:
+    """(1-based column, stripped text) of each cell."""
+    if sep is None:
+        return [(m.start() + 1, m.group()) for m in re.finditer(r"\S+", line)]
+    out, pos = [], 0
+    for part in line.split(sep):
+        lead = len(part) - len(part.lstrip())
+        out.append((pos + lead + 1, part.strip()))
+        pos += len(part) + len(sep)
+    while out and not out[-1][1]:
+        out.pop()          # trailing empty cells
+    return out
+
+
+@dataclass(frozen=True)
+class Row:
+    """One data row: cells by field name, and where it came from."""
+
+    values: dict
+    where: str
+
+
+def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
+              numeric: set[str]) -> list[Row]:
+    """Read a delimited table into rows of named fields.
+
+    layouts  : accepted column orders without a header, longest first
+    required : fields that must be present; numeric: fields converted to float (mm)
+    """
+    tf = load(str(path))
+    lines = [(n, ln) for n, ln in enumerate(tf.text.split("\n"), 1) if not _is_comment(ln)]
+    if not lines:
+        raise FormatError("no data rows (only blank or comment lines)", context=str(path))
+    sep = _sep(lines[0][1])
+    first = _cells(lines[0][1], sep)
+    header = [c for _, c in first]
+    fields: list[str | None]
+    scale: dict[str, float] = {}
+    if any(_NUM.match(c) for c in header):
+        n0 = len(header)
+
+        def numbers_fit(lay):
+            return all(_NUM.match(c) for f, c in zip(lay, header) if f in numeric)
+
+        fit = ([l for l in layouts if len(l) == n0 and numbers_fit(l)]
+               or [l for l in layouts if len(l) <= n0 and numbers_fit(l)])
+        if not fit:
+            raise FormatError(f"expected columns {', '.join(layouts[-1])}, found {n0} cells",
+                              context=f"{path}:{lines[0][0]}")
+        fields = list(fit[0])
+        data = lines
+    else:
+        fields = []
+        for col, cell in first:
+            name, unit = _header_field(cell, {f for l in layouts for f in l})
+            if name is None and cell:
+                raise FormatError(f"unknown column '{cell}'", context=f"{path}:{lines[0][0]}:{col}",
+                                  hint="columns: " + ", ".join(sorted({f for l in layouts for f in l})))
+            fields.append(name)
+            if unit:
+                scale[name] = UNIT_MM[unit]
+        missing = required - set(fields)
+        if missing:
+            raise FormatError("header lacks column(s) " + ", ".join(sorted(missing)),
+                              context=f"{path}:{lines[0][0]}")
+        data = lines[1:]
+    rows = []
+    for n, ln in data:
+        cells = _cells(ln, sep)
+        vals: dict = {}
+        for k, field in enumerate(fields):
+            if field is None:
+                continue
+            col, text = cells[k] if k < len(cells) else (len(ln) + 1, "")
+            where = f"{path}:{n}:{col}"
+            if field in numeric:
+                if not text:
+                    if field in required:
+                        raise FormatError(f"missing '{field}'", context=where)
+                    vals[field] = None
+                    continue
+                if not _NUM.match(text):
+                    raise FormatError(f"expected a number for '{field}', found {text!r}", context=where)
+                v = float(text) * scale.get(field, 1.0)
+                if not math.isfinite(v):
+                    raise FormatError(f"'{field}' is not finite", context=where)
+                vals[field] = v
+            else:
+                if not text and field in required:
+                    raise FormatError(f"missing '{field}'", context=where)
+                vals[field] = text
+        if len(cells) > len(fields):
+            raise FormatError(f"{len(cells)} cells, expected at most {len(fields)}",
+                              context=f"{path}:{n}:{cells[len(fields)][0]}")
+        rows.append(Row(vals, f"{path}:{n}"))
+    if not rows:
+        raise FormatError("a header but no data rows", context=str(path))
+    return rows
+
+
+def _header_field(cell: str, allowed=None):
+    """(field, unit) of a header cell such as ``distance``, ``distance_m``, ``sigma [um]``."""
+    base = cell.strip().lower().replace(" ", "_")
+    unit = None
+    if not any(base in names for names in ALIASES.values()):
+        m = _HEAD.match(cell.strip().lower())
+        if not m:
+            return None, None
+        base, unit = m.group(1).strip("_ ").replace(" ", "_"), m.group(2)
+    for field, names in ALIASES.items():
+        if base in names and (allowed is None or field in allowed):
+            return field, unit
+    return None, None
+
+
+def read_distances(path: str) -> list[tuple]:
+    """Station-to-station distances -> records ``(from, to, d_mm, sigma_mm|None, 'file:line')``."""
+    rows = read_rows(path, [("from", "to", "distance", "sigma"), ("from", "to", "distance")],
+                     {"from", "to", "distance"}, {"distance", "sigma"})
+    return [(r.values["from"], r.values["to"], r.values["distance"], r.values.get("sigma"), r.where)
+            for r in rows]
+
+
+def read_target_distances(path: str) -> list[tuple]:
+    """Target distances -> records ``(target, station, d_mm, sigma_mm|None, 'file:line')``.
+
+    Without a target column every row belongs to one target named ``T``.
+    """
+    rows = read_rows(path, [("target", "station", "distance", "sigma"),
+                            ("target", "station", "distance"), ("station", "distance", "sigma"),
+                            ("station", "distance")], {"station", "distance"},
+                     {"distance", "sigma"})
+    return [(r.values.get("target") or "T", r.values["station"], r.values["distance"],
+             r.values.get("sigma"), r.where) for r in rows]
+
+
+@dataclass(frozen=True)
+class StationFile:
+    """Stations read from a file.
+
+    names       : in file order
+    coordinates : list of (x, y, z) mm
+    covariance  : (3n x 3n) nested list mm^2, or None
+    title       : the layout's name (YAML ``name``) or the file name
+    where       : 'file:line' per station where known
+    """
+
+    names: tuple
+    coordinates: list
+    covariance: list | None
+    title: str
+    where: tuple
+
+
+def read_stations(path: str) -> StationFile:
+    """Stations from CSV (``name,x,y,z[,sx,sy,sz]``), YAML layout or selfcal JSON."""
+    p = str(path)
+    low = p.lower()
+    if low.endswith((".yaml", ".yml")):
+        return _stations_yaml(p)
+    if low.endswith(".json"):
+        return _stations_json(p)
+    rows = read_rows(p, [("name", "x", "y", "z", "sx", "sy", "sz"), ("name", "x", "y", "z")],
+                     {"name", "x", "y", "z"}, {"x", "y", "z", "sx", "sy", "sz"})
+    names = tuple(r.values["name"] for r in rows)
+    _unique(names, [r.where for r in rows])
+    coords = [[r.values["x"], r.values["y"], r.values["z"]] for r in rows]
+    cov = None
+    if any(r.values.get("sx") is not None for r in rows):
+        n = len(rows)
+        cov = [[0.0] * (3 * n) for _ in range(3 * n)]
+        for k, r in enumerate(rows):
+            for ax, f in enumerate(("sx", "sy", "sz")):
+                s = r.values.get(f)
+                if s is None or s < 0:
+                    raise FormatError(f"station {names[k]} needs a non-negative {f}", context=r.where)
+                cov[3 * k + ax][3 * k + ax] = s * s
+    return StationFile(names, coords, cov, p, tuple(r.where for r in rows))
+
+
+def _unique(names, wheres):
+    seen = {}
+    for nm, w in zip(names, wheres):
+        if nm in seen:
+            raise FormatError(f"station {nm} appears twice (first at {seen[nm]})", context=w)
+        seen[nm] = w
+
+
+def _xyz(value, where: str, scale: float) -> list:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise FormatError("expected [x, y, z]", context=where)
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise FormatError(f"expected a number, found {v!r}", context=where)
+        out.append(float(v) * scale)
+    return out
+
+
+def _stations_yaml(path: str) -> StationFile:
+    import yaml
+
+    tf = load(path)
+    try:
+        doc = yaml.safe_load(tf.text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        ctx = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else path
+        raise FormatError(f"invalid YAML: {getattr(exc, 'problem', exc)}", context=ctx) from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("stations"), dict) or not doc["stations"]:
+        raise FormatError("a layout file needs a 'stations' mapping of name: [x, y, z]", context=path)
+    unit = str(doc.get("unit", "mm")).lower()
+    if unit not in UNIT_MM:
+        raise FormatError(f"unknown unit '{unit}'", context=f"{path}: unit", hint="use mm or m")
+    st = doc["stations"]
+    names = tuple(str(k) for k in st)
+    coords = [_xyz(st[k], f"{path}: stations.{k}", UNIT_MM[unit]) for k in st]
+    return StationFile(names, coords, None, str(doc.get("name", path)),
+                       tuple(f"{path}: stations.{k}" for k in st))
+
+
+def _stations_json(path: str) -> StationFile:
+    tf = load(path)
+    try:
+        doc = json.loads(tf.text)
+    except json.JSONDecodeError as exc:
+        raise FormatError(f"invalid JSON: {exc.msg}", context=f"{path}:{exc.lineno}:{exc.colno}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("stations"), dict):
+        raise FormatError("expected an object with 'stations' (the output of fieldcal selfcal --json)",
+                          context=path)
+    st = doc["stations"]
+    names = tuple(st)
+    coords = [_xyz(st[k], f"{path}: stations.{k}", 1.0) for k in names]
+    cov = None
+    c = doc.get("covariance")
+    if isinstance(c, dict):
+        order, mat = c.get("order"), c.get("matrix_mm2")
+        want = [f"{nm}.{ax}" for nm in names for ax in "xyz"]
+        if order != want or not isinstance(mat, list) or len(mat) != len(want):
+            raise FormatError("covariance does not match the stations", context=f"{path}: covariance")
+        cov = mat
+    return StationFile(names, coords, cov, path, tuple(f"{path}: stations.{k}" for k in names))
+
+
+def parse_box(text: str, what: str) -> tuple[float, ...]:
+    """``xmin,ymin,zmin,xmax,ymax,zmax`` (mm) from an option value."""
+    parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
+    if len(parts) != 6 or not all(_NUM.match(p) for p in parts):
+        raise InputError(f"{what} needs six numbers xmin,ymin,zmin,xmax,ymax,zmax (mm), got {text!r}",
+                         context=what)
+    v = tuple(float(p) for p in parts)
+    if not all(v[k] < v[k + 3] for k in range(3)):
+        raise InputError(f"{what}: each min must be below its max, got {text!r}", context=what)
+    return v
