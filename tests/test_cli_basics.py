@@ -77,9 +77,24 @@ def test_internal_error_goes_to_crash_log(monkeypatch, tmp_path, capsys):
     assert rc == 3 and "Traceback" in capsys.readouterr().err
 
 
-def test_demo_runs_and_json(capsys):
-    assert main(["demo", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["fit"]["outcome"] == "pass"
-    for n, v in out["inner_ers"].items():
-        assert max(abs(e) for e in v["error"]) < 0.1, n  # within the AT901-class noise
+def test_demo_runs_all_five_procedures(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["outcome"] == "pass"
+    assert set(res["fields"]) == {"external", "inner/multipoint", "inner/two-point-level", "inner/two-station"}
+    assert set(res["consistency"]) == {"multipoint", "two-point-level", "two-station"}
+    assert (out / "campaign.yaml").is_file() and (out / "fieldcal.db").is_file()
+    # the seed's figures: means within 0.10 mm, all within 0.14 mm (ours must be of that order)
+    assert res["summary"]["max_mean_diff_mm"] < 0.10
+    assert res["summary"]["max_inconsistency_mm"] < 0.15
+    # a second demo into the same folder replaces the previous one
+    assert main(["demo", "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["summary"] == res["summary"]
+
+
+def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
+    (tmp_path / "precious.txt").write_text("keep me")
+    assert main(["demo", "--out", str(tmp_path)]) == 2
+    assert "not a previous demo" in capsys.readouterr().err
+    assert (tmp_path / "precious.txt").read_text() == "keep me"

@@ -22,6 +22,9 @@ from fieldcal.errors import FieldcalError
 # Command modules, each exposing ``register(app)``. Order is the order in --help.
 COMMAND_MODULES = (
     "fieldcal.cli.demo",
+    "fieldcal.cli.campaign",
+    "fieldcal.cli.simulate",
+    "fieldcal.cli.procedures",
     "fieldcal.cli.fit",
     "fieldcal.cli.imports",
     "fieldcal.cli.multilat",

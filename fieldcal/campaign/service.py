@@ -1,0 +1,140 @@
+"""Campaign operations the CLI calls: new, run, status, verify, batch."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from fieldcal.campaign.manifest import MANIFEST, STORE, load_campaign
+from fieldcal.errors import FieldcalError, InputError, StoreError
+
+
+def new_campaign(folder) -> Path:
+    """Write a commented campaign.yaml template (from templates/) and an exports/ folder."""
+    from fieldcal.resources import shipped
+
+    folder = Path(folder)
+    target = folder / MANIFEST
+    if target.exists():
+        raise InputError("campaign.yaml already exists", context=str(target), hint="choose a new folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "exports").mkdir(exist_ok=True)
+    shutil.copyfile(shipped("templates", "campaign.yaml"), target)
+    return target
+
+
+def open_store(campaign, create: bool):
+    from fieldcal.store import Store
+
+    return Store.open(campaign.store_path, create=create)
+
+
+def run(folder, redo=(), operator_factory=None, on_step=None):
+    """Run a campaign end to end (resumable). Returns the RunReport."""
+    from fieldcal.procedure.operator import BatchOperator
+    from fieldcal.procedure.run import run_campaign
+
+    campaign = load_campaign(folder)
+    with open_store(campaign, create=True) as store:
+        operator = (operator_factory or BatchOperator)(campaign, store)
+        return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
+
+
+@dataclass(frozen=True)
+class StepStatus:
+    procedure: str
+    id: str
+    kind: str
+    title: str
+    outcome: str  # pass | warn | fail | error | pending
+    message: str
+    when: str
+
+
+def status(folder) -> tuple[object, list[StepStatus], dict]:
+    """Every step of the campaign with its latest outcome (pending when never run)."""
+    from fieldcal.procedure.run import plan
+
+    campaign = load_campaign(folder)
+    plans = plan(campaign)
+    rows = []
+    fields = {}
+    if not campaign.store_path.exists():
+        for loaded, _, steps in plans:
+            rows += [StepStatus(loaded.name, s["id"], s["kind"], s["title"], "pending", "", "") for s in steps]
+        return campaign, rows, fields
+    with open_store(campaign, create=False) as store:
+        for loaded, _, steps in plans:
+            for s in steps:
+                latest = store.latest_step(loaded.name, s["id"])
+                if latest is None:
+                    rows.append(StepStatus(loaded.name, s["id"], s["kind"], s["title"], "pending", "", ""))
+                else:
+                    rows.append(StepStatus(loaded.name, s["id"], s["kind"], s["title"], latest.outcome,
+                                           latest.message, latest.created_at))
+        fields = {n: len(p) for n, p in store.fields().items()}
+    return campaign, rows, fields
+
+
+def verify(folder) -> tuple[object, list[str], dict]:
+    """integrity_check, foreign keys, the audit chain and the raw blobs. ([] when fine)"""
+    campaign = load_campaign(folder)
+    if not campaign.store_path.exists():
+        raise StoreError("no campaign store yet", context=str(campaign.store_path), hint="fieldcal run DIR creates it")
+    with open_store(campaign, create=False) as store:
+        problems = store.verify()
+        info = {"audit_entries": len(store.audit_entries()), "audit_head": store.audit_head(),
+                "imports": len(store.imports(include_superseded=True)),
+                "observations": len(store.observations(include_superseded=True))}
+    return campaign, problems, info
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    folder: str
+    campaign: str
+    outcome: str  # pass | warn | fail | error
+    message: str
+    seconds: float
+
+
+def run_one_for_batch(folder: str) -> BatchResult:
+    """Run one campaign in a worker; never raises (a failure is a result)."""
+    import time
+
+    t0 = time.perf_counter()
+    try:
+        rep = run(folder)
+        n_bad = sum(1 for s in rep.steps if s.outcome in ("fail", "error"))
+        msg = f"{len(rep.steps)} steps, {n_bad} failed" if n_bad else f"{len(rep.steps)} steps"
+        return BatchResult(folder, rep.campaign, rep.outcome, msg, time.perf_counter() - t0)
+    except FieldcalError as exc:
+        return BatchResult(folder, "", "error", exc.one_line(), time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - one campaign's crash never stops the others
+        return BatchResult(folder, "", "error", f"internal error: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
+
+
+def batch(folders, jobs: int = 1, on_done=None) -> list[BatchResult]:
+    """Reprocess many campaigns, ``jobs`` at a time (processes); results in input order."""
+    folders = [str(f) for f in folders]
+    results: dict[str, BatchResult] = {}
+    if jobs <= 1:
+        for f in folders:
+            r = run_one_for_batch(f)
+            results[f] = r
+            if on_done:
+                on_done(r)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = mp.get_context("fork") if hasattr(mp, "get_context") else None
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            futs = {pool.submit(run_one_for_batch, f): f for f in folders}
+            for fut in as_completed(futs):
+                r = fut.result()
+                results[futs[fut]] = r
+                if on_done:
+                    on_done(r)
+    return [results[f] for f in folders]

@@ -1,0 +1,165 @@
+"""`fieldcal campaign ...`, `fieldcal run` and `fieldcal batch`."""
+
+from __future__ import annotations
+
+from typing import List, Optional
+
+import typer
+
+campaign_app = typer.Typer(help="Campaign folders: campaign.yaml and the fieldcal.db store.\n\n"
+                           "Example: fieldcal campaign status HULL-3", no_args_is_help=True, rich_markup_mode=None)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(campaign_app, name="campaign")
+    app.command("run")(run_command)
+    app.command("batch")(batch_command)
+
+
+@campaign_app.command("new")
+def new_command(folder: str = typer.Argument(..., help="The campaign folder to create.")) -> None:
+    """Write a commented campaign.yaml template and an exports/ folder.
+
+    Example: fieldcal campaign new HULL-3
+    """
+    from fieldcal.campaign.service import new_campaign
+
+    path = new_campaign(folder)
+    typer.echo(f"wrote {path}; edit it, put the exports in {path.parent / 'exports'}, then: fieldcal run {folder}")
+
+
+@campaign_app.command("status")
+def status_command(
+    folder: str = typer.Argument(..., help="The campaign folder."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Show every step of the campaign with its latest outcome, and the published fields.
+
+    Example: fieldcal campaign status HULL-3
+    """
+    from fieldcal.campaign.service import status
+
+    campaign, rows, fields = status(folder)
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        print_json({"campaign": campaign.manifest.campaign, "fields": fields,
+                    "steps": [r.__dict__ for r in rows]})
+        return
+    from rich.table import Table
+
+    from fieldcal.cli._output import console, outcome_style
+
+    t = Table(title=f"Campaign {campaign.manifest.campaign}: {campaign.manifest.site}")
+    for c in ("procedure", "step", "kind", "outcome", "message"):
+        t.add_column(c, overflow="fold")
+    for r in rows:
+        st = outcome_style(r.outcome) or "dim"
+        t.add_row(r.procedure, r.id, r.kind, f"[{st}]{r.outcome}[/{st}]", r.message)
+    out = console()
+    out.print(t)
+    out.print("fields: " + (", ".join(f"{k} ({v} points)" for k, v in fields.items()) or "none published yet"))
+
+
+@campaign_app.command("verify")
+def verify_command(
+    folder: str = typer.Argument(..., help="The campaign folder."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Check the store: SQLite integrity_check, foreign keys, raw blobs and the audit chain.
+
+    Exit 1 when anything is wrong.
+
+    Example: fieldcal campaign verify HULL-3
+    """
+    from fieldcal.campaign.service import verify
+
+    campaign, problems, info = verify(folder)
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        print_json({"campaign": campaign.manifest.campaign, "valid": not problems, "problems": problems, **info})
+    else:
+        if problems:
+            for p in problems:
+                typer.echo(f"problem: {p}", err=True)
+        else:
+            typer.echo(f"ok: {campaign.manifest.campaign}: integrity_check ok, {info['audit_entries']} audit entries "
+                       f"chain ok (head {info['audit_head'][:16]}), {info['imports']} imports, "
+                       f"{info['observations']} observations")
+    if problems:
+        raise typer.Exit(1)
+
+
+def run_command(
+    folder: str = typer.Argument(..., help="The campaign folder (campaign.yaml inside)."),
+    redo: Optional[List[str]] = typer.Option(None, "--redo", help="Redo this step (id or PROCEDURE:STEP); repeatable."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Run the campaign's procedures end to end without prompts; resumable.
+
+    Finished steps are not redone unless asked with --redo. Exit 1 if any acceptance fails.
+
+    Example: fieldcal run HULL-3 --json
+    """
+    from fieldcal.campaign.service import run
+    from fieldcal.procedure.run import outcome_exit_code
+
+    report = run(folder, redo=tuple(redo or ()))
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        print_json(report.to_json())
+    else:
+        from fieldcal.cli.render import render_run
+
+        render_run(report)
+    code = outcome_exit_code(report.outcome)
+    if code:
+        raise typer.Exit(code)
+
+
+def batch_command(
+    folders: List[str] = typer.Argument(..., help="Campaign folders to reprocess."),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, max=64, help="Campaigns processed at once."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Reprocess many campaigns; one campaign's failure never stops the others.
+
+    Exit 1 if any campaign failed or could not be run.
+
+    Example: fieldcal batch campaigns/* --jobs 2
+    """
+    import sys
+
+    from fieldcal.campaign.service import batch
+
+    if as_json or not sys.stderr.isatty():
+        results = batch(folders, jobs=jobs)
+    else:
+        from rich.progress import Progress
+
+        from fieldcal.cli._output import console
+
+        with Progress(console=console(stderr=True), transient=True) as prog:
+            task = prog.add_task("campaigns", total=len(folders))
+            results = batch(folders, jobs=jobs, on_done=lambda r: prog.advance(task))
+    bad = [r for r in results if r.outcome in ("fail", "error")]
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        print_json({"campaigns": [r.__dict__ for r in results], "failed": len(bad), "total": len(results)})
+    else:
+        from rich.table import Table
+
+        from fieldcal.cli._output import console, outcome_style
+
+        t = Table(title=f"Batch: {len(results)} campaigns, {len(bad)} failed")
+        for c in ("folder", "campaign", "outcome", "seconds", "message"):
+            t.add_column(c, overflow="fold")
+        for r in results:
+            st = outcome_style(r.outcome)
+            t.add_row(r.folder, r.campaign, f"[{st}]{r.outcome}[/{st}]", f"{r.seconds:.2f}", r.message)
+        console().print(t)
+    if bad:
+        raise typer.Exit(1)
