@@ -9,12 +9,19 @@ def render_run(report, out=None) -> None:
     from fieldcal.cli._output import console, outcome_style
 
     out = out or console()
-    t = Table(title=f"Campaign {report.campaign}: steps")
-    for c in ("procedure", "step", "outcome", "message"):
-        t.add_column(c, overflow="fold")
+    t = Table(title=f"Campaign {report.campaign}: steps", show_lines=False)
+    t.add_column("step", overflow="fold", max_width=22)
+    t.add_column("outcome")
+    t.add_column("message", overflow="fold", ratio=1)
+    current = None
     for s in report.steps:
+        if s.procedure != current:
+            if current is not None:
+                t.add_section()
+            t.add_row(f"[bold]{s.procedure}[/bold]", "", "")
+            current = s.procedure
         st = outcome_style(s.outcome)
-        t.add_row(s.procedure, s.id + (" (done)" if s.reused else ""), f"[{st}]{s.outcome}[/{st}]", s.message)
+        t.add_row("  " + s.id + (" (done)" if s.reused else ""), f"[{st}]{s.outcome}[/{st}]", s.message)
     out.print(t)
     render_fields(report.fields, out)
     if report.consistency:
@@ -29,7 +36,7 @@ def render_fields(fields: dict, out) -> None:
     names = sorted({p for pts in fields.values() for p in pts}, key=_natural)
     if not names:
         return
-    t = Table(title="Published fields, assembly frame (mm)")
+    t = Table(title="Published fields (mm; assembly frame, or the datum of a multilateration field)")
     t.add_column("point")
     for f in fields:
         t.add_column(f, justify="right")

@@ -84,7 +84,8 @@ def _step_error(exc: ValidationError, name: str, lines: dict, data: dict) -> Rec
     return yamlsrc.pydantic_error(exc, name, lines)
 
 
-_KIND_TAGS = {"station", "level", "measure", "check", "frame", "locate", "transfer", "average", "publish", "consistency", "selfcal"}
+_KIND_TAGS = {"station", "level", "measure", "check", "frame", "locate", "transfer", "average", "publish",
+              "consistency", "distances", "selfcal"}
 
 
 def resolve_value(value, params: dict, where: str, key: str):

@@ -147,5 +147,24 @@ class BatchOperator:
         where = self.campaign.where("procedures", ctx.index, "stations", station)
         return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
 
+    def distances(self, ctx, step) -> dict:
+        """The station-to-station distance table named by the station's ``distances:`` entry."""
+        from fieldcal.io.distances import read_distances
+
+        station = step["station"]
+        data = self._data(ctx, station)
+        rel = data.distances or (data.exports[0] if data.exports else None)
+        where = self.campaign.where("procedures", ctx.index, "stations", station)
+        if rel is None:
+            raise InputError(f"station {station}: no distance table", context=where,
+                             hint="add distances: exports/distances.csv (from,to,distance[,sigma] in mm)")
+        path = Path(rel) if Path(rel).is_absolute() else self.campaign.folder / rel
+        if not path.is_file():
+            raise InputError(f"distance table not found: {path}", context=where)
+        raw = path.read_bytes()
+        sha = self.store.add_raw_file(path.name, raw, actor=self.actor)
+        records = read_distances(str(path))
+        return {"records": [list(r) for r in records], "file": str(rel), "sha256": sha}
+
     def show(self, ctx, step, report) -> None:
         return None

@@ -18,7 +18,7 @@ from fieldcal.errors import FieldcalError, InputError, RecipeError
 from fieldcal.procedure.load import LoadedRecipe, check_semantics, load_recipe, parameter_values, resolve_path, resolved_steps
 from fieldcal.procedure.steps import OUTCOME_ORDER, REGISTRY, worst
 
-OPERATOR_KINDS = ("station", "level", "measure")
+OPERATOR_KINDS = ("station", "level", "measure", "distances")
 
 
 def digest(obj) -> str:
@@ -159,7 +159,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
 
 def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
     refs = []
-    for key in ("level", "measure", "transforms", "source", "target", "outside", "inside"):
+    for key in ("level", "measure", "transforms", "source", "target", "outside", "inside", "distances"):
         v = step.get(key)
         if isinstance(v, str):
             refs.append(v)

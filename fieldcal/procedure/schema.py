@@ -116,9 +116,14 @@ class ConsistencyStep(_Step):
     max_tol: Num
 
 
+class DistancesStep(_Step):
+    kind: Literal["distances"]
+    station: str
+
+
 class SelfCalStep(_Step):
     kind: Literal["selfcal"]
-    station: str
+    distances: str
     stations: Names
     sigma_d: Num
     residual_tol: Num
@@ -127,7 +132,7 @@ class SelfCalStep(_Step):
 Step = Annotated[
     Union[
         StationStep, LevelStep, MeasureStep, CheckStep, FrameStep, LocateStep, TransferStep,
-        AverageStep, PublishStep, ConsistencyStep, SelfCalStep,
+        AverageStep, PublishStep, ConsistencyStep, DistancesStep, SelfCalStep,
     ],
     Field(discriminator="kind"),
 ]
@@ -152,6 +157,7 @@ STEP_REFS: dict[str, dict[str, tuple[str, ...]]] = {
     "average": {"measure": ("measure", "transfer"), "transforms": ("frame", "locate")},
     "publish": {"source": ("average", "selfcal")},
     "consistency": {"outside": ("average",), "inside": ("measure",)},
+    "selfcal": {"distances": ("distances",)},
 }
 
 

@@ -243,9 +243,11 @@ def publish_step(ctx, step) -> StepOutput:
         "procedure": ctx.procedure, "recipe_sha256": ctx.recipe_sha256, "source_step": step["source"],
         "rounds": src.get("n_rounds"), "max_dev": src.get("max_dev"),
         "method_steps": {k: v.get("fits") for k, v in ctx.values.items() if "fits" in v},
+        **src.get("provenance_extra", {}),
     })
     return StepOutput("pass", f"published field {step['field']!r} ({len(src['points'])} points)",
                       {"field": step["field"], "points": src["points"]})
 
 
 from fieldcal.procedure import consistency as _consistency  # noqa: E402,F401  (registers 'consistency')
+from fieldcal.procedure import selfcal_step as _selfcal  # noqa: E402,F401  (registers 'distances', 'selfcal')

@@ -1,0 +1,60 @@
+"""Step kinds for laser multilateration: the distance table and the self-calibration."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldcal.core.tolerance import WARN_FRACTION
+from fieldcal.errors import InputError
+from fieldcal.procedure.steps import StepOutput, _tol, step_kind
+
+
+@step_kind("distances", needs=("operator",), produces="station-to-station distances, mm")
+def distances_step(ctx, step) -> StepOutput:
+    data = ctx.operator.distances(ctx, step)
+    return StepOutput("pass", f"{len(data['records'])} distances from {data['file']}", data)
+
+
+@step_kind("selfcal", needs=("distances",), produces="station coordinates (3-2-1 datum) with covariance")
+def selfcal_step(ctx, step) -> StepOutput:
+    """Self-calibration (domain.md §8) with acceptance on the distance residuals."""
+    from fieldcal.core.propagation import propagate
+    from fieldcal.core.selfcal import calibrate, observations
+
+    sigma_d = _tol(step["sigma_d"])
+    tol = _tol(step["residual_tol"])
+    records = [tuple(r) for r in ctx.values[step["distances"]]["records"]]
+    order = list(step["stations"])
+    present = {str(r[0]).strip() for r in records} | {str(r[1]).strip() for r in records}
+    unknown = sorted(present - set(order))
+    if unknown:
+        raise InputError(f"distances name stations not in the recipe's stations: {', '.join(unknown)}",
+                         hint=f"stations: {', '.join(order)}")
+    res = calibrate(observations(records, sigma_default=sigma_d, order=order))
+    summaries, _ = propagate(res, ("sequential", "rigorous"))
+    worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
+    outcome = "fail" if worst_res > tol else "warn" if worst_res > WARN_FRACTION * tol else "pass"
+    labels = [res.observations.pair_label(k) for k in range(len(res.residuals))]
+    points = {n: res.coordinates[k].tolist() for k, n in enumerate(res.names)}
+    sig = {m: {n: s.sigma[k].tolist() for k, n in enumerate(res.names)} for m, s in summaries.items()}
+    vsum = {m: s.variance_sum for m, s in summaries.items()}
+    msg = (f"{len(res.names)} stations by {res.method}, dof {res.dof}; largest |residual| {worst_res:.4f} mm "
+           f"(tolerance {tol:g} mm); sigma_m^2 rigorous {vsum['rigorous']:.3g} mm^2")
+    if "sequential" in vsum and vsum["rigorous"] > 0:
+        diff = abs(vsum["sequential"] - vsum["rigorous"]) / vsum["rigorous"]
+        if diff > 0.05:
+            msg += f"; sequential propagation differs from rigorous by {100 * diff:.0f} % (rigorous is used)"
+    return StepOutput(outcome, msg, {
+        "points": points,
+        "sigma": sig,
+        "variance_sum": vsum,
+        "inner_constraint_trace": res.inner_trace,
+        "residuals": dict(zip(labels, res.residuals.tolist())),
+        "method": res.method,
+        "dof": res.dof,
+        "s0": res.s0,
+        "residual_tol": tol,
+        "sigma_d": sigma_d,
+        "provenance_extra": {"covariance_mm2": res.covariance.tolist(), "datum": "3-2-1",
+                             "propagation": "rigorous", "stations_order": list(res.names)},
+    })

@@ -1,0 +1,45 @@
+# Self-calibration of laser multilateration stations from their mutual distances
+# (domain.md §8; Hu et al. 2014). The stations measure each other (repeats allowed, each with a
+# sigma); the calibration puts M1 at the origin, M2 on +x, M3 in the xy plane (y > 0) and M4
+# above it (z > 0), with the rigorous covariance. Lengths in mm.
+name: station-self-calibration
+version: 1
+title: Multilateration station self-calibration
+description: >
+  Stations measure their mutual distances; fieldcal solves the station coordinates (closed
+  form for 4 stations, weighted least squares otherwise), accepts on the distance residuals and
+  publishes the field `multilateration/stations` with its covariance.
+parameters:
+  stations: {default: [M1, M2, M3, M4], description: the measurement stations in datum order}
+  sigma_d_mm: {default: 0.01, unit: mm, description: distance standard uncertainty where the table gives none}
+  residual_tol_mm: {default: 0.05, unit: mm, description: largest |computed - measured| distance}
+stations:
+  SYS:
+    title: The multilateration system (all stations)
+    level: none
+    sees: $stations
+    instruction: >
+      Set up the measurement stations around the measurement volume, not coplanar. Let each
+      station measure the distance to every other station (several rounds if you can) and
+      export the table from,to,distance[,sigma] in mm.
+steps:
+  - id: setup-sys
+    kind: station
+    station: SYS
+    title: Set up the measurement stations
+  - id: distances
+    kind: distances
+    station: SYS
+    title: Import the station-to-station distances
+  - id: calibrate
+    kind: selfcal
+    title: Self-calibrate the station coordinates
+    distances: distances
+    stations: $stations
+    sigma_d: $sigma_d_mm
+    residual_tol: $residual_tol_mm
+  - id: publish-stations
+    kind: publish
+    title: Publish the station coordinates
+    field: multilateration/stations
+    source: calibrate
