@@ -31,14 +31,40 @@ def open_store(campaign, create: bool):
 
 
 def run(folder, redo=(), operator_factory=None, on_step=None):
-    """Run a campaign end to end (resumable). Returns the RunReport."""
+    """Run a campaign end to end (resumable). Returns the RunReport.
+
+    One run per campaign at a time: a second run of the same folder waits for the first
+    (an advisory lock on ``.fieldcal.lock``) and then finds its steps done.
+    """
     from fieldcal.procedure.operator import BatchOperator
     from fieldcal.procedure.run import run_campaign
 
     campaign = load_campaign(folder)
-    with open_store(campaign, create=True) as store:
+    with campaign_lock(campaign.folder), open_store(campaign, create=True) as store:
         operator = (operator_factory or BatchOperator)(campaign, store)
         return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
+
+
+class campaign_lock:
+    """Exclusive advisory lock on a campaign folder (POSIX flock; a no-op elsewhere)."""
+
+    def __init__(self, folder) -> None:
+        self.path = Path(folder) / ".fieldcal.lock"
+        self.fh = None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - non-POSIX
+            return self
+        self.fh = open(self.path, "a+")
+        fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fh is not None:
+            self.fh.close()  # releases the lock
+            self.fh = None
 
 
 @dataclass(frozen=True)

@@ -1,98 +1,38 @@
-"""Plain point tables: ``name,x,y,z`` CSV in mm, with or without a header row.
+"""Point tables for ``fieldcal fit``: any importable export, first round, as a PointSet.
 
-This is the reader ``fieldcal fit`` uses for plain tables. Real tracker formats plug in
-through :mod:`fieldcal.io` importers.
+A plain ``name,x,y,z`` table (with or without a header) states no units; the fit issue
+promises mm for those, so ``default_units="mm"`` applies when neither the file, the
+profile nor ``units`` says otherwise. Formats with their own units (SpatialAnalyzer AXES
+line, headers like ``x (m)``) are converted to mm as usual.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import math
-import os
-
-from fieldcal.errors import FormatError, InputError
-
-HEADER_NAMES = {"name", "point", "id", "label", "target"}
-COMMENT_PREFIXES = ("//", "#", ";", "%")
+from fieldcal.errors import FormatError
 
 
-def _number(text: str, path: str, line: int, col: int, axis: str) -> float:
-    try:
-        value = float(text.strip())
-    except ValueError:
-        raise FormatError(
-            f"expected a number for '{axis}', found {text.strip()!r}",
-            context=f"{path}:{line}:{col}",
-        ) from None
-    if not math.isfinite(value):
-        raise FormatError(f"expected a finite number for '{axis}', found {text.strip()!r}", context=f"{path}:{line}:{col}")
-    return value
+def load_point_table(path: str, fmt: str = "auto", units: str | None = None, *, default_units: str | None = "mm",
+                     round: int = 1, station: str | None = None, profile: str | None = None, **flags):
+    """Read ``path`` with the importers and return one round of one station as a PointSet (mm).
 
-
-def load_point_table(path: str, default_units: str = "mm"):
-    """Read ``name,x,y,z`` rows (mm) into a PointSet; extra columns are ignored.
-
-    Errors name the file, line and column. Nothing is returned unless every row parses.
+    path          : any export :func:`fieldcal.io.read_export` reads
+    fmt           : ``auto`` or a format name (sa, faro, xyz, csv, xlsx, spherical)
+    units         : the file's length unit when it does not state one
+    default_units : the unit assumed for files that state none (plain tables: mm)
+    round, station: which observations (default: round 1 of the only station)
+    flags         : further :class:`fieldcal.io.ImportOptions` fields (columns, angles, hz ...)
     """
-    from fieldcal.points import PointSet
+    from fieldcal.io import ImportOptions, load_profile, read_export
 
-    if default_units != "mm":
-        raise InputError(f"plain point tables are read in mm, not {default_units!r}")
+    base = load_profile(profile) if profile else ImportOptions()
+    opts = base.merged(format=None if fmt == "auto" and base.format != "auto" else fmt, units=units,
+                       default_units=default_units, **flags)
     try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise InputError("file not found", context=path) from None
-    except IsADirectoryError:
-        raise InputError("is a folder, expected a point table file", context=path) from None
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror}", context=path) from None
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        text = raw.decode("latin-1")
-    names: list[str] = []
-    xyz: list[tuple[float, float, float]] = []
-    where: dict[str, int] = {}
-    header_seen = False
-    for lineno, row in _rows(text):
-        cells = [c.strip() for c in row]
-        while cells and cells[-1] == "":
-            cells.pop()
-        if not cells:
-            continue
-        if not header_seen and not names and cells[0].lower() in HEADER_NAMES:
-            header_seen = True
-            continue
-        if len(cells) < 4:
-            raise FormatError(
-                f"expected 4 columns name,x,y,z, found {len(cells)}", context=f"{path}:{lineno}"
-            )
-        name = cells[0]
-        if not name:
-            raise FormatError("empty point name", context=f"{path}:{lineno}:1")
-        if name in where:
-            raise FormatError(
-                f"point {name!r} appears twice (first on line {where[name]})",
-                context=f"{path}:{lineno}:1",
-                hint="a plain point table holds one round; give rounds as separate files",
-            )
-        coords = tuple(_number(cells[i], path, lineno, i + 1, "xyz"[i - 1]) for i in (1, 2, 3))
-        where[name] = lineno
-        names.append(name)
-        xyz.append(coords)  # type: ignore[arg-type]
-    if not names:
-        raise FormatError("no points in the file", context=path, hint="expected rows of name,x,y,z in mm")
-    return PointSet(tuple(names), xyz, frame=os.path.basename(path), source=path)
-
-
-def _rows(text: str):
-    """(line number, cells) for non-comment lines; the delimiter is sniffed per file."""
-    lines = text.splitlines()
-    sample = next((ln for ln in lines if ln.strip() and not ln.lstrip().startswith(COMMENT_PREFIXES)), "")
-    delim = "\t" if "\t" in sample else ";" if ";" in sample and "," not in sample else ","
-    for lineno, line in enumerate(lines, start=1):
-        if not line.strip() or line.lstrip().startswith(COMMENT_PREFIXES):
-            continue
-        yield lineno, next(csv.reader(io.StringIO(line), delimiter=delim, skipinitialspace=True))
+        result = read_export(path, opts)
+    except FormatError as exc:
+        plain = "cannot tell the format" in exc.message or (
+            "more than one format" in exc.message and "csv" in exc.hint)
+        if fmt != "auto" or not plain:
+            raise
+        result = read_export(path, opts.merged(format="csv"))  # a plain table: read it as one
+    return result.pointset(round=round, station=station)

@@ -23,7 +23,7 @@ class Operator(Protocol):
 
 
 def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, station: str, data, actor: str,
-                  where: str) -> int | None:
+                  where: str, dedupe: bool = True) -> int | None:
     """Import one export file for a station, unless these bytes are already imported there.
 
     One store transaction per file: the raw bytes, the import row and all its observations.
@@ -42,7 +42,7 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
                          hint="check the path under exports: (relative to the campaign folder)") from None
     sha = hashlib.sha256(raw).hexdigest()
     current = store.imports(procedure=procedure, station=station)
-    if any(imp.raw_sha256 == sha for imp in current):
+    if dedupe and any(imp.raw_sha256 == sha for imp in current):
         return None
     opts = load_profile(str(campaign_folder / data.profile)) if data.profile else ImportOptions()
     opts = opts.merged(format=data.format, units=data.units, sheet=data.sheet)
@@ -141,9 +141,20 @@ class BatchOperator:
     def measurements(self, ctx, step, points, rounds) -> dict:
         station = step["station"]
         data = self._data(ctx, station)
+        done = self.store.imports(procedure=ctx.procedure, station=station)
         for k, rel in enumerate(data.exports):
             where = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
-            import_export(self.store, self.campaign.folder, rel, ctx.procedure, station, data, self.actor, where)
+            if k < len(done):
+                # already imported (a rerun): the listed file must still be the same bytes
+                path = Path(rel) if Path(rel).is_absolute() else self.campaign.folder / rel
+                if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() != done[k].raw_sha256:
+                    raise InputError(
+                        f"export {rel} changed since it was imported", context=where,
+                        hint="the store keeps the imported bytes; list a corrected export as a new file")
+                continue
+            # files are rounds in the order listed; byte-identical rounds are imported as given
+            import_export(self.store, self.campaign.folder, rel, ctx.procedure, station, data, self.actor, where,
+                          dedupe=False)
         where = self.campaign.where("procedures", ctx.index, "stations", station)
         return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
 

@@ -1,0 +1,170 @@
+"""The column engine every text importer uses.
+
+A :class:`Layout` says which cell holds what (``name, x, y, z, sx ...``); :func:`read_table`
+turns the data lines into a :class:`~fieldcal.io.observations.Table` in mm. The text is
+read in chunks of about a megabyte: a chunk whose lines all hold the same number of cells is
+split in one go and its columns sliced out; number columns are converted in bulk with numpy
+(``text.parse_column``). The first bad cell stops the import with ``file:line:col``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from fieldcal.errors import FormatError, InputError
+from fieldcal.io import spherical
+from fieldcal.io.observations import Table
+from fieldcal.io.profiles import ImportOptions, unit_factor
+from fieldcal.io.text import TextFile, is_comment, parse_column, split_cells
+
+CHUNK_CHARS = 1 << 20
+NUMBER_ROLES = ("x", "y", "z", "sx", "sy", "sz", "hz", "v", "el", "d", "round")
+TEXT_ROLES = ("name", "station", "time", "comment")
+SIGMA_ROLES = ("sx", "sy", "sz")
+
+
+@dataclass
+class Layout:
+    """Where the data sits: separator (None = spaces), first data line, column roles,
+    decimal mark (``auto``, ``point``, ``comma``, ``thousands``), stated units, a custom
+    splitter for layouts a plain separator cannot cut (SpatialAnalyzer names with spaces)."""
+
+    sep: str | None
+    columns: tuple[str, ...]
+    start: int = 1
+    decimal: str = "point"
+    units: str | None = None
+    angles: str | None = None
+    split: Callable[[str], list[str]] | None = None
+
+
+def _start_offset(text: str, start: int) -> int:
+    pos = 0
+    for _ in range(start - 1):
+        nxt = text.find("\n", pos)
+        if nxt < 0:
+            return len(text)
+        pos = nxt + 1
+    return pos
+
+
+def chunks(tf: TextFile, layout: Layout):
+    """Yield ``(line_numbers, lines)`` of data lines (comments and blanks dropped)."""
+    text = tf.text
+    pos, number = _start_offset(text, layout.start), layout.start
+    while pos < len(text):
+        end = text.find("\n", min(pos + CHUNK_CHARS, len(text)))
+        end = len(text) if end < 0 else end
+        lines = text[pos:end].split("\n")
+        numbers = range(number, number + len(lines))
+        if any(not ln or ln[0] in " \t/#;%" for ln in lines):
+            keep = [(n, ln) for n, ln in zip(numbers, lines) if not is_comment(ln)]
+            numbers = [n for n, _ in keep]
+            lines = [ln for _, ln in keep]
+        if lines:
+            yield np.asarray(numbers, dtype=np.int64), lines
+        number += text.count("\n", pos, end) + 1
+        pos = end + 1
+
+
+def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: str, numbers):
+    """``get(role) -> list[str]`` for one chunk, checking every row has ``width`` cells."""
+    sep = layout.sep
+    if layout.split is None and sep is not None:
+        counts = [ln.count(sep) for ln in lines]
+        k = counts[0] + 1
+        if k > max(index.values()) and min(counts) == max(counts):
+            flat = sep.join(lines).split(sep)
+            return lambda role: flat[index[role]::k]
+    split = layout.split or (lambda ln: split_cells(ln, sep))
+    rows = [split(ln) for ln in lines]
+    for i, row in enumerate(rows):
+        if len(row) < width:
+            missing = [r for r in needed if index[r] >= len(row)]
+            raise FormatError(f"expected {width} columns ({', '.join(needed)}), found {len(row)}: "
+                              f"missing {', '.join(missing)}", context=f"{path}:{numbers[i]}",
+                              hint="check the separator or --columns")
+    return lambda role: [row[index[role]] if index[role] < len(row) else "" for row in rows]
+
+
+def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) -> tuple[Table, str]:
+    """Read every data row from ``layout.start``; return the table (mm) and the units used."""
+    index = {role: i for i, role in enumerate(layout.columns) if role != "skip"}
+    polar = "hz" in index
+    want = ("name", "hz", "d", "v" if "v" in index else "el") if polar else ("name", "x", "y", "z")
+    needed = [r for r in want if r in index]
+    if len(needed) < 4:
+        raise InputError(f"the column map needs {', '.join(('name', 'hz', 'v|el', 'd') if polar else want)}",
+                         context=tf.path)
+    width = max(index[r] for r in needed) + 1
+    split = layout.split or (lambda ln: split_cells(ln, layout.sep))
+    decimal = layout.decimal
+    texts: dict[str, list[str]] = {r: [] for r in TEXT_ROLES if r in index}
+    nums: dict[str, list[np.ndarray]] = {r: [] for r in NUMBER_ROLES if r in index}
+    line_parts = []
+    for numbers, lines in chunks(tf, layout):
+        get = _cells(lines, layout, width, needed, index, tf.path, numbers)
+        if decimal == "auto":
+            from fieldcal.io.delimited import choose_decimal
+
+            sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
+            decimal = choose_decimal(sample, layout.sep, opts.decimal, tf.path)
+        for role, out in texts.items():
+            out.extend(c.strip() for c in get(role))
+        for role, out in nums.items():
+            col = index[role] + 1
+            where = (lambda i, nb=numbers, col=col: f"{tf.path}:{nb[i]}:{col}")
+            out.append(parse_column(get(role), role, where, decimal="point" if role == "round" else decimal,
+                                    optional=role in SIGMA_ROLES))
+        line_parts.append(numbers)
+    if not line_parts:
+        raise FormatError("no points in the file: no data rows", context=tf.path,
+                          hint="is the file empty or all comments?")
+    lines_all = np.concatenate(line_parts)
+    names = texts["name"]
+    if "" in names:
+        i = names.index("")
+        raise FormatError("empty point name", context=f"{tf.path}:{lines_all[i]}:{index['name'] + 1}",
+                          hint="every row needs a name")
+    num = {r: np.concatenate(parts) for r, parts in nums.items()}
+    if opts.units and layout.units and unit_factor(opts.units) != unit_factor(layout.units):
+        raise InputError(f"the file states {layout.units} but {opts.units} was asked for", context=tf.path,
+                         hint="drop --units (or units: in the profile); the file's own unit wins")
+    units = opts.units or layout.units or opts.default_units
+    if units is None:
+        from fieldcal.io.delimited import units_hint
+
+        raise InputError("the file does not state its units", context=tf.path, hint=units_hint())
+    factor = unit_factor(units, tf.path)
+    n = len(names)
+    if polar:
+        xyz = spherical.to_xyz(num["hz"], num.get("v"), num.get("el"), num["d"] * factor,
+                               opts.merged(angles=opts.angles or layout.angles), tf.path)
+        fields: tuple[str, ...] = ("hz", "v" if "v" in index else "el", "d")
+    else:
+        xyz = np.column_stack([num["x"], num["y"], num["z"]]) * factor
+        fields = ("x", "y", "z")
+    sigma = None
+    if any(r in num for r in SIGMA_ROLES):
+        sigma = np.column_stack([num.get(r, np.full(n, np.nan)) for r in SIGMA_ROLES]) * factor
+    rounds = None
+    if "round" in num:
+        rnd = num["round"]
+        bad = np.flatnonzero((rnd < 1) | (rnd != np.round(rnd)))
+        if len(bad):
+            raise FormatError("a round must be a whole number from 1",
+                              context=f"{tf.path}:{lines_all[bad[0]]}:{index['round'] + 1}")
+        rounds = rnd.astype(np.int64)
+
+    def locate(i: int, role: str) -> tuple[int, int, str]:
+        k = index[role]
+        cells = split(tf.line(int(lines_all[i])))
+        return int(lines_all[i]), k + 1, (cells[k].strip() if k < len(cells) else "")
+
+    table = Table(names, xyz, lines_all, texts.get("station") or [station] * n, sigma, rounds,
+                  texts.get("time"), texts.get("comment"),
+                  fields=fields + tuple(r for r in SIGMA_ROLES if r in index), locate=locate)
+    return table, units

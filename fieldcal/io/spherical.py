@@ -1,0 +1,93 @@
+"""Spherical tracker readings (Hz, V or El, D) to Cartesian x y z in the station frame.
+
+Convention (domain.md §2): with zenith angle ``V`` (0 = up) and a counter-clockwise ``Hz``
+from +X seen from above::
+
+    x = D sin V cos Hz,   y = D sin V sin Hz,   z = D cos V
+
+An elevation ``El`` (0 = horizontal) is ``V = pi/2 - El``; a clockwise ``Hz`` is negated.
+The angle unit and the Hz direction are properties of the export and are never guessed:
+the profile or the flags must state them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldcal.errors import InputError
+from fieldcal.io.profiles import ImportOptions, angle_factor
+
+ANGLES_HINT = "state the angle unit: --angles deg|gon|rad (or angles: in the import profile)"
+HZ_HINT = "state the horizontal angle direction: --hz ccw|cw (counter-clockwise or clockwise seen from above)"
+
+
+def to_xyz(hz, v, el, d_mm, opts: ImportOptions, context: str = "") -> np.ndarray:
+    """Cartesian points from readings.
+
+    hz   : (N,) horizontal angle in ``opts.angles``
+    v    : (N,) zenith angle, or None
+    el   : (N,) elevation angle, or None (exactly one of v, el)
+    d_mm : (N,) distance, mm
+    Returns (N, 3) float, mm.
+    """
+    if opts.angles is None:
+        raise InputError("the angle unit of the spherical readings is not stated", context=context,
+                         hint=ANGLES_HINT)
+    if opts.hz is None:
+        raise InputError("the horizontal angle direction is not stated", context=context, hint=HZ_HINT)
+    k = angle_factor(opts.angles, context)
+    hz_rad = np.asarray(hz, dtype=float) * k
+    if opts.hz == "cw":
+        hz_rad = -hz_rad
+    if v is not None:
+        vert = np.asarray(v, dtype=float) * k
+        zenith = np.pi / 2 - vert if opts.vertical == "elevation" else vert
+    else:
+        vert = np.asarray(el, dtype=float) * k
+        zenith = vert if opts.vertical == "zenith" else np.pi / 2 - vert
+    d = np.asarray(d_mm, dtype=float)
+    if (d < 0).any():
+        raise InputError(f"negative distance in reading {int(np.flatnonzero(d < 0)[0]) + 1}", context=context)
+    s = np.sin(zenith)
+    return np.column_stack([d * s * np.cos(hz_rad), d * s * np.sin(hz_rad), d * np.cos(zenith)])
+
+
+def from_xyz(xyz_mm, opts: ImportOptions) -> np.ndarray:
+    """Inverse of :func:`to_xyz` (for tests and writers): (N, 3) Hz, V-or-El, D_mm."""
+    xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
+    k = angle_factor(opts.angles or "rad")
+    d = np.linalg.norm(xyz, axis=1)
+    hz = np.arctan2(xyz[:, 1], xyz[:, 0])
+    if opts.hz == "cw":
+        hz = -hz
+    zen = np.arctan2(np.hypot(xyz[:, 0], xyz[:, 1]), xyz[:, 2])  # well conditioned near the poles
+    vert = np.pi / 2 - zen if opts.vertical == "elevation" else zen
+    return np.column_stack([hz / k, vert / k, d])
+
+
+def cylindrical_to_xyz(r_mm, theta_rad, z_mm) -> np.ndarray:
+    """SpatialAnalyzer cylindrical (R, Theta ccw from +X, Z) to (N, 3) mm."""
+    r = np.asarray(r_mm, dtype=float)
+    t = np.asarray(theta_rad, dtype=float)
+    return np.column_stack([r * np.cos(t), r * np.sin(t), np.asarray(z_mm, dtype=float)])
+
+
+def read_spherical(tf, opts: ImportOptions):
+    """A delimited file of readings: header with Hz, V|El, D (or --columns name,hz,v,d)."""
+    from fieldcal.errors import FormatError
+    from fieldcal.io.columns import Layout, read_table
+    from fieldcal.io.delimited import csv_layout, stem
+
+    try:
+        layout, why = csv_layout(tf, opts)
+    except FormatError:
+        raise
+    if "hz" not in layout.columns:
+        if opts.columns is None and "x" not in layout.columns:
+            layout = Layout(layout.sep, ("name", "hz", "v", "d"), layout.start, "auto")
+            why = "no header, columns read as name,hz,v,d"
+        else:
+            raise FormatError("spherical readings need Hz, V (or El) and D columns", context=tf.path,
+                              hint="name them in the header or with --columns name,hz,v,d")
+    table, units = read_table(tf, layout, opts, opts.station or stem(tf.path))
+    return table, units, why

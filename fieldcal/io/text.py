@@ -1,0 +1,172 @@
+"""Shared text handling for the importers: decoding, lines, cells and numbers.
+
+Every importer reads the file bytes once (:func:`load`), keeps them for the store, and
+splits the decoded text into data rows. Numbers are converted a column at a time with
+numpy; a column that fails the fast path is re-checked cell by cell so the error names the
+exact ``file:line:col`` and the text found there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fieldcal.errors import FormatError, InputError
+
+COMMENT_PREFIXES = ("//", "#", ";", "%")
+MAX_TEXT_BYTES = 2_000_000_000
+
+_NUM = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+_NUM_COMMA = r"[+-]?(?:\d+(?:,\d*)?|,\d+)(?:[eE][+-]?\d+)?"
+_NUM_THOUSANDS = r"[+-]?\d{1,3}(?:,\d{3})+(?:\.\d*)?(?:[eE][+-]?\d+)?"
+_CELL = {
+    "point": re.compile(rf"[ \t]*{_NUM}[ \t]*"),
+    "comma": re.compile(rf"[ \t]*{_NUM_COMMA}[ \t]*"),
+    "thousands": re.compile(rf"[ \t]*(?:{_NUM}|{_NUM_THOUSANDS})[ \t]*"),
+}
+
+
+@dataclass
+class TextFile:
+    """One export read once: the bytes bit-exact, their SHA-256 and the decoded text.
+
+    ``text`` has its line endings normalised to ``\\n`` and no BOM; ``line(n)`` is 1-based.
+    """
+
+    path: str
+    raw: bytes
+    sha256: str
+    text: str
+    encoding: str
+    _starts: list[int] | None = field(default=None, repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.path
+
+    def line(self, number: int) -> str:
+        if self._starts is None:
+            self._starts = [0] + [m.end() for m in re.finditer("\n", self.text)]
+        start = self._starts[number - 1]
+        end = self.text.find("\n", start)
+        return self.text[start:] if end < 0 else self.text[start:end]
+
+
+def read_bytes(path: str) -> bytes:
+    """The file's bytes, with a clear error for a missing, unreadable or empty file."""
+    try:
+        size = os.path.getsize(path)
+        if size > MAX_TEXT_BYTES:
+            raise InputError(f"file is too large ({size} bytes)", context=str(path))
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except FileNotFoundError:
+        raise InputError("file not found", context=str(path), hint="check the path") from None
+    except IsADirectoryError:
+        raise InputError("is a directory, not an export file", context=str(path)) from None
+    except OSError as exc:
+        raise InputError(f"cannot read the file: {exc.strerror}", context=str(path)) from None
+    return raw
+
+
+def decode(path: str, raw: bytes) -> TextFile:
+    """Decode UTF-8 (with or without BOM), falling back to Latin-1; normalise CR/CRLF."""
+    sha = hashlib.sha256(raw).hexdigest()
+    try:
+        text, enc = raw.decode("utf-8-sig"), "utf-8"
+    except UnicodeDecodeError:
+        text, enc = raw.decode("latin-1"), "latin-1"
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    if "\x00" in text:
+        raise FormatError("binary data (NUL bytes) in a text export", context=str(path),
+                          hint="is this the right file? use --format xlsx for workbooks")
+    return TextFile(str(path), raw, sha, text, enc)
+
+
+def load(path: str) -> TextFile:
+    return decode(path, read_bytes(path))
+
+
+def is_comment(line: str) -> bool:
+    s = line.lstrip()
+    return not s or s.startswith(COMMENT_PREFIXES)
+
+
+def data_lines(tf: TextFile, start: int = 1):
+    """Yield ``(line_number, line)`` for non-blank, non-comment lines from line ``start``."""
+    for n, line in enumerate(tf.text.split("\n"), 1):
+        if n >= start and not is_comment(line):
+            yield n, line
+
+
+def split_cells(line: str, sep: str | None) -> list[str]:
+    """Cells of one line; ``sep=None`` splits on runs of whitespace."""
+    return line.split() if sep is None else line.split(sep)
+
+
+def cell_at(line: str, sep: str | None, index: int) -> tuple[int, str]:
+    """1-based column (cell number) and stripped text of cell ``index`` in ``line``."""
+    cells = split_cells(line, sep)
+    return index + 1, (cells[index].strip() if index < len(cells) else "")
+
+
+def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
+                 optional: bool = False) -> np.ndarray:
+    """Convert one column of number cells to float, all or nothing.
+
+    cells   : the raw cell texts, one per row
+    what    : the field name used in the message (``'y'``)
+    where   : callable ``row_index -> context string`` (``file:line:col``) for errors
+    decimal : ``point``, ``comma`` (decimal comma) or ``thousands`` (``2,698.6984``)
+    optional: blank cells become NaN instead of an error
+    Returns (N,) float.
+    """
+    if not cells:
+        return np.zeros(0)
+    joined = "\n".join(cells)
+    fast = joined.isascii() and "_" not in joined
+    if decimal == "comma":
+        fast = fast and "." not in joined
+        joined = joined.replace(",", ".")
+    elif decimal == "thousands":
+        fast = fast and "," not in joined
+    if fast:
+        try:
+            values = np.array(joined.split("\n"), dtype=float)
+            if np.isfinite(values).all():
+                return values
+        except ValueError:
+            pass
+    return _parse_slow(cells, what, where, decimal, optional)
+
+
+def _parse_slow(cells, what, where, decimal, optional) -> np.ndarray:
+    pattern = _CELL[decimal]
+    out = np.empty(len(cells))
+    for i, cell in enumerate(cells):
+        s = cell.strip()
+        if not s and optional:
+            out[i] = np.nan
+            continue
+        if not pattern.fullmatch(cell):
+            found = repr(s) if s else "an empty cell"
+            raise FormatError(f"expected a number for '{what}', found {found}", context=where(i),
+                              hint=_number_hint(s, decimal))
+        if decimal == "comma":
+            s = s.replace(",", ".")
+        elif decimal == "thousands":
+            s = s.replace(",", "")
+        out[i] = float(s)
+    return out
+
+
+def _number_hint(s: str, decimal: str) -> str:
+    if "," in s and decimal == "point":
+        return ("thousands separators are read only in FARO CAM2 files; a decimal comma only with ';', TAB or "
+                "space separators, used throughout the file or set by 'decimal: comma' in the profile")
+    return "fix the cell or map the columns with --columns"

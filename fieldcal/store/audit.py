@@ -1,0 +1,110 @@
+"""Hash-chain helpers for the campaign audit trail.
+
+Each audit entry's hash covers the previous entry's hash, so editing, inserting or
+deleting any entry breaks every hash after it:
+
+    hash_n = sha256( canonical_json([prev_hash, seq, created_at, actor, action, detail]) )
+
+with ``prev_hash`` of the first entry = GENESIS (64 zeros). Records written by the store
+(imports, step runs, fields ...) put a digest of their content into the detail of their
+audit entry, so ``record_digest`` recomputed from the tables must match the chain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any
+
+from fieldcal.errors import StoreError
+
+GENESIS = "0" * 64
+
+
+@dataclass(frozen=True)
+class AuditEntry:
+    """One link of the chain. ``detail`` is the decoded JSON object."""
+
+    seq: int
+    prev_hash: str
+    created_at: str
+    actor: str
+    action: str
+    detail: dict
+    hash: str
+
+
+def utc_now() -> str:
+    """UTC time as ISO-8601 with microseconds and a 'Z': 2024-05-01T12:00:00.123456Z."""
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def canonical_json(obj: Any) -> str:
+    """Canonical JSON: sorted keys, no spaces, UTF-8 text kept (ensure_ascii=False).
+
+    Floats use Python's shortest round-trip repr, so they decode bit-exact. Raises
+    StoreError on anything JSON cannot encode.
+    """
+    try:
+        return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    except (TypeError, ValueError) as exc:
+        raise StoreError(f"value is not JSON-serialisable: {exc}",
+                         hint="pass dicts, lists, str, int, float, bool or None") from exc
+
+
+def digest(obj: Any) -> str:
+    """SHA-256 hex of the canonical JSON of ``obj``."""
+    return hashlib.sha256(canonical_json(obj).encode("utf-8")).hexdigest()
+
+
+def float_key(v: float | None) -> str | None:
+    """A float as its exact hex form (keeps -0.0 and every bit), for digests."""
+    return None if v is None else float(v).hex()
+
+
+def entry_hash(prev_hash: str, seq: int, created_at: str, actor: str, action: str,
+               detail: dict) -> str:
+    """The hash of one entry (see module docstring)."""
+    return digest([prev_hash, seq, created_at, actor, action, detail])
+
+
+def check_chain(entries: list[AuditEntry]) -> list[str]:
+    """Recompute the chain; return one message per broken link ([] when intact)."""
+    problems: list[str] = []
+    prev = GENESIS
+    for expected_seq, e in enumerate(entries, start=1):
+        if e.seq != expected_seq:
+            problems.append(f"audit: entry {e.seq} found where {expected_seq} was expected "
+                            "(entry missing or inserted)")
+        if e.prev_hash != prev:
+            problems.append(f"audit: entry {e.seq} does not link to the previous entry")
+        if entry_hash(e.prev_hash, e.seq, e.created_at, e.actor, e.action, e.detail) != e.hash:
+            problems.append(f"audit: entry {e.seq} ({e.action}) was altered: hash mismatch")
+        prev = e.hash
+    return problems
+
+
+def cross_check(kind: str, records: dict[Any, dict], entries: list[AuditEntry],
+                action: str, id_key: str) -> list[str]:
+    """Every record must match the detail of the audit entry that created it.
+
+    records : id -> the detail recomputed from the tables now
+    """
+    logged: dict[Any, dict] = {}
+    problems = []
+    for e in entries:
+        if e.action == action and e.detail.get(id_key) is not None:
+            if e.detail[id_key] in logged:
+                problems.append(f"{kind} {e.detail[id_key]}: recorded twice in the audit trail")
+            logged[e.detail[id_key]] = e.detail
+    for rid, detail in records.items():
+        if rid not in logged:
+            problems.append(f"{kind} {rid}: no audit entry records it")
+        elif canonical_json(logged[rid]) != canonical_json(detail):  # NaN-safe comparison
+            problems.append(f"{kind} {rid}: content differs from its audit entry (altered)")
+    for rid in logged.keys() - records.keys():
+        problems.append(f"{kind} {rid}: in the audit trail but missing from the store")
+    return problems
+

@@ -1,0 +1,271 @@
+"""The campaign store: the record of truth of a measurement campaign (stdlib sqlite3).
+
+Raw export files (bit-exact BLOBs keyed by SHA-256), imports and their observations with
+provenance, station levels, step runs with outcome, published fields with provenance,
+campaign properties and the hash-chained audit trail. Every write is committed in its own
+BEGIN IMMEDIATE transaction, with its audit entry, before the call returns, so a SIGKILL at
+any moment loses no acknowledged record. Nothing is updated or deleted (triggers):
+corrections are superseding rows with a reason.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from fieldcal import __version__
+from fieldcal.errors import StoreError
+from fieldcal.store import audit as au
+from fieldcal.store import records as rec
+from fieldcal.store.connection import Connection
+from fieldcal.store.records import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
+
+OUTCOMES = ("pass", "warn", "fail", "error")
+
+
+class Store(Connection):
+    """A campaign's fieldcal.db: ``with Store.open(path, create=True) as st: ...``."""
+
+    # -- raw files and imports -------------------------------------------------------
+    def add_raw_file(self, filename: str, data: bytes, actor: str = "batch") -> str:
+        """Keep ``data`` bit-exact; return its SHA-256 (hex). Same bytes: same row."""
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            raise StoreError(f"raw file {filename!r}: expected bytes")
+        data = bytes(data)
+        sha = hashlib.sha256(data).hexdigest()
+        with self._write() as c:
+            if c.execute("SELECT 1 FROM raw_files WHERE sha256 = ?", (sha,)).fetchone():
+                return sha
+            now = au.utc_now()
+            c.execute("INSERT INTO raw_files VALUES (?, ?, ?, ?, ?)",
+                      (sha, str(filename), len(data), data, now))
+            self._audit_tx(c, actor, "raw_file", {"sha256": sha, "filename": str(filename),
+                                                  "size": len(data), "created_at": now})
+        return sha
+
+    def get_raw_file(self, sha256: str) -> bytes:
+        row = self._q1("SELECT data FROM raw_files WHERE sha256 = ?", (sha256,))
+        if row is None:
+            raise StoreError(f"no raw file with SHA-256 {sha256}", context=str(self.path))
+        return bytes(row[0])
+
+    def add_import(self, procedure: str, station: str, round: int | None, raw_sha256: str,
+                   fmt: str, units: str, observations: list[dict],
+                   actor: str = "batch") -> int:
+        """One transaction: the import, all its observations and its audit entry."""
+        params = [rec.observation_params(i, o) for i, o in enumerate(observations)]
+        with self._write() as c:
+            if not c.execute("SELECT 1 FROM raw_files WHERE sha256 = ?",
+                             (raw_sha256,)).fetchone():
+                raise StoreError(f"no raw file with SHA-256 {raw_sha256}",
+                                 hint="add_raw_file() first")
+            cur = c.execute(
+                "INSERT INTO imports (procedure, station, round, raw_sha256, fmt, units, "
+                "actor, tool_version, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (procedure, station, round, raw_sha256, fmt, units, actor, __version__,
+                 au.utc_now()))
+            iid = cur.lastrowid
+            c.executemany(
+                "INSERT INTO observations (import_id, point, round, x, y, z, sx, sy, sz, "
+                "line, col, text, time, comment) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                "?, ?, ?)", [(iid, *p) for p in params])
+            imp = rec.read_imports(c, "WHERE i.id = ?", (iid,))[0]
+            obs = rec.read_observations(c, "WHERE o.import_id = ?", (iid,))
+            self._audit_tx(c, actor, "import", rec.import_detail(imp, obs))
+        return iid
+
+    def imports(self, procedure: str | None = None, station: str | None = None,
+                include_superseded: bool = False) -> list[ImportRow]:
+        where, args = rec.filters(include_superseded, **{"i.procedure": procedure,
+                                                           "i.station": station})
+        with self._read() as c:
+            return rec.read_imports(c, where, args)
+
+    def observations(self, import_id: int | None = None, procedure: str | None = None,
+                     station: str | None = None,
+                     include_superseded: bool = False) -> list[ObservationRow]:
+        where, args = rec.filters(include_superseded, **{
+            "o.import_id": import_id, "i.procedure": procedure, "i.station": station})
+        with self._read() as c:
+            return rec.read_observations(c, where, args)
+
+    def supersede_import(self, import_id: int, reason: str, actor: str) -> None:
+        """Mark an import as replaced/undone: a new supersessions row, never an UPDATE."""
+        self._supersede("import_id", "imports", import_id, reason, actor)
+
+    def _supersede(self, col: str, table: str, target: int, reason: str, actor: str) -> None:
+        if not isinstance(reason, str) or not reason.strip():
+            raise StoreError("a correction needs a reason", hint="say why, e.g. --reason")
+        with self._write() as c:
+            if not c.execute(f"SELECT 1 FROM {table} WHERE id = ?", (target,)).fetchone():
+                raise StoreError(f"no {table[:-1].replace('_', ' ')} with id {target}")
+            if c.execute(f"SELECT 1 FROM supersessions WHERE {col} = ?", (target,)).fetchone():
+                raise StoreError(f"{table[:-1].replace('_', ' ')} {target} is already "
+                                 "superseded")
+            cur = c.execute(f"INSERT INTO supersessions ({col}, reason, actor, created_at) "
+                            "VALUES (?, ?, ?, ?)", (target, reason, actor, au.utc_now()))
+            self._audit_tx(c, actor, "supersede", {"supersession_id": cur.lastrowid,
+                                                   col: target, "reason": reason})
+
+    # -- levels, step runs, fields, meta ---------------------------------------------
+    def add_level(self, procedure: str, station: str, up: list[float], source: str,
+                  actor: str = "batch") -> int:
+        """Record a station's up direction (unit vector in the station frame)."""
+        u = rec.finite(up, f"level of station {station}", 3)
+        with self._write() as c:
+            cur = c.execute("INSERT INTO levels (procedure, station, ux, uy, uz, source, "
+                            "actor, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                            (procedure, station, *u, source, actor, au.utc_now()))
+            lv = rec.read_levels(c, "WHERE id = ?", (cur.lastrowid,))[0]
+            self._audit_tx(c, actor, "level", rec.level_detail(lv))
+        return lv.id
+
+    def levels(self, procedure: str, station: str) -> LevelRow | None:
+        """The latest level recorded for the station, or None."""
+        with self._read() as c:
+            rows = rec.read_levels(c, "WHERE procedure = ? AND station = ?", (procedure, station))
+        return rows[-1] if rows else None
+
+    def record_step(self, procedure: str, step_id: str, outcome: str, message: str,
+                    inputs_digest: str, result: dict, actor: str = "batch") -> int:
+        if outcome not in OUTCOMES:
+            raise StoreError(f"step '{step_id}': outcome {outcome!r} is not one of {OUTCOMES}")
+        if not isinstance(result, dict):
+            raise StoreError(f"step '{step_id}': the result must be a dict")
+        with self._write() as c:
+            cur = c.execute(
+                "INSERT INTO step_runs (procedure, step_id, outcome, message, inputs_digest, "
+                "result, actor, tool_version, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (procedure, step_id, outcome, message, inputs_digest,
+                 au.canonical_json(result), actor, __version__, au.utc_now()))
+            run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,))[0]
+            self._audit_tx(c, actor, "step_run", rec.step_detail(run))
+        return run.id
+
+    def step_runs(self, procedure: str | None = None,
+                  include_superseded: bool = False) -> list[StepRun]:
+        where, args = rec.filters(include_superseded, **{"r.procedure": procedure})
+        with self._read() as c:
+            return rec.read_steps(c, where, args)
+
+    def latest_step(self, procedure: str, step_id: str) -> StepRun | None:
+        """The latest run of the step that is not superseded, or None."""
+        with self._read() as c:
+            rows = rec.read_steps(c, "WHERE r.procedure = ? AND r.step_id = ? AND s.id IS NULL",
+                               (procedure, step_id))
+        return rows[-1] if rows else None
+
+    def supersede_step(self, step_run_id: int, reason: str, actor: str) -> None:
+        """Retire a step run (for --redo); the fields it published retire with it."""
+        self._supersede("step_run_id", "step_runs", step_run_id, reason, actor)
+
+    def publish_field(self, name: str, points: dict[str, list[float]], provenance: dict,
+                      step_run_id: int, actor: str = "batch") -> int:
+        """Publish a field (point -> coordinates, mm); the newest publish of a name wins."""
+        if not isinstance(name, str) or not name:
+            raise StoreError(f"a field needs a name, got {name!r}")
+        if not isinstance(points, dict) or not isinstance(provenance, dict):
+            raise StoreError(f"field '{name}': points and provenance must be dicts")
+        rows = []
+        for pos, (p, vals) in enumerate(points.items()):
+            if not isinstance(p, str) or not p:
+                raise StoreError(f"field '{name}': point names must be non-empty str")
+            vals = rec.finite(vals, f"field '{name}' point {p}")
+            if not vals:
+                raise StoreError(f"field '{name}' point {p}: no coordinates")
+            rows += [(pos, p, k, v) for k, v in enumerate(vals)]
+        prov = au.canonical_json(provenance)
+        with self._write() as c:
+            run = rec.read_steps(c, "WHERE r.id = ?", (step_run_id,))
+            if not run or run[0].superseded_by is not None:
+                raise StoreError(f"field '{name}': step run {step_run_id} does not exist or "
+                                 "is superseded")
+            fid = c.execute("INSERT INTO fields (name, step_run_id, provenance, tool_version, "
+                            "created_at) VALUES (?, ?, ?, ?, ?)", (name, step_run_id, prov,
+                                                                   __version__, au.utc_now())
+                            ).lastrowid
+            c.executemany("INSERT INTO field_points VALUES (?, ?, ?, ?, ?)",
+                          [(fid, *r) for r in rows])
+            self._audit_tx(c, actor, "publish_field",
+                           rec.field_detail(rec.read_fields(c, "WHERE f.id = ?", (fid,))[0]))
+        return fid
+
+    def field_row(self, name: str) -> FieldRow | None:
+        """The current publish of a field (latest, its step run not superseded)."""
+        with self._read() as c:
+            rows = rec.read_fields(c, f"WHERE f.name = ? AND {rec.CURRENT_FIELDS}", (name,))
+        return rows[-1] if rows else None
+
+    def field_history(self, name: str) -> list[FieldRow]:
+        with self._read() as c:
+            return rec.read_fields(c, "WHERE f.name = ?", (name,))
+
+    def field(self, name: str) -> dict[str, list[float]] | None:
+        row = self.field_row(name)
+        return None if row is None else row.points
+
+    def field_provenance(self, name: str) -> dict | None:
+        row = self.field_row(name)
+        return None if row is None else row.provenance
+
+    def fields(self) -> dict[str, dict[str, list[float]]]:
+        with self._read() as c:
+            return {r.name: r.points for r in rec.read_fields(c, f"WHERE {rec.CURRENT_FIELDS}", ())}
+
+    def meta_set(self, key: str, value: Any, actor: str = "batch") -> None:
+        """Set a campaign property (JSON-able value); a new row, the latest wins."""
+        text = au.canonical_json(value)
+        with self._write() as c:
+            mid = c.execute("INSERT INTO meta (key, value, actor, created_at) VALUES "
+                            "(?, ?, ?, ?)", (key, text, actor, au.utc_now())).lastrowid
+            self._audit_tx(c, actor, "meta_set",
+                           {"meta_id": mid, "key": key, "value": json.loads(text)})
+
+    def meta_get(self, key: str, default: Any = None) -> Any:
+        row = self._q1("SELECT value FROM meta WHERE key = ? ORDER BY id DESC LIMIT 1", (key,))
+        return default if row is None else json.loads(row[0])
+
+    def verify(self) -> list[str]:
+        """Every problem found, [] when sound: integrity_check, foreign keys, triggers, raw
+        blobs re-hashed, the audit chain, and every record against its audit entry."""
+        try:
+            with self._read() as c:
+                entries = self._audit_entries(c)
+                return self._base_checks(c, entries) + self._record_checks(c, entries)
+        except StoreError as exc:
+            return [str(exc)]
+
+    @staticmethod
+    def _record_checks(c: Any, entries: list[au.AuditEntry]) -> list[str]:
+        obs: dict[int, list[ObservationRow]] = {}
+        for o in rec.read_observations(c, "", ()):
+            obs.setdefault(o.import_id, []).append(o)
+        raw = {r[0]: {"sha256": r[0], "filename": r[1], "size": r[2], "created_at": r[3]}
+               for r in c.execute("SELECT sha256, filename, size, created_at FROM raw_files")}
+        sup = {}
+        for sid, iid, rid, reason in c.execute("SELECT id, import_id, step_run_id, reason "
+                                               "FROM supersessions"):
+            key = "import_id" if iid is not None else "step_run_id"
+            sup[sid] = {"supersession_id": sid, key: iid if iid is not None else rid,
+                        "reason": reason}
+        meta = {m: {"meta_id": m, "key": k, "value": json.loads(v)}
+                for m, k, v in c.execute("SELECT id, key, value FROM meta")}
+        versions = {v: {"version": v, "tool_version": t}
+                    for v, t in c.execute("SELECT version, tool_version FROM schema_version")}
+        checks = [
+            ("schema version", versions, "schema_migrated", "version"),
+            ("raw file", raw, "raw_file", "sha256"),
+            ("import", {i.id: rec.import_detail(i, obs.get(i.id, []))
+                        for i in rec.read_imports(c, "", ())}, "import", "import_id"),
+            ("supersession", sup, "supersede", "supersession_id"),
+            ("level", {lv.id: rec.level_detail(lv) for lv in rec.read_levels(c, "", ())},
+             "level", "level_id"),
+            ("step run", {r.id: rec.step_detail(r) for r in rec.read_steps(c, "", ())},
+             "step_run", "step_run_id"),
+            ("field", {f.id: rec.field_detail(f) for f in rec.read_fields(c, "", ())},
+             "publish_field", "field_id"),
+            ("meta", meta, "meta_set", "meta_id"),
+        ]
+        return [p for kind, records, action, key in checks
+                for p in au.cross_check(kind, records, entries, action, key)]

@@ -1,0 +1,241 @@
+"""Rows the campaign store hands back, their readers, input checks, and what each record's audit entry says.
+
+Row objects are frozen dataclasses. The audit ``*_detail`` functions are computed from the
+rows as read back from the database, at write time and again by ``Store.verify()``, so a
+row altered behind the store's back no longer matches its (hash-chained) audit entry.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import sqlite3
+from dataclasses import dataclass
+from typing import Any
+
+from fieldcal.errors import StoreError
+from fieldcal.store.audit import digest, float_key
+
+
+@dataclass(frozen=True)
+class ImportRow:
+    id: int
+    procedure: str
+    station: str
+    round: int | None
+    raw_sha256: str
+    fmt: str
+    units: str
+    actor: str
+    created_at: str
+    tool_version: str
+    superseded_by: int | None = None  # id of the supersessions row, None while current
+    supersede_reason: str | None = None
+
+
+@dataclass(frozen=True)
+class ObservationRow:
+    """One measured point. x, y, z in mm in the station frame; sigma (sx, sy, sz) or None."""
+
+    id: int
+    import_id: int
+    procedure: str
+    station: str
+    point: str
+    round: int
+    x: float
+    y: float
+    z: float
+    sigma: tuple[float, float, float] | None
+    line: int
+    column: int | None
+    text: str
+    time: str | None
+    comment: str | None
+
+    @classmethod
+    def from_sql(cls, r: tuple) -> ObservationRow:
+        sigma = None if r[9] is None else (r[9], r[10], r[11])
+        return cls(*r[:9], sigma, *r[12:])
+
+
+@dataclass(frozen=True)
+class LevelRow:
+    id: int
+    procedure: str
+    station: str
+    up: tuple[float, float, float]
+    source: str
+    actor: str
+    created_at: str
+
+
+@dataclass(frozen=True)
+class StepRun:
+    id: int
+    procedure: str
+    step_id: str
+    outcome: str
+    message: str
+    inputs_digest: str
+    result: dict
+    actor: str
+    created_at: str
+    tool_version: str
+    superseded_by: int | None = None
+    supersede_reason: str | None = None
+
+
+@dataclass(frozen=True)
+class FieldRow:
+    """A published field: point name -> coordinates (mm), with its provenance."""
+
+    id: int
+    name: str
+    step_run_id: int
+    provenance: dict
+    points: dict[str, list[float]]
+    tool_version: str
+    created_at: str
+
+
+# Readers: SQL rows -> row objects. ``where`` may use the aliases shown in each query.
+
+def filters(include_superseded: bool, **eq: Any) -> tuple[str, tuple]:
+    """A WHERE clause: column = value for each value given; current rows only unless asked."""
+    conds = [f"{col} = ?" for col, v in eq.items() if v is not None]
+    args = tuple(v for v in eq.values() if v is not None)
+    if not include_superseded:
+        conds.append("s.id IS NULL")
+    return ("WHERE " + " AND ".join(conds) if conds else ""), args
+
+
+def read_imports(c: sqlite3.Connection, where: str, args: tuple) -> list[ImportRow]:
+    sql = ("SELECT i.id, i.procedure, i.station, i.round, i.raw_sha256, i.fmt, i.units, "
+           "i.actor, i.created_at, i.tool_version, s.id, s.reason FROM imports i "
+           f"LEFT JOIN supersessions s ON s.import_id = i.id {where} ORDER BY i.id")
+    return [ImportRow(*r) for r in c.execute(sql, args)]
+
+
+def read_observations(c: sqlite3.Connection, where: str, args: tuple) -> list[ObservationRow]:
+    sql = ("SELECT o.id, o.import_id, i.procedure, i.station, o.point, o.round, o.x, "
+           "o.y, o.z, o.sx, o.sy, o.sz, o.line, o.col, o.text, o.time, o.comment "
+           "FROM observations o JOIN imports i ON i.id = o.import_id "
+           f"LEFT JOIN supersessions s ON s.import_id = i.id {where} ORDER BY o.id")
+    return [ObservationRow.from_sql(r) for r in c.execute(sql, args)]
+
+
+def read_levels(c: sqlite3.Connection, where: str, args: tuple) -> list[LevelRow]:
+    sql = ("SELECT id, procedure, station, ux, uy, uz, source, actor, created_at "
+           f"FROM levels {where} ORDER BY id")
+    return [LevelRow(*r[:3], tuple(r[3:6]), *r[6:]) for r in c.execute(sql, args)]
+
+
+def read_steps(c: sqlite3.Connection, where: str, args: tuple) -> list[StepRun]:
+    sql = ("SELECT r.id, r.procedure, r.step_id, r.outcome, r.message, r.inputs_digest, "
+           "r.result, r.actor, r.created_at, r.tool_version, s.id, s.reason "
+           "FROM step_runs r LEFT JOIN supersessions s ON s.step_run_id = r.id "
+           f"{where} ORDER BY r.id")
+    return [StepRun(*r[:6], json.loads(r[6]), *r[7:]) for r in c.execute(sql, args)]
+
+
+def read_fields(c: sqlite3.Connection, where: str, args: tuple) -> list[FieldRow]:
+    out = []
+    for r in c.execute("SELECT f.id, f.name, f.step_run_id, f.provenance, f.tool_version, "
+                       f"f.created_at FROM fields f {where} ORDER BY f.id", args).fetchall():
+        pts: dict[str, list[float]] = {}
+        for p, v in c.execute("SELECT point, value FROM field_points WHERE field_id = ? "
+                              "ORDER BY pos, k", (r[0],)):
+            pts.setdefault(p, []).append(v)
+        out.append(FieldRow(r[0], r[1], r[2], json.loads(r[3]), pts, r[4], r[5]))
+    return out
+
+
+# The current publish of each field name: the latest whose step run is not superseded.
+CURRENT_FIELDS = ("f.id IN (SELECT max(g.id) FROM fields g WHERE NOT EXISTS (SELECT 1 FROM "
+                  "supersessions s WHERE s.step_run_id = g.step_run_id) GROUP BY g.name)")
+
+
+def finite(values: Any, what: str, n: int | None = None) -> list[float]:
+    """Numbers for a REAL column: finite (SQLite would turn NaN into NULL)."""
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise StoreError(f"{what}: expected a list of numbers, got {values!r}")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            raise StoreError(f"{what}: expected a finite number, got {v!r}")
+        out.append(float(v))
+    if n is not None and len(out) != n:
+        raise StoreError(f"{what}: expected {n} numbers, got {len(out)}")
+    return out
+
+
+def _opt(o: dict, key: str, typ: type, what: str) -> Any:
+    """An optional str or int (numpy integers accepted, stored as int)."""
+    v = o.get(key)
+    if v is None:
+        return None
+    if typ is int and isinstance(v, numbers.Integral) and not isinstance(v, bool):
+        return int(v)
+    if typ is str and isinstance(v, str):
+        return v
+    raise StoreError(f"{what}: '{key}' must be {typ.__name__} or None, got {v!r}")
+
+
+def observation_params(i: int, o: dict) -> tuple:
+    """SQL parameters of one observation dict (see Store.add_import); checks its types."""
+    what = f"observation {i}"
+    if not isinstance(o, dict):
+        raise StoreError(f"{what}: expected a dict, got {type(o).__name__}")
+    for key in ("point", "round", "x", "y", "z", "line", "text"):
+        if key not in o:
+            raise StoreError(f"{what}: missing '{key}'")
+    point, rnd, line, text = o["point"], o["round"], o["line"], o["text"]
+    if not isinstance(point, str) or not point:
+        raise StoreError(f"{what}: 'point' must be a non-empty str, got {point!r}")
+    rnd, line = (_opt(o, k, int, what) for k in ("round", "line"))
+    if rnd is None or line is None:
+        raise StoreError(f"{what}: 'round' and 'line' must be ints")
+    if not isinstance(text, str):
+        raise StoreError(f"{what}: 'text' must be a str, got {text!r}")
+    xyz = finite([o["x"], o["y"], o["z"]], f"{what} ({point}) x, y, z")
+    sigma = o.get("sigma")
+    s = [None] * 3 if sigma is None else finite(sigma, f"{what} ({point}) sigma", 3)
+    return (point, rnd, *xyz, *s, line, _opt(o, "column", int, what), text,
+            _opt(o, "time", str, what), _opt(o, "comment", str, what))
+
+
+# What the audit entry of each kind of record says. Computed from the row objects the
+# store reads back, at write time and again by verify(), so both must agree exactly.
+
+def import_detail(imp: Any, observations: list[Any]) -> dict:
+    rows = [[o.id, o.point, o.round, float_key(o.x), float_key(o.y), float_key(o.z),
+             None if o.sigma is None else [float_key(s) for s in o.sigma],
+             o.line, o.column, o.text, o.time, o.comment] for o in observations]
+    return {"import_id": imp.id, "procedure": imp.procedure, "station": imp.station,
+            "round": imp.round, "raw_sha256": imp.raw_sha256, "fmt": imp.fmt,
+            "units": imp.units, "tool_version": imp.tool_version,
+            "created_at": imp.created_at, "n_observations": len(rows),
+            "observations_sha256": digest(rows)}
+
+
+def step_detail(run: Any) -> dict:
+    return {"step_run_id": run.id, "procedure": run.procedure, "step_id": run.step_id,
+            "outcome": run.outcome, "message": run.message,
+            "inputs_digest": run.inputs_digest, "result_sha256": digest(run.result),
+            "tool_version": run.tool_version, "created_at": run.created_at}
+
+
+def field_detail(f: Any) -> dict:
+    points = [[p, [float_key(v) for v in vals]] for p, vals in f.points.items()]
+    return {"field_id": f.id, "name": f.name, "step_run_id": f.step_run_id,
+            "provenance_sha256": digest(f.provenance), "n_points": len(points),
+            "points_sha256": digest(points), "tool_version": f.tool_version,
+            "created_at": f.created_at}
+
+
+def level_detail(lv: Any) -> dict:
+    return {"level_id": lv.id, "procedure": lv.procedure, "station": lv.station,
+            "up": [float_key(u) for u in lv.up], "source": lv.source,
+            "created_at": lv.created_at}

@@ -1,0 +1,125 @@
+"""The engine on simulated campaigns with known truth (issue 4)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from fieldcal import seedhall
+from fieldcal.cli import main
+from fieldcal.sim.site import NoiseSpec
+from tests.campaign_helpers import make_campaign, seed_site, with_station
+
+INNER = {n: np.array(v) for n, v in seedhall.INNER_ERS_MM.items()}
+OUTER = {n: np.array(v) for n, v in seedhall.OUTER_ERS_MM.items()}
+
+
+def run_json(folder, capsys, *extra):
+    rc = main(["run", str(folder), "--json", *extra])
+    return rc, json.loads(capsys.readouterr().out)
+
+
+def test_noise_free_campaign_recovers_truth_exactly(tmp_path, capsys):
+    site = seed_site(noise=NoiseSpec(model="none"))
+    folder = make_campaign(tmp_path, site)
+    rc, out = run_json(folder, capsys)
+    assert rc == 0 and out["outcome"] == "pass"
+    for n, p in OUTER.items():
+        assert np.abs(np.array(out["fields"]["external"][n]) - p).max() < 1e-6
+    for field in ("inner/multipoint", "inner/two-point-level", "inner/two-station"):
+        for n, p in INNER.items():
+            assert np.abs(np.array(out["fields"][field][n]) - p).max() < 5e-6, (field, n)  # exports carry 1e-6 mm
+    for m, pts in out["consistency"].items():
+        for p, v in pts.items():
+            assert max(map(abs, v["mean_diff"])) < 5e-6 and max(v["max_diff"]) < 5e-6
+
+
+def test_each_method_recovers_inner_ers_within_noise(tmp_path, capsys):
+    rc, out = run_json(make_campaign(tmp_path, seed_site(seed=6)), capsys)
+    assert rc == 0
+    for field in ("inner/multipoint", "inner/two-point-level", "inner/two-station"):
+        err = max(np.abs(np.array(out["fields"][field][n]) - p).max() for n, p in INNER.items())
+        assert err < 0.1, (field, err)  # AT901 class over 3-8 m, mean of 3 rounds
+    json_keys = {"campaign", "steps", "fields", "consistency"}
+    assert json_keys <= set(out)
+    step = out["steps"][0]
+    assert {"procedure", "id", "outcome", "message"} <= set(step)
+    p1 = out["consistency"]["multipoint"]["P1"]
+    assert len(p1["mean_diff"]) == 3 and len(p1["max_diff"]) == 3 and p1["outcome"] in ("pass", "fail")
+
+
+def test_rerun_resumes_and_gives_identical_results(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    _, first = run_json(folder, capsys)
+    rc, second = run_json(folder, capsys)
+    assert rc == 0
+    assert all(s["reused"] for s in second["steps"])
+    assert second["fields"] == first["fields"] and second["consistency"] == first["consistency"]
+    rc, third = run_json(folder, capsys, "--redo", "external-field:frame-out")
+    assert not [s for s in third["steps"] if s["id"] == "frame-out" and s["procedure"] == "external-field"][0]["reused"]
+    assert third["fields"] == first["fields"]
+    assert main(["run", str(folder), "--redo", "no-such-step"]) == 2
+
+
+def test_bad_round_is_a_failure_not_a_crash(tmp_path, capsys):
+    site = with_station(seed_site(seed=6), "external-field", "OUT", bad_round=2, bad_offset_mm=0.5)
+    rc, out = run_json(make_campaign(tmp_path, site), capsys)
+    assert rc == 1 and out["outcome"] == "fail"
+    avg = [s for s in out["steps"] if s["procedure"] == "external-field" and s["id"] == "average-out"][0]
+    assert avg["outcome"] == "fail" and "over tolerance" in avg["message"]
+
+
+def test_failed_fit_is_reported(tmp_path, capsys):
+    site = with_station(seed_site(seed=6), "inner-field-multipoint", "IN", bad_round=1, bad_offset_mm=0.6)
+    rc, out = run_json(make_campaign(tmp_path, site), capsys)
+    assert rc == 1
+    loc = [s for s in out["steps"] if s["id"] == "locate-in"][0]
+    assert loc["outcome"] == "fail" and "RMS" in loc["message"]
+
+
+def test_inconsistent_field_is_detected(tmp_path, capsys):
+    # the station inside claims to be levelled but is tilted by 0.01 deg: method 2's field tilts
+    site = with_station(seed_site(seed=6, noise=NoiseSpec(model="none")), "inner-field-two-point-level", "IN",
+                        rotation_zxy_deg=[-20.0, 0.01, 0.0])
+    rc, out = run_json(make_campaign(tmp_path, site), capsys)
+    assert rc == 1
+    cons = out["consistency"]
+    assert all(v["outcome"] == "pass" for v in cons["multipoint"].values())
+    assert any(v["outcome"] == "fail" for v in cons["two-point-level"].values())
+
+
+def test_status_and_verify(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    assert main(["campaign", "status", str(folder), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert {s["outcome"] for s in st["steps"]} == {"pending"}
+    main(["run", str(folder), "--json"])
+    capsys.readouterr()
+    assert main(["campaign", "status", str(folder), "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert "pending" not in {s["outcome"] for s in st["steps"]} and st["fields"]["external"] == 4
+    assert main(["campaign", "verify", str(folder), "--json"]) == 0
+    v = json.loads(capsys.readouterr().out)
+    assert v["valid"] and v["problems"] == [] and v["observations"] > 0
+
+
+def test_campaign_new_template_is_valid_yaml_with_the_contract_keys(tmp_path, capsys):
+    import yaml
+
+    assert main(["campaign", "new", str(tmp_path / "c")]) == 0
+    data = yaml.safe_load((tmp_path / "c" / "campaign.yaml").read_text())
+    assert {"campaign", "site", "operator", "instrument", "procedures"} <= set(data)
+    assert data["procedures"][0]["stations"]["OUT"]["levelled"] is True
+    assert main(["campaign", "new", str(tmp_path / "c")]) == 2  # never overwrites
+
+
+def test_batch_one_failure_does_not_stop_others(tmp_path, capsys):
+    good = make_campaign(tmp_path, seed_site(seed=6), "good")
+    bad = tmp_path / "broken"
+    bad.mkdir()
+    (bad / "campaign.yaml").write_text("campaign: X\nnot valid: [\n")
+    rc = main(["batch", str(good), str(bad), str(good), "--jobs", "2", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 1
+    assert [c["outcome"] for c in out["campaigns"]] == ["pass", "error", "pass"]
+    assert "campaign.yaml:3:1: not valid YAML" in out["campaigns"][1]["message"]

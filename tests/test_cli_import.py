@@ -1,0 +1,93 @@
+"""`fieldcal import`: JSON contract, table, --csv (OWASP prefix), errors with exit 2."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from fieldcal.cli import main
+
+DATA = Path(__file__).parent / "data" / "io"
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_json_contract(capsys):
+    rc = main(["import", str(DATA / "sa_cartesian.txt"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert out["format"] == "sa" and out["units"] == "mm" and out["rounds"] == 2
+    first = out["observations"][0]
+    assert {k: first[k] for k in ("station", "round", "point", "x", "y", "z")} == {
+        "station": "Frames::Station 1 (instrument)", "round": 1, "point": "ERS1",
+        "x": -1200.5, "y": 300.25, "z": -45.125}
+    assert first["source"]["line"] == 6 and len(first["source"]["sha256"]) == 64
+    assert first["source"]["file"].endswith("sa_cartesian.txt")
+
+
+def test_table_and_summary(capsys):
+    rc = main(["import", str(DATA / "faro_features.txt")])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert "F1:2" in out and "12345.6789" in out and "faro_features.txt:3" in out
+    assert "points 2  rounds 1  stations 2" in out and "FARO CAM2: header row matches" in out
+
+
+def test_several_files_are_rounds(tmp_path, capsys):
+    a, b = tmp_path / "r1.csv", tmp_path / "st.csv"
+    a.write_text("name,x,y,z\nP1,1,2,3\nP2,4,5,6\n")
+    b.write_text("name,x,y,z\nP1,1.1,2,3\nP2,4.1,5,6\n")
+    rc = main(["import", str(a), str(b), "--units", "m", "--format", "csv", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    # stations default to the file name, so two files give two stations
+    assert [o["round"] for o in out["observations"]] == [1, 1, 1, 1]
+    b2 = tmp_path / "r1b.csv"
+    b2.write_text("station,name,x,y,z\nST,P1,1.1,2,3\n")
+    a.write_text("station,name,x,y,z\nST,P1,1,2,3\n")
+    main(["import", str(a), str(b2), "--units", "mm", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert [o["round"] for o in out["observations"]] == [1, 2]
+
+
+def test_csv_output_owasp_prefix(tmp_path, capsys):
+    dest = tmp_path / "out.csv"
+    rc = main(["import", str(DATA / "csv_rounds_formula_names.csv"), "--units", "mm", "--csv", str(dest)])
+    assert rc == 0
+    lines = dest.read_text().splitlines()
+    assert lines[0] == "name,x,y,z,station,round"
+    assert lines[1].startswith("'=SUM(A1),1.0,2.0,3.0") and lines[2].startswith("'+1,") and lines[4].startswith("'@x,")
+    assert not list(tmp_path.glob(".fieldcal-*"))
+
+
+def test_errors_exit_2_one_line(capsys):
+    rc = main(["import", str(DATA / "no_units.csv")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "does not state its units" in err and "--units mm|m|in" in err
+    rc = main(["import", str(DATA / "ambiguous.txt"), "--units", "mm"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "more than one format" in err and "--format sa|csv" in err
+    rc = main(["import", str(DATA / "bad_cell_semicolon.txt"), "--format", "csv", "--units", "mm"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "bad_cell_semicolon.txt:2:3: expected a number for 'y', found '12,3.4'" in err
+    assert "Traceback" not in err
+    rc = main(["import", "/nonexistent/file.txt"])
+    assert rc == 2 and "file not found" in capsys.readouterr().err
+
+
+def test_spherical_flags_and_profile(tmp_path, capsys):
+    rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--json"])
+    assert rc == 2 and "--angles deg|gon|rad" in capsys.readouterr().err
+    rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--angles", "deg",
+               "--hz", "ccw", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["format"] == "spherical" and len(out["observations"]) == 3
+
+
+def test_help_does_not_import_numpy():
+    code = ("import sys; from fieldcal.cli import main; rc = main(['import', '--help']); "
+            "bad = [m for m in ('numpy', 'openpyxl', 'rich') if m in sys.modules]; "
+            "sys.exit(1 if bad or rc else 0)")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Example: fieldcal import exports/out-r1.txt --json" in proc.stdout
