@@ -47,6 +47,8 @@ def test_every_command_help_ends_with_an_example(capsys):
             yield from walk(sub.typer_instance, prefix + [sub.name])
 
     commands = list(walk(app, []))
+    groups = [[g.name] for g in app.registered_groups]
+    commands += groups
     assert ["fit"] in commands and ["demo"] in commands
     for argv in commands:
         assert main(argv + ["--help"]) == 0

@@ -15,7 +15,8 @@ import typer
 from fieldcal.errors import GeometryError, InputError
 
 
-layout_app = typer.Typer(name="layout", help="Compare and optimise station layouts for self-calibration.",
+layout_app = typer.Typer(name="layout", help="Compare and optimise station layouts for self-calibration.\n\n"
+                         "Example: fieldcal layout compare --edge 5000 --json",
                          no_args_is_help=True, add_completion=False, rich_markup_mode=None)
 
 
