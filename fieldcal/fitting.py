@@ -9,6 +9,8 @@ from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import GeometryError
 from fieldcal.points import match
 
+MAX_COORD_MM = 1e9  # 1000 km: larger coordinates are a unit or column mistake, not a structure
+
 
 @dataclass(frozen=True)
 class PointTableFit:
@@ -41,11 +43,26 @@ class PointTableFit:
         }
 
 
-def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(), rms_tol=None, max_tol=None):
+def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(), rms_tol=None, max_tol=None,
+                     read=None):
+    """Best fit of two point tables. ``read``: import options for both files (fmt, units,
+    round, station ...), passed to :func:`fieldcal.io.pointtable.load_point_table`."""
+    from fieldcal.errors import InputError
     from fieldcal.io.pointtable import load_point_table
 
-    nominal = load_point_table(nominals_path)
-    measured = load_point_table(measured_path)
+    read = dict(read or {})
+    for name, tol in (("--rms-tol", rms_tol), ("--max-tol", max_tol)):
+        if tol is not None and not tol > 0:
+            raise InputError(f"{name} must be a positive length in mm, got {tol:g}")
+    if not free:
+        raise InputError("--dof names no free parameter", hint="e.g. --dof tx,ty,tz,rx,ry,rz")
+    nominal = load_point_table(nominals_path, **{k: v for k, v in read.items() if k != "round"})
+    measured = load_point_table(measured_path, **read)
+    for label, ps in (("nominals", nominal), ("measured", measured)):
+        big = [n for n, p in zip(ps.names, ps.xyz) if abs(p).max() > MAX_COORD_MM]
+        if big:
+            raise InputError(f"{label}: coordinates beyond {MAX_COORD_MM:g} mm for {', '.join(big[:5])}",
+                             context=str(ps.source), hint="check the units (--units) and the columns")
     common, only_meas, only_nom = match(measured, nominal)
     if len(common) < 3:
         raise GeometryError(

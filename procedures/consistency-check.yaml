@@ -11,16 +11,16 @@ description: >
   field method). The seed experiment found means within 0.10 mm and all measurements within
   0.14 mm.
 parameters:
-  outer_ers: {default: [ERS1, ERS2, ERS3, ERS4]}
-  inner_ers: {default: [ERS5, ERS6, ERS7, ERS8]}
-  check_points: {default: [P1, P2, P3, P4]}
-  methods: {default: [multipoint, two-point-level, two-station], description: inner-field methods to check (fields inner/<method>)}
-  rounds: {default: 3}
-  fit_rms_tol_mm: {default: 0.05, unit: mm}
-  fit_max_tol_mm: {default: 0.10, unit: mm}
-  round_tol_mm: {default: 0.10, unit: mm, description: repeatability of the outside check-point rounds}
-  mean_tol_mm: {default: 0.10, unit: mm, description: "|mean inside - mean outside| per axis"}
-  all_tol_mm: {default: 0.15, unit: mm, description: largest difference among all 2N measurements per axis}
+  outer_ers: {type: points, default: [ERS1, ERS2, ERS3, ERS4]}
+  inner_ers: {type: points, default: [ERS5, ERS6, ERS7, ERS8]}
+  check_points: {type: points, default: [P1, P2, P3, P4]}
+  methods: {type: choices, choices: [multipoint, two-point-level, two-station], default: [multipoint, two-point-level, two-station], description: inner-field methods to check (fields inner/<method>)}
+  rounds: {type: integer, min: 3, default: 3}
+  fit_rms_tol_mm: {type: length, default: 0.05, unit: mm}
+  fit_max_tol_mm: {type: length, default: 0.10, unit: mm}
+  round_tol_mm: {type: length, default: 0.10, unit: mm, description: repeatability of the outside check-point rounds}
+  mean_tol_mm: {type: length, default: 0.10, unit: mm, description: "|mean inside - mean outside| per axis"}
+  all_tol_mm: {type: length, default: 0.15, unit: mm, description: largest difference among all 2N measurements per axis}
 stations:
   OUT:
     title: Tracker outside
@@ -50,6 +50,7 @@ steps:
     field: external
     points: $outer_ers
     targets: $check_points
+    dof: [tx, ty, tz, rx, ry, rz]   # a free rigid fit: 3 translations + 3 rotations
     rms_tol: $fit_rms_tol_mm
     max_tol: $fit_max_tol_mm
   - id: average-out
@@ -79,5 +80,6 @@ steps:
     methods: $methods
     mean_tol: $mean_tol_mm
     all_tol: $all_tol_mm
+    dof: [tx, ty, tz, rx, ry, rz]   # a free rigid fit: 3 translations + 3 rotations
     rms_tol: $fit_rms_tol_mm
     max_tol: $fit_max_tol_mm

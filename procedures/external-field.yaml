@@ -9,11 +9,11 @@ description: >
   Builds the ERS reference points outside the structure in the assembly frame. Publishes the
   field `external`, from which any later station is located by best fit.
 parameters:
-  outer_ers: {default: [ERS1, ERS2, ERS3, ERS4], description: outer ERS points to calibrate}
-  direction_points: {default: [TB1, TB2], description: the two direction points along the direction of motion}
-  origin: {default: [3000.0, 0.0, 5000.0], unit: mm, description: assembly coordinates assigned to M}
-  rounds: {default: 3, description: rounds of measurement (N >= 3)}
-  round_tol_mm: {default: 0.05, unit: mm, description: max |deviation from the mean| per axis of the rounds}
+  outer_ers: {type: points, default: [ERS1, ERS2, ERS3, ERS4], description: outer ERS points to calibrate}
+  direction_points: {type: points, default: [TB1, TB2], description: the two direction points along the direction of motion}
+  origin: {type: vector3, default: [3000.0, 0.0, 5000.0], unit: mm, description: assembly coordinates assigned to M}
+  rounds: {type: integer, min: 3, default: 3, description: rounds of measurement (N >= 3)}
+  round_tol_mm: {type: length, default: 0.05, unit: mm, description: max |deviation from the mean| per axis of the rounds}
 stations:
   OUT:
     title: Levelled tracker outside

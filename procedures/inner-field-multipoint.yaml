@@ -8,12 +8,12 @@ description: >
   Locates a tracker inside on >= 3 outer ERS points of the external field and calibrates the
   inner ERS points. Publishes `inner/multipoint`.
 parameters:
-  outer_ers: {default: [ERS1, ERS2, ERS3, ERS4], description: outer ERS points seen through the openings (>= 3)}
-  inner_ers: {default: [ERS5, ERS6, ERS7, ERS8], description: inner ERS points to calibrate}
-  rounds: {default: 3}
-  fit_rms_tol_mm: {default: 0.05, unit: mm, description: RMS of the station best fit}
-  fit_max_tol_mm: {default: 0.10, unit: mm, description: largest residual of the station best fit}
-  round_tol_mm: {default: 0.10, unit: mm, description: max |deviation from the mean| per axis of the rounds}
+  outer_ers: {type: points, default: [ERS1, ERS2, ERS3, ERS4], description: outer ERS points seen through the openings (>= 3)}
+  inner_ers: {type: points, default: [ERS5, ERS6, ERS7, ERS8], description: inner ERS points to calibrate}
+  rounds: {type: integer, min: 3, default: 3}
+  fit_rms_tol_mm: {type: length, default: 0.05, unit: mm, description: RMS of the station best fit}
+  fit_max_tol_mm: {type: length, default: 0.10, unit: mm, description: largest residual of the station best fit}
+  round_tol_mm: {type: length, default: 0.10, unit: mm, description: max |deviation from the mean| per axis of the rounds}
 stations:
   IN:
     title: Tracker inside (no level needed)
@@ -41,6 +41,7 @@ steps:
     field: external
     points: $outer_ers
     targets: $inner_ers
+    dof: [tx, ty, tz, rx, ry, rz]   # a free rigid fit: 3 translations + 3 rotations
     rms_tol: $fit_rms_tol_mm
     max_tol: $fit_max_tol_mm
   - id: average-in

@@ -8,11 +8,11 @@ description: >
   A levelled station inside that sees both direction points; no second transfer error.
   Publishes `inner/two-point-level`.
 parameters:
-  inner_ers: {default: [ERS5, ERS6, ERS7, ERS8]}
-  direction_points: {default: [TB1, TB2]}
-  origin: {default: [3000.0, 0.0, 5000.0], unit: mm, description: the same value assigned to M outside}
-  rounds: {default: 3}
-  round_tol_mm: {default: 0.10, unit: mm}
+  inner_ers: {type: points, default: [ERS5, ERS6, ERS7, ERS8]}
+  direction_points: {type: points, default: [TB1, TB2]}
+  origin: {type: vector3, default: [3000.0, 0.0, 5000.0], unit: mm, description: the same value assigned to M outside}
+  rounds: {type: integer, min: 3, default: 3}
+  round_tol_mm: {type: length, default: 0.10, unit: mm}
 stations:
   IN:
     title: Levelled tracker inside seeing TB1 and TB2

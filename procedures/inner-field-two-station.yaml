@@ -9,13 +9,13 @@ description: >
   For a single opening, or when no station sees both TB1 and TB2. Two transfers, so larger
   errors. Publishes `inner/two-station`.
 parameters:
-  inner_ers: {default: [ERS5, ERS6, ERS7, ERS8]}
-  direction_points: {default: [TB1, TB2]}
-  origin: {default: [3000.0, 0.0, 5000.0], unit: mm}
-  rounds: {default: 3}
-  fit_rms_tol_mm: {default: 0.05, unit: mm, description: RMS of the A-in-B best fit}
-  fit_max_tol_mm: {default: 0.10, unit: mm}
-  round_tol_mm: {default: 0.10, unit: mm}
+  inner_ers: {type: points, default: [ERS5, ERS6, ERS7, ERS8]}
+  direction_points: {type: points, default: [TB1, TB2]}
+  origin: {type: vector3, default: [3000.0, 0.0, 5000.0], unit: mm}
+  rounds: {type: integer, min: 3, default: 3}
+  fit_rms_tol_mm: {type: length, default: 0.05, unit: mm, description: RMS of the A-in-B best fit}
+  fit_max_tol_mm: {type: length, default: 0.10, unit: mm}
+  round_tol_mm: {type: length, default: 0.10, unit: mm}
 stations:
   A:
     title: Tracker inside seeing TB1
@@ -59,6 +59,7 @@ steps:
     target: measure-b
     common: $inner_ers
     carry: ["$direction_points[0]"]
+    dof: [tx, ty, tz, rx, ry, rz]   # a free rigid fit: 3 translations + 3 rotations
     rms_tol: $fit_rms_tol_mm
     max_tol: $fit_max_tol_mm
   - id: frame-b

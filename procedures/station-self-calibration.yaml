@@ -10,9 +10,9 @@ description: >
   form for 4 stations, weighted least squares otherwise), accepts on the distance residuals and
   publishes the field `multilateration/stations` with its covariance.
 parameters:
-  stations: {default: [M1, M2, M3, M4], description: the measurement stations in datum order}
-  sigma_d_mm: {default: 0.01, unit: mm, description: distance standard uncertainty where the table gives none}
-  residual_tol_mm: {default: 0.05, unit: mm, description: largest |computed - measured| distance}
+  stations: {type: points, default: [M1, M2, M3, M4], description: the measurement stations in datum order}
+  sigma_d_mm: {type: length, default: 0.01, unit: mm, description: distance standard uncertainty where the table gives none}
+  residual_tol_mm: {type: length, default: 0.05, unit: mm, description: largest |computed - measured| distance}
 stations:
   SYS:
     title: The multilateration system (all stations)

@@ -23,7 +23,7 @@ def test_noise_free_campaign_recovers_truth_exactly(tmp_path, capsys):
     site = seed_site(noise=NoiseSpec(model="none"))
     folder = make_campaign(tmp_path, site)
     rc, out = run_json(folder, capsys)
-    assert rc == 0 and out["outcome"] == "pass"
+    assert rc == 0 and out["outcome"] in ("pass", "warn")  # warn: the seed hull containment (Abbe)
     for n, p in OUTER.items():
         assert np.abs(np.array(out["fields"]["external"][n]) - p).max() < 1e-6
     for field in ("inner/multipoint", "inner/two-point-level", "inner/two-station"):
@@ -121,5 +121,5 @@ def test_batch_one_failure_does_not_stop_others(tmp_path, capsys):
     rc = main(["batch", str(good), str(bad), str(good), "--jobs", "2", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 1
-    assert [c["outcome"] for c in out["campaigns"]] == ["pass", "error", "pass"]
+    assert [c["outcome"] for c in out["campaigns"]] == ["warn", "error", "warn"]  # warn: containment
     assert "campaign.yaml:3:1: not valid YAML" in out["campaigns"][1]["message"]

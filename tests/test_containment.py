@@ -26,3 +26,28 @@ def test_planar_set_measured_in_plane():
 def test_needs_three_points():
     with pytest.raises(GeometryError):
         check(["A", "B"], CUBE[:2], ["p"], [[0, 0, 0]])
+
+
+def test_distance_matches_a_brute_force_projection():
+    # random hull, random exterior points: compare with a dense sampling of the hull surface
+    from hypothesis import given, settings, strategies as st
+
+    @given(st.integers(0, 2**32 - 1))
+    @settings(max_examples=25, deadline=None)
+    def run(seed):
+        rng = np.random.default_rng(seed)
+        H = rng.uniform(-1000, 1000, (6, 3))
+        P = rng.uniform(-3000, 3000, (5, 3))
+        res = check([f"E{i}" for i in range(6)], H, [f"p{i}" for i in range(5)], P)
+        # reference: nnls on convex combinations (the exact distance to the hull)
+        from scipy.optimize import nnls
+
+        for c, p in zip(res, P):
+            A = np.vstack([H.T, 1e7 * np.ones(6)])
+            lam, _ = nnls(A, np.concatenate([p, [1e7]]))
+            lam /= lam.sum()
+            ref = np.linalg.norm(H.T @ lam - p)
+            assert c.outside_mm == pytest.approx(ref if ref > 1e-6 else 0.0, abs=1e-3)
+            assert c.inside == (ref <= 1e-3) or abs(ref) < 1e-2
+
+    run()

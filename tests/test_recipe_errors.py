@@ -119,3 +119,50 @@ def test_procedures_list_show_schema(capsys):
     schema = json.loads(capsys.readouterr().out)
     assert schema["title"] == "fieldcal procedure recipe" and "steps" in schema["properties"]
     assert main(["procedures", "show", "nope"]) == 2
+
+
+def test_parameter_types_are_checked_with_the_manifest_line(tmp_path, capsys):
+    import yaml
+
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    manifest = folder / "campaign.yaml"
+    base = yaml.safe_load(manifest.read_text())
+    cases = [
+        ({"rounds": "three"}, "rounds: expected a whole number"),
+        ({"rounds": 2}, "rounds: expected a whole number >= 3"),
+        ({"origin": [3000, "zero", 5000]}, "origin: expected a number"),
+        ({"outer_ers": "ERS1"}, "outer_ers: expected a list of point names"),
+        ({"round_tol_mm": -1}, "round_tol_mm: expected a length > 0 mm"),
+    ]
+    for params, expect in cases:
+        data = yaml.safe_load(yaml.safe_dump(base))
+        data["procedures"][0]["parameters"].update(params)
+        manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+        assert main(["run", str(folder)]) == 2, params
+        err = capsys.readouterr().err
+        assert expect in err and "campaign.yaml:" in err and "Traceback" not in err, (params, err)
+
+
+def test_level_readings_are_sanity_checked(tmp_path, capsys):
+    import yaml
+
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    manifest = folder / "campaign.yaml"
+    base = yaml.safe_load(manifest.read_text())
+    for level, expect in (({"up": [1, 0, 0]}, "not a level reading"), ({"up": [0, 0, 0]}, "non-zero"),
+                          ({"tilt_x": 300, "tilt_y": 0, "unit": "mrad"}, "not a plausible level")):
+        data = yaml.safe_load(yaml.safe_dump(base))
+        st = data["procedures"][0]["stations"]["OUT"]
+        st.pop("levelled", None)
+        st["level"] = level
+        manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+        assert main(["run", str(folder)]) == 2
+        err = capsys.readouterr().err
+        assert expect in err and "campaign.yaml:" in err, err
+
+
+def test_unquoted_serial_is_text(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    manifest = folder / "campaign.yaml"
+    manifest.write_text(manifest.read_text().replace("serial: SIM-0001", "serial: 392108"))
+    assert main(["campaign", "status", str(folder)]) == 0

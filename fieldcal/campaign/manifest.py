@@ -20,9 +20,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Optional, Union
+from typing import Annotated, Any, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import yamlsrc
@@ -38,14 +38,24 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+def _text(v):
+    """YAML reads an unquoted serial number such as 392108 as an int: keep it as text."""
+    if isinstance(v, bool):
+        return v
+    return str(v) if isinstance(v, (int, float)) else v
+
+
+Text = Annotated[str, BeforeValidator(_text)]
+
+
 class Person(_Strict):
-    id: str
-    name: str
+    id: Text
+    name: Text
 
 
 class Instrument(_Strict):
-    model: str
-    serial: str
+    model: Text
+    serial: Text
 
 
 class Level(_Strict):
@@ -58,7 +68,22 @@ class Level(_Strict):
 
     @model_validator(mode="after")
     def _one_form(self):
+        import math
+
         tilts = self.tilt_x is not None or self.tilt_y is not None
+        if self.up is not None:
+            n = math.sqrt(sum(u * u for u in self.up))
+            if not all(math.isfinite(u) for u in self.up) or n < 1e-9:
+                raise ValueError("up must be a finite non-zero vector [ux, uy, uz]")
+            tilt_deg = math.degrees(math.acos(max(-1.0, min(1.0, self.up[2] / n))))
+            if tilt_deg > 10:
+                raise ValueError(f"up is {tilt_deg:.1f} deg from the station z axis: not a level reading "
+                                 "(a tracker's level is within a few degrees of its z axis)")
+        if tilts:
+            k = ANGLE_UNITS[self.unit]
+            for label, t in (("tilt_x", self.tilt_x), ("tilt_y", self.tilt_y)):
+                if t is not None and (not math.isfinite(t) or abs(t * k) > math.radians(10)):
+                    raise ValueError(f"{label} = {t} {self.unit} is not a plausible level reading (|tilt| <= 10 deg)")
         if self.up is not None and tilts:
             raise ValueError("give either up or tilt_x/tilt_y, not both")
         if self.up is None and not (self.tilt_x is not None and self.tilt_y is not None):
@@ -91,8 +116,8 @@ class ProcedureEntry(_Strict):
 
 
 class Manifest(_Strict):
-    campaign: str = Field(min_length=1)
-    site: str = ""
+    campaign: Annotated[str, BeforeValidator(_text), Field(min_length=1)]
+    site: Text = ""
     operator: Person
     instrument: Instrument
     procedures: list[ProcedureEntry] = Field(min_length=1)

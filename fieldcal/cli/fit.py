@@ -19,6 +19,10 @@ def fit_command(
     exclude: Optional[str] = typer.Option(None, "--exclude", help="Points left out of the fit (they still get residuals): P1,P2."),
     rms_tol: Optional[float] = typer.Option(None, "--rms-tol", help="RMS tolerance, mm."),
     max_tol: Optional[float] = typer.Option(None, "--max-tol", help="Tolerance on the largest residual, mm."),
+    fmt: str = typer.Option("auto", "--format", help="Export format of both files: auto|sa|faro|xyz|csv|xlsx|spherical."),
+    units: Optional[str] = typer.Option(None, "--units", help="Length unit of files that state none: mm|m|in (plain tables: mm)."),
+    round_no: Optional[int] = typer.Option(None, "--round", min=1, help="Which round of MEASURED when it holds several (repeated names)."),
+    station: Optional[str] = typer.Option(None, "--station", help="Which station of a file that holds several."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Best-fit MEASURED onto NOMINALS by point name and print the residuals.
@@ -33,8 +37,10 @@ def fit_command(
 
     free = parse_names(dof)
     up_vec = parse_floats(up, 3, "--up") if up else None
+    read = {"fmt": fmt, "units": units, "round": round_no, "station": station}
     result = fit_point_tables(
-        nominals, measured, free=free, up=up_vec, exclude=parse_names(exclude), rms_tol=rms_tol, max_tol=max_tol
+        nominals, measured, free=free, up=up_vec, exclude=parse_names(exclude), rms_tol=rms_tol, max_tol=max_tol,
+        read=read,
     )
     if as_json:
         from fieldcal.cli._output import print_json
@@ -68,8 +74,10 @@ def render_fit(result) -> None:
         )
     out.print(table)
     style = outcome_style(fr.outcome)
+    judged = fr.tolerance.rms_mm is not None or fr.tolerance.max_mm is not None
+    label = fr.outcome.upper() if judged else "REPORTED"
     out.print(
-        f"[{style}]{fr.outcome.upper()}[/{style}]  RMS {fr.rms:.4f} mm  max {fr.max_abs:.4f} mm  "
+        f"[{style}]{label}[/{style}]  RMS {fr.rms:.4f} mm  max {fr.max_abs:.4f} mm  "
         f"points {fr.n_points}  dof {fr.dof}  free {','.join(fr.free)}"
         + (f"  level up {tuple(round(u, 6) for u in fr.up)}" if fr.up else "")
     )

@@ -33,16 +33,21 @@ def render_run(report, out=None) -> None:
 def render_fields(fields: dict, out) -> None:
     from rich.table import Table
 
-    names = sorted({p for pts in fields.values() for p in pts}, key=_natural)
-    if not names:
+    if not any(fields.values()):
         return
-    t = Table(title="Published fields (mm; assembly frame, or the datum of a multilateration field)")
+    t = Table(title="Published fields (mm; assembly frame, or a multilateration datum)")
+    t.add_column("field")
     t.add_column("point")
-    for f in fields:
-        t.add_column(f, justify="right")
-    for n in names:
-        t.add_row(n, *[("  ".join(f"{v:.3f}" for v in fields[f][n]) if n in fields[f] else "") for f in fields])
+    for c in ("x", "y", "z"):
+        t.add_column(c, justify="right")
+    for f, pts in fields.items():
+        for k, n in enumerate(sorted(pts, key=_natural)):
+            t.add_row(f if k == 0 else "", n, *[f"{v:.3f}" for v in pts[n]])
+        t.add_section()
     out.print(t)
+
+
+METHOD_LABELS = {"multipoint": "M1", "two-point-level": "M2", "two-station": "M3"}
 
 
 def render_consistency(consistency: dict, out) -> None:
@@ -50,15 +55,19 @@ def render_consistency(consistency: dict, out) -> None:
 
     from fieldcal.cli._output import outcome_style
 
-    t = Table(title="Consistency, inside - outside (mm): signed mean difference | largest of all measurements")
-    for c in ("method", "point", "dx", "dy", "dz", "max dx", "max dy", "max dz", "outcome"):
-        t.add_column(c, justify="left" if c in ("method", "point", "outcome") else "right")
+    t = Table(title="Consistency, inside - outside (mm)")
+    for c in ("m", "point", "mean dx", "dy", "dz", "max dx", "dy", "dz", "ok"):
+        t.add_column(c, justify="left" if c in ("m", "point", "ok") else "right")
     for m, pts in consistency.items():
         for p, v in pts.items():
             st = outcome_style(v["outcome"])
-            t.add_row(m, p, *[f"{d:+.3f}" for d in v["mean_diff"]], *[f"{d:.3f}" for d in v["max_diff"]],
-                      f"[{st}]{v['outcome']}[/{st}]")
+            t.add_row(METHOD_LABELS.get(m, m), p, *[f"{d:+.3f}" for d in v["mean_diff"]],
+                      *[f"{d:.3f}" for d in v["max_diff"]], f"[{st}]{v['outcome']}[/{st}]")
+        t.add_section()
     out.print(t)
+    legend = ", ".join(f"{METHOD_LABELS.get(m, m)} {m}" for m in consistency)
+    out.print(f"methods: {legend}. mean = signed difference of the means; max = largest difference among "
+              "all individual measurements inside and outside.")
 
 
 def _natural(s: str):

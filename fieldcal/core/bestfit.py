@@ -228,6 +228,9 @@ def fit(
     exclude  : names left out of the fit; they still get residuals
     """
     names, a, b, w = _check_inputs(names, measured, nominal, weights)
+    if len(a) and max(np.abs(a).max(), np.abs(b).max()) > 1e150:
+        raise GeometryError("coordinates beyond 1e150 mm cannot be fitted in double precision",
+                            hint="check the units and the columns")
     tolerance = tolerance or Tolerance()
     unknown_dof = [d for d in free if d not in ALL_DOF]
     if unknown_dof:
@@ -283,6 +286,9 @@ def fit(
     norms = np.linalg.norm(e, axis=1)
     rms = float(np.sqrt(np.mean(norms[used] ** 2)))
     max_abs = float(norms[used].max())
+    if not (np.isfinite(rms) and np.all(np.isfinite(T.R)) and np.all(np.isfinite(T.t))):
+        raise GeometryError("the fit overflowed (coordinates too large to square in double precision)",
+                            hint="check the units and the columns of the files")
     n_free = len(free)
     return FitResult(
         transform=T,

@@ -23,6 +23,7 @@ from fieldcal.io.text import TextFile, is_comment, parse_column, split_cells
 CHUNK_CHARS = 1 << 20
 NUMBER_ROLES = ("x", "y", "z", "sx", "sy", "sz", "hz", "v", "el", "d", "round")
 TEXT_ROLES = ("name", "station", "time", "comment")
+UNPREFIX = ("=", "+", "-", "@", "\t", "\r")
 SIGMA_ROLES = ("sx", "sy", "sz")
 
 
@@ -124,7 +125,10 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
         raise FormatError("no points in the file: no data rows", context=tf.path,
                           hint="is the file empty or all comments?")
     lines_all = np.concatenate(line_parts)
-    names = texts["name"]
+    # fieldcal's own CSV exports prefix formula-like names with ' (OWASP); reading them back
+    # gives the original name, so a name round-trips exactly
+    names = [t[1:] if t[:1] == "'" and t[1:2] in UNPREFIX else t for t in texts["name"]]
+    texts["name"] = names
     if "" in names:
         i = names.index("")
         raise FormatError("empty point name", context=f"{tf.path}:{lines_all[i]}:{index['name'] + 1}",

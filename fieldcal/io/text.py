@@ -161,7 +161,11 @@ def _parse_slow(cells, what, where, decimal, optional) -> np.ndarray:
             s = s.replace(",", ".")
         elif decimal == "thousands":
             s = s.replace(",", "")
-        out[i] = float(s)
+        v = float(s)
+        if not np.isfinite(v):
+            raise FormatError(f"expected a finite number for '{what}', found {s!r}", context=where(i),
+                              hint="the value overflows a double; check the cell")
+        out[i] = v
     return out
 
 

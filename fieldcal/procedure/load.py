@@ -76,7 +76,8 @@ def _step_error(exc: ValidationError, name: str, lines: dict, data: dict) -> Rec
         what = f"step '{sid}': "
         # drop ('steps', i, <kind tag>) from the key shown
         err = exc.errors()[0]
-        key_loc = [x for x in err["loc"][2:] if x not in _KIND_TAGS]
+        rest = list(err["loc"][2:])
+        key_loc = rest[1:] if rest and rest[0] in _KIND_TAGS else rest  # drop the union's kind tag only
         line = yamlsrc.line_of(lines, ("steps", loc[1]) + tuple(key_loc))
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
         key = ".".join(str(x) for x in key_loc) or "kind"
@@ -113,7 +114,11 @@ def resolve_value(value, params: dict, where: str, key: str):
 
 
 def parameter_values(loaded: LoadedRecipe, overrides: dict | None = None, where: str = "") -> dict:
-    params = {k: p.default for k, p in loaded.recipe.parameters.items()}
+    """Defaults with the campaign's overrides, each checked against the parameter's type."""
+    specs = loaded.recipe.parameters
+    params = {}
+    for k, p in specs.items():
+        params[k] = check_parameter(k, p, p.default, yamlsrc_where(loaded, ("parameters", k)), "default")
     for k, v in (overrides or {}).items():
         if k not in params:
             raise RecipeError(
@@ -121,8 +126,62 @@ def parameter_values(loaded: LoadedRecipe, overrides: dict | None = None, where:
                 context=where or loaded.path,
                 hint=f"its parameters: {', '.join(sorted(params))}",
             )
-        params[k] = v
+        params[k] = check_parameter(k, specs[k], v, where or loaded.path, "parameters")
     return params
+
+
+def yamlsrc_where(loaded: LoadedRecipe, loc) -> str:
+    line = yamlsrc.line_of(loaded.lines, loc)
+    return f"{loaded.path}:{line}" if line else loaded.path
+
+
+_DOF = ("tx", "ty", "tz", "rx", "ry", "rz", "s")
+
+
+def check_parameter(name: str, spec, value, where: str, what: str):
+    """Validate one parameter value against ``spec.type``; returns the value (numbers as float)."""
+    import math
+
+    t = spec.type
+
+    def bad(expected: str):
+        return RecipeError(f"{what}: {name}: expected {expected}, got {value!r}", context=where)
+
+    def number(v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise bad("a number")
+        return float(v)
+
+    if t is None:
+        return value
+    if t == "points":
+        if not isinstance(value, list) or not value or not all(isinstance(x, str) and x.strip() for x in value):
+            raise bad("a list of point names such as [ERS1, ERS2]")
+        dups = sorted({x for x in value if value.count(x) > 1})
+        if dups:
+            raise bad(f"distinct point names (repeated: {', '.join(dups)})")
+        return list(value)
+    if t == "choices":
+        allowed = spec.choices or []
+        if not isinstance(value, list) or not all(isinstance(x, str) and x in allowed for x in value):
+            raise bad(f"a list drawn from {', '.join(allowed)}")
+        return list(value)
+    if t == "integer":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("a whole number")
+        if spec.min is not None and value < spec.min:
+            raise bad(f"a whole number >= {spec.min:g}")
+        return value
+    if t == "vector3":
+        if not isinstance(value, list) or len(value) != 3:
+            raise bad("three numbers [x, y, z] in mm")
+        return [number(v) for v in value]
+    v = number(value)
+    if t == "length" and not v > 0:
+        raise bad("a length > 0 mm")
+    if spec.min is not None and v < spec.min:
+        raise bad(f"a number >= {spec.min:g}")
+    return v
 
 
 def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
@@ -175,8 +234,24 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
                         context=loaded.where(i, key),
                     )
         _check_points(loaded, i, step, produced)
+        bad_dof = [d for d in step.get("dof") or () if d not in _DOF]
+        if bad_dof:
+            raise RecipeError(f"step '{sid}': dof: unknown degrees of freedom {', '.join(map(str, bad_dof))}"
+                              f" (use {', '.join(_DOF)})", context=loaded.where(i, "dof"))
+        if step["kind"] == "measure":
+            sees = resolve_value(rec.stations[step["station"]].sees, params, loaded.path, "sees")
+            unseen = [p for p in step["points"] if sees and p not in sees]
+            if unseen:
+                raise RecipeError(
+                    f"step '{sid}': points: station {step['station']} is not said to see {', '.join(unseen)}"
+                    " (its sees: list)", context=loaded.where(i, "points"))
         seen[sid] = i
         produced[sid] = _points_out(step, produced)
+    for name, spec in rec.stations.items():
+        if spec.level == "required" and not any(s["kind"] == "level" and s["station"] == name for s in steps):
+            line = yamlsrc.line_of(loaded.lines, ("stations", name))
+            raise RecipeError(f"stations: {name}: level is required but no level step measures it",
+                              context=f"{loaded.path}:{line}" if line else loaded.path)
 
 
 def _points_out(step: dict, produced: dict) -> set:

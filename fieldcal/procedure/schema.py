@@ -18,10 +18,20 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+ParamType = Literal["points", "number", "length", "integer", "vector3", "choices"]
+
+
 class Parameter(_Strict):
+    """A recipe parameter. ``type`` is checked for the default and for every override:
+    points (a list of point names), number, length (mm, > 0), integer (>= min), vector3
+    (three numbers, mm), choices (a list drawn from ``choices``)."""
+
     default: Any
+    type: ParamType | None = None
     description: str = ""
     unit: str | None = None
+    min: float | None = None
+    choices: list[str] | None = None
 
 
 class StationSpec(_Strict):
@@ -75,6 +85,7 @@ class LocateStep(_Step):
     points: Names
     targets: Names = Field(default_factory=list)
     level: str | None = None
+    dof: Names = Field(default_factory=lambda: ["tx", "ty", "tz", "rx", "ry", "rz"])
     rms_tol: Num
     max_tol: Num
 
@@ -85,6 +96,7 @@ class TransferStep(_Step):
     target: str
     common: Names
     carry: Names
+    dof: Names = Field(default_factory=lambda: ["tx", "ty", "tz", "rx", "ry", "rz"])
     rms_tol: Num
     max_tol: Num
 
@@ -110,6 +122,7 @@ class ConsistencyStep(_Step):
     reference: Names
     check_points: Names
     methods: Names = "$methods"
+    dof: Names = Field(default_factory=lambda: ["tx", "ty", "tz", "rx", "ry", "rz"])
     mean_tol: Num
     all_tol: Num
     rms_tol: Num

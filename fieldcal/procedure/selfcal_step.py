@@ -55,6 +55,7 @@ def selfcal_step(ctx, step) -> StepOutput:
         "s0": res.s0,
         "residual_tol": tol,
         "sigma_d": sigma_d,
+        "acceptance": outcome,
         "provenance_extra": {"covariance_mm2": res.covariance.tolist(), "datum": "3-2-1",
                              "propagation": "rigorous", "stations_order": list(res.names)},
     })

@@ -93,6 +93,7 @@ def simulate(site: Site, out_dir) -> Path:
     if out.exists() and any(out.iterdir()):
         raise InputError("the output folder is not empty", context=str(out), hint="give a new folder with --out")
     (out / "exports").mkdir(parents=True, exist_ok=True)
+    _check_stations(site)
     rng = np.random.default_rng(site.seed)
     noise = _noise(site.noise)
     manifest_procs = []
@@ -133,6 +134,23 @@ def simulate(site: Site, out_dir) -> Path:
             + yaml.safe_dump(manifest, sort_keys=False, allow_unicode=True))
     _atomic_write(out / "campaign.yaml", text.encode("utf-8"))
     return out
+
+
+def _check_stations(site: Site) -> None:
+    """Every simulated station belongs to a listed procedure and is a station of its recipe."""
+    from fieldcal.procedure.load import load_recipe, resolve_path
+
+    runs = [p.run for p in site.procedures]
+    recipes = {}
+    for st in site.stations:
+        if st.procedure not in runs:
+            raise InputError(f"station {st.procedure}/{st.station}: procedure {st.procedure!r} is not in procedures:",
+                             hint=f"procedures: {', '.join(runs)}")
+        if st.procedure not in recipes:
+            recipes[st.procedure] = load_recipe(resolve_path(st.procedure)).recipe
+        names = list(recipes[st.procedure].stations)
+        if st.station not in names:
+            raise InputError(f"station {st.station!r} is not a station of {st.procedure} ({', '.join(names)})")
 
 
 def _write(out: Path, st: SiteStation, rounds: list[dict]) -> list[str]:
