@@ -233,3 +233,33 @@ def test_core_does_not_import_cli_libraries():
             "print(any(m in sys.modules for m in ('typer', 'rich', 'yaml', 'openpyxl')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_distances_from_xlsx_and_decimal_comma(tmp_path, capsys):
+    """DISTANCES may be any importable table: an .xlsx sheet or ';' with a decimal comma."""
+    import itertools
+    import json as _json
+
+    import numpy as _np
+    from openpyxl import Workbook
+
+    from fieldcal.cli import main as _main
+
+    P = {"M1": [0, 0, 0], "M2": [5000, 0, 0], "M3": [2500, 4330.127, 0], "M4": [2500, 1443.376, 4082.483]}
+    wb = Workbook()
+    ws = wb.active
+    ws.append(["from", "to", "distance", "sigma"])
+    lines = ["from;to;distance;sigma"]
+    for a, b in itertools.combinations(P, 2):
+        d = float(_np.linalg.norm(_np.subtract(P[a], P[b])))
+        ws.append([a, b, d, 0.01])
+        lines.append(f"{a};{b};{d:.6f};0.01".replace(".", ","))
+    wb.save(tmp_path / "d.xlsx")
+    (tmp_path / "d.csv").write_text("\n".join(lines) + "\n")
+    outs = []
+    for f in ("d.xlsx", "d.csv"):
+        assert _main(["selfcal", str(tmp_path / f), "--json"]) == 0
+        outs.append(_json.loads(capsys.readouterr().out)["stations"])
+    for a, b in zip(outs[0].values(), outs[1].values()):
+        assert _np.allclose(a, b, atol=1e-5)
+    assert outs[0]["M2"][0] == pytest.approx(5000.0, abs=1e-6)

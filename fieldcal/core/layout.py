@@ -74,7 +74,7 @@ def general(u=PAPER_GENERAL) -> Layout:
 def standard_layout(name: str, *, x2=None, y3=None, z4=None, edge=None) -> Layout:
     """One of the paper's layouts by name, sized by the options (paper defaults otherwise)."""
     if name == "tri-rectangular":
-        tet = regular_tetrahedron(PAPER_EDGE).datum
+        tet = regular_tetrahedron(edge or PAPER_EDGE).datum  # sized like the tetrahedron it is compared with
         return tri_rectangular(x2 or tet[1, 0], y3 or tet[2, 1], z4 or tet[3, 2])
     if name == "regular-tetrahedron":
         return regular_tetrahedron(edge or PAPER_EDGE)

@@ -74,7 +74,7 @@ def chunks(tf: TextFile, layout: Layout):
 def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: str, numbers):
     """``get(role) -> list[str]`` for one chunk, checking every row has ``width`` cells."""
     sep = layout.sep
-    if layout.split is None and sep is not None:
+    if layout.split is None and sep is not None and not any('"' in ln for ln in lines):
         counts = [ln.count(sep) for ln in lines]
         k = counts[0] + 1
         if k > max(index.values()) and min(counts) == max(counts):

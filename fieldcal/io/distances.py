@@ -39,6 +39,42 @@ ALIASES = {
 }
 
 
+_DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+(?:[eE][+-]?\d+)?$")
+
+
+def _text_lines(path: str) -> list[str]:
+    """The table's lines: a delimited text file, or the first sheet of an .xlsx workbook
+    (read safely: defusedxml, zip bounds, read-only), its rows joined with ';'."""
+    from fieldcal.io.text import read_bytes
+
+    raw = read_bytes(path)
+    if raw[:4] != b"PK\x03\x04":
+        return load(path).text.split("\n")
+    import io
+
+    from fieldcal.io.xlsx import check_zip, require_defusedxml
+
+    require_defusedxml()
+    check_zip(raw, path)
+    from openpyxl import load_workbook
+
+    try:
+        wb = load_workbook(io.BytesIO(raw), read_only=True, data_only=True)
+    except Exception as exc:  # noqa: BLE001 - a broken workbook is bad input, not a crash
+        raise FormatError(f"not a readable .xlsx workbook ({type(exc).__name__})", context=path) from None
+    try:
+        ws = wb.worksheets[0]
+        out = []
+        for row in ws.iter_rows(values_only=True):
+            cells = ["" if v is None else (repr(v) if isinstance(v, float) else str(v)) for v in row]
+            while cells and cells[-1] == "":
+                cells.pop()
+            out.append(";".join(c.replace(";", ",") for c in cells))
+        return out
+    finally:
+        wb.close()
+
+
 def _is_comment(line: str) -> bool:
     s = line.strip()
     return not s or s.startswith(("#", "//", ";", "%"))
@@ -80,8 +116,7 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
     layouts  : accepted column orders without a header, longest first
     required : fields that must be present; numeric: fields converted to float (mm)
     """
-    tf = load(str(path))
-    lines = [(n, ln) for n, ln in enumerate(tf.text.split("\n"), 1) if not _is_comment(ln)]
+    lines = [(n, ln) for n, ln in enumerate(_text_lines(str(path)), 1) if not _is_comment(ln)]
     if not lines:
         raise FormatError("no data rows (only blank or comment lines)", context=str(path))
     sep = _sep(lines[0][1])
@@ -132,6 +167,8 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
                         raise FormatError(f"missing '{field}'", context=where)
                     vals[field] = None
                     continue
+                if sep in (";", "\t") and _DECIMAL_COMMA.match(text):
+                    text = text.replace(",", ".")  # a decimal comma, allowed only where ',' is no separator
                 if not _NUM.match(text):
                     raise FormatError(f"expected a number for '{field}', found {text!r}", context=where)
                 v = float(text) * scale.get(field, 1.0)

@@ -105,8 +105,18 @@ def data_lines(tf: TextFile, start: int = 1):
 
 
 def split_cells(line: str, sep: str | None) -> list[str]:
-    """Cells of one line; ``sep=None`` splits on runs of whitespace."""
-    return line.split() if sep is None else line.split(sep)
+    """Cells of one line; ``sep=None`` splits on runs of whitespace. A line with double quotes
+    (as spreadsheets write a cell holding the separator) is split by the csv rules."""
+    if sep is None:
+        return line.split()
+    if '"' in line and len(sep) == 1:
+        import csv
+
+        try:
+            return next(csv.reader([line], delimiter=sep, skipinitialspace=True, strict=True))
+        except (csv.Error, StopIteration):
+            return line.split(sep)
+    return line.split(sep)
 
 
 def cell_at(line: str, sep: str | None, index: int) -> tuple[int, str]:
