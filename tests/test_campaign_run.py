@@ -123,3 +123,36 @@ def test_batch_one_failure_does_not_stop_others(tmp_path, capsys):
     assert rc == 1
     assert [c["outcome"] for c in out["campaigns"]] == ["warn", "error", "warn"]  # warn: containment
     assert "campaign.yaml:3:1: not valid YAML" in out["campaigns"][1]["message"]
+
+
+def test_station_self_calibration_recipe_runs_and_reports(tmp_path, capsys):
+    import itertools
+
+    from openpyxl import load_workbook
+
+    P = {"M1": [0, 0, 0], "M2": [5000, 0, 0], "M3": [2500, 4330.127, 0], "M4": [2500, 1443.376, 4082.483]}
+    rng = np.random.default_rng(3)
+    folder = tmp_path / "mlat"
+    (folder / "exports").mkdir(parents=True)
+    rows = ["from,to,distance,sigma"]
+    for a, b in itertools.combinations(P, 2):
+        for _ in range(3):
+            d = np.linalg.norm(np.subtract(P[a], P[b])) + rng.normal(scale=0.01)
+            rows.append(f"{a},{b},{d:.5f},0.01")
+    (folder / "exports" / "d.csv").write_text("\n".join(rows) + "\n")
+    (folder / "campaign.yaml").write_text(
+        "campaign: MLAT-1\nsite: lab\noperator: {id: x, name: X Y}\ninstrument: {model: LT, serial: '1'}\n"
+        "procedures:\n  - run: station-self-calibration\n    stations:\n      SYS: {distances: exports/d.csv}\n")
+    rc, out = run_json(folder, capsys)
+    assert rc == 0
+    st = out["fields"]["multilateration/stations"]
+    assert st["M1"] == [0.0, 0.0, 0.0] and st["M2"][1:] == [0.0, 0.0] and st["M3"][2] == 0.0 and st["M4"][2] > 0
+    for n, p in P.items():  # the simulated layout is already in the 3-2-1 datum
+        assert np.abs(np.array(st[n]) - p).max() < 0.05
+    assert main(["report", str(folder), "-o", str(tmp_path / "r.xlsx")]) == 0
+    capsys.readouterr()
+    ws = load_workbook(tmp_path / "r.xlsx")["Self-calibration"]
+    text = [c for row in ws.iter_rows(values_only=True) for c in row if isinstance(c, str)]
+    assert any("rigorous propagation" in t for t in text) and any("sequential propagation" in t for t in text)
+    assert any(t.startswith("mean edge") for t in text)  # the layout verdict
+    assert sum(1 for t in text if t.startswith("M1-M2")) == 3  # every repeated distance has its residual

@@ -17,7 +17,8 @@ def demo_command(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Simulate the seed paper's hall, run all five procedures and print the fields and the
-    consistency table beside the seed's reported figures.
+    consistency table beside the seed's reported figures; writes the Excel report, signed with
+    a throw-away demo key (and says so).
 
     A Leica AT901-class tracker measures ERS1-ERS8, TB1/TB2 and P1-P4 from seven stations;
     the campaign (exports, campaign.yaml, fieldcal.db) stays in --out for you to inspect.
@@ -28,7 +29,10 @@ def demo_command(
     from fieldcal.procedure.run import outcome_exit_code
     from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM
 
+    from fieldcal.report import demo_sign
+
     folder, report, used_seed = run_demo(out, seed)
+    report_path, sig_path, key_id = demo_sign(folder)
     cons = report.consistency
     max_all = max((max(v["max_diff"]) for m in cons.values() for v in m.values()), default=float("nan"))
     max_mean = max((max(v["abs_mean_diff"]) for m in cons.values() for v in m.values()), default=float("nan"))
@@ -36,6 +40,8 @@ def demo_command(
         from fieldcal.cli._output import print_json
 
         print_json(dict(report.to_json(), folder=str(folder), seed=used_seed,
+                        report={"path": str(report_path), "signature": str(sig_path), "key_id": key_id,
+                                "keyring": str(folder / "keyring.yaml"), "demo_key": True},
                         summary={"max_inconsistency_mm": max_all, "max_mean_diff_mm": max_mean,
                                  "seed_paper": {"max_inconsistency_mm": SEED_MAX_INCONSISTENCY_MM,
                                                 "max_mean_diff_mm": SEED_MAX_MEAN_DIFF_MM}}))
@@ -49,6 +55,9 @@ def demo_command(
         render_run(report, out_c)
         out_c.print(f"largest inconsistency {max_all:.3f} mm (seed paper: {SEED_MAX_INCONSISTENCY_MM:.2f} mm); "
                     f"mean differences within {max_mean:.3f} mm (seed paper: {SEED_MAX_MEAN_DIFF_MM:.2f} mm)")
+        out_c.print(f"report: {report_path}, signed 'prepared' with a THROW-AWAY DEMO KEY {key_id} "
+                    "(made for this demo and destroyed; not a real signature)")
+        out_c.print(f"check it: fieldcal verify {report_path} --keyring {folder / 'keyring.yaml'} --campaign {folder}")
     code = outcome_exit_code(report.outcome)
     if code:
         raise typer.Exit(code)

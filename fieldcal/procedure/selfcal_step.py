@@ -34,7 +34,11 @@ def selfcal_step(ctx, step) -> StepOutput:
     summaries, _ = propagate(res, ("sequential", "rigorous"))
     worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
     outcome = "fail" if worst_res > tol else "warn" if worst_res > WARN_FRACTION * tol else "pass"
-    labels = [res.observations.pair_label(k) for k in range(len(res.residuals))]
+    labels, count = [], {}
+    for k in range(len(res.residuals)):
+        lab = res.observations.pair_label(k)
+        count[lab] = count.get(lab, 0) + 1
+        labels.append(lab if count[lab] == 1 else f"{lab}#{count[lab]}")  # repeated distances, as selfcal --json
     points = {n: res.coordinates[k].tolist() for k, n in enumerate(res.names)}
     sig = {m: {n: s.sigma[k].tolist() for k, n in enumerate(res.names)} for m, s in summaries.items()}
     vsum = {m: s.variance_sum for m, s in summaries.items()}
@@ -44,7 +48,9 @@ def selfcal_step(ctx, step) -> StepOutput:
         diff = abs(vsum["sequential"] - vsum["rigorous"]) / vsum["rigorous"]
         if diff > 0.05:
             msg += f"; sequential propagation differs from rigorous by {100 * diff:.0f} % (rigorous is used)"
+    verdict = layout_verdict(res, sigma_d)
     return StepOutput(outcome, msg, {
+        "layout_verdict": verdict,
         "points": points,
         "sigma": sig,
         "variance_sum": vsum,
@@ -59,3 +65,35 @@ def selfcal_step(ctx, step) -> StepOutput:
         "provenance_extra": {"covariance_mm2": res.covariance.tolist(), "datum": "3-2-1",
                              "propagation": "rigorous", "stations_order": list(res.names)},
     })
+
+
+def layout_verdict(res, sigma_d: float) -> dict:
+    """How the calibrated layout compares with the paper's standard layouts of the same size.
+
+    Criterion: the rigorous variance sum sigma_m^2 (paper eq. 8, 3-2-1 datum) and the
+    inner-constraint trace, all for the same sigma_d. Only for 4 stations (the paper's case).
+    """
+    from fieldcal.core import layout as lay
+    from fieldcal.core.selfcal import calibrate
+
+    if len(res.names) != 4:
+        return {"available": False, "reason": "the standard layouts have 4 stations; this network has "
+                f"{len(res.names)}"}
+    x = res.coordinates
+    edges = [float(np.linalg.norm(x[a] - x[b])) for a in range(4) for b in range(a + 1, 4)]
+    edge = float(np.mean(edges))
+
+    def crit(layout):
+        r = calibrate(lay.observations_for(layout, sigma_d))
+        return {"variance_sum_mm2": r.variance_sum, "inner_trace_mm2": r.inner_trace}
+
+    this = crit(lay.Layout("this", tuple(res.names), x))
+    others = {"regular-tetrahedron": crit(lay.standard_layout("regular-tetrahedron", edge=edge)),
+              "tri-rectangular": crit(lay.standard_layout("tri-rectangular", edge=edge))}
+    best = min(others, key=lambda k: others[k]["inner_trace_mm2"])
+    ratio = this["inner_trace_mm2"] / others[best]["inner_trace_mm2"]
+    text = (f"mean edge {edge:.0f} mm: inner-constraint trace {this['inner_trace_mm2']:.3g} mm^2, "
+            f"{'%.0f %% above' % (100 * (ratio - 1)) if ratio > 1 else '%.0f %% below' % (100 * (1 - ratio))} "
+            f"the {best} of the same mean edge ({others[best]['inner_trace_mm2']:.3g} mm^2)")
+    return {"available": True, "mean_edge_mm": edge, "this": this, "standard": others, "best_standard": best,
+            "ratio_to_best": ratio, "text": text, "criterion": "rigorous, sigma_d = %g mm" % sigma_d}

@@ -108,10 +108,29 @@ def _verdict(outcomes: list[str]) -> str:
     return max(mapped, key=lambda o: VERDICT_ORDER[o])
 
 
+def _plans(campaign) -> list[tuple]:
+    """(recipe, params, resolved steps) per procedure, as ``procedure.run.plan`` loads them,
+    without the step engine (which would load numpy and scipy for nothing)."""
+    from fieldcal.errors import RecipeError
+    from fieldcal.procedure.load import load_recipe, parameter_values, resolve_path, resolved_steps
+
+    out = []
+    for i, entry in enumerate(campaign.manifest.procedures):
+        try:
+            loaded = load_recipe(resolve_path(entry.run, campaign.folder))
+        except RecipeError as exc:
+            if not exc.context:
+                exc.context = campaign.where("procedures", i, "run")
+            raise
+        params = parameter_values(loaded, entry.parameters,
+                                  campaign.where("procedures", i, "parameters"))
+        out.append((loaded, params, resolved_steps(loaded, params)))
+    return out
+
+
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
     """Everything the report shows, from ``folder``'s campaign.yaml and fieldcal.db."""
     from fieldcal.campaign.manifest import load_campaign
-    from fieldcal.procedure.run import plan
     from fieldcal.store import Store
 
     campaign = load_campaign(folder)
@@ -121,7 +140,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
     if not campaign.store_path.exists():
         raise StoreError("no campaign store yet", context=str(campaign.store_path),
                          hint=f"fieldcal run {folder} creates it")
-    plans = plan(campaign)
+    plans = _plans(campaign)
     with Store.open(campaign.store_path) as st:
         entries = st.audit_entries()
         n = basis(entries)

@@ -168,6 +168,8 @@ def render(data, branding, signatures: list[dict] | None = None):
     for name, title in sheets.field_sheets(data):
         sheets.field_sheet(new(title), data, name)
     sheets.consistency(new("Consistency"), data)
+    if any(s.kind == "selfcal" for s in data.steps):
+        sheets.selfcal(new("Self-calibration"), data)
     records.fits(new("Fits"), data)
     records.observations(new("Observations"), data)
     records.audit(new("Audit"), data)

@@ -1,0 +1,121 @@
+"""Reports: the campaign store rendered as an .xlsx, signed and verified (quality.md).
+
+    write_report(folder, out=None, template=None, signer=None, meaning=None, ...)
+    demo_sign(folder) -> (report_path, sig_path, key_id)
+
+Only the standard library is imported here; openpyxl and cryptography load on use.
+"""
+
+from __future__ import annotations
+
+import secrets
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+REPORT_DIR = "reports"
+
+
+@dataclass(frozen=True)
+class ReportResult:
+    path: Path
+    report_id: str
+    campaign: str
+    verdict: str
+    sha256: str
+    content_sha256: str
+    sig_path: Path | None = None
+    key_id: str | None = None
+    supersedes: str | None = None
+
+
+def default_path(folder, report_id: str) -> Path:
+    return Path(folder) / REPORT_DIR / f"{report_id}.xlsx"
+
+
+def render_to(folder, out, template=None, supersedes=None, reason=None, signatures=None):
+    """Gather, render and save; returns (ReportData, path). No audit entry, no signature."""
+    from fieldcal.errors import InputError
+    from fieldcal.report.data import gather
+    from fieldcal.report.template import load_branding
+    from fieldcal.report.workbook import render, save
+
+    data = gather(folder, supersedes=supersedes, reason=reason)
+    if template is None and data.extra.get("report_config", {}).get("template"):
+        template = Path(folder) / str(data.extra["report_config"]["template"])
+    branding = load_branding(template)
+    path = Path(out) if out is not None else default_path(folder, data.report_id)
+    if path.suffix.lower() != ".xlsx":
+        raise InputError("the report file must end in .xlsx", context=str(path))
+    sigs = signatures(data) if callable(signatures) else (signatures or [])
+    save(render(data, branding, sigs), path)
+    return data, path
+
+
+def write_report(folder, out=None, template=None, signer=None, meaning=None,
+                 supersedes=None, reason=None, actor=None) -> ReportResult:
+    """Write the report of the campaign in ``folder``; with ``signer`` (a keys.Signer) the
+    Signature sheet shows the signature and those exact bytes are signed at once."""
+    from fieldcal.report import digest, signing
+    from fieldcal.report.keys import check_meaning
+    from fieldcal.store.audit import utc_now
+
+    visible = []
+    signed_at = None
+    if signer is not None:
+        check_meaning(signer.meanings, meaning, signer.key_id)
+        signed_at = signing.now_utc()
+        visible = [{"meaning": meaning, "name": signer.name, "signer": signer.id,
+                    "key_id": signer.key_id, "signed_at": signed_at}]
+    data, path = render_to(folder, out, template, supersedes, reason, visible)
+    sha = digest.file_sha256(path)
+    content = digest.content_digest(path)
+    sig_path = None
+    if signer is not None:
+        sig_path = signing.add_signature(path, signer, meaning, content=content, sha256=sha,
+                                         signed_at=signed_at, visible=True,
+                                         supersedes=supersedes, reason=reason)
+    detail = {"report_id": data.report_id, "file": path.name, "sha256": sha,
+              "content_sha256": content.sha256, "basis_head": data.basis_head,
+              "verdict": data.verdict, "supersedes": supersedes, "reason": reason,
+              "signed_by": signer.key_id if signer else None, "meaning": meaning,
+              "written_at": utc_now()}
+    signing.record(folder, actor or (signer.id if signer else data.operator[0]),
+                   "report_written", detail)
+    if signer is not None:
+        signing.record(folder, signer.id, "report_signed", signing.audit_detail(
+            data.report_id, path, sha, signer, meaning, signed_at, supersedes, reason, True))
+    return ReportResult(path, data.report_id, data.campaign, data.verdict, sha,
+                        content.sha256, sig_path, signer.key_id if signer else None, supersedes)
+
+
+def demo_sign(folder) -> tuple[Path, Path, str]:
+    """Write the demo campaign's report signed with a throw-away key; a keyring beside it.
+
+    The key is made in a temporary key folder with a generated passphrase that is never
+    stored; the folder is deleted afterwards, so nobody can sign with that key again.
+    Returns (report_path, sig_path, key_id); the keyring is ``folder/keyring.yaml``.
+    """
+    from fieldcal.report import keys
+
+    folder = Path(folder)
+    key_dir = Path(tempfile.mkdtemp(prefix="fieldcal-demo-key-"))
+    try:
+        passphrase = secrets.token_urlsafe(24)
+        info = keys.new_key("demo", "Demo Signer (throw-away demo key)", passphrase,
+                            meanings=("prepared",), key_dir=key_dir)
+        signer = keys.load_signer("demo", passphrase, key_dir=key_dir)
+        res = write_report(folder, folder / "report.xlsx", signer=signer, meaning="prepared",
+                           actor="demo")
+        from fieldcal.report.workbook import write_bytes_atomic
+
+        write_bytes_atomic(folder / "keyring.yaml", keys.export_keyring(
+            [info], comment="throw-away key of fieldcal demo: trust it for this demo only"
+        ).encode("utf-8"))
+    finally:
+        shutil.rmtree(key_dir, ignore_errors=True)
+    return res.path, res.sig_path, info.key_id
+
+
+__all__ = ["ReportResult", "write_report", "demo_sign", "render_to", "default_path"]

@@ -1,0 +1,259 @@
+"""What a report *says*, independent of how it was zipped: the canonical content digest.
+
+openpyxl rewrites zip timestamps and docProps' modified time on every save, so the bytes of
+an unchanged workbook are not reproducible. The content digest is computed cell by cell:
+
+    line   = canonical_json([sheet title, cell coordinate, type, value])
+    sheet  = sha256 of the sheet's lines, each followed by "\\n", in row-major order
+    digest = sha256(canonical_json(["fieldcal-cells/v1", [[title, sheet digest], ...]]))
+
+type is s (text: shared, inline or formula-result string), n (number), b (bool), f (formula,
+value "=" + formula), d (ISO date) or e (error); numbers are ``repr(float(v))`` so 5 and 5.0
+agree; empty cells are skipped. Sheets are read in workbook order, straight from the XML. Zip
+timestamps, docProps and styles are not part of it: a re-zipped file keeps its content
+digest, an edited cell changes it (and the digest of its sheet names the sheet).
+
+Before any XML is parsed the zip is bounded (xlsxfile.check_zip). The small parts (workbook,
+rels, shared strings) are parsed with defusedxml, the sheets streamed with expat with every
+DTD and entity declaration refused, as defusedxml does.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import json.encoder
+import zipfile
+from dataclasses import dataclass, field
+
+from fieldcal.errors import InputError
+from fieldcal.report.xlsxfile import check_zip, defused, file_sha256, read_cells  # noqa: F401
+
+ALGORITHM = "fieldcal-cells/v1"
+
+
+@dataclass(frozen=True)
+class Content:
+    sha256: str
+    sheets: dict[str, str]                        # title -> sheet digest, in workbook order
+    signature_fields: dict[str, str] = field(default_factory=dict)  # label -> value
+
+
+def content_digest(path) -> Content:
+    """The canonical content digest of the workbook at ``path`` (see module docstring).
+
+    Streams the sheet XML with expat, DTDs refused (no openpyxl: fast on 10,000 rows)."""
+    check_zip(path)
+    defused()
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return _digest_zip(zf)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - malformed XML, missing parts, bad numbers
+        raise InputError(f"cannot read the workbook: {type(exc).__name__}: {exc}",
+                         context=str(path)) from None
+
+
+def _local(tag: str) -> str:
+    return tag.rsplit("}", 1)[-1]
+
+
+def _parse(zf: zipfile.ZipFile, name: str):
+    import defusedxml.ElementTree as DET
+
+    with zf.open(name) as fh:
+        return DET.parse(fh).getroot()
+
+
+def _part(base: str, target: str) -> str:
+    if target.startswith("/"):
+        return target.lstrip("/")
+    parts = (base.rsplit("/", 1)[0] + "/" + target).split("/")
+    out: list[str] = []
+    for p in parts:
+        if p == "..":
+            out.pop()
+        elif p not in ("", "."):
+            out.append(p)
+    return "/".join(out)
+
+
+def _sheets_and_strings(zf: zipfile.ZipFile) -> tuple[list[tuple[str, str]], list[str]]:
+    rels = {}
+    strings_part = None
+    for rel in _parse(zf, "xl/_rels/workbook.xml.rels"):
+        target = _part("xl/workbook.xml", rel.get("Target", ""))
+        rels[rel.get("Id")] = target
+        if rel.get("Type", "").endswith("/sharedStrings"):
+            strings_part = target
+    sheets = []
+    for el in _parse(zf, "xl/workbook.xml").iter():
+        if _local(el.tag) == "sheet":
+            rid = next((v for k, v in el.attrib.items() if _local(k) == "id"), None)
+            if rid in rels:
+                sheets.append((el.get("name", ""), rels[rid]))
+    strings: list[str] = []
+    if strings_part and strings_part in zf.namelist():
+        for si in _parse(zf, strings_part):
+            strings.append(_text_of(si))
+    return sheets, strings
+
+
+def _text_of(el) -> str:
+    """The text of an <si> or <is>: its <t>, or its runs' <t>s (phonetic runs left out)."""
+    out = []
+    for child in el:
+        tag = _local(child.tag)
+        if tag == "t":
+            out.append(child.text or "")
+        elif tag == "r":
+            out.extend(t.text or "" for t in child if _local(t.tag) == "t")
+    return "".join(out)
+
+
+def _col(ref: str) -> int:
+    n = 0
+    for ch in ref:
+        if ch.isalpha():
+            n = n * 26 + ord(ch.upper()) - 64
+        else:
+            break
+    return n
+
+
+def _coord(row: int, col: int) -> str:
+    letters = ""
+    while col:
+        col, r = divmod(col - 1, 26)
+        letters = chr(65 + r) + letters
+    return f"{letters}{row}"
+
+
+_js = json.encoder.encode_basestring  # the C string encoder json.dumps(ensure_ascii=False) uses
+
+
+def _no_dtd(*_args):
+    raise ValueError("the XML has a DTD or entity declaration (refused, as defusedxml does)")
+
+
+class _SheetScanner:
+    """Streams one sheet's XML (expat, no DTD allowed): the canonical lines of its cells."""
+
+    def __init__(self, title: str, strings: list[str], h) -> None:
+        self.title, self.strings, self.h = title, strings, h
+        self.title_js = _js(title)
+        self.row = self.col = 0
+        self.cell = None          # [t, v, f, inline, in_t]
+        self.buf: list[str] = []
+        self.grab = False
+        self.first = None
+        self.sig: dict[str, str] = {} if title == "Signature" else None
+
+    def start(self, tag, attrs):
+        if ":" in tag:  # a prefixed element (x:c): namespaces are not expanded
+            tag = tag.rsplit(":", 1)[1]
+        if tag == "c":
+            ref = attrs.get("r")
+            self.col = _col(ref) if ref else self.col + 1
+            self.cell = {"t": attrs.get("t", "n")}
+        elif tag == "row":
+            self.row = int(attrs.get("r") or self.row + 1)
+            self.col = 0
+            self.first = None
+        elif self.cell is not None:
+            if tag in ("v", "f", "t"):
+                self.grab, self.buf = True, []
+                if tag == "f":
+                    self.cell["f_si"] = attrs.get("si", "")
+            elif tag == "rPh":
+                self.cell["rph"] = True
+
+    def data(self, text):
+        if self.grab:
+            self.buf.append(text)
+
+    def end(self, tag):
+        if ":" in tag:
+            tag = tag.rsplit(":", 1)[1]
+        cell = self.cell
+        if cell is None:
+            return
+        if tag in ("v", "f", "t"):
+            text = "".join(self.buf)
+            self.grab = False
+            if tag == "t":
+                if not cell.get("rph"):
+                    cell["is"] = cell.get("is", "") + text
+            else:
+                cell[tag] = text
+        elif tag == "rPh":
+            cell["rph"] = False
+        elif tag == "c":
+            self.cell = None
+            got = _value(cell, self.strings)
+            if got is None:
+                return
+            val = got[1]
+            # == json.dumps([title, coord, type, value], separators=(",", ":"),
+            #               ensure_ascii=False), built without the generic encoder
+            js = ("true" if val else "false") if val is True or val is False else _js(val)
+            self.h.update(f'[{self.title_js},"{_coord(self.row, self.col)}","{got[0]}",{js}]\n'
+                          .encode("utf-8"))
+            if self.sig is not None:
+                if self.col == 1 and got[0] == "s":
+                    self.first = got[1]
+                elif self.col == 2 and self.first is not None:
+                    self.sig.setdefault(self.first, str(got[1]))
+
+
+def _value(cell: dict, strings: list[str]):
+    """(type, value) of a scanned cell, or None when it holds nothing."""
+    t = cell["t"]
+    if "f" in cell:
+        return "f", "=" + (cell["f"] or f"shared:{cell.get('f_si', '')}")
+    if t == "inlineStr":
+        return ("s", cell["is"]) if "is" in cell else None
+    v = cell.get("v")
+    if v is None:
+        return None
+    if t == "s":
+        return "s", strings[int(v)]
+    if t == "b":
+        return "b", v.strip() in ("1", "true")
+    if t in ("e", "str", "d"):
+        return ("e" if t == "e" else "s" if t == "str" else "d"), v
+    return "n", repr(float(v))
+
+
+def _digest_zip(zf: zipfile.ZipFile) -> Content:
+    from xml.parsers import expat
+
+    sheets_list, strings = _sheets_and_strings(zf)
+    sheets: dict[str, str] = {}
+    sig: dict[str, str] = {}
+    for title, part in sheets_list:
+        h = hashlib.sha256()
+        sc = _SheetScanner(title, strings, h)
+        p = expat.ParserCreate()
+        p.StartDoctypeDeclHandler = _no_dtd
+        p.EntityDeclHandler = _no_dtd
+        p.ExternalEntityRefHandler = _no_dtd
+        p.buffer_text = True
+        p.StartElementHandler, p.EndElementHandler = sc.start, sc.end
+        p.CharacterDataHandler = sc.data
+        with zf.open(part) as fh:
+            p.ParseFile(fh)
+        sheets[title] = h.hexdigest()
+        if sc.sig is not None:
+            sig = sc.sig
+    top = json.dumps([ALGORITHM, [[t, d] for t, d in sheets.items()]], ensure_ascii=False,
+                     separators=(",", ":"))
+    return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig)
+
+
+def changed_sheets(signed: dict, now: dict) -> list[str]:
+    """Sheet titles whose digest differs (added, removed or edited), in a stable order."""
+    signed = signed if isinstance(signed, dict) else {}
+    out = [t for t in now if signed.get(t) != now[t]]
+    return out + [t for t in signed if t not in now]

@@ -1,0 +1,222 @@
+"""Signing keys (one per person) and the QA keyring of trusted public keys.
+
+A key is an Ed25519 pair kept in ``<config>/fieldcal/keys/<ID>.key.json`` (mode 0600, folder
+0700; <config> is $XDG_CONFIG_HOME or ~/.config), the private key as an encrypted PKCS#8 PEM
+(passphrase asked at each signing). Key id = the first 16 hex digits of the SHA-256 of the
+raw 32-byte public key. Names (``--id``) are never reused: a person's next key is a new name.
+
+The keyring is YAML that QA maintains (``fieldcal keys export ID...`` starts one)::
+
+    keyring: 1
+    keys:
+      - id: jqi
+        name: Jane Q. Inspector
+        key_id: 3f2a...                 # must match public_key
+        public_key: <base64 of the raw 32 bytes>
+        meanings: [prepared, reviewed]
+        valid_from: "2024-05-01T00:00:00Z"
+        valid_until: null               # UTC ISO-8601 or null
+        revoked_at: null
+        revoked_reason: null
+
+Retired and revoked keys stay in the keyring so old reports still verify.
+"""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+import json
+import os
+import re
+from dataclasses import dataclass
+from datetime import date, datetime, timezone
+from pathlib import Path
+
+from fieldcal.errors import InputError, SignatureError
+
+MEANINGS = ("prepared", "reviewed", "approved")
+KEY_FORMAT = "fieldcal-key/v1"
+ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+
+
+@dataclass(frozen=True)
+class KeyInfo:
+    """A person's public key as in a key file or a keyring entry."""
+
+    id: str
+    name: str
+    key_id: str
+    public_key: bytes
+    meanings: tuple[str, ...]
+    valid_from: str | None = None
+    valid_until: str | None = None
+    revoked_at: str | None = None
+    revoked_reason: str | None = None
+    path: str = ""
+
+
+@dataclass(frozen=True)
+class Signer:
+    id: str
+    name: str
+    key_id: str
+    meanings: tuple[str, ...]
+    private_key: object  # Ed25519PrivateKey
+
+
+def key_id_of(public_raw: bytes) -> str:
+    return hashlib.sha256(public_raw).hexdigest()[:16]
+
+
+def key_folder(explicit=None) -> Path:
+    if explicit is not None:
+        return Path(explicit)
+    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
+    return Path(base) / "fieldcal" / "keys"
+
+
+def parse_meanings(text) -> tuple[str, ...]:
+    items = [m.strip() for m in (text.split(",") if isinstance(text, str) else text) if m.strip()]
+    bad = [m for m in items if m not in MEANINGS]
+    if bad or not items:
+        raise InputError(f"meanings must be among {', '.join(MEANINGS)}, got {text!r}")
+    return tuple(dict.fromkeys(items))
+
+
+def check_meaning(allowed, meaning, key_id: str) -> None:
+    if meaning not in MEANINGS:
+        raise InputError(f"meaning must be one of {', '.join(MEANINGS)}, got {meaning!r}")
+    if meaning not in allowed:
+        raise SignatureError(f"key {key_id} may not sign as {meaning!r} (allowed: "
+                             f"{', '.join(allowed)})")
+
+
+def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None) -> KeyInfo:
+    """Make an Ed25519 pair; the private key encrypted with ``passphrase``; mode 0600."""
+    from cryptography.hazmat.primitives import serialization as ser
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    from fieldcal.report.signing import now_utc
+
+    if not isinstance(id, str) or not ID_RE.match(id):
+        raise InputError(f"key name {id!r}: use letters, digits, '.', '_' or '-' (up to 64)")
+    if not name or not name.strip():
+        raise InputError("a key needs the printed name of its person (--name)")
+    if not passphrase:
+        raise InputError("a key needs a non-empty passphrase")
+    meanings = parse_meanings(meanings)
+    folder = key_folder(key_dir)
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    path = folder / f"{id}.key.json"
+    if path.exists():
+        raise InputError(f"a key named {id!r} exists already", context=str(path),
+                         hint="key names are never reused: choose a new --id (e.g. "
+                              f"{id}-2) and retire the old key in the keyring")
+    priv = Ed25519PrivateKey.generate()
+    pub = priv.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
+    pem = priv.private_bytes(ser.Encoding.PEM, ser.PrivateFormat.PKCS8,
+                             ser.BestAvailableEncryption(passphrase.encode("utf-8")))
+    created = now_utc()  # whole seconds, like signed_at
+    doc = {"format": KEY_FORMAT, "id": id, "name": name.strip(), "key_id": key_id_of(pub),
+           "public_key": base64.b64encode(pub).decode(), "meanings": list(meanings),
+           "created_at": created, "private_key": pem.decode("ascii")}
+    fd = os.open(str(path), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        json.dump(doc, fh, indent=1)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.chmod(path, 0o600)
+    return _info(doc, str(path))
+
+
+def _info(doc: dict, path: str) -> KeyInfo:
+    pub = base64.b64decode(doc["public_key"])
+    return KeyInfo(doc["id"], doc["name"], doc["key_id"], pub, tuple(doc["meanings"]),
+                   valid_from=doc.get("created_at"), path=path)
+
+
+def _read_key_file(path: Path) -> dict:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SignatureError(f"cannot read the key file: {exc}", context=str(path)) from None
+    need = ("format", "id", "name", "key_id", "public_key", "meanings", "private_key")
+    if not isinstance(doc, dict) or doc.get("format") != KEY_FORMAT or any(k not in doc for k in need):
+        raise SignatureError(f"not a fieldcal key file (expected {KEY_FORMAT} with "
+                             f"{', '.join(need)})", context=str(path))
+    return doc
+
+
+def list_keys(key_dir=None) -> list[KeyInfo]:
+    folder = key_folder(key_dir)
+    if not folder.is_dir():
+        return []
+    return [_info(_read_key_file(p), str(p)) for p in sorted(folder.glob("*.key.json"))]
+
+
+def find_key(ref: str, key_dir=None) -> tuple[KeyInfo, dict]:
+    """A key by name (``jqi``) or key id (16 hex digits)."""
+    folder = key_folder(key_dir)
+    path = folder / f"{ref}.key.json"
+    if ID_RE.match(ref or "") and path.is_file():
+        doc = _read_key_file(path)
+        return _info(doc, str(path)), doc
+    for p in sorted(folder.glob("*.key.json")) if folder.is_dir() else []:
+        doc = _read_key_file(p)
+        if doc["key_id"] == ref:
+            return _info(doc, str(p)), doc
+    raise SignatureError(f"no key {ref!r} in {folder}",
+                         hint="fieldcal keys list shows the keys; --key-dir points elsewhere")
+
+
+def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
+    from cryptography.hazmat.primitives import serialization as ser
+
+    info, doc = find_key(ref, key_dir)
+    try:
+        priv = ser.load_pem_private_key(doc["private_key"].encode("ascii"),
+                                        password=(passphrase or "").encode("utf-8"))
+    except (ValueError, TypeError):
+        raise SignatureError(f"wrong passphrase for key {info.id} ({info.key_id})",
+                             context=info.path) from None
+    pub = priv.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
+    if key_id_of(pub) != info.key_id or pub != info.public_key:
+        raise SignatureError("the key file's private and public keys do not match",
+                             context=info.path)
+    return Signer(info.id, info.name, info.key_id, info.meanings, priv)
+
+
+def export_keyring(infos, comment: str = "") -> str:
+    """A keyring (YAML text) trusting ``infos`` from their creation on."""
+    import yaml
+
+    keys = [{"id": k.id, "name": k.name, "key_id": k.key_id,
+             "public_key": base64.b64encode(k.public_key).decode(), "meanings": list(k.meanings),
+             "valid_from": k.valid_from, "valid_until": k.valid_until,
+             "revoked_at": k.revoked_at, "revoked_reason": k.revoked_reason} for k in infos]
+    head = ("# fieldcal keyring: public keys trusted to sign reports (QA maintains it).\n"
+            "# Times are UTC ISO-8601. Revoke with revoked_at + revoked_reason; never delete.\n")
+    if comment:
+        head += f"# {comment}\n"
+    return head + yaml.safe_dump({"keyring": 1, "keys": keys}, sort_keys=False,
+                                 allow_unicode=True)
+
+
+def parse_time(v, where: str) -> datetime | None:
+    """A keyring time: UTC ISO-8601 text (or a YAML timestamp/date); None for null."""
+    if v is None or v == "":
+        return None
+    if isinstance(v, datetime):
+        dt = v
+    elif isinstance(v, date):
+        dt = datetime(v.year, v.month, v.day)
+    else:
+        try:
+            dt = datetime.fromisoformat(str(v).replace("Z", "+00:00"))
+        except ValueError:
+            raise SignatureError(f"expected a UTC ISO-8601 time such as 2024-05-01T12:00:00Z, "
+                                 f"got {v!r}", context=where) from None
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    return dt.astimezone(timezone.utc)

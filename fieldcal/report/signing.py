@@ -1,0 +1,193 @@
+"""Signing a report: DSSE envelopes with in-toto Statement v1 payloads, Ed25519 (quality.md).
+
+``REPORT.xlsx.sig.json`` holds the signatures of one report, oldest first::
+
+    {"format": "fieldcal-signatures/v1", "report": "FC-....xlsx",
+     "envelopes": [{"payloadType": "application/vnd.in-toto+json",
+                    "payload": "<base64 Statement>",
+                    "signatures": [{"keyid": "<key id>", "sig": "<base64 Ed25519>"}]}, ...]}
+
+One DSSE envelope per signature: DSSE signs one payload, and each signer's meaning, name and
+time must be inside what they sign, so a QA approval made days after the operator's
+"prepared" is a second envelope over the same subject (the in-toto bundle practice). The
+signature is over the DSSE pre-authentication encoding
+``"DSSEv1" SP len(type) SP type SP len(body) SP body``.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+
+from fieldcal import __version__
+from fieldcal.errors import InputError, SignatureError
+
+SIG_FORMAT = "fieldcal-signatures/v1"
+PAYLOAD_TYPE = "application/vnd.in-toto+json"
+STATEMENT_TYPE = "https://in-toto.io/Statement/v1"
+PREDICATE_TYPE = "https://fieldcal.dev/report-signature/v1"
+
+
+def now_utc() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def sig_path_for(report) -> Path:
+    p = Path(report)
+    return p.with_name(p.name + ".sig.json")
+
+
+def pae(payload_type: str, body: bytes) -> bytes:
+    t = payload_type.encode("utf-8")
+    return b"DSSEv1 %d %s %d %s" % (len(t), t, len(body), body)
+
+
+def statement(report_name: str, sha256: str, signer, meaning: str, signed_at: str, content,
+              fields: dict, supersedes, reason, visible: bool) -> dict:
+    return {
+        "_type": STATEMENT_TYPE,
+        "subject": [{"name": report_name, "digest": {"sha256": sha256}}],
+        "predicateType": PREDICATE_TYPE,
+        "predicate": {
+            "signer": {"id": signer.id, "name": signer.name, "key_id": signer.key_id},
+            "meaning": meaning,
+            "signed_at": signed_at,
+            "report_id": fields.get("Report id"),
+            "content_digest": {"algorithm": "fieldcal-cells/v1", "sha256": content.sha256,
+                               "sheets": content.sheets},
+            "campaign": {"id": fields.get("Campaign"), "audit_head": fields.get("Audit-chain head")},
+            "tool": {"name": "fieldcal", "version": __version__},
+            "supersedes": supersedes,
+            "reason": reason,
+            "visible_on_signature_sheet": visible,
+        },
+    }
+
+
+def envelope(stmt: dict, signer) -> dict:
+    body = json.dumps(stmt, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    sig = signer.private_key.sign(pae(PAYLOAD_TYPE, body))
+    return {"payloadType": PAYLOAD_TYPE, "payload": base64.b64encode(body).decode(),
+            "signatures": [{"keyid": signer.key_id, "sig": base64.b64encode(sig).decode()}]}
+
+
+def read_sig_file(path) -> dict:
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SignatureError(f"signature file is not valid JSON: {exc}", context=str(p)) from None
+    if not isinstance(doc, dict) or doc.get("format") != SIG_FORMAT or \
+            not isinstance(doc.get("envelopes"), list):
+        raise SignatureError(f"not a fieldcal signature file (expected format {SIG_FORMAT} "
+                             "and a list 'envelopes')", context=str(p))
+    return doc
+
+
+def add_signature(report, signer, meaning: str, content=None, sha256: str | None = None,
+                  signed_at: str | None = None, visible: bool = False, supersedes=None,
+                  reason=None) -> Path:
+    """Sign the report's exact bytes; create or extend REPORT.sig.json (atomically)."""
+    from fieldcal.report import digest
+    from fieldcal.report.keys import check_meaning
+    from fieldcal.report.workbook import write_bytes_atomic
+
+    report = Path(report)
+    check_meaning(signer.meanings, meaning, signer.key_id)
+    sha256 = sha256 or digest.file_sha256(report)
+    content = content or digest.content_digest(report)
+    fields = content.signature_fields
+    if not fields.get("Report id"):
+        raise InputError("this workbook has no fieldcal Signature sheet with a report id",
+                         context=str(report), hint="sign reports written by fieldcal report")
+    sp = sig_path_for(report)
+    doc = {"format": SIG_FORMAT, "report": report.name, "envelopes": []}
+    if sp.exists():
+        doc = read_sig_file(sp)
+        for env in doc["envelopes"]:
+            try:
+                subj = json.loads(base64.b64decode(env["payload"]))["subject"][0]["digest"]["sha256"]
+            except (KeyError, IndexError, TypeError, ValueError):
+                raise SignatureError("an existing signature in the file is unreadable",
+                                     context=str(sp), hint="fieldcal verify says more") from None
+            if subj != sha256:
+                raise SignatureError("the existing signatures are for other bytes than this "
+                                     "report", context=str(sp), hint="fieldcal verify REPORT")
+    stmt = statement(report.name, sha256, signer, meaning, signed_at or now_utc(), content,
+                     fields, supersedes, reason, visible)
+    doc["envelopes"].append(envelope(stmt, signer))
+    write_bytes_atomic(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
+    return sp
+
+
+def audit_detail(report_id, path, sha, signer, meaning, signed_at, supersedes, reason,
+                 visible) -> dict:
+    return {"report_id": report_id, "file": Path(path).name, "sha256": sha,
+            "key_id": signer.key_id, "signer": signer.id, "name": signer.name,
+            "meaning": meaning, "signed_at": signed_at, "supersedes": supersedes,
+            "reason": reason, "visible_on_signature_sheet": visible}
+
+
+def record(folder, actor: str, action: str, detail: dict) -> str:
+    """Append a report event to the campaign's audit trail; returns the entry's hash."""
+    from fieldcal.campaign.manifest import STORE
+    from fieldcal.store import Store
+
+    with Store.open(Path(folder) / STORE) as st:
+        return st.audit(actor, action, detail)
+
+
+def find_campaign(report, explicit=None) -> Path:
+    """The campaign folder of a report: ``explicit``, else the nearest folder above the
+    report holding campaign.yaml and fieldcal.db."""
+    from fieldcal.campaign.manifest import MANIFEST, STORE
+
+    if explicit is not None:
+        return Path(explicit)
+    for folder in Path(report).resolve().parents:
+        if (folder / MANIFEST).is_file() and (folder / STORE).is_file():
+            return folder
+    raise InputError("cannot tell which campaign this report belongs to",
+                     context=str(report), hint="pass --campaign DIR (the signature is recorded "
+                                               "in that campaign's audit trail)")
+
+
+def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, reason=None):
+    """``fieldcal sign``: a detached signature over an existing report, recorded in the
+    campaign's audit trail. Returns (sig_path, statement predicate)."""
+    from fieldcal.report import digest
+    from fieldcal.store import Store
+
+    report = Path(report)
+    if supersedes is not None and not (reason or "").strip():
+        raise InputError("a signature naming a superseded report needs a reason",
+                         hint="add --reason TEXT")
+    sha = digest.file_sha256(report)
+    content = digest.content_digest(report)
+    fields = content.signature_fields
+    shown = fields.get("Supersedes")
+    if supersedes is None and shown not in (None, "none"):
+        supersedes, reason = shown, reason or fields.get("Reason")
+    elif supersedes is not None and shown not in (None, "none", supersedes):
+        raise InputError(f"the report itself supersedes {shown}, not {supersedes}",
+                         context=str(report))
+    folder = find_campaign(report, campaign)
+    from fieldcal.campaign.manifest import STORE
+
+    with Store.open(folder / STORE) as st:
+        head = fields.get("Audit-chain head") or ""
+        if not st.has_audit_hash(head):
+            raise SignatureError("the report's audit-chain head is not in this campaign's store",
+                                 context=str(folder), hint="pass the report's own campaign")
+        signed_at = now_utc()
+        sp = add_signature(report, signer, meaning, content, sha, signed_at, False,
+                           supersedes, reason)
+        st.audit(signer.id, "report_signed", audit_detail(
+            fields.get("Report id"), report, sha, signer, meaning, signed_at, supersedes,
+            reason, False))
+    return sp, {"report_id": fields.get("Report id"), "signed_at": signed_at,
+                "supersedes": supersedes}

@@ -1,0 +1,205 @@
+"""Verifying a signed report: every problem found, each with its own exact message.
+
+Checked per signature: the envelope's form, the Ed25519 signature over the DSSE PAE, the key
+in the keyring (unknown, revoked, outside valid-from/until at signing time), the meaning
+allowed for that key, the printed name against the keyring. Checked for the file: its
+SHA-256 against the signed subject (bytes altered), its cell-by-cell content digest (bytes
+altered but content unchanged, or content altered on which sheets, or the signature moved
+from another report), and with a campaign store, that the signed audit head is in it.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fieldcal.errors import InputError, SignatureError
+from fieldcal.report import digest
+from fieldcal.report.signing import PAYLOAD_TYPE, PREDICATE_TYPE, STATEMENT_TYPE, pae, read_sig_file, sig_path_for
+
+
+@dataclass
+class SigResult:
+    key_id: str
+    name: str
+    meaning: str
+    signed_at: str
+    valid: bool = True
+
+
+@dataclass
+class Verification:
+    report: str
+    report_sha256: str
+    signatures: list[SigResult] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def valid(self) -> bool:
+        return not self.problems and bool(self.signatures) and all(s.valid for s in self.signatures)
+
+    def to_json(self) -> dict:
+        return {"valid": self.valid, "report_sha256": self.report_sha256,
+                "signatures": [s.__dict__.copy() for s in self.signatures],
+                "problems": list(self.problems)}
+
+
+def _decode(env, n: int, problems: list[str]):
+    """(statement, body, keyid, sig bytes) of envelope ``n``, or None with a problem."""
+    try:
+        if env.get("payloadType") != PAYLOAD_TYPE:
+            raise ValueError(f"payloadType is not {PAYLOAD_TYPE}")
+        body = base64.b64decode(env["payload"], validate=True)
+        sigs = env["signatures"]
+        if not isinstance(sigs, list) or len(sigs) != 1:
+            raise ValueError("expected exactly one signature per envelope")
+        keyid, sig = str(sigs[0]["keyid"]), base64.b64decode(sigs[0]["sig"], validate=True)
+        stmt = json.loads(body)
+        if stmt.get("_type") != STATEMENT_TYPE or stmt.get("predicateType") != PREDICATE_TYPE:
+            raise ValueError("the payload is not a fieldcal in-toto Statement v1")
+        pred = stmt["predicate"]
+        for k, typ in (("signer", dict), ("meaning", str), ("signed_at", str),
+                       ("content_digest", dict), ("campaign", dict)):
+            if not isinstance(pred.get(k), typ):
+                raise ValueError(f"the statement has no {k!r} ({typ.__name__})")
+        if not isinstance(stmt["subject"][0]["digest"]["sha256"], str):
+            raise ValueError("the statement's subject has no sha256")
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError, binascii.Error) as exc:
+        problems.append(f"signature {n}: malformed envelope ({exc})")
+        return None
+    return stmt, body, keyid, sig
+
+
+def _check_key(n, pred, keyid, body, sig, keyring, res: SigResult, problems) -> None:
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+    from fieldcal.report.keys import parse_time
+
+    label = f"signature {n} ({res.meaning} by {res.name}, key {keyid})"
+
+    def bad(msg: str) -> None:
+        res.valid = False
+        problems.append(f"{label}: {msg}")
+
+    if keyring is None:
+        return bad("unknown key: no keyring given (pass --keyring FILE)")
+    entry = keyring.keys.get(keyid)
+    if entry is None:
+        return bad(f"unknown key: {keyid} is not in the keyring {keyring.path}")
+    try:
+        Ed25519PublicKey.from_public_bytes(entry.info.public_key).verify(sig, pae(PAYLOAD_TYPE, body))
+    except InvalidSignature:
+        bad("signature invalid: the signed statement was altered after signing, or this key "
+            "did not sign it")
+    if pred["signer"].get("key_id") != keyid:
+        bad(f"signature invalid: the statement names key {pred['signer'].get('key_id')}")
+    if pred["signer"].get("name") != entry.info.name:
+        bad(f"printed name {pred['signer'].get('name')!r} differs from the keyring's "
+            f"{entry.info.name!r}")
+    try:
+        at = parse_time(pred["signed_at"], "signed_at")
+    except SignatureError:
+        return bad(f"signed_at {pred['signed_at']!r} is not a UTC time")
+    if entry.revoked_at is not None and at >= entry.revoked_at:
+        why = f" ({entry.info.revoked_reason})" if entry.info.revoked_reason else ""
+        bad(f"key revoked at {entry.info.revoked_at}{why}, before this signature "
+            f"({pred['signed_at']})")
+    if (entry.valid_from is not None and at < entry.valid_from) or \
+            (entry.valid_until is not None and at > entry.valid_until):
+        bad(f"key not valid at signing time {pred['signed_at']} (valid from "
+            f"{entry.info.valid_from or 'always'} until {entry.info.valid_until or 'open'})")
+    if res.meaning not in entry.info.meanings:
+        bad(f"meaning {res.meaning!r} not allowed for this key (allowed: "
+            f"{', '.join(entry.info.meanings)})")
+
+
+def _check_file(stmt, n, sha, content_fn, res: SigResult, problems) -> None:
+    pred = stmt["predicate"]
+    if stmt["subject"][0]["digest"]["sha256"] == sha:
+        return
+    res.valid = False
+    try:
+        content = content_fn()
+    except InputError as exc:
+        problems.append(f"signature {n}: bytes altered: the file no longer reads as a "
+                        f"workbook ({exc.message})")
+        return
+    signed = pred["content_digest"]
+    mine, theirs = content.signature_fields.get("Report id"), pred.get("report_id")
+    if signed.get("sha256") == content.sha256:
+        problems.append(f"signature {n}: bytes altered, content unchanged: the file was "
+                        "re-saved or re-zipped but every cell is as signed (the signature "
+                        "covers the exact bytes)")
+    elif theirs and mine != theirs:
+        problems.append(f"signature {n}: signature belongs to another report: it signs report "
+                        f"{theirs} ({stmt['subject'][0].get('name')}), this file is report "
+                        f"{mine or 'without a report id'}")
+    else:
+        sheets = digest.changed_sheets(signed.get("sheets") or {}, content.sheets)
+        problems.append(f"signature {n}: content altered: cells changed on sheet(s) "
+                        f"{', '.join(sheets) or '?'} since signing")
+
+
+def verify_report(report, keyring=None, campaign=None) -> Verification:
+    """Check every signature of ``report`` (``keyring``: a Keyring or None; ``campaign``:
+    a campaign folder whose store must hold the signed audit heads)."""
+    report = Path(report)
+    if not report.is_file():
+        raise InputError("report not found", context=str(report))
+    out = Verification(str(report), digest.file_sha256(report))
+    sp = sig_path_for(report)
+    try:
+        doc = read_sig_file(sp)
+    except FileNotFoundError:
+        out.problems.append(f"no signature: {sp.name} not found beside the report")
+        return out
+    except SignatureError as exc:
+        out.problems.append(str(exc))
+        return out
+    if not doc["envelopes"]:
+        out.problems.append(f"no signature: {sp.name} holds no envelope")
+    cache: list = []
+
+    def content():
+        if not cache:
+            cache.append(digest.content_digest(report))
+        return cache[0]
+
+    heads = []
+    for n, env in enumerate(doc["envelopes"], start=1):
+        dec = _decode(env if isinstance(env, dict) else {}, n, out.problems)
+        if dec is None:
+            out.signatures.append(SigResult("", "", "", "", False))
+            continue
+        stmt, body, keyid, sig = dec
+        pred = stmt["predicate"]
+        res = SigResult(keyid, str(pred["signer"].get("name")), str(pred["meaning"]),
+                        str(pred["signed_at"]))
+        out.signatures.append(res)
+        _check_key(n, pred, keyid, body, sig, keyring, res, out.problems)
+        _check_file(stmt, n, out.report_sha256, content, res, out.problems)
+        heads.append((n, res, pred.get("campaign") or {}))
+    if campaign is not None:
+        _check_campaign(campaign, heads, out.problems)
+    return out
+
+
+def _check_campaign(folder, heads, problems) -> None:
+    from fieldcal.campaign.manifest import STORE
+    from fieldcal.store import Store
+
+    with Store.open(Path(folder) / STORE) as st:
+        cid = st.meta_get("campaign")
+        for n, res, camp in heads:
+            if camp.get("id") != cid:
+                res.valid = False
+                problems.append(f"signature {n}: campaign mismatch: signed for campaign "
+                                f"{camp.get('id')!r}, the store at {folder} is {cid!r}")
+            elif not st.has_audit_hash(str(camp.get("audit_head"))):
+                res.valid = False
+                problems.append(f"signature {n}: campaign mismatch: audit head "
+                                f"{camp.get('audit_head')} is not in the store at {folder}")
