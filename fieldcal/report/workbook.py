@@ -174,6 +174,12 @@ def render(data, branding, signatures: list[dict] | None = None):
     records.observations(new("Observations"), data)
     records.audit(new("Audit"), data)
     records.signature(new("Signature"), data, signatures or [])
+    for ws in wb.worksheets:  # printable: landscape, every column on the page width
+        ws.page_setup.orientation = "landscape"
+        ws.page_setup.paperSize = ws.PAPERSIZE_A4
+        ws.sheet_properties.pageSetUpPr.fitToPage = True
+        ws.page_setup.fitToWidth = 1
+        ws.page_setup.fitToHeight = 0
     props = wb.properties
     props.creator = f"fieldcal {data.tool_version}"
     props.title = clean_text(f"fieldcal report {data.report_id} ({data.campaign})")
