@@ -6,7 +6,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from fieldcal.campaign.manifest import MANIFEST, STORE, load_campaign
+from fieldcal.campaign.manifest import MANIFEST, load_campaign
 from fieldcal.errors import FieldcalError, InputError, StoreError
 
 

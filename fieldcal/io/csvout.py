@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
-import os
-import tempfile
 
-from fieldcal.errors import InputError
 
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
 
@@ -24,31 +21,9 @@ def safe_cell(text: str) -> str:
 
 def atomic_write(path: str, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temp file in the same folder, fsync and rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=".fieldcal-", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise InputError(f"cannot write to the folder: {exc.strerror}", context=str(path)) from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise InputError(f"cannot write the file: {exc.strerror}", context=str(path)) from None
-    try:
-        dfd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    from fieldcal.fileio import atomic_write as _write
+
+    _write(path, data)
 
 
 def points_csv(names, xyz_mm, rounds=None, stations=None) -> str:

@@ -7,7 +7,6 @@ sees, its level, the export layout, the instrument noise model (domain.md §10) 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Literal, Optional
 
@@ -18,6 +17,7 @@ from fieldcal.core.transforms import Transform
 from fieldcal.core.uncertainty import AT901, PERFECT, TrackerNoise, simulate_readings
 from fieldcal.errors import InputError, RecipeError
 from fieldcal.procedure import yamlsrc
+from fieldcal.fileio import atomic_write
 from fieldcal.sim import exports
 
 NOISE_MODELS = {"AT901": AT901, "none": PERFECT}
@@ -132,7 +132,7 @@ def simulate(site: Site, out_dir) -> Path:
     }
     text = (f"# Simulated campaign written by fieldcal simulate (seed {site.seed}, noise: {noise.name}).\n"
             + yaml.safe_dump(manifest, sort_keys=False, allow_unicode=True))
-    _atomic_write(out / "campaign.yaml", text.encode("utf-8"))
+    atomic_write(out / "campaign.yaml", text.encode("utf-8"))
     return out
 
 
@@ -174,15 +174,6 @@ def _write(out: Path, st: SiteStation, rounds: list[dict]) -> list[str]:
                 files.append((f"{stem}-r{k}.xyz", exports.metrolog_xyz(pts, decimal_comma=(k % 2 == 0))))
     rel = []
     for name, data in files:
-        _atomic_write(out / "exports" / name, data)
+        atomic_write(out / "exports" / name, data)
         rel.append(f"exports/{name}")
     return rel
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
