@@ -23,11 +23,13 @@ from fieldcal.errors import FieldcalError
 COMMAND_MODULES = (
     "fieldcal.cli.demo",
     "fieldcal.cli.campaign",
+    "fieldcal.cli.guide",
     "fieldcal.cli.simulate",
     "fieldcal.cli.procedures",
     "fieldcal.cli.fit",
     "fieldcal.cli.imports",
     "fieldcal.cli.multilat",
+    "fieldcal.cli.report",
 )
 
 app = typer.Typer(
@@ -65,6 +67,38 @@ def _root(
 
 for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
+
+
+def _split_example(text: str | None) -> tuple[str | None, str | None]:
+    """Move the trailing 'Example: ...' paragraph of a help text into the epilog."""
+    if not text or "Example:" not in text:
+        return text, None
+    import inspect
+
+    body = inspect.cleandoc(text)
+    head, _, example = body.rpartition("Example:")
+    return head.rstrip(), "Example: " + " ".join(example.split())
+
+
+def _examples_last(group: typer.Typer) -> None:
+    """Every command's --help ends with its example (typer prints the epilog after the options)."""
+    for cmd in group.registered_commands:
+        if cmd.epilog is None:
+            cmd.help, cmd.epilog = _split_example(cmd.help or (cmd.callback.__doc__ if cmd.callback else None))
+    for sub in group.registered_groups:
+        info = sub.typer_instance.info
+        help_text = sub.help if isinstance(sub.help, str) else info.help
+        h, e = _split_example(help_text if isinstance(help_text, str) else None)
+        if e:
+            sub.help = info.help = h
+            sub.epilog = info.epilog = e
+        _examples_last(sub.typer_instance)
+
+
+_examples_last(app)
+app.info.help, app.info.epilog = _split_example(app.info.help)
+if app.registered_callback is not None:
+    app.registered_callback.help, app.registered_callback.epilog = app.info.help, app.info.epilog
 
 
 def _crash_log(exc: BaseException) -> str:

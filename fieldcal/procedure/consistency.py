@@ -53,8 +53,10 @@ def consistency_step(ctx, step) -> StepOutput:
             continue
         fits, in_rounds, fit_outcomes = [], [], []
         nominal = _xyz(field, ref)
+        excl = [n for n in step.get("exclude") or () if n in ref]
         for k, r in enumerate(inside, start=1):
-            res = fit(ref, _xyz(r, ref), nominal, tolerance=fit_tol)
+            res = fit(ref, _xyz(r, ref), nominal, tolerance=fit_tol, exclude=excl,
+                      free=tuple(step.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz")))
             fits.append(_fit_summary(res, k))
             fit_outcomes.append(res.outcome)
             in_rounds.append(dict(zip(checks, res.transform.apply(_xyz(r, checks)).tolist())))
@@ -73,5 +75,9 @@ def consistency_step(ctx, step) -> StepOutput:
     outcome = worst(*outcomes) if outcomes else "fail"
     if skipped and outcome == "pass":
         outcome = "warn"
+    excl = [n for n in step.get("exclude") or () if n in ref]
+    if excl:
+        parts.append(f"excluded from the fits: {', '.join(excl)}")
     return StepOutput(outcome, "; ".join(parts) or "no inner field published",
-                      {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol, "all_tol": all_tol})
+                      {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol, "all_tol": all_tol,
+                       **({"excluded": excl} if excl else {})})

@@ -19,38 +19,59 @@ class Operator(Protocol):
 
     def measurements(self, ctx, step, points: list[str], rounds: int) -> dict: ...
 
+    def distances(self, ctx, step) -> dict: ...
+
     def show(self, ctx, step, report) -> None: ...
+
+    # optional: on_failure(ctx, step, report) -> dict | None, a decision after a failed step
+    # (see fieldcal.procedure.run); reset(ctx, step) when a measurement step is redone.
+
+
+def export_options(campaign_folder: Path, data):
+    """The import options of a station's campaign.yaml entry (profile, format, units, sheet)."""
+    from fieldcal.io import ImportOptions, load_profile
+
+    opts = load_profile(str(campaign_folder / data.profile)) if data.profile else ImportOptions()
+    return opts.merged(format=data.format, units=data.units, sheet=data.sheet)
+
+
+def export_path(campaign_folder: Path, rel_path: str) -> Path:
+    path = Path(rel_path)
+    return path if path.is_absolute() else campaign_folder / path
 
 
 def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, station: str, data, actor: str,
-                  where: str, dedupe: bool = True) -> int | None:
+                  where: str, dedupe: bool = True, reimport: bool = False) -> int | None:
     """Import one export file for a station, unless these bytes are already imported there.
 
     One store transaction per file: the raw bytes, the import row and all its observations.
     Rounds continue after the rounds already stored for the station. Returns the import id
-    (None when it was already there).
+    (None when it was already there; ``dedupe=False`` imports them again). Bytes whose import
+    was superseded (undone, remeasured) count as already there unless ``reimport``.
     """
-    from fieldcal.io import ImportOptions, load_profile, read_export
+    from fieldcal.io import read_export
 
-    path = Path(rel_path)
-    if not path.is_absolute():
-        path = campaign_folder / path
+    path = export_path(campaign_folder, rel_path)
     try:
         raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError(f"export not found: {path}", context=where,
                          hint="check the path under exports: (relative to the campaign folder)") from None
     sha = hashlib.sha256(raw).hexdigest()
-    current = store.imports(procedure=procedure, station=station)
+    current = store.imports(procedure=procedure, station=station, include_superseded=not reimport)
     if dedupe and any(imp.raw_sha256 == sha for imp in current):
         return None
-    opts = load_profile(str(campaign_folder / data.profile)) if data.profile else ImportOptions()
-    opts = opts.merged(format=data.format, units=data.units, sheet=data.sheet)
-    result = read_export(str(path), opts)
+    result = read_export(str(path), export_options(campaign_folder, data))
+    return store_import(store, path.name, raw, result, procedure, station, data.rename, actor)
+
+
+def store_import(store, filename: str, raw: bytes, result, procedure: str, station: str, rename: dict,
+                 actor: str) -> int:
+    """Store a read export (``result`` of read_export over ``raw``) as one import of the station."""
     offset = max((o.round for o in store.observations(procedure=procedure, station=station)), default=0)
     obs = []
     for i, o in enumerate(result.observations):
-        name = data.rename.get(o.point, o.point)
+        name = rename.get(o.point, o.point)
         try:
             col = o.provenance("x").column
         except KeyError:
@@ -60,7 +81,7 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
             "sigma": list(o.sigma) if o.sigma else None, "line": int(o.source.line), "column": col,
             "text": _line_text(result, i), "time": o.time or None, "comment": o.comment or None,
         })
-    store.add_raw_file(path.name, raw, actor=actor)
+    sha = store.add_raw_file(filename, raw, actor=actor)
     return store.add_import(procedure, station, None, sha, result.format, result.units, obs, actor=actor)
 
 
@@ -142,6 +163,16 @@ class BatchOperator:
         station = step["station"]
         data = self._data(ctx, station)
         done = self.store.imports(procedure=ctx.procedure, station=station)
+        where = self.campaign.where("procedures", ctx.index, "stations", station)
+        history = self.store.imports(procedure=ctx.procedure, station=station, include_superseded=True)
+        if any(imp.actor != self.actor or imp.superseded_by is not None for imp in history):
+            # measured (or corrected) in a guided session: the store is the record of this
+            # station, campaign.yaml's export list is not applied again
+            try:
+                return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
+            except InputError as exc:
+                exc.hint = f"this station was measured in a guided session: fieldcal guide {self.campaign.folder}"
+                raise
         for k, rel in enumerate(data.exports):
             where = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
             if k < len(done):
@@ -155,7 +186,6 @@ class BatchOperator:
             # files are rounds in the order listed; byte-identical rounds are imported as given
             import_export(self.store, self.campaign.folder, rel, ctx.procedure, station, data, self.actor, where,
                           dedupe=False)
-        where = self.campaign.where("procedures", ctx.index, "stations", station)
         return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
 
     def distances(self, ctx, step) -> dict:

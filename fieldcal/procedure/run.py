@@ -4,6 +4,12 @@ and guided runs (the operator is injected).
 A finished step is not redone: each step's inputs are digested (recipe, resolved step,
 upstream values, operator data); when the latest recorded run has the same digest its stored
 values are reused. ``redo`` retires the named steps' runs first.
+
+After a step that fails, an operator with ``on_failure(ctx, step, report)`` may decide
+(a dict with ``action``): ``remeasure`` (the step's measurements are superseded and measured
+again), ``exclude`` a point with a reason (kept in the store, so ``fieldcal run`` sees it too),
+``accept`` with a reason (a deviation in the step's values and the audit trail) or ``stop``.
+None (and an operator without the hook, like the batch operator) continues.
 """
 
 from __future__ import annotations
@@ -19,6 +25,26 @@ from fieldcal.procedure.load import LoadedRecipe, check_semantics, load_recipe, 
 from fieldcal.procedure.steps import OUTCOME_ORDER, REGISTRY, worst
 
 OPERATOR_KINDS = ("station", "level", "measure", "distances")
+EXCLUDABLE = {"locate": "points", "transfer": "common", "consistency": "reference"}  # kind -> fit points key
+_REF_KEYS = ("level", "measure", "transforms", "source", "target", "outside", "inside", "distances")
+
+
+class RunStopped(Exception):
+    """The operator stopped the run (quit, end of input, a stop decision). Nothing is lost:
+    running again resumes at the step where it stopped."""
+
+    def __init__(self, reason: str, procedure: str = "", step: str = "") -> None:
+        super().__init__(reason)
+        self.reason, self.procedure, self.step = reason, procedure, step
+
+
+def exclusion_key(procedure: str, step_id: str) -> str:
+    return f"exclude/{procedure}/{step_id}"
+
+
+def exclusions(store, procedure: str, step_id: str) -> dict:
+    """{point: reason} excluded from the step's fit by a decision (empty when none)."""
+    return dict(store.meta_get(exclusion_key(procedure, step_id)) or {})
 
 
 def digest(obj) -> str:
@@ -73,6 +99,7 @@ class Context:
         self.operator = operator
         self.campaign = campaign
         self.values: dict[str, dict] = {}
+        self.digests: dict[str, str] = {}
         self.pending_publish = None
 
     def field(self, name: str, required: bool = True):
@@ -133,7 +160,10 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
     for i, (loaded, params, steps) in enumerate(plans):
         ctx = Context(i, loaded, params, store, operator, campaign)
         upstream: dict[str, str] = {}
-        for k, step in enumerate(steps):
+        done: list[StepReport] = []
+        k = 0
+        while k < len(steps):
+            step = _with_exclusions(store, loaded.name, steps[k])
             kind = REGISTRY[step["kind"]]
             try:
                 sr = _run_step(ctx, kind, step, upstream, store, operator)
@@ -146,9 +176,27 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
                 else:
                     exc.message = f"{loaded.name}: step '{step['id']}': {exc.message}"
                 raise
-            report.steps.append(sr)
+            decision = _decision(ctx, step, sr, operator)
+            if decision is not None:
+                action = decision.get("action")
+                if action == "stop":
+                    raise RunStopped(decision.get("reason") or "stopped by the operator", loaded.name, step["id"])
+                if action == "exclude":
+                    _exclude(ctx, step, decision, operator.actor)
+                    continue  # the same step again, without the point
+                if action == "remeasure":
+                    k = _remeasure(ctx, steps, step, decision, operator)
+                    del done[k:]
+                    continue
+                if action == "accept":
+                    sr = _accept(ctx, step, sr, decision, upstream, operator.actor)
+                else:
+                    raise InputError(f"unknown decision {action!r}", context=f"{loaded.name}: step '{step['id']}'")
+            done.append(sr)
+            k += 1
             if on_step:
                 on_step(ctx, step, sr)
+        report.steps.extend(done)
         report.details[loaded.name] = dict(ctx.values)
         for s in steps:
             if s["kind"] == "consistency":
@@ -158,13 +206,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
 
 
 def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
-    refs = []
-    for key in ("level", "measure", "transforms", "source", "target", "outside", "inside", "distances"):
-        v = step.get(key)
-        if isinstance(v, str):
-            refs.append(v)
-        elif isinstance(v, list):
-            refs.extend(v)
+    refs = _refs(step)
     inputs = {"recipe": ctx.recipe_sha256, "step": step, "upstream": {r: upstream.get(r) for r in refs}}
     if step["kind"] in ("locate", "consistency"):
         names = [step["field"]] if step["kind"] == "locate" else ["inner/" + m for m in step["methods"]]
@@ -195,10 +237,108 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
             store.publish_field(name, points, prov, run_id, actor=operator.actor)
         ctx.pending_publish = None
     ctx.values[step["id"]] = values
+    ctx.digests[step["id"]] = d
     upstream[step["id"]] = digest(values)
     sr = StepReport(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
     operator.show(ctx, step, sr)
     return sr
+
+
+def _refs(step: dict) -> list[str]:
+    refs = []
+    for key in _REF_KEYS:
+        v = step.get(key)
+        if isinstance(v, str):
+            refs.append(v)
+        elif isinstance(v, list):
+            refs.extend(v)
+    return refs
+
+
+def _with_exclusions(store, procedure: str, step: dict) -> dict:
+    """The step with ``exclude`` from the store's decisions; unchanged (same digest) when none."""
+    if step["kind"] not in EXCLUDABLE:
+        return step
+    excl = exclusions(store, procedure, step["id"])
+    return dict(step, exclude=sorted(excl)) if excl else step
+
+
+def _decision(ctx, step, sr: StepReport, operator):
+    """Ask the operator about a failed step (not when a deviation was already accepted)."""
+    hook = getattr(operator, "on_failure", None)
+    if hook is None or sr.outcome != "fail" or "deviation" in ctx.values.get(step["id"], {}):
+        return None
+    return hook(ctx, step, sr)
+
+
+def _audit_decision(ctx, step, decision: dict, actor: str, **extra) -> None:
+    ctx.store.audit(actor, "decision", {"procedure": ctx.procedure, "step": step["id"],
+                                         **{k: v for k, v in decision.items()}, **extra})
+
+
+def _exclude(ctx, step, decision: dict, actor: str) -> None:
+    point, reason = decision.get("point"), (decision.get("reason") or "").strip()
+    key = EXCLUDABLE.get(step["kind"])
+    where = f"{ctx.procedure}: step '{step['id']}'"
+    if key is None or point not in step[key]:
+        raise InputError(f"cannot exclude {point!r} from this step", context=where,
+                         hint=f"exclude one of {', '.join(step[key]) if key else '(no fit points)'}")
+    if not reason:
+        raise InputError("an exclusion needs a reason", context=where)
+    excl = exclusions(ctx.store, ctx.procedure, step["id"])
+    excl[point] = reason
+    _audit_decision(ctx, step, decision, actor)
+    ctx.store.meta_set(exclusion_key(ctx.procedure, step["id"]), excl, actor=actor)
+
+
+def measurement_steps(steps: list[dict], step: dict) -> list[dict]:
+    """The operator measurement steps (measure, distances) a step depends on, in recipe order."""
+    by_id = {s["id"]: s for s in steps}
+    found: dict[str, dict] = {}
+    todo = list(_refs(step))
+    while todo:
+        ref = todo.pop()
+        s = by_id.get(ref)
+        if s is None or ref in found:
+            continue
+        if s["kind"] in ("measure", "distances"):
+            found[ref] = s
+        elif s["kind"] not in OPERATOR_KINDS:
+            todo.extend(_refs(s))
+    return [s for s in steps if s["id"] in found]
+
+
+def _remeasure(ctx, steps, step, decision: dict, operator) -> int:
+    """Supersede the measurements behind ``step``; return the index to run again from."""
+    redo = measurement_steps(steps, step)
+    if not redo:
+        raise InputError("nothing to remeasure for this step", context=f"{ctx.procedure}: step '{step['id']}'")
+    reason = (decision.get("reason") or "").strip() or f"remeasure after {step['id']} failed"
+    _audit_decision(ctx, step, decision, operator.actor, remeasure=[s["id"] for s in redo])
+    for s in redo:
+        if s["kind"] == "measure":
+            for imp in ctx.store.imports(procedure=ctx.procedure, station=s["station"]):
+                ctx.store.supersede_import(imp.id, reason, operator.actor)
+        reset = getattr(operator, "reset", None)
+        if reset is not None:
+            reset(ctx, s)
+    first = redo[0]["id"]
+    return next(i for i, s in enumerate(steps) if s["id"] == first)
+
+
+def _accept(ctx, step, sr: StepReport, decision: dict, upstream: dict, actor: str) -> StepReport:
+    """Keep the failed result as a deviation with its reason (a new step run, same inputs)."""
+    reason = (decision.get("reason") or "").strip()
+    if not reason:
+        raise InputError("accepting a failed result needs a reason", context=f"{ctx.procedure}: step '{step['id']}'")
+    deviation = {"reason": reason, "actor": actor, "outcome": sr.outcome, "message": sr.message}
+    values = dict(ctx.values[step["id"]], deviation=deviation)
+    message = f"{sr.message}; accepted as a deviation by {actor}: {reason}"
+    _audit_decision(ctx, step, decision, actor)
+    ctx.store.record_step(ctx.procedure, step["id"], sr.outcome, message, ctx.digests[step["id"]], values, actor=actor)
+    ctx.values[step["id"]] = values
+    upstream[step["id"]] = digest(values)
+    return StepReport(sr.procedure, sr.id, sr.kind, sr.title, sr.outcome, message, sr.reused)
 
 
 def _apply_redo(store, plans, redo, actor) -> None:

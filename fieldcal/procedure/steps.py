@@ -100,6 +100,16 @@ def _tol(value) -> float:
     return v
 
 
+def _dof(step: dict, up=None) -> tuple[str, ...]:
+    """The free parameters a recipe states for a fit (a level fixes rx, ry in the fit itself)."""
+    return tuple(step.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz"))
+
+
+def _excluded(step: dict, names) -> list[str]:
+    """Fit points a decision excluded (``exclude`` in the step, set by the engine); [] when none."""
+    return [n for n in step.get("exclude") or () if n in names]
+
+
 # ----------------------------------------------------------------------------- kinds
 
 @step_kind("station", needs=("operator",), produces="the station set up (operator confirmation)")
@@ -113,6 +123,9 @@ def level_step(ctx, step) -> StepOutput:
     lv = ctx.operator.level(ctx, step)
     up = np.asarray(lv["up"], dtype=float)
     up = up / np.linalg.norm(up)
+    latest = ctx.store.levels(ctx.procedure, step["station"])
+    if latest is None or list(latest.up) != up.tolist() or latest.source != lv["source"]:
+        ctx.store.add_level(ctx.procedure, step["station"], up.tolist(), lv["source"], actor=ctx.operator.actor)
     tilt = float(np.degrees(np.arccos(np.clip(up[2], -1, 1))) * 3600)
     return StepOutput("pass", f"level of {step['station']}: tilt {tilt:.1f} arcsec ({lv['source']})",
                       {"up": up.tolist(), "source": lv["source"], "station": step["station"]})
@@ -170,23 +183,30 @@ def locate_step(ctx, step) -> StepOutput:
     up = ctx.values[step["level"]]["up"] if step.get("level") else None
     transforms, fits, outcomes, outside = [], [], [], {}
     nominal_xyz = _xyz(nominal, names)
+    excl = _excluded(step, names)
+    hull = [i for i, n in enumerate(names) if n not in excl]
     for k, r in enumerate(rounds_of(ctx, step["measure"]), start=1):
-        res = fit(names, _xyz(r, names), nominal_xyz, up=up, tolerance=tol)
+        res = fit(names, _xyz(r, names), nominal_xyz, up=up, tolerance=tol, exclude=excl, free=_dof(step, up))
         transforms.append(res.transform.to_dict())
         fits.append(_fit_summary(res, k))
         outcomes.append(res.outcome)
         targets = list(step["targets"])
         if targets:
-            for c in containment_check(names, nominal_xyz, targets, res.transform.apply(_xyz(r, targets))):
+            for c in containment_check([names[i] for i in hull], nominal_xyz[hull], targets,
+                                       res.transform.apply(_xyz(r, targets))):
                 if not c.inside:
                     outside[c.point] = max(outside.get(c.point, 0.0), c.outside_mm)
-    outcome = worst(*outcomes)
+    outcome = worst(*outcomes, *(["warn"] if outside else []))
     msg = f"located on {step['field']} ({', '.join(names)}): RMS max {max(f['rms'] for f in fits):.4f} mm, " \
           f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}"
     if outside:
-        msg += f"; containment: {len(outside)} target(s) outside the hull of the fit points"
+        msg += "; containment warning (Abbe): outside the hull of the fit points: " + ", ".join(
+            f"{p} by {d:.0f} mm" for p, d in outside.items())
+    if excl:
+        msg += f"; excluded: {', '.join(excl)}"
     return StepOutput(outcome, msg, {"transforms": transforms, "fits": fits, "containment_outside_mm": outside,
-                                     "field": step["field"], "field_provenance": ctx.field_provenance(step["field"])})
+                                     "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
+                                     **({"excluded": excl} if excl else {})})
 
 
 @step_kind("transfer", needs=("measure", "measure"), produces="carried points in the target station frame")
@@ -198,16 +218,18 @@ def transfer_step(ctx, step) -> StepOutput:
     common, carry = list(step["common"]), list(step["carry"])
     tol = Tolerance(_tol(step["rms_tol"]), _tol(step["max_tol"]))
     out_rounds, fits, outcomes = [], [], []
+    excl = _excluded(step, common)
     for k, (a, b) in enumerate(zip(src, dst), start=1):
-        res = fit(common, _xyz(a, common), _xyz(b, common), tolerance=tol)
+        res = fit(common, _xyz(a, common), _xyz(b, common), tolerance=tol, exclude=excl, free=_dof(step))
         fits.append(_fit_summary(res, k))
         outcomes.append(res.outcome)
         out_rounds.append(dict(zip(carry, res.transform.apply(_xyz(a, carry)).tolist())))
     return StepOutput(
         worst(*outcomes),
         f"{step['source']} located in {step['target']} on {', '.join(common)}: RMS max "
-        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}",
-        {"rounds": out_rounds, "fits": fits},
+        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}"
+        + (f"; excluded: {', '.join(excl)}" if excl else ""),
+        {"rounds": out_rounds, "fits": fits, **({"excluded": excl} if excl else {})},
     )
 
 
@@ -233,18 +255,31 @@ def average_step(ctx, step) -> StepOutput:
         "rounds": [dict(zip(names, a.tolist())) for a in arr],
         "round_tol": tol,
         "n_rounds": len(rounds),
+        "acceptance": outcome,
     })
 
 
 @step_kind("publish", needs=("average",), produces="a published field in the campaign store")
 def publish_step(ctx, step) -> StepOutput:
     src = ctx.values[step["source"]]
+    inputs = {}
+    for sid, v in ctx.values.items():
+        keep = {k: v[k] for k in ("station", "imports", "up", "source", "origin", "baseline_mm", "kind", "field",
+                                  "excluded", "deviation") if k in v}
+        if keep:
+            inputs[sid] = keep
+    src_outcome = src.get("acceptance", "pass")
     ctx.pending_publish = (step["field"], src["points"], {
+        "inputs": inputs, "source_outcome": src_outcome,
         "procedure": ctx.procedure, "recipe_sha256": ctx.recipe_sha256, "source_step": step["source"],
         "rounds": src.get("n_rounds"), "max_dev": src.get("max_dev"),
         "method_steps": {k: v.get("fits") for k, v in ctx.values.items() if "fits" in v},
         **src.get("provenance_extra", {}),
     })
+    if src_outcome in ("fail", "error"):
+        return StepOutput("fail", f"published field {step['field']!r} ({len(src['points'])} points) although "
+                          f"{step['source']} failed its acceptance: later steps use it, the campaign fails",
+                          {"field": step["field"], "points": src["points"], "source_outcome": src_outcome})
     return StepOutput("pass", f"published field {step['field']!r} ({len(src['points'])} points)",
                       {"field": step["field"], "points": src["points"]})
 

@@ -1,0 +1,36 @@
+"""`fieldcal guide`: the guided, resumable session at the tracker."""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("guide")(guide_command)
+
+
+def guide_command(
+    folder: str = typer.Argument(..., help="The campaign folder (campaign.yaml inside)."),
+    watch: Optional[str] = typer.Option(None, "--watch", help="Import export files as the tracker software drops them in this folder."),
+    plain: bool = typer.Option(False, "--plain", help="Line-by-line output, no colour or panels (also with NO_COLOR or without a tty)."),
+) -> None:
+    """Walk the operator through the campaign's procedures, one step at a time.
+
+    Each step shows its instruction, the station, what the tracker must see, the level
+    requirement and a table of the points by round. Give exports by path (Tab completes), or
+    let --watch pick them up; type a missed point as NAME X Y Z (mm) and a level as two tilt
+    angles. Results show as soon as their data is complete; a failed tolerance offers
+    remeasure, exclude a point, accept with a reason, or stop. undo, status, help and quit work
+    at every prompt. Every answer goes to the audit trail; a session that is stopped, killed
+    or whose input ends resumes where it stopped. Without a tty, answers are read line by line
+    from standard input.
+
+    Example: fieldcal guide HULL-3 --watch /mnt/tracker/exports
+    """
+    from fieldcal.guide.session import run_guide
+
+    code = run_guide(folder, watch=watch, plain=plain)
+    if code:
+        raise typer.Exit(code)

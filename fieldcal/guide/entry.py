@@ -1,0 +1,202 @@
+"""Data entry for a measure step: what the store holds for a station, exports read and
+checked before they are stored, names the step does not know, and points typed by hand.
+
+Everything goes through the store as imports (one transaction each), so a kill at any moment
+loses nothing that was acknowledged. A typed point is kept as a small synthetic raw file
+("typed entry"), bit-exact like any export, with its own import row.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fieldcal.errors import InputError
+
+TYPED_FORMAT = "typed"
+
+
+@dataclass
+class StationState:
+    """The station's current (not superseded) observations, by round."""
+
+    points: list[str]
+    needed: int
+    rounds: dict[int, dict[str, list[float]]] = field(default_factory=dict)
+    imports: list = field(default_factory=list)
+
+    @property
+    def complete_rounds(self) -> list[int]:
+        return [k for k in sorted(self.rounds) if all(p in self.rounds[k] for p in self.points)]
+
+    @property
+    def complete(self) -> bool:
+        return len(self.complete_rounds) >= self.needed and len(self.complete_rounds) == len(self.rounds)
+
+    def columns(self) -> list[int]:
+        have = sorted(self.rounds)
+        nxt = (have[-1] if have else 0) + 1
+        while len(have) < self.needed:
+            have.append(nxt)
+            nxt += 1
+        return have
+
+    def missing(self) -> dict[int, list[str]]:
+        return {k: [p for p in self.points if p not in self.rounds.get(k, {})] for k in self.columns()
+                if any(p not in self.rounds.get(k, {}) for p in self.points)}
+
+    def unknown(self) -> list[str]:
+        return sorted({p for r in self.rounds.values() for p in r if p not in self.points})
+
+    def deviations(self) -> dict[tuple[str, int], float]:
+        """(point, round) -> max |deviation from the mean of its rounds| over x, y, z, mm (>= 2 rounds)."""
+        out = {}
+        for p in self.points:
+            rs = [(k, r[p]) for k, r in self.rounds.items() if p in r]
+            if len(rs) < 2:
+                continue
+            mean = [sum(v[a] for _, v in rs) / len(rs) for a in range(3)]
+            for k, v in rs:
+                out[(p, k)] = max(abs(v[a] - mean[a]) for a in range(3))
+        return out
+
+    def repeatability(self) -> tuple[float, str] | None:
+        dev = self.deviations()
+        if not dev:
+            return None
+        (p, _), v = max(dev.items(), key=lambda kv: kv[1])
+        return v, p
+
+    def round_for(self, point: str) -> int:
+        """The round a typed point belongs to: the first round that lacks it, else a new one."""
+        for k in self.columns():
+            if point not in self.rounds.get(k, {}):
+                return k
+        return max(self.rounds, default=0) + 1
+
+
+def station_state(store, procedure: str, station: str, points: list[str], needed: int) -> StationState:
+    st = StationState(list(points), int(needed))
+    for o in store.observations(procedure=procedure, station=station):
+        st.rounds.setdefault(o.round, {})[o.point] = [o.x, o.y, o.z]
+    st.imports = store.imports(procedure=procedure, station=station)
+    return st
+
+
+def round_tolerance(steps: list[dict], measure_id: str) -> float | None:
+    """The repeatability tolerance that applies to a measure step's rounds (check or average)."""
+    tols = []
+    for s in steps:
+        refs = s.get("measure")
+        refs = refs if isinstance(refs, list) else [refs]
+        if measure_id in refs:
+            v = s.get("tol") if s["kind"] == "check" else s.get("round_tol") if s["kind"] == "average" else None
+            try:
+                tols.append(float(v))
+            except (TypeError, ValueError):
+                pass
+    return min(tols) if tols else None
+
+
+def resolve_file(text: str, campaign_folder: Path) -> Path | None:
+    p = Path(text).expanduser()
+    for cand in ([p] if p.is_absolute() else [p, campaign_folder / p]):
+        if cand.is_file():
+            return cand
+    return None
+
+
+@dataclass(frozen=True)
+class Preview:
+    path: Path
+    raw: bytes
+    sha256: str
+    result: object
+    names: list[str]            # distinct names in file order (after rename)
+
+
+def preview(path: Path, options, rename: dict) -> Preview:
+    from fieldcal.io import read_export
+
+    result = read_export(str(path), options)
+    raw = result.raw  # the bytes the importer read, kept bit-exact by the store
+    names = list(dict.fromkeys(rename.get(n, n) for n in result.names))
+    return Preview(path, raw, hashlib.sha256(raw).hexdigest(), result, names)
+
+
+def suggestions(names: list[str], points: list[str]) -> tuple[dict[str, str], str]:
+    """For names the step does not know: ({name: suggested point}, how).
+
+    By order when the file has as many names as the step has points (``Point 29`` -> ERS1 by
+    order), otherwise by similar spelling.
+    """
+    unknown = [n for n in names if n not in points]
+    if not unknown:
+        return {}, ""
+    if len(names) == len(points):
+        taken = set(names) & set(points)
+        mapping = {n: p for n, p in zip(names, points) if n not in points and p not in taken}
+        if len(mapping) == len(unknown):
+            return mapping, "by order"
+    out = {}
+    for n in unknown:
+        close = difflib.get_close_matches(n.upper(), [p.upper() for p in points], n=1, cutoff=0.6)
+        if close:
+            out[n] = next(p for p in points if p.upper() == close[0])
+    return out, "similar name"
+
+
+def parse_typed(text: str, points: list[str]):
+    """``NAME X Y Z`` (mm) -> (name, [x, y, z]); None when the text does not look like a point."""
+    tokens = text.split()
+    if len(tokens) < 2:
+        return None
+    name_known = any(" ".join(tokens[:k]) in points for k in range(1, len(tokens)))
+    if len(tokens) < 4:
+        if name_known:
+            raise InputError("type a missed point as NAME X Y Z: three coordinates in mm")
+        return None
+    name = " ".join(tokens[:-3])
+    xyz = []
+    for t in tokens[-3:]:
+        try:
+            v = float(t)
+        except ValueError:
+            if name_known or sum(_is_number(x) for x in tokens[-3:]) >= 1:
+                raise InputError(f"{t!r} is not a number: type a point as NAME X Y Z (mm)") from None
+            return None
+        if not math.isfinite(v):
+            raise InputError(f"{t!r} is not a finite coordinate")
+        xyz.append(v)
+    if name not in points:
+        close = difflib.get_close_matches(name, points, n=1)
+        raise InputError(f"unknown point {name!r}: this step measures {', '.join(points)}"
+                         + (f" (did you mean {close[0]}?)" if close else ""))
+    return name, xyz
+
+
+def _is_number(t: str) -> bool:
+    try:
+        float(t)
+        return True
+    except ValueError:
+        return False
+
+
+def store_typed(store, procedure: str, station: str, round_no: int, name: str, xyz: list[float], actor: str,
+                typed: str) -> int:
+    """One typed point as an import of a synthetic raw "typed entry" file (provenance: typed by operator)."""
+    from fieldcal.store.audit import utc_now
+
+    line = f"{name},{xyz[0]!r},{xyz[1]!r},{xyz[2]!r}"
+    text = (f"# fieldcal typed entry: typed by operator {actor} at {utc_now()}\n"
+            f"# procedure {procedure}, station {station}, round {round_no}, units mm\n"
+            f"point,x,y,z\n{line}\n")
+    raw = text.encode("utf-8")
+    sha = store.add_raw_file(f"typed-{procedure}-{station}-r{round_no}-{name}.csv", raw, actor=actor)
+    obs = [{"point": name, "round": int(round_no), "x": xyz[0], "y": xyz[1], "z": xyz[2], "sigma": None,
+            "line": 4, "column": None, "text": typed, "time": None, "comment": "typed by operator"}]
+    return store.add_import(procedure, station, int(round_no), sha, TYPED_FORMAT, "mm", obs, actor=actor)

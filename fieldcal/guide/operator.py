@@ -1,0 +1,212 @@
+"""The guided operator: the Operator protocol answered by a person at the tracker.
+
+It runs through the same engine as ``fieldcal run`` (``run_campaign``): the engine asks for a
+station, a level, measurements or a distance table, and this operator shows the step, prompts,
+and stores what it gets (imports of export files, typed points, levels) before it answers.
+A finished step is not asked again: on a rerun the store already has its data.
+"""
+
+from __future__ import annotations
+
+from fieldcal.errors import InputError
+from fieldcal.guide import entry
+from fieldcal.guide.measure import MEASURE_HELP, MeasureActions, distances_key, rename_key
+from fieldcal.guide.prompts import WatchEvent, parse_choice, parse_level, parse_reason, path_completer
+
+WHY = {
+    "check": "the rounds from one station disagree: the tracker, its stand or a target moved, or a target "
+             "was measured badly; a mean over such rounds hides the error.",
+    "locate": "the station cannot be placed on the field within tolerance: a reference point moved, or was "
+              "measured or named wrongly; everything measured from this station inherits the error.",
+    "transfer": "station A cannot be placed in station B within tolerance: the carried points would bring "
+                "that error into the assembly frame.",
+    "average": "the rounds of a point disagree in the assembly frame beyond tolerance: its published "
+               "nominal would be uncertain by that much.",
+    "consistency": "inside and outside disagree: an inner field does not match the external field, so parts "
+                   "positioned with it would be off.",
+    "selfcal": "the distance residuals are too large: a distance was mis-measured or a station moved; the "
+               "station coordinates cannot be trusted.",
+}
+class GuidedOperator(MeasureActions):
+    def __init__(self, campaign, store, screen, prompter, watcher=None, plans=()) -> None:
+        self.campaign, self.store, self.screen, self.prompter = campaign, store, screen, prompter
+        self.actor = campaign.manifest.operator.id
+        self.steps_of = {loaded.name: steps for loaded, _, steps in plans}
+        flat = [(loaded.name, s["id"]) for loaded, _, steps in plans for s in steps]
+        self.positions = {key: (i + 1, len(flat)) for i, key in enumerate(flat)}
+        self.watcher = watcher
+        prompter.poll = watcher.poll if watcher is not None else None
+        self.where = {}
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _pos(self, ctx, step) -> str:
+        n, total = self.positions.get((ctx.procedure, step["id"]), (0, 0))
+        return f"[{n}/{total}]"
+
+    def _enter(self, ctx, step) -> None:
+        self.where.clear()
+        self.where.update(procedure=ctx.procedure, step=step["id"])
+
+    def _done(self, ctx, step) -> bool:
+        latest = self.store.latest_step(ctx.procedure, step["id"])
+        return latest is not None and latest.outcome != "error"
+
+    def _data(self, ctx, station: str):
+        from fieldcal.campaign.manifest import StationData
+
+        data = self.campaign.manifest.procedures[ctx.index].stations.get(station) or StationData()
+        extra = self.store.meta_get(rename_key(ctx.procedure, station)) or {}
+        return data.model_copy(update={"rename": {**data.rename, **extra}}) if extra else data
+
+    def _ask(self, question, parse, **kw):
+        return self.prompter.ask(question, parse, **kw)
+
+    # -- Operator protocol -------------------------------------------------------------------
+    def station(self, ctx, step) -> dict:
+        if self._done(ctx, step):
+            return {}
+        self._enter(ctx, step)
+        self.screen.step_panel(self._pos(ctx, step), ctx, step)
+        self._ask("Set up? Press Enter when ready", lambda t: t, default="",
+                  help="Enter when the tracker is set up as described; or: status, quit")
+        return {}
+
+    def level(self, ctx, step) -> dict:
+        from fieldcal.campaign.manifest import level_up
+
+        station = step["station"]
+        key = f"guide/level/{ctx.procedure}/{station}"
+        given = self.store.meta_get(key)
+        if given:  # exactly the reading given before (so a resumed run reuses the step)
+            return given
+        self._enter(ctx, step)
+        known = level_up(self._data(ctx, station))
+        extra = [f"campaign.yaml gives: {known[1]} (Enter to use it)"] if known else []
+        self.screen.step_panel(self._pos(ctx, step), ctx, step, extra)
+        up, source = self._ask(
+            "Level reading: two tilt angles 'TX TY [mrad|urad|arcsec|deg]', 'levelled' or 'up UX UY UZ'",
+            lambda t: known if (known and t == "campaign.yaml") else parse_level(t),
+            default="campaign.yaml" if known else None,
+            help="e.g. '0.012 -0.004 mrad' from the electronic level, or 'levelled' when the tracker levelled itself")
+        reading = {"up": [float(v) for v in up], "source": source}
+        self.store.meta_set(key, reading, actor=self.actor)
+        latest = self.store.levels(ctx.procedure, station)
+        if latest is None or list(latest.up) != reading["up"] or latest.source != source:
+            self.store.add_level(ctx.procedure, station, reading["up"], source, actor=self.actor)
+        return reading
+
+    def measurements(self, ctx, step, points, rounds) -> dict:
+        from fieldcal.procedure.operator import rounds_from_store
+
+        station = step["station"]
+        where = self.campaign.where("procedures", ctx.index, "stations", station)
+        tol = entry.round_tolerance(self.steps_of.get(ctx.procedure, []), step["id"])
+        notes: list[tuple[str, str]] = []
+        changed = False
+        while True:
+            state = entry.station_state(self.store, ctx.procedure, station, points, rounds)
+            if state.complete:
+                if changed:
+                    self.screen.rounds_table(state, tol)
+                return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
+            self._enter(ctx, step)
+            missing = state.missing()
+            have = f"{len(state.complete_rounds)} of {rounds} rounds complete, {len(state.imports)} import(s)"
+            if not changed:
+                self.screen.step_panel(self._pos(ctx, step), ctx, step, [have])
+            else:
+                self.screen.say(f"{self._pos(ctx, step)} {step['id']} at station {station}: {have}", "note")
+            self.screen.rounds_table(state, tol)
+            for text, style in notes:
+                self.screen.say(text, style)
+            notes = []
+            default = self._next_export(ctx, station)
+            try:
+                notes = self._ask(f"Round {min(missing)}: export file, NAME X Y Z, undo",
+                                  lambda t: self._act(ctx, step, state, t, tol), default=default, watch=True,
+                                  completer=path_completer(("undo", "status", "quit", "help"), self.campaign.folder),
+                                  help=MEASURE_HELP)
+            except WatchEvent as ev:
+                notes = self._watched(ctx, step, ev.paths, tol)
+            changed = True
+
+    def distances(self, ctx, step) -> dict:
+        from fieldcal.io.distances import read_distances
+        from fieldcal.procedure.operator import export_path
+
+        station = step["station"]
+        key = distances_key(ctx.procedure, station)
+        rel = self.store.meta_get(key)
+        if not rel:
+            self._enter(ctx, step)
+            data = self._data(ctx, station)
+            default = data.distances or (data.exports[0] if data.exports else None)
+            self.screen.step_panel(self._pos(ctx, step), ctx, step, ["a table from,to,distance[,sigma] in mm"])
+
+            def parse(t):
+                if not export_path(self.campaign.folder, t).is_file():
+                    raise InputError(f"no such file: {t}")
+                read_distances(str(export_path(self.campaign.folder, t)))
+                return t
+            rel = self._ask("Distance table", parse, default=default, completer=path_completer((), self.campaign.folder))
+            self.store.meta_set(key, rel, actor=self.actor)
+        path = export_path(self.campaign.folder, rel)
+        sha = self.store.add_raw_file(path.name, path.read_bytes(), actor=self.actor)
+        return {"records": [list(r) for r in read_distances(str(path))], "file": str(rel), "sha256": sha}
+
+    def show(self, ctx, step, report) -> None:
+        self.screen.result(self._pos(ctx, step), step, report, ctx.values.get(step["id"], {}))
+
+    # -- decisions ---------------------------------------------------------------------------
+    def on_failure(self, ctx, step, report):
+        from fieldcal.procedure.run import EXCLUDABLE, exclusions, measurement_steps
+
+        self._enter(ctx, step)
+        steps = self.steps_of.get(ctx.procedure, [])
+        options = {"s": "stop", "a": "accept"}
+        if measurement_steps(steps, step):
+            options["r"] = "remeasure"
+        fit_points = list(step.get(EXCLUDABLE.get(step["kind"], ""), []) or [])
+        excl = exclusions(self.store, ctx.procedure, step["id"])
+        if fit_points and len(fit_points) - len(excl) > 3:
+            options["e"] = "exclude"
+        labels = {"r": "[r]emeasure (new rounds)", "e": "[e]xclude a point with a reason",
+                  "a": "[a]ccept with a reason (a deviation in the report)", "s": "[s]top"}
+        self.screen.failure(step, report, WHY.get(step["kind"], "the result is outside its tolerance."),
+                            [labels[k] for k in ("r", "e", "a", "s") if k in options])
+        action = self._ask("Decision (" + "/".join(k for k in ("r", "e", "a", "s") if k in options) + ")",
+                           parse_choice(options))
+        if action == "stop":
+            return {"action": "stop", "reason": "stopped by the operator after a failed tolerance"}
+        if action == "remeasure":
+            reason = self._ask("Reason for remeasuring", lambda t: t.strip() or f"{step['id']} failed",
+                               default="")
+            return {"action": "remeasure", "reason": reason}
+        if action == "exclude":
+            worst = _worst_point(ctx.values.get(step["id"], {}), [p for p in fit_points if p not in excl])
+
+            def parse_point(t):
+                if t not in fit_points or t in excl:
+                    raise InputError(f"{t!r} is not a fit point of this step; choose one of "
+                                     f"{', '.join(p for p in fit_points if p not in excl)}")
+                return t
+            point = self._ask("Point to exclude", parse_point, default=worst)
+            reason = self._ask(f"Reason for excluding {point}", parse_reason)
+            return {"action": "exclude", "point": point, "reason": reason}
+        reason = self._ask("Reason for accepting (recorded as a deviation)", parse_reason)
+        return {"action": "accept", "reason": reason}
+
+    def reset(self, ctx, step) -> None:
+        if step["kind"] == "distances":
+            self.store.meta_set(distances_key(ctx.procedure, step["station"]), None, actor=self.actor)
+
+
+def _worst_point(values: dict, candidates: list[str]) -> str | None:
+    fits = values.get("fits") or [f for m in values.get("methods", {}).values() for f in m.get("fits", [])]
+    best, worst = -1.0, None
+    for f in fits:
+        for p, r in f.get("residuals", {}).items():
+            d = sum(v * v for v in r) ** 0.5
+            if p in candidates and d > best:
+                best, worst = d, p
+    return worst

@@ -1,0 +1,196 @@
+"""What the guided session shows: step panels, the round table, import summaries, results.
+
+Two renderings from one code path: rich (panels, coloured cells) on a terminal, and plain
+(``--plain``, NO_COLOR or no tty): line by line, no colour, no cursor movement, for logs and
+screen readers. Nothing relies on colour alone: a value over its tolerance carries ``!``.
+Everything fits 80 columns.
+"""
+
+from __future__ import annotations
+
+PENDING = "-"
+STYLE = {"pass": "green", "warn": "yellow", "fail": "bold red", "error": "bold red", "pending": "dim",
+         "error-msg": "red", "dim": "dim", "ok": "green", "note": "cyan"}
+
+
+def judge(value: float, tol: float | None) -> str:
+    if tol is None:
+        return ""
+    return "fail" if value > tol else "warn" if value > 0.8 * tol else "pass"
+
+
+class Screen:
+    def __init__(self, plain: bool, file=None) -> None:
+        from rich.console import Console
+
+        self.plain = plain
+        self.console = Console(file=file, highlight=False, emoji=False, soft_wrap=False,
+                               no_color=plain, force_terminal=False if plain else None,
+                               color_system=None if plain else "auto")
+
+    # -- basics --------------------------------------------------------------------------
+    def say(self, text: str, style: str = "") -> None:
+        if style == "error":
+            text, style = f"error: {text}", "error-msg"
+        if self.plain:  # whole lines, unwrapped: for logs, grep and screen readers
+            self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+        else:
+            from rich.text import Text
+
+            self.console.print(Text(text, style=STYLE.get(style, style)))
+
+    def cell(self, text: str, outcome: str = ""):
+        if self.plain or not outcome:
+            return text
+        from rich.text import Text
+
+        return Text(text, style=STYLE.get(outcome, ""))
+
+    def table(self, columns: list[str], rows: list[list], title: str = "", right=()) -> None:
+        from rich import box
+        from rich.table import Table
+
+        if title:
+            self.say(title, "bold")
+        t = Table(box=None if self.plain else box.SIMPLE_HEAD, pad_edge=False, show_edge=False, expand=False)
+        for c in columns:
+            t.add_column(c, justify="right" if c in right else "left", no_wrap=True)
+        for r in rows:
+            t.add_row(*r)
+        self.console.print(t)
+
+    def panel(self, title: str, lines: list[str], outcome: str = "") -> None:
+        if self.plain:
+            self.console.print(f"== {title} ==", markup=False, soft_wrap=True)
+            for ln in lines:
+                self.console.print(ln, markup=False, soft_wrap=True)
+            return
+        from rich.panel import Panel
+        from rich.text import Text
+
+        body = Text("\n".join(lines))
+        self.console.print(Panel(body, title=Text(title, style="bold"), title_align="left",
+                                 border_style=STYLE.get(outcome, "blue"), width=min(80, self.console.width)))
+
+    # -- step panels ---------------------------------------------------------------------
+    def step_panel(self, pos: str, ctx, step, extra: list[str] = ()) -> None:
+        spec = ctx.station_spec(step["station"]) if "station" in step else None
+        lines = []
+        text = step.get("instruction") or (spec.instruction if spec and step["kind"] == "station" else "")
+        if text:
+            lines.append(" ".join(str(text).split()))
+        if spec is not None:
+            sees = spec.sees if isinstance(spec.sees, list) else [spec.sees]
+            from fieldcal.procedure.load import resolve_value
+
+            sees = resolve_value(list(sees), ctx.params, "", "sees")
+            lines.append(f"Station {step['station']}: {spec.title}")
+            lines.append(f"Must see: {', '.join(map(str, sees))}   Level: {spec.level}")
+        lines.extend(extra)
+        self.panel(f"{pos} {ctx.procedure}: {step['title']}", lines)
+
+    def rounds_table(self, state, tol: float | None) -> None:
+        cols = state.columns()
+        dev = state.deviations()
+        rows = []
+        for p in state.points + state.unknown():
+            row = [p if p in state.points else f"{p} ?"]
+            for k in cols:
+                have = state.rounds.get(k, {})
+                if p not in have:
+                    row.append(self.cell(PENDING, "pending"))
+                elif (p, k) in dev:
+                    o = judge(dev[(p, k)], tol)
+                    row.append(self.cell(f"{dev[(p, k)]:.3f}" + ("!" if o == "fail" else ""), o))
+                else:
+                    row.append(self.cell("ok", "ok"))
+            rows.append(row)
+        tol_txt = f", ! over {tol:g} mm" if tol is not None else ""
+        self.say(f"|deviation from the mean| by round, mm ({PENDING} pending{tol_txt})", "dim")
+        self.table(["point"] + [f"R{k}" for k in cols], rows, right=[f"R{k}" for k in cols])
+
+    # -- results -------------------------------------------------------------------------
+    def result(self, pos: str, step, sr, values: dict) -> None:
+        kind = step["kind"]
+        if sr.reused:
+            self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome} (done earlier)", "dim")
+            return
+        if kind in ("locate", "transfer"):
+            self._fits(values)
+        elif kind == "consistency":
+            self._consistency(values)
+        elif kind in ("average", "publish", "selfcal"):
+            tol = values.get("round_tol")
+            rows = []
+            for p, xyz in values.get("points", {}).items():
+                row = [p] + [f"{v:.3f}" for v in xyz]
+                if "max_dev" in values:
+                    d = max(values["max_dev"][p])
+                    o = judge(d, tol)
+                    row.append(self.cell(f"{d:.4f}" + ("!" if o == "fail" else ""), o))
+                rows.append(row)
+            cols = ["point", "x", "y", "z"] + (["max dev"] if "max_dev" in values else [])
+            title = f"published field {values['field']!r} (mm)" if kind == "publish" else "mean of rounds (mm)"
+            self.table(cols, rows, title=title, right=cols[1:])
+        self.say(f"{sr.outcome.upper()}: {sr.id}: {sr.message}", sr.outcome)
+
+    def _fits(self, values: dict) -> None:
+        fits = values.get("fits") or []
+        if not fits:
+            return
+        worst = max(fits, key=lambda f: f["rms"])
+        excluded = set(values.get("excluded", []))
+        rows = []
+        for p, (dx, dy, dz) in worst["residuals"].items():
+            d = (dx * dx + dy * dy + dz * dz) ** 0.5
+            rows.append([p, f"{dx:+.4f}", f"{dy:+.4f}", f"{dz:+.4f}", f"{d:.4f}", "excluded" if p in excluded else ""])
+        self.table(["point", "dx", "dy", "dz", "|e|", ""], rows, right=["dx", "dy", "dz", "|e|"],
+                   title=f"fit residuals (mm), round {worst['round']} of {len(fits)} (largest RMS)")
+        self.say("  ".join(f"R{f['round']}: RMS {f['rms']:.4f} max {f['max']:.4f}" for f in fits))
+        self.say(f"rule: {worst['rule']}", "dim")
+
+    def _consistency(self, values: dict) -> None:
+        rows = []
+        for m, res in values.get("methods", {}).items():
+            for p, v in res["points"].items():
+                rows.append([m[:14], p, *[f"{d:+.3f}" for d in v["mean_diff"]], f"{max(v['max_diff']):.3f}",
+                             self.cell(v["outcome"], v["outcome"])])
+        self.table(["method", "point", "dx", "dy", "dz", "max all", "outcome"], rows,
+                   right=["dx", "dy", "dz", "max all"], title="inside - outside (mm): mean difference, largest of all")
+        if values.get("rule"):
+            self.say(f"rule: {values['rule']}", "dim")
+
+    def failure(self, step, sr, why: str, options: list[str]) -> None:
+        self.panel(f"FAILED: {sr.procedure}: {step['title']}",
+                   [sr.message, "", f"Why it matters: {why}", "", "Options: " + ", ".join(options)], "fail")
+
+    def summary(self, report, deviations: list[str], exclusions: list[str]) -> None:
+        counts: dict[str, int] = {}
+        for s in report.steps:
+            counts[s.outcome] = counts.get(s.outcome, 0) + 1
+        lines = [f"{len(report.steps)} steps: " + ", ".join(f"{n} {o}" for o, n in sorted(counts.items())),
+                 "Fields: " + (", ".join(f"{n} ({len(p)} points)" for n, p in report.fields.items()) or "none")]
+        cons = report.consistency
+        if cons:
+            mean = max(max(v["abs_mean_diff"]) for m in cons.values() for v in m.values())
+            allv = max(max(v["max_diff"]) for m in cons.values() for v in m.values())
+            lines.append(f"Consistency: means within {mean:.3f} mm, all measurements within {allv:.3f} mm")
+        lines += [f"Deviation accepted: {d}" for d in deviations]
+        lines += [f"Excluded: {e}" for e in exclusions]
+        lines.append(f"Overall: {report.outcome.upper()}")
+        self.panel(f"Campaign {report.campaign}: summary", lines, report.outcome)
+
+    def status(self, rows: list[tuple[str, str, str, str]]) -> None:
+        """rows: (procedure, step, outcome, message); one line per procedure (fits 80x24)."""
+        by_proc: dict[str, list] = {}
+        for p, st, o, m in rows:
+            by_proc.setdefault(p, []).append((st, o, m))
+        out = []
+        for p, steps in by_proc.items():
+            done = [s for s in steps if s[1] != "pending"]
+            bad = [f"{s[0]} {s[1]}" for s in steps if s[1] in ("fail", "error")]
+            nxt = next((s[0] for s in steps if s[1] == "pending"), None)
+            state = "done" if nxt is None else f"next {nxt}"
+            o = "fail" if bad else "pass" if nxt is None else "pending"
+            out.append([p[:28], f"{len(done)}/{len(steps)}", self.cell(state, o), ", ".join(bad)])
+        self.table(["procedure", "steps", "state", "failed"], out, title="Campaign status")

@@ -1,0 +1,215 @@
+"""A guided session: lock the campaign, open its store, say where it stands (start or resume),
+run the engine with the guided operator, then the summary and the offer of a report.
+
+Nothing is kept outside the store: a session that is killed, interrupted or whose input
+ends loses no acknowledged observation, and the next ``fieldcal guide DIR`` resumes at the
+step where it stopped (it says so). Every prompt, answer and decision goes to the audit trail.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from fieldcal.errors import FieldcalError, InputError
+
+
+@dataclass(frozen=True)
+class ResumeInfo:
+    resumed: bool
+    message: str
+    next: dict
+
+
+def resume_info(campaign, store, plans) -> ResumeInfo:
+    from fieldcal.guide.entry import station_state
+
+    total = sum(len(steps) for _, _, steps in plans)
+    done, nxt = 0, None
+    for loaded, _, steps in plans:
+        for s in steps:
+            latest = store.latest_step(loaded.name, s["id"])
+            if nxt is None and latest is not None and latest.outcome != "error":
+                done += 1
+            elif nxt is None:
+                nxt = (loaded, s)
+    name = campaign.manifest.campaign
+    if done == 0 and not store.imports():
+        return ResumeInfo(False, f"Starting campaign {name}: {total} steps in {len(plans)} procedures. "
+                                 "Type help at any prompt; quit stops (resumable).", {})
+    if nxt is None:
+        return ResumeInfo(True, f"Campaign {name}: all {total} steps are done; the results follow.", {})
+    loaded, s = nxt
+    msg = (f"Resuming campaign {name} where it stopped: {done} of {total} steps done; "
+           f"next: {loaded.name}: {s['title']} [{s['id']}]")
+    if s["kind"] == "measure":
+        st = station_state(store, loaded.name, s["station"], list(s["points"]), int(s["rounds"]))
+        msg += (f"; station {s['station']}: {len(st.imports)} import(s) kept, "
+                f"{len(st.complete_rounds)} of {s['rounds']} rounds complete")
+    last = next((e.detail.get("reason") for e in reversed(store.audit_entries()) if e.action == "guide_stop"), None)
+    if last:
+        msg += f" (the last session stopped: {last})"
+    return ResumeInfo(True, msg + ".", {"procedure": loaded.name, "step": s["id"]})
+
+
+def status_rows(store, plans) -> list[tuple[str, str, str, str]]:
+    rows = []
+    for loaded, _, steps in plans:
+        for s in steps:
+            latest = store.latest_step(loaded.name, s["id"])
+            rows.append((loaded.name, s["id"], latest.outcome if latest else "pending", latest.message if latest else ""))
+    return rows
+
+
+class session_lock:
+    """The campaign's advisory lock (shared with ``fieldcal run``), taken without waiting."""
+
+    def __init__(self, folder) -> None:
+        self.path = Path(folder) / ".fieldcal.lock"
+        self.fh = None
+
+    def __enter__(self):
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - non-POSIX
+            return self
+        self.fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.fh.close()
+            raise InputError("another fieldcal session or run is using this campaign", context=str(self.path.parent),
+                             hint="finish or quit the other session first") from None
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.fh is not None:
+            self.fh.close()
+
+
+def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
+    """Run a guided session on a campaign folder. Returns the exit code (0, or 130 on Ctrl-C)."""
+    from fieldcal.campaign.manifest import load_campaign
+    from fieldcal.campaign.service import open_store
+    from fieldcal.guide.operator import GuidedOperator
+    from fieldcal.guide.panels import Screen
+    from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested
+    from fieldcal.guide.watch import Watcher
+    from fieldcal.procedure.run import RunStopped, plan, run_campaign
+
+    campaign = load_campaign(folder)
+    plans = plan(campaign)
+    stdin = stdin or sys.stdin
+    tty = stdin.isatty()
+    plain = plain or bool(os.environ.get("NO_COLOR")) or not (tty and sys.stdout.isatty())
+    watcher = Watcher(watch) if watch else None
+    screen = Screen(plain)
+    with session_lock(campaign.folder), open_store(campaign, create=True) as store:
+        actor = campaign.manifest.operator.id
+        where: dict = {}
+
+        def audit(question, answer, accepted, message):
+            store.audit(actor, "guide_answer", {**where, "prompt": question, "answer": answer,
+                                                "accepted": accepted, "message": message})
+
+        prompter = Prompter(LineSource(stdin, tty=tty), screen.say, audit,
+                            status=lambda: screen.status(status_rows(store, plans)))
+        op = GuidedOperator(campaign, store, screen, prompter, watcher, plans)
+        op.where = where
+        info = resume_info(campaign, store, plans)
+        screen.say(info.message, "note")
+        store.audit(actor, "guide_session", {"event": "resume" if info.resumed else "start", "next": info.next,
+                                             "watch": str(watch) if watch else None, "plain": plain})
+        try:
+            report = run_campaign(campaign, store, op)
+            screen.summary(report, *_decisions(store, plans, report))
+            store.audit(actor, "guide_session", {"event": "complete", "outcome": report.outcome})
+            offer_report(campaign, prompter, screen)
+        except (RunStopped, QuitRequested, EndOfInput) as exc:
+            reason = (exc.reason if isinstance(exc, RunStopped) else
+                      "quit by the operator" if isinstance(exc, QuitRequested) else "the input ended")
+            store.audit(actor, "guide_stop", {**where, "reason": reason})
+            at = f" at {where['procedure']}: {where['step']}" if where else ""
+            screen.say(f"Stopped{at} ({reason}). Everything acknowledged is in the store; "
+                       f"fieldcal guide {folder} resumes here.", "note")
+        except KeyboardInterrupt:
+            try:
+                store.audit(actor, "guide_stop", {**where, "reason": "interrupted (Ctrl-C)"})
+            finally:
+                screen.say(f"Interrupted. Everything acknowledged is in the store; fieldcal guide {folder} "
+                           "resumes here.", "note")
+            return 130
+    return 0
+
+
+def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
+    from fieldcal.procedure.run import EXCLUDABLE, exclusions
+
+    deviations, excluded = [], []
+    for loaded, _, steps in plans:
+        for s in steps:
+            dev = report.details.get(loaded.name, {}).get(s["id"], {}).get("deviation")
+            if dev:
+                deviations.append(f"{loaded.name}: {s['id']}: {dev['reason']} ({dev['actor']})")
+            if s["kind"] in EXCLUDABLE:
+                for p, why in exclusions(store, loaded.name, s["id"]).items():
+                    excluded.append(f"{loaded.name}: {s['id']}: {p}: {why}")
+    return deviations, excluded
+
+
+def offer_report(campaign, prompter, screen) -> None:
+    """Offer to write the report and sign it (fieldcal.report, when this version has it)."""
+    try:
+        from fieldcal.report import write_report
+    except ImportError:
+        screen.say("No report module in this version (fieldcal.report.write_report): no report written.", "warn")
+        return
+    if not prompter.yes_no("Write the report now?"):
+        screen.say(f"No report written; fieldcal guide {campaign.folder} offers it again.", "note")
+        return
+    signer, meaning = ask_signer(campaign, prompter, screen)
+    try:
+        res = write_report(campaign.folder, signer=signer, meaning=meaning, actor=campaign.manifest.operator.id)
+    except FieldcalError as exc:
+        screen.say(f"the report could not be written: {exc.one_line()}" + (f" ({exc.hint})" if exc.hint else ""),
+                   "error")
+        return
+    screen.say(f"Report written: {res.path} (report id {res.report_id}, verdict {res.verdict})", "ok")
+    if res.sig_path is not None:
+        screen.say(f"Signed ({meaning}) by {signer.name}, key {res.key_id}: {res.sig_path}", "ok")
+
+
+def ask_signer(campaign, prompter, screen):
+    """(Signer, meaning) when the operator signs now, else (None, None)."""
+    try:
+        from fieldcal.report import keys
+    except ImportError:
+        return None, None
+    from fieldcal.guide.prompts import parse_choice
+
+    have = {k.id: k for k in keys.list_keys()}
+    if not have:
+        screen.say(f"No signing key in {keys.key_folder()}: the report is written unsigned "
+                   "(make a key with fieldcal keys, then sign the report).", "warn")
+        return None, None
+    if not prompter.yes_no("Sign it now?"):
+        return None, None
+    default = campaign.manifest.operator.id if campaign.manifest.operator.id in have else next(iter(have))
+
+    def parse_key(t):
+        if t not in have:
+            raise InputError(f"no key {t!r}; keys: {', '.join(have)}")
+        return have[t]
+    info = prompter.ask("Signing key", parse_key, default=default)
+    meaning = prompter.ask(f"Meaning of the signature ({'/'.join(info.meanings)})",
+                           parse_choice({m[0]: m for m in info.meanings}), default=info.meanings[0])
+    for _ in range(3):
+        passphrase = prompter.secret(f"Passphrase of key {info.id}: ")
+        try:
+            return keys.load_signer(info.id, passphrase), meaning
+        except FieldcalError as exc:
+            screen.say(exc.one_line(), "error")
+    screen.say("Three wrong passphrases: the report is written unsigned.", "warn")
+    return None, None

@@ -1,0 +1,169 @@
+"""Decisions after a failed tolerance (engine hook ``on_failure``) and the guided data entry.
+
+A simulated blunder (ERS1 bumped in round 2 at the inside station of method 1) makes the
+station best fit fail. Exclude, accept and remeasure are kept in the store so that
+``fieldcal run`` afterwards sees exactly what the guided session decided.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from campaign_helpers import make_campaign, seed_site, with_station
+
+from fieldcal.campaign.service import run
+from fieldcal.procedure.operator import BatchOperator, import_export
+from fieldcal.store import Store
+
+EXE = [sys.executable, "-m", "fieldcal"]
+PROC = "inner-field-multipoint"
+
+
+@pytest.fixture(scope="module")
+def bumped(tmp_path_factory) -> Path:
+    site = with_station(seed_site(), PROC, "IN", bad_round=2)
+    return make_campaign(tmp_path_factory.mktemp("bumped"), site, "pristine")
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory) -> Path:
+    return make_campaign(tmp_path_factory.mktemp("clean"), seed_site(), "pristine")
+
+
+def copy(src: Path, tmp: Path, name: str = "camp") -> Path:
+    shutil.copytree(src, tmp / name)
+    return tmp / name
+
+
+def scripted(decisions, corrected: Path | None = None):
+    class Scripted(BatchOperator):
+        asked: list = []
+
+        def on_failure(self, ctx, step, report):
+            Scripted.asked.append(step["id"])
+            return decisions.pop(0) if decisions else None
+
+        def measurements(self, ctx, step, points, rounds):
+            if corrected is not None and self.store.imports(procedure=ctx.procedure, station=step["station"],
+                                                            include_superseded=True) and \
+                    not self.store.imports(procedure=ctx.procedure, station=step["station"]):
+                data = self._data(ctx, step["station"])
+                for rel in data.exports:  # the remeasured rounds
+                    import_export(self.store, corrected, rel, ctx.procedure, step["station"], data, self.actor, "",
+                                  reimport=True)
+            return super().measurements(ctx, step, points, rounds)
+    return Scripted
+
+
+def outcome(rep, step_id, proc=PROC):
+    return next(s for s in rep.steps if s.procedure == proc and s.id == step_id)
+
+
+def test_without_decisions_the_batch_run_is_unchanged(bumped, tmp_path):
+    rep = run(copy(bumped, tmp_path))
+    assert outcome(rep, "locate-in").outcome == "fail"
+    assert "excluded" not in rep.details[PROC]["locate-in"]
+
+
+def test_exclude_a_point_is_seen_by_fieldcal_run(bumped, tmp_path):
+    folder = copy(bumped, tmp_path)
+    op = scripted([{"action": "exclude", "point": "ERS1", "reason": "ERS1 bumped in round 2"}])
+    rep = run(folder, operator_factory=op)
+    loc = outcome(rep, "locate-in")
+    assert loc.outcome != "fail" and "excluded: ERS1" in loc.message
+    assert rep.details[PROC]["locate-in"]["excluded"] == ["ERS1"]
+    again = run(folder)  # batch: the exclusion is in the store, every step is reused
+    assert all(s.reused for s in again.steps)
+    assert again.fields == rep.fields
+    with Store.open(folder / "fieldcal.db") as st:
+        assert st.meta_get(f"exclude/{PROC}/locate-in") == {"ERS1": "ERS1 bumped in round 2"}
+        assert any(e.action == "decision" and e.detail["action"] == "exclude" for e in st.audit_entries())
+
+
+def test_accept_with_a_reason_is_a_deviation(bumped, tmp_path):
+    folder = copy(bumped, tmp_path)
+    op = scripted([{"action": "accept", "reason": "known blunder, QA informed"}])
+    rep = run(folder, operator_factory=op)
+    loc = outcome(rep, "locate-in")
+    assert loc.outcome == "fail" and "accepted as a deviation by batch: known blunder" in loc.message
+    assert rep.details[PROC]["locate-in"]["deviation"]["reason"] == "known blunder, QA informed"
+    op2 = scripted([])
+    again = run(folder, operator_factory=op2)
+    assert op2.asked == [] and all(s.reused for s in again.steps)  # not asked again
+
+
+def test_remeasure_supersedes_and_measures_again(bumped, clean, tmp_path):
+    folder = copy(bumped, tmp_path)
+    op = scripted([{"action": "remeasure", "reason": "ERS1 bumped"}], corrected=clean)
+    rep = run(folder, operator_factory=op)
+    assert outcome(rep, "locate-in").outcome != "fail"
+    assert [s.id for s in rep.steps if s.procedure == PROC] == ["setup-in", "measure-in", "locate-in",
+                                                                "average-in", "publish-inner"]
+    ref = run(copy(clean, tmp_path, "ref"))
+    assert rep.fields == ref.fields
+    with Store.open(folder / "fieldcal.db") as st:
+        old = [i for i in st.imports(procedure=PROC, station="IN", include_superseded=True) if i.superseded_by]
+        assert len(old) == 3 and {i.supersede_reason for i in old} == {"ERS1 bumped"}
+    assert all(s.reused for s in run(folder).steps)  # batch keeps the remeasured data
+
+
+def test_stop_decision_stops_the_run(bumped, tmp_path):
+    from fieldcal.procedure.run import RunStopped
+
+    with pytest.raises(RunStopped):
+        run(copy(bumped, tmp_path), operator_factory=scripted([{"action": "stop"}]))
+
+
+def _guide(folder: Path, answers: str, tmp: Path):
+    env = {"NO_COLOR": "1", "PATH": "/usr/bin:/bin", "XDG_CONFIG_HOME": str(tmp / "cfg"), "HOME": str(tmp)}
+    return subprocess.run(EXE + ["guide", str(folder)], input=answers, text=True, capture_output=True,
+                          env=env, timeout=60)
+
+
+def test_guided_exclusion_with_reason(bumped, tmp_path):
+    folder = copy(bumped, tmp_path)
+    # setup, level, 3 exports (external); setup, 3 exports (multipoint) -> locate-in fails
+    answers = "\n" * 9 + "x\ne\nERS9\n\nok\nERS1 knocked during round 2\n"
+    r = _guide(folder, answers, tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "FAILED: inner-field-multipoint: Locate the inside station" in out
+    assert "Why it matters: the station cannot be placed on the field" in out
+    assert "error: 'x' is not one of" in out
+    assert "error: 'ERS9' is not a fit point of this step" in out
+    assert "error: a reason is needed" in out
+    assert re.search(r"(PASS|WARN): locate-in: located on external.*excluded: ERS1", out)
+    assert "Stopped at inner-field-multipoint" not in out
+    assert all(s.reused for s in run(folder).steps if s.procedure == PROC)
+
+
+def test_guided_rename_by_order_and_typed_point(clean, tmp_path):
+    folder = copy(clean, tmp_path)
+    src = (folder / "exports" / "external-field-out-r1.txt").read_text()
+    names = ["TB1", "TB2", "ERS1", "ERS2", "ERS3", "ERS4"]
+    for i, n in enumerate(names):
+        src = src.replace(f",  {n},", f",  Point {29 + i},")
+    (tmp_path / "renamed.txt").write_text(src)
+    r2 = (folder / "exports" / "external-field-out-r2.txt").read_text()
+    line = next(ln for ln in r2.splitlines() if ",  ERS3," in ln)
+    (tmp_path / "r2-no-ers3.txt").write_text(r2.replace(line + "\n", ""))
+    x, y, z = [v.strip() for v in line.split(",")[3:6]]
+    answers = f"\n\n{tmp_path / 'renamed.txt'}\ny\n{tmp_path / 'r2-no-ers3.txt'}\nERS3 {x} {y} {z}\n"
+    r = _guide(folder, answers, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "rename Point 29 -> TB1, Point 30 -> TB2, Point 31 -> ERS1" in r.stdout and "(by order)?" in r.stdout
+    assert "still missing: R2: ERS3; R3: all" in r.stdout
+    assert "typed ERS3 stored in round 2" in r.stdout
+    with Store.open(folder / "fieldcal.db") as st:
+        typed = [i for i in st.imports() if i.fmt == "typed"]
+        assert len(typed) == 1 and typed[0].round == 2
+        raw = st.get_raw_file(typed[0].raw_sha256).decode()
+        assert "typed by operator demo" in raw and f"ERS3,{float(x)!r}" in raw
+        obs = st.observations(import_id=typed[0].id)[0]
+        assert obs.comment == "typed by operator" and obs.point == "ERS3"

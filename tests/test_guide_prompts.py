@@ -1,0 +1,104 @@
+"""Prompt parsers, the re-asking prompter, the watch folder and the station state of the guide."""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+
+import pytest
+
+from fieldcal.errors import InputError
+from fieldcal.guide import entry
+from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested, parse_level, parse_yes_no
+from fieldcal.guide.watch import Watcher
+
+
+def test_level_forms_match_campaign_yaml_wording():
+    assert parse_level("levelled") == ([0.0, 0.0, 1.0], "levelled station (tilt 0)")
+    up, src = parse_level("0.012 -0.004 mrad")
+    assert src == "tilts x 0.012 y -0.004 mrad" and math.isclose(sum(v * v for v in up), 1.0)
+    assert parse_level("2 3 arcsec")[1] == "tilts x 2 y 3 arcsec"
+    assert parse_level("up 0 0 2")[1] == "up vector"
+    for bad, msg in [("1", "two tilt angles"), ("a b", "not a number"), ("1 2 parsec", "unknown angle unit"),
+                     ("2 0 deg", "exceed 1 degree"), ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
+        with pytest.raises(InputError, match=msg):
+            parse_level(bad)
+
+
+def test_typed_points():
+    pts = ["TB1", "ERS1", "Point 7"]
+    assert entry.parse_typed("ERS1 1 2.5 -3e2", pts) == ("ERS1", [1.0, 2.5, -300.0])
+    assert entry.parse_typed("Point 7 1 2 3", pts) == ("Point 7", [1.0, 2.0, 3.0])
+    assert entry.parse_typed("exports/out.txt", pts) is None
+    for bad, msg in [("ERS1 1 2", "three coordinates"), ("ERS1 1 x 3", "'x' is not a number"),
+                     ("ERS2 1 2 3", "did you mean ERS1"), ("ERS1 1 inf 3", "not a finite")]:
+        with pytest.raises(InputError, match=msg):
+            entry.parse_typed(bad, pts)
+
+
+def test_suggestions_by_order_and_by_spelling():
+    pts = ["TB1", "TB2", "ERS1"]
+    assert entry.suggestions(["Point 29", "Point 30", "Point 31"], pts) == (
+        {"Point 29": "TB1", "Point 30": "TB2", "Point 31": "ERS1"}, "by order")
+    assert entry.suggestions(["TB1", "ers1"], pts) == ({"ers1": "ERS1"}, "similar name")
+    assert entry.suggestions(pts, pts) == ({}, "")
+
+
+def test_station_state_rounds_missing_and_repeatability():
+    st = entry.StationState(["A", "B"], 3, {1: {"A": [0, 0, 0], "B": [1, 1, 1]}, 2: {"A": [0.02, 0, 0]}})
+    assert st.columns() == [1, 2, 3] and not st.complete
+    assert st.missing() == {2: ["B"], 3: ["A", "B"]}
+    assert st.round_for("B") == 2 and st.round_for("A") == 3
+    assert st.repeatability() == pytest.approx((0.01, "A"))
+
+
+def _prompter(text: str):
+    r, w = os.pipe()
+    os.write(w, text.encode())
+    os.close(w)
+    out, log = io.StringIO(), []
+    src = LineSource(os.fdopen(r, "rb"), write=out.write, tty=False)
+    said = []
+    p = Prompter(src, lambda t, s="": said.append(t), lambda *a: log.append(a))
+    return p, out, said, log
+
+
+def test_prompter_reasks_until_valid_and_audits_every_answer():
+    p, out, said, log = _prompter("maybe\n\nn\n")
+    assert p.yes_no("Go on?") is True           # Enter takes the default
+    assert said == ["answer y or n, not 'maybe'"]
+    assert [(a[1], a[2]) for a in log] == [("maybe", False), ("", True)]
+    assert log[1][3] == "default: y"
+    assert p.yes_no("Again?") is False
+    assert "Go on? (Y/n) [y]: maybe" in out.getvalue()
+
+
+def test_prompter_quit_and_end_of_input():
+    p, *_ = _prompter("quit\n")
+    with pytest.raises(QuitRequested):
+        p.ask("Q", str)
+    p, *_ = _prompter("")
+    with pytest.raises(EndOfInput):
+        p.ask("Q", str)
+
+
+def test_watcher_reports_stable_files_once(tmp_path):
+    w = Watcher(tmp_path)
+    (tmp_path / "a.txt").write_text("1")
+    (tmp_path / "b.part").write_text("partial")
+    (tmp_path / ".hidden").write_text("x")
+    assert w.poll() == []                       # seen once: maybe still being written
+    assert [p.name for p in w.poll()] == ["a.txt"]
+    assert w.poll() == []                       # reported once
+    (tmp_path / "a.txt").write_text("12")
+    os.utime(tmp_path / "a.txt", ns=(1, 10**9))
+    assert w.poll() == [] and [p.name for p in w.poll()] == ["a.txt"]  # changed, then stable again
+    with pytest.raises(InputError, match="does not exist"):
+        Watcher(tmp_path / "nope")
+
+
+def test_yes_no():
+    assert parse_yes_no("Y") and not parse_yes_no("no")
+    with pytest.raises(InputError):
+        parse_yes_no("perhaps")
