@@ -156,3 +156,76 @@ def test_station_self_calibration_recipe_runs_and_reports(tmp_path, capsys):
     assert any("rigorous propagation" in t for t in text) and any("sequential propagation" in t for t in text)
     assert any(t.startswith("mean edge") for t in text)  # the layout verdict
     assert sum(1 for t in text if t.startswith("M1-M2")) == 3  # every repeated distance has its residual
+
+
+def test_corrected_round_in_campaign_yaml_is_reimported(tmp_path, capsys):
+    import yaml
+
+    site = with_station(seed_site(seed=6), "external-field", "OUT", bad_round=2, bad_offset_mm=0.5)
+    folder = make_campaign(tmp_path, site)
+    rc, _ = run_json(folder, capsys)
+    assert rc == 1
+    # the operator remeasures round 2 and lists the corrected export in its place
+    good = make_campaign(tmp_path, seed_site(seed=6), "good")
+    fixed = folder / "exports" / "external-field-out-r2b.txt"
+    fixed.write_bytes((good / "exports" / "external-field-out-r2.txt").read_bytes())
+    manifest = folder / "campaign.yaml"
+    data = yaml.safe_load(manifest.read_text())
+    data["procedures"][0]["stations"]["OUT"]["exports"][1] = "exports/external-field-out-r2b.txt"
+    manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+    rc, out = run_json(folder, capsys)
+    _, ref = run_json(good, capsys)
+    assert rc == 0
+    assert out["fields"]["external"] == ref["fields"]["external"]
+    from fieldcal.store import Store
+
+    with Store.open(folder / "fieldcal.db") as st:
+        all_imports = st.imports(procedure="external-field", station="OUT", include_superseded=True)
+        assert len(all_imports) == 5  # r1 r2 r3, then r2b r3 again: nothing deleted
+        assert sum(1 for i in all_imports if i.superseded_by is not None) == 2
+        assert st.verify() == []
+
+
+def test_changed_units_reimport(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    _, first = run_json(folder, capsys)
+    manifest = folder / "campaign.yaml"
+    manifest.write_text(manifest.read_text().replace("units: mm", "units: m", 1))
+    rc, out = run_json(folder, capsys)
+    assert rc == 1  # read as metres the inner field is 1000 x too large: no longer consistent
+    e5 = np.array(out["fields"]["inner/two-point-level"]["ERS5"])
+    assert np.linalg.norm(e5 - first["fields"]["inner/two-point-level"]["ERS5"]) > 1000.0
+    assert out["fields"]["external"] == first["fields"]["external"]  # other stations untouched
+    manifest.write_text(manifest.read_text().replace("units: m", "units: mm", 1))
+    rc, back = run_json(folder, capsys)
+    assert rc == 0 and back["fields"] == first["fields"]
+
+
+def test_origin_is_shared_by_the_campaign(tmp_path, capsys):
+    import yaml
+
+    site = seed_site(seed=6)
+    folder = make_campaign(tmp_path, site)
+    manifest = folder / "campaign.yaml"
+    data = yaml.safe_load(manifest.read_text())
+    data["procedures"][0]["parameters"]["origin"] = [4000.0, 0.0, 5000.0]  # outside only
+    manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+    rc, out = run_json(folder, capsys)
+    assert rc == 0  # methods 2 and 3 take the origin set for external-field
+    cons = out["consistency"]
+    assert max(max(map(abs, v["mean_diff"])) for m in cons.values() for v in m.values()) < 0.1
+    data["procedures"][2]["parameters"]["origin"] = [3000.0, 0.0, 5000.0]  # a contradiction
+    manifest.write_text(yaml.safe_dump(data, sort_keys=False))
+    assert main(["run", str(folder)]) == 2
+    assert "origin: [3000.0, 0.0, 5000.0] differs from [4000.0, 0.0, 5000.0]" in capsys.readouterr().err
+
+
+def test_redo_ambiguous_and_unknown_change_nothing(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    run_json(folder, capsys)
+    assert main(["run", str(folder), "--redo", "average-out"]) == 2
+    assert "several procedures" in capsys.readouterr().err
+    assert main(["run", str(folder), "--redo", "external-field:frame-out", "--redo", "nope"]) == 2
+    capsys.readouterr()
+    rc, out = run_json(folder, capsys)
+    assert all(s["reused"] for s in out["steps"])  # the rejected --redo retired nothing

@@ -114,7 +114,7 @@ def test_remeasure_supersedes_and_measures_again(bumped, clean, tmp_path):
 
 
 def test_stop_decision_stops_the_run(bumped, tmp_path):
-    from fieldcal.procedure.run import RunStopped
+    from fieldcal.procedure.decisions import RunStopped
 
     with pytest.raises(RunStopped):
         run(copy(bumped, tmp_path), operator_factory=scripted([{"action": "stop"}]))

@@ -46,10 +46,15 @@ def run(folder, redo=(), operator_factory=None, on_step=None):
 
 
 class campaign_lock:
-    """Exclusive advisory lock on a campaign folder (POSIX flock; a no-op elsewhere)."""
+    """Exclusive advisory lock on a campaign folder (POSIX flock; a no-op elsewhere).
 
-    def __init__(self, folder) -> None:
+    ``wait=True`` (runs, batch) waits for the holder; ``wait=False`` (a guided session, which
+    must not sit behind another) refuses with a clear error instead.
+    """
+
+    def __init__(self, folder, wait: bool = True) -> None:
         self.path = Path(folder) / ".fieldcal.lock"
+        self.wait = wait
         self.fh = None
 
     def __enter__(self):
@@ -58,7 +63,13 @@ class campaign_lock:
         except ImportError:  # pragma: no cover - non-POSIX
             return self
         self.fh = open(self.path, "a+")
-        fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX)
+        try:
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | (0 if self.wait else fcntl.LOCK_NB))
+        except OSError:
+            self.fh.close()
+            self.fh = None
+            raise InputError("another fieldcal session or run is using this campaign", context=str(self.path.parent),
+                             hint="finish or quit the other session first") from None
         return self
 
     def __exit__(self, *exc) -> None:

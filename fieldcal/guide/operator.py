@@ -159,7 +159,7 @@ class GuidedOperator(MeasureActions):
 
     # -- decisions ---------------------------------------------------------------------------
     def on_failure(self, ctx, step, report):
-        from fieldcal.procedure.run import EXCLUDABLE, exclusions, measurement_steps
+        from fieldcal.procedure.decisions import EXCLUDABLE, exclusions, measurement_steps
 
         self._enter(ctx, step)
         steps = self.steps_of.get(ctx.procedure, [])

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 from fieldcal.errors import FieldcalError, InputError
 
@@ -63,36 +62,10 @@ def status_rows(store, plans) -> list[tuple[str, str, str, str]]:
     return rows
 
 
-class session_lock:
-    """The campaign's advisory lock (shared with ``fieldcal run``), taken without waiting."""
-
-    def __init__(self, folder) -> None:
-        self.path = Path(folder) / ".fieldcal.lock"
-        self.fh = None
-
-    def __enter__(self):
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - non-POSIX
-            return self
-        self.fh = open(self.path, "a+")
-        try:
-            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            self.fh.close()
-            raise InputError("another fieldcal session or run is using this campaign", context=str(self.path.parent),
-                             hint="finish or quit the other session first") from None
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.fh is not None:
-            self.fh.close()
-
-
 def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
     """Run a guided session on a campaign folder. Returns the exit code (0, or 130 on Ctrl-C)."""
     from fieldcal.campaign.manifest import load_campaign
-    from fieldcal.campaign.service import open_store
+    from fieldcal.campaign.service import campaign_lock, open_store
     from fieldcal.guide.operator import GuidedOperator
     from fieldcal.guide.panels import Screen
     from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested
@@ -106,7 +79,7 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
     plain = plain or bool(os.environ.get("NO_COLOR")) or not (tty and sys.stdout.isatty())
     watcher = Watcher(watch) if watch else None
     screen = Screen(plain)
-    with session_lock(campaign.folder), open_store(campaign, create=True) as store:
+    with campaign_lock(campaign.folder, wait=False), open_store(campaign, create=True) as store:
         actor = campaign.manifest.operator.id
         where: dict = {}
 
@@ -145,7 +118,7 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
 
 
 def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
-    from fieldcal.procedure.run import EXCLUDABLE, exclusions
+    from fieldcal.procedure.decisions import EXCLUDABLE, exclusions
 
     deviations, excluded = [], []
     for loaded, _, steps in plans:

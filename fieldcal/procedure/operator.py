@@ -122,6 +122,9 @@ def rounds_from_store(store, procedure: str, station: str, points: list[str], ro
     return {"rounds": out, "imports": sorted(imports)}
 
 
+SYNC_REASON = "campaign.yaml:"  # supersessions the batch operator makes when the manifest changes
+
+
 class BatchOperator:
     """Data from campaign.yaml and its exports; no prompts."""
 
@@ -136,7 +139,7 @@ class BatchOperator:
         data = entry.stations.get(station)
         if data is None:
             raise InputError(
-                f"procedure {ctx.procedure}: no data for station {station} in campaign.yaml",
+                f"no data for station {station} in campaign.yaml",
                 context=self.campaign.where("procedures", ctx.index),
                 hint=f"add stations: {{{station}: {{exports: [...]}}}}",
             )
@@ -152,7 +155,7 @@ class BatchOperator:
         lv = level_up(data)
         if lv is None:
             raise InputError(
-                f"procedure {ctx.procedure}: station {step['station']} needs a level",
+                f"station {step['station']} needs a level (the recipe says level: required)",
                 context=self.campaign.where("procedures", ctx.index, "stations", step["station"]),
                 hint="add levelled: true, level: {up: [ux, uy, uz]} or level: {tilt_x: .., tilt_y: .., unit: mrad}",
             )
@@ -162,10 +165,11 @@ class BatchOperator:
     def measurements(self, ctx, step, points, rounds) -> dict:
         station = step["station"]
         data = self._data(ctx, station)
-        done = self.store.imports(procedure=ctx.procedure, station=station)
         where = self.campaign.where("procedures", ctx.index, "stations", station)
         history = self.store.imports(procedure=ctx.procedure, station=station, include_superseded=True)
-        if any(imp.actor != self.actor or imp.superseded_by is not None for imp in history):
+        if any(imp.actor != self.actor or (imp.superseded_by is not None
+                                           and not (imp.supersede_reason or "").startswith(SYNC_REASON))
+               for imp in history):
             # measured (or corrected) in a guided session: the store is the record of this
             # station, campaign.yaml's export list is not applied again
             try:
@@ -173,20 +177,45 @@ class BatchOperator:
             except InputError as exc:
                 exc.hint = f"this station was measured in a guided session: fieldcal guide {self.campaign.folder}"
                 raise
-        for k, rel in enumerate(data.exports):
-            where = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
-            if k < len(done):
-                # already imported (a rerun): the listed file must still be the same bytes
-                path = Path(rel) if Path(rel).is_absolute() else self.campaign.folder / rel
-                if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() != done[k].raw_sha256:
-                    raise InputError(
-                        f"export {rel} changed since it was imported", context=where,
-                        hint="the store keeps the imported bytes; list a corrected export as a new file")
-                continue
-            # files are rounds in the order listed; byte-identical rounds are imported as given
-            import_export(self.store, self.campaign.folder, rel, ctx.procedure, station, data, self.actor, where,
-                          dedupe=False)
+        self._sync(ctx, station, data)
         return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
+
+    def _sync(self, ctx, station: str, data) -> None:
+        """Make the station's imports follow campaign.yaml: files are rounds in the order listed.
+
+        Already imported files are kept; when the import options (format, units, profile,
+        sheet, rename) or a listed file changed, the imports from there on are superseded
+        (kept, with the reason) and the listed files imported again.
+        """
+        proc = ctx.procedure
+        done = self.store.imports(procedure=proc, station=station)
+        options = {"format": data.format, "units": data.units, "profile": data.profile, "sheet": data.sheet,
+                   "rename": dict(sorted(data.rename.items()))}
+        key = f"import-options/{proc}/{station}"
+        stored = self.store.meta_get(key)
+        keep, why = len(done), ""
+        if done and stored is not None and stored != options:
+            keep, why = 0, "import options changed (format, units, profile, sheet or rename)"
+        else:
+            for k, rel in enumerate(data.exports[:len(done)]):
+                path = export_path(self.campaign.folder, rel)
+                if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() != done[k].raw_sha256:
+                    keep, why = k, f"the export listed at position {k + 1} changed ({rel})"
+                    break
+            else:
+                if len(done) > len(data.exports):
+                    keep, why = len(data.exports), "exports were removed from the list"
+        for imp in done[keep:]:
+            self.store.supersede_import(imp.id, f"{SYNC_REASON} {why}", self.actor)
+        if stored != options:
+            self.store.meta_set(key, options, actor=self.actor)
+        for k, rel in enumerate(data.exports):
+            if k < keep:
+                continue
+            w = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
+            # byte-identical rounds are imported as given (dedupe=False)
+            import_export(self.store, self.campaign.folder, rel, proc, station, data, self.actor, w,
+                          dedupe=False)
 
     def distances(self, ctx, step) -> dict:
         """The station-to-station distance table named by the station's ``distances:`` entry."""

@@ -17,34 +17,16 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from fieldcal import __version__
-from fieldcal.errors import FieldcalError, InputError, RecipeError
-from fieldcal.procedure.load import LoadedRecipe, check_semantics, load_recipe, parameter_values, resolve_path, resolved_steps
+from fieldcal.errors import FieldcalError, InputError
+from fieldcal.procedure.decisions import (
+    OPERATOR_KINDS, RunStopped, _accept, _decision, _exclude, _refs, _remeasure, _with_exclusions,
+)
+from fieldcal.procedure.load import LoadedRecipe
+from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
 from fieldcal.procedure.steps import OUTCOME_ORDER, REGISTRY, worst
 
-OPERATOR_KINDS = ("station", "level", "measure", "distances")
-EXCLUDABLE = {"locate": "points", "transfer": "common", "consistency": "reference"}  # kind -> fit points key
-_REF_KEYS = ("level", "measure", "transforms", "source", "target", "outside", "inside", "distances")
-
-
-class RunStopped(Exception):
-    """The operator stopped the run (quit, end of input, a stop decision). Nothing is lost:
-    running again resumes at the step where it stopped."""
-
-    def __init__(self, reason: str, procedure: str = "", step: str = "") -> None:
-        super().__init__(reason)
-        self.reason, self.procedure, self.step = reason, procedure, step
-
-
-def exclusion_key(procedure: str, step_id: str) -> str:
-    return f"exclude/{procedure}/{step_id}"
-
-
-def exclusions(store, procedure: str, step_id: str) -> dict:
-    """{point: reason} excluded from the step's fit by a decision (empty when none)."""
-    return dict(store.meta_get(exclusion_key(procedure, step_id)) or {})
 
 
 def digest(obj) -> str:
@@ -114,40 +96,6 @@ class Context:
 
     def station_spec(self, name: str):
         return self.recipe.recipe.stations[name]
-
-
-def plan(campaign) -> list[tuple[LoadedRecipe, dict, list[dict]]]:
-    """Load and check every procedure of the campaign: recipes, parameters, stations, fields."""
-    out, published, seen = [], set(), set()
-    for i, entry in enumerate(campaign.manifest.procedures):
-        where = campaign.where("procedures", i, "run")
-        try:
-            loaded = load_recipe(resolve_path(entry.run, campaign.folder))
-        except RecipeError as exc:
-            if not exc.context:
-                exc.context = where
-            raise
-        if loaded.name in seen:
-            raise RecipeError(f"procedure {loaded.name!r} is listed twice", context=where)
-        seen.add(loaded.name)
-        params = parameter_values(loaded, entry.parameters, campaign.where("procedures", i, "parameters"))
-        check_semantics(loaded, params)
-        for st in entry.stations:
-            if st not in loaded.recipe.stations:
-                raise RecipeError(
-                    f"station {st!r} is not a station of {loaded.name} ({', '.join(loaded.recipe.stations)})",
-                    context=campaign.where("procedures", i, "stations", st))
-        steps = resolved_steps(loaded, params)
-        for k, s in enumerate(steps):
-            if s["kind"] == "locate" and s["field"] not in published:
-                raise RecipeError(
-                    f"step '{s['id']}': field: {s['field']!r} is not published by an earlier procedure",
-                    context=loaded.where(k, "field"),
-                    hint=f"campaign {campaign.where('procedures', i)}: list the procedure that publishes it first")
-            if s["kind"] == "publish":
-                published.add(s["field"])
-        out.append((loaded, params, steps))
-    return out
 
 
 def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
@@ -244,120 +192,30 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
     return sr
 
 
-def _refs(step: dict) -> list[str]:
-    refs = []
-    for key in _REF_KEYS:
-        v = step.get(key)
-        if isinstance(v, str):
-            refs.append(v)
-        elif isinstance(v, list):
-            refs.extend(v)
-    return refs
-
-
-def _with_exclusions(store, procedure: str, step: dict) -> dict:
-    """The step with ``exclude`` from the store's decisions; unchanged (same digest) when none."""
-    if step["kind"] not in EXCLUDABLE:
-        return step
-    excl = exclusions(store, procedure, step["id"])
-    return dict(step, exclude=sorted(excl)) if excl else step
-
-
-def _decision(ctx, step, sr: StepReport, operator):
-    """Ask the operator about a failed step (not when a deviation was already accepted)."""
-    hook = getattr(operator, "on_failure", None)
-    if hook is None or sr.outcome != "fail" or "deviation" in ctx.values.get(step["id"], {}):
-        return None
-    return hook(ctx, step, sr)
-
-
-def _audit_decision(ctx, step, decision: dict, actor: str, **extra) -> None:
-    ctx.store.audit(actor, "decision", {"procedure": ctx.procedure, "step": step["id"],
-                                         **{k: v for k, v in decision.items()}, **extra})
-
-
-def _exclude(ctx, step, decision: dict, actor: str) -> None:
-    point, reason = decision.get("point"), (decision.get("reason") or "").strip()
-    key = EXCLUDABLE.get(step["kind"])
-    where = f"{ctx.procedure}: step '{step['id']}'"
-    if key is None or point not in step[key]:
-        raise InputError(f"cannot exclude {point!r} from this step", context=where,
-                         hint=f"exclude one of {', '.join(step[key]) if key else '(no fit points)'}")
-    if not reason:
-        raise InputError("an exclusion needs a reason", context=where)
-    excl = exclusions(ctx.store, ctx.procedure, step["id"])
-    excl[point] = reason
-    _audit_decision(ctx, step, decision, actor)
-    ctx.store.meta_set(exclusion_key(ctx.procedure, step["id"]), excl, actor=actor)
-
-
-def measurement_steps(steps: list[dict], step: dict) -> list[dict]:
-    """The operator measurement steps (measure, distances) a step depends on, in recipe order."""
-    by_id = {s["id"]: s for s in steps}
-    found: dict[str, dict] = {}
-    todo = list(_refs(step))
-    while todo:
-        ref = todo.pop()
-        s = by_id.get(ref)
-        if s is None or ref in found:
-            continue
-        if s["kind"] in ("measure", "distances"):
-            found[ref] = s
-        elif s["kind"] not in OPERATOR_KINDS:
-            todo.extend(_refs(s))
-    return [s for s in steps if s["id"] in found]
-
-
-def _remeasure(ctx, steps, step, decision: dict, operator) -> int:
-    """Supersede the measurements behind ``step``; return the index to run again from."""
-    redo = measurement_steps(steps, step)
-    if not redo:
-        raise InputError("nothing to remeasure for this step", context=f"{ctx.procedure}: step '{step['id']}'")
-    reason = (decision.get("reason") or "").strip() or f"remeasure after {step['id']} failed"
-    _audit_decision(ctx, step, decision, operator.actor, remeasure=[s["id"] for s in redo])
-    for s in redo:
-        if s["kind"] == "measure":
-            for imp in ctx.store.imports(procedure=ctx.procedure, station=s["station"]):
-                ctx.store.supersede_import(imp.id, reason, operator.actor)
-        reset = getattr(operator, "reset", None)
-        if reset is not None:
-            reset(ctx, s)
-    first = redo[0]["id"]
-    return next(i for i, s in enumerate(steps) if s["id"] == first)
-
-
-def _accept(ctx, step, sr: StepReport, decision: dict, upstream: dict, actor: str) -> StepReport:
-    """Keep the failed result as a deviation with its reason (a new step run, same inputs)."""
-    reason = (decision.get("reason") or "").strip()
-    if not reason:
-        raise InputError("accepting a failed result needs a reason", context=f"{ctx.procedure}: step '{step['id']}'")
-    deviation = {"reason": reason, "actor": actor, "outcome": sr.outcome, "message": sr.message}
-    values = dict(ctx.values[step["id"]], deviation=deviation)
-    message = f"{sr.message}; accepted as a deviation by {actor}: {reason}"
-    _audit_decision(ctx, step, decision, actor)
-    ctx.store.record_step(ctx.procedure, step["id"], sr.outcome, message, ctx.digests[step["id"]], values, actor=actor)
-    ctx.values[step["id"]] = values
-    upstream[step["id"]] = digest(values)
-    return StepReport(sr.procedure, sr.id, sr.kind, sr.title, sr.outcome, message, sr.reused)
-
-
 def _apply_redo(store, plans, redo, actor) -> None:
-    wanted = set(redo)
+    """Retire the latest runs of the named steps (``STEP`` or ``PROCEDURE:STEP``). Every name is
+    checked first; nothing is retired when one is unknown or ambiguous."""
+    wanted = list(dict.fromkeys(redo))
     if not wanted:
         return
-    known = set()
-    for loaded, _, steps in plans:
-        for s in steps:
-            for key in (s["id"], f"{loaded.name}:{s['id']}"):
-                if key in wanted:
-                    known.add(key)
-                    latest = store.latest_step(loaded.name, s["id"])
-                    if latest is not None:
-                        store.supersede_step(latest.id, f"--redo {key}", actor)
-    unknown = wanted - known
+    targets, unknown = [], []
+    for key in wanted:
+        hits = [(loaded.name, s["id"]) for loaded, _, steps in plans for s in steps
+                if key in (s["id"], f"{loaded.name}:{s['id']}")]
+        if not hits:
+            unknown.append(key)
+        elif len(hits) > 1:
+            raise InputError(f"--redo {key}: the step id is in several procedures "
+                             f"({', '.join(p for p, _ in hits)})", hint=f"say which: --redo {hits[0][0]}:{key}")
+        else:
+            targets.append((key, *hits[0]))
     if unknown:
-        raise InputError(f"--redo: no step {', '.join(sorted(unknown))} in this campaign",
+        raise InputError(f"--redo: no step {', '.join(unknown)} in this campaign",
                          hint="use a step id, or PROCEDURE:STEP; fieldcal campaign status DIR lists them")
+    for key, procedure, step_id in targets:
+        latest = store.latest_step(procedure, step_id)
+        if latest is not None:
+            store.supersede_step(latest.id, f"--redo {key}", actor)
 
 
 def _consistency_json(values: dict) -> dict:
