@@ -37,15 +37,18 @@ steps:
     kind: station
     station: OUT
     title: Set up the tracker outside
+    instruction: Place a tracker outside where it sees the outer ERS points and the check points.
   - id: measure-out
     kind: measure
     station: OUT
     title: Measure the outer ERS and the check points from outside
+    instruction: Each round, measure the outer ERS points, then the check points, without moving the tracker.
     points: [$outer_ers, $check_points]
     rounds: $rounds
   - id: locate-out
     kind: locate
     title: Locate the outside station on the external field
+    instruction: fieldcal locates the outside station on the external field by best fit.
     measure: measure-out
     field: external
     points: $outer_ers
@@ -56,6 +59,7 @@ steps:
   - id: average-out
     kind: average
     title: Check points from outside (mean of rounds)
+    instruction: The check points from outside are the mean of the rounds in the assembly frame.
     measure: [measure-out]
     transforms: locate-out
     points: $check_points
@@ -64,15 +68,18 @@ steps:
     kind: station
     station: IN
     title: Set up the tracker inside
+    instruction: Place a tracker inside where it sees the inner ERS points and the same check points.
   - id: measure-in
     kind: measure
     station: IN
     title: Measure the inner ERS and the check points from inside
+    instruction: Each round, measure the inner ERS points, then the check points.
     points: [$inner_ers, $check_points]
     rounds: $rounds
   - id: consistency
     kind: consistency
     title: Compare inside and outside per inner-field method
+    instruction: For each published inner field, fieldcal locates the inside station on it and compares the check points with outside - the signed mean differences and the largest difference among all measurements, each against its tolerance.
     outside: average-out
     inside: measure-in
     reference: $inner_ers

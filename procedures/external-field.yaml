@@ -46,6 +46,7 @@ steps:
   - id: frame-out
     kind: frame
     title: Build the assembly frame from the level and TB1/TB2
+    instruction: fieldcal builds the assembly frame per round - z = up, x = the horizontal direction TB1 -> TB2, M = (TB1 + TB2)/2 given the value origin.
     level: level-out
     measure: [measure-out]
     direction_points: $direction_points
@@ -53,6 +54,7 @@ steps:
   - id: average-out
     kind: average
     title: Outer ERS nominals (mean of rounds)
+    instruction: The outer ERS nominals are the mean of the rounds; each axis must repeat within the round tolerance (seed - 0.05 mm).
     measure: [measure-out]
     transforms: frame-out
     points: $outer_ers
@@ -60,5 +62,6 @@ steps:
   - id: publish-external
     kind: publish
     title: Publish the external field
+    instruction: The external field is published; later stations are located on it by best fit.
     field: external
     source: average-out

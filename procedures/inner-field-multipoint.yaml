@@ -27,6 +27,7 @@ steps:
     kind: station
     station: IN
     title: Set up the tracker inside
+    instruction: Place the tracker inside where it sees at least three (better four) outer ERS points through the openings and all inner ERS points.
   - id: measure-in
     kind: measure
     station: IN
@@ -37,6 +38,7 @@ steps:
   - id: locate-in
     kind: locate
     title: Locate the inside station on the external field (best fit)
+    instruction: fieldcal locates the station on the external field by best fit; the inner ERS points should lie inside the hull of the ERS points used (Abbe principle).
     measure: measure-in
     field: external
     points: $outer_ers
@@ -47,6 +49,7 @@ steps:
   - id: average-in
     kind: average
     title: Inner ERS nominals (mean of rounds)
+    instruction: The inner ERS nominals are the mean of the rounds; each axis must repeat within the round tolerance.
     measure: [measure-in]
     transforms: locate-in
     points: $inner_ers
@@ -54,5 +57,6 @@ steps:
   - id: publish-inner
     kind: publish
     title: Publish the inner field (method 1)
+    instruction: The inner field by method 1 is published for the consistency check.
     field: inner/multipoint
     source: average-in

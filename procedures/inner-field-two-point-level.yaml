@@ -26,19 +26,23 @@ steps:
     kind: station
     station: IN
     title: Set up the tracker inside
+    instruction: Place the tracker inside so that TB1 and TB2 are visible through two openings and every inner ERS point is in view; let it warm up.
   - id: level-in
     kind: level
     station: IN
     title: Level the tracker inside
+    instruction: Level the tracker with the electronic level (or enter the two tilt readings); the frame inside must use gravity exactly as outside.
   - id: measure-in
     kind: measure
     station: IN
     title: Measure TB1, TB2 and the inner ERS points
+    instruction: Each round, measure TB1 and TB2 through the openings, then the inner ERS points, without moving the tracker.
     points: [$direction_points, $inner_ers]
     rounds: $rounds
   - id: frame-in
     kind: frame
     title: Build the assembly frame from the level and TB1/TB2
+    instruction: fieldcal builds the assembly frame from the level and TB1/TB2, with M given the same value as outside.
     level: level-in
     measure: [measure-in]
     direction_points: $direction_points
@@ -46,6 +50,7 @@ steps:
   - id: average-in
     kind: average
     title: Inner ERS nominals (mean of rounds)
+    instruction: The inner ERS nominals are the mean of the rounds; each axis must repeat within the round tolerance.
     measure: [measure-in]
     transforms: frame-in
     points: $inner_ers
@@ -53,5 +58,6 @@ steps:
   - id: publish-inner
     kind: publish
     title: Publish the inner field (method 2)
+    instruction: The inner field by method 2 is published for the consistency check.
     field: inner/two-point-level
     source: average-in

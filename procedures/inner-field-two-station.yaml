@@ -32,29 +32,35 @@ steps:
     kind: station
     station: A
     title: Set up station A
+    instruction: Place station A inside where it sees TB1 through the opening and all inner ERS points.
   - id: measure-a
     kind: measure
     station: A
     title: Measure the inner ERS points and TB1 from A
+    instruction: Each round, measure the inner ERS points and TB1 from station A.
     points: [$inner_ers, "$direction_points[0]"]
     rounds: $rounds
   - id: setup-b
     kind: station
     station: B
     title: Set up station B
+    instruction: Move to station B inside where it sees TB2 and all inner ERS points.
   - id: level-b
     kind: level
     station: B
     title: Level station B
+    instruction: Level station B (electronic level, up vector or two tilt readings).
   - id: measure-b
     kind: measure
     station: B
     title: Measure the inner ERS points and TB2 from B
+    instruction: Each round, measure the inner ERS points and TB2 from station B.
     points: [$inner_ers, "$direction_points[1]"]
     rounds: $rounds
   - id: transfer-a-to-b
     kind: transfer
     title: Locate A in B on the inner ERS points and carry TB1 into B
+    instruction: fieldcal locates A in B by best fit on the inner ERS points both stations measured and carries TB1 into B; the fit must meet its RMS and max tolerances.
     source: measure-a
     target: measure-b
     common: $inner_ers
@@ -65,6 +71,7 @@ steps:
   - id: frame-b
     kind: frame
     title: Build the assembly frame at B from the level, TB1 (carried) and TB2
+    instruction: fieldcal builds the assembly frame at B from its level, the carried TB1 and TB2, with M as outside.
     level: level-b
     measure: [transfer-a-to-b, measure-b]
     direction_points: $direction_points
@@ -72,6 +79,7 @@ steps:
   - id: average-b
     kind: average
     title: Inner ERS nominals (mean of rounds)
+    instruction: The inner ERS nominals are the mean of the rounds; each axis must repeat within the round tolerance.
     measure: [measure-b]
     transforms: frame-b
     points: $inner_ers
@@ -79,5 +87,6 @@ steps:
   - id: publish-inner
     kind: publish
     title: Publish the inner field (method 3)
+    instruction: The inner field by method 3 is published for the consistency check.
     field: inner/two-station
     source: average-b

@@ -27,13 +27,16 @@ steps:
     kind: station
     station: SYS
     title: Set up the measurement stations
+    instruction: Place the measurement stations around the volume, not coplanar, and let them warm up.
   - id: distances
     kind: distances
     station: SYS
     title: Import the station-to-station distances
+    instruction: Let every station measure the distance to every other station (several rounds if you can) and export the table from,to,distance[,sigma] in mm.
   - id: calibrate
     kind: selfcal
     title: Self-calibrate the station coordinates
+    instruction: fieldcal solves the station coordinates (datum 3-2-1) with the rigorous covariance; every distance residual must be within the tolerance.
     distances: distances
     stations: $stations
     sigma_d: $sigma_d_mm
@@ -41,5 +44,6 @@ steps:
   - id: publish-stations
     kind: publish
     title: Publish the station coordinates
+    instruction: The station coordinates are published with their covariance for later steps.
     field: multilateration/stations
     source: calibrate

@@ -93,7 +93,7 @@ def show_command(
         detail = {k: v for k, v in s.items() if k not in ("id", "kind", "title", "instruction") and v not in (None, [], "")}
         body = (s["instruction"].strip() + "\n" if s.get("instruction") else "") + \
             "\n".join(f"{k}: {', '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in detail.items())
-        out.print(Panel(body, title=f"{i}. {s['title']}  [{s['kind']} · {s['id']}]", expand=False))
+        out.print(Panel(body, title=f"{i}. {s['title']}  ({s['kind']} · {s['id']})", expand=False))
 
 
 @procedures_app.command("validate")

@@ -24,7 +24,9 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
         mean_diff = i.mean(axis=0) - o.mean(axis=0)
         both = np.vstack([o, i])
         max_diff = both.max(axis=0) - both.min(axis=0)  # largest |difference| among the 2N values
-        axes = ["pass" if abs(md) <= mean_tol and mx <= all_tol else "fail" for md, mx in zip(mean_diff, max_diff)]
+        mean_axes = ["pass" if abs(md) <= mean_tol else "fail" for md in mean_diff]
+        max_axes = ["pass" if mx <= all_tol else "fail" for mx in max_diff]
+        axes = ["pass" if a == b == "pass" else "fail" for a, b in zip(mean_axes, max_axes)]
         out[n] = {
             "mean_out": o.mean(axis=0).tolist(),
             "mean_in": i.mean(axis=0).tolist(),
@@ -32,6 +34,8 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
             "abs_mean_diff": np.abs(mean_diff).tolist(),
             "max_diff": max_diff.tolist(),
             "outcome_axes": axes,
+            "outcome_mean_axes": mean_axes,  # |mean difference| <= mean_tol, per axis
+            "outcome_max_axes": max_axes,  # largest difference among all 2N <= all_tol, per axis
             "outcome": "pass" if all(a == "pass" for a in axes) else "fail",
         }
     return out

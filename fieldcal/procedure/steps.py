@@ -246,7 +246,9 @@ def average_step(ctx, step) -> StepOutput:
     dev = np.abs(arr - mean).max(axis=0)
     worst_dev = float(dev.max())
     outcome = "fail" if worst_dev > tol else "warn" if worst_dev > WARN_FRACTION * tol else "pass"
-    bad = [f"{n} {'xyz'[a]}" for i, n in enumerate(names) for a in range(3) if dev[i, a] > tol]
+    worst_round = np.abs(arr - mean).argmax(axis=0) + 1  # (points, 3): the round furthest from the mean
+    bad = [f"{n} {'xyz'[a]} (round {worst_round[i, a]})" for i, n in enumerate(names) for a in range(3)
+           if dev[i, a] > tol]
     msg = f"{len(names)} points, mean of {len(rounds)} rounds; max |deviation from mean| {worst_dev:.4f} mm " \
           f"(tolerance {tol:g} mm per axis)" + (f"; over tolerance: {', '.join(bad)}" if bad else "")
     return StepOutput(outcome, msg, {
