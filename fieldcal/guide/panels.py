@@ -130,7 +130,8 @@ class Screen:
                     row.append(self.cell(f"{d:.4f}" + ("!" if o == "fail" else ""), o))
                 rows.append(row)
             cols = ["point", "x", "y", "z"] + (["max dev"] if "max_dev" in values else [])
-            title = f"published field {values['field']!r} (mm)" if kind == "publish" else "mean of rounds (mm)"
+            title = (f"published field {values['field']!r} (mm)" if kind == "publish" else
+                     "station coordinates, datum 3-2-1 (mm)" if kind == "selfcal" else "mean of rounds (mm)")
             self.table(cols, rows, title=title, right=cols[1:])
         self.say(f"{sr.outcome.upper()}: {sr.id}: {sr.message}", sr.outcome)
 
