@@ -49,14 +49,21 @@ def main() -> None:
         resumed.append(t2)
     folders = [str(simulate(site.model_copy(update={"seed": 1000 + k}), tmp / f"b{k:03d}"))
                for k in range(args.campaigns)]
-    t_batch, rc_batch = timed(fc + ["batch", *folders, "--jobs", "2", "--json"])
+    t0 = time.perf_counter()
+    proc = subprocess.run(fc + ["batch", *folders, "--jobs", "2", "--json"], capture_output=True, text=True)
+    t_batch, rc_batch = time.perf_counter() - t0, proc.returncode
+    outcomes: dict[str, int] = {}
+    for c in json.loads(proc.stdout)["campaigns"]:
+        outcomes[c["outcome"]] = outcomes.get(c["outcome"], 0) + 1
     result = {
         "benchmark": "run_and_batch",
         "run_demo_fresh_s": {"median": statistics.median(fresh), "max": max(fresh), "n": len(fresh)},
         "run_demo_resumed_s": {"median": statistics.median(resumed), "max": max(resumed)},
         "run_target_s": 1.5,
         "batch": {"campaigns": args.campaigns, "jobs": 2, "seconds": t_batch, "exit_code": rc_batch,
-                  "target_s": 60.0},
+                  "outcomes": outcomes, "target_s": 60.0,
+                  "note": "campaigns simulated with seeds 1000..; AT901-class noise fails some acceptances "
+                          "(exit 1 is the expected result, not a crash)"},
         "steps_per_campaign": 33,
         "cpus": os.cpu_count(),
     }
