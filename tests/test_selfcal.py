@@ -203,3 +203,19 @@ def test_batch_least_squares_matches_single_solve():
         o = sc.DistanceObservations(obs.names, obs.i, obs.j, noisy[k], obs.sigma, obs.where)
         single = sc.calibrate(o)
         assert np.allclose(batch[k], single.coordinates.reshape(-1), atol=1e-9)
+
+
+def test_network_without_a_pair_among_the_first_four_is_solved():
+    """6 stations, M3-M4 not measured: the start comes from another complete four, and the
+    result is still in the 3-2-1 datum of M1..M4 (exact data: exact result)."""
+    import itertools
+
+    from fieldcal.core.selfcal import calibrate, observations
+
+    P = np.array([[0, 0, 0], [5000, 0, 0], [2500, 4300, 0], [2400, 1400, 4000], [5200, 4100, 3000],
+                  [-500, 3000, 2500]], float)
+    names = [f"M{k + 1}" for k in range(6)]
+    rec = [(names[a], names[b], float(np.linalg.norm(P[a] - P[b])), 0.01)
+           for a, b in itertools.combinations(range(6), 2) if (a, b) != (2, 3)]
+    r = calibrate(observations(rec))
+    assert np.abs(r.coordinates - P).max() < 1e-6

@@ -260,9 +260,12 @@ def _start(obs: DistanceObservations) -> np.ndarray:
             d4.append(means[key][0])
             s4.append(means[key][1])
     if missing:
-        raise GeometryError("the 3-2-1 datum needs all six distances among the first four stations; "
-                            "missing " + ", ".join(missing),
-                            hint="measure the missing pairs or renumber the stations")
+        alt = _start_elsewhere(obs) if n > 4 else None
+        if alt is not None:
+            return alt
+        raise GeometryError("the start needs four stations with all six mutual distances: among "
+                            f"{', '.join(names[:4])} missing {', '.join(missing)}, and no other four stations "
+                            "give a placeable network", hint="measure the missing pairs")
     x = np.full((n, 3), np.nan)
     x[:4] = unknowns_to_coordinates(check_closed_form(np.array(d4), np.array(s4), names))
     placed = set(range(4))
@@ -290,6 +293,30 @@ def _start(obs: DistanceObservations) -> np.ndarray:
                                 hint=exc.hint) from None
         placed.add(best)
     return x
+
+
+def _start_elsewhere(obs: DistanceObservations):
+    """Start from another complete set of four stations, then move the result into the
+    3-2-1 datum of M1..M4 (a network can be solvable without the M1..M4 pairs all measured)."""
+    from itertools import combinations
+
+    n = obs.n_stations
+    means = obs.pair_means()
+    for quad in combinations(range(n), 4):
+        if not all((min(a, b), max(a, b)) in means for a, b in combinations(quad, 2)):
+            continue
+        order = list(quad) + [k for k in range(n) if k not in quad]
+        inv = np.empty(n, dtype=int)
+        inv[order] = np.arange(n)
+        perm = DistanceObservations(tuple(obs.names[k] for k in order), inv[obs.i], inv[obs.j], obs.d,
+                                    obs.sigma, obs.where)
+        try:
+            x_perm = _start(perm)
+            x, _ = datum_321(x_perm[inv])
+        except GeometryError:
+            continue
+        return x
+    return None
 
 
 # --------------------------------------------------------------------------- result
