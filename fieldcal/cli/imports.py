@@ -58,6 +58,18 @@ def import_command(
         _summary(result, stderr=True)
 
 
+def _sheet(result, i: int) -> str:
+    """The sheet an observation came from (xlsx), else ''."""
+    import numpy as np
+
+    k = int(result.file_index[i])
+    table = result.tables[k] if k < len(result.tables) else None
+    if table is None or not table.sheets:
+        return ""
+    local = i - int(np.searchsorted(result.file_index, k))
+    return table.sheets[local] if 0 <= local < len(table.sheets) else ""
+
+
 def to_json(result) -> dict:
     files = {f.path: f.sha256 for f in result.files}
     obs = []
@@ -68,6 +80,9 @@ def to_json(result) -> dict:
         if result.sigma is not None:
             item["sigma"] = [float(v) for v in result.sigma[i]]
         item["source"] = {"file": path, "sha256": files[path], "line": int(result.lines[i])}
+        sheet = _sheet(result, i)
+        if sheet:
+            item["source"]["sheet"] = sheet  # xlsx: the line is the row of that sheet
         obs.append(item)
     return {"format": result.format, "units": "mm", "source_units": result.units, "reason": result.reason,
             "frame": result.frame, "warnings": list(result.warnings),

@@ -79,7 +79,8 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
         obs.append({
             "point": name, "round": offset + int(o.round), "x": o.x, "y": o.y, "z": o.z,
             "sigma": list(o.sigma) if o.sigma else None, "line": int(o.source.line), "column": col,
-            "text": _line_text(result, i), "time": o.time or None, "comment": o.comment or None,
+            "text": (f"sheet {o.source.sheet}: " if o.source.sheet else "") + _line_text(result, i),
+            "time": o.time or None, "comment": o.comment or None,
         })
     sha = store.add_raw_file(filename, raw, actor=actor)
     return store.add_import(procedure, station, None, sha, result.format, result.units, obs, actor=actor)
