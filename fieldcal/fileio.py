@@ -11,10 +11,18 @@ from typing import Callable, Union
 from fieldcal.errors import InputError
 
 
-def atomic_write(path, data: Union[bytes, Callable]) -> Path:
+def _umask() -> int:
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def atomic_write(path, data: Union[bytes, Callable], mode: int | None = None) -> Path:
     """Write ``data`` (bytes, or a function that writes to a binary file object) to ``path``.
 
     Nothing is left behind on failure; an existing file is replaced only by a complete one.
+    The file gets ``mode``, or the usual 0666 less the umask (mkstemp alone would make every
+    report owner-only); private keys are written elsewhere, 0600 from the start.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -24,6 +32,7 @@ def atomic_write(path, data: Union[bytes, Callable]) -> Path:
     except OSError as exc:
         raise InputError(f"cannot write to the folder: {exc.strerror}", context=str(path)) from None
     try:
+        os.fchmod(fd, mode if mode is not None else 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as fh:
             if callable(data):
                 data(fh)

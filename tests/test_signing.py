@@ -132,7 +132,8 @@ def test_edited_cell_resaved(env, copy):
 
 
 def test_signature_moved_to_another_report(env, copy, tmp_path):
-    other = write_report(env["folder"], tmp_path / "other.xlsx", supersedes="FC-0000000000000000",
+    first = write_report(env["folder"], tmp_path / "first.xlsx")
+    other = write_report(env["folder"], tmp_path / "other.xlsx", supersedes=first.report_id,
                          reason="test")
     shutil.copyfile(sig_path_for(copy), sig_path_for(other.path))
     v, probs = check(other.path, env)
@@ -221,7 +222,7 @@ def test_sign_refuses_another_campaign(env, copy, tmp_path):
     from fieldcal.demo import run_demo
 
     other, _, _ = run_demo(tmp_path / "o", seed=7)
-    with pytest.raises(SignatureError, match="audit-chain head is not in this campaign"):
+    with pytest.raises(SignatureError, match="not a report this campaign wrote"):
         sign_report(copy, env["signer"], "prepared", other)
 
 
@@ -279,3 +280,50 @@ def test_verifier_never_crashes_on_garbage(env, copy):
                             base64.b64decode(x["signatures"][0]["sig"])) for x in g]
 
     fuzz()
+
+
+
+def test_forged_row_on_the_signature_sheet_is_detected(env, copy, tmp_path):
+    """A signature row added to the visible sheet has no valid envelope behind it."""
+    from openpyxl import load_workbook
+
+    wb = load_workbook(copy)
+    ws = wb["Signature"]
+    header = next(r for r in range(1, ws.max_row + 1) if ws.cell(r, 1).value == "Meaning")
+    ws.insert_rows(header + 2)
+    for c, v in enumerate(["approved", "Lee QA", "qa-lee", "d976000000000000", "2030-01-01T00:00:00Z"], 1):
+        ws.cell(header + 2, c, v)
+    forged = tmp_path / "forged.xlsx"
+    wb.save(forged)
+    shutil.copyfile(sig_path_for(copy), sig_path_for(forged))
+    v, probs = check(forged, env)
+    assert not v.valid and "no valid signature in the .sig.json file stands behind it" in probs
+
+
+def test_sign_refuses_an_edited_workbook_and_a_false_supersedes(env, copy, tmp_path):
+    from openpyxl import load_workbook
+
+    wb = load_workbook(copy)
+    wb["Summary"]["B2"] = "edited"
+    edited = tmp_path / "edited.xlsx"
+    wb.save(edited)
+    with pytest.raises(SignatureError, match="not a report this campaign wrote"):
+        sign_report(edited, env["signer"], "prepared", env["folder"])
+    with pytest.raises(InputError, match="supersedes nothing"):
+        sign_report(copy, env["signer"], "prepared", env["folder"], supersedes="FC-0000000000000000",
+                    reason="x")
+
+
+def test_backdated_signature_is_detected(env, copy):
+    edit_envelope(copy, lambda p: p.update(signed_at="2001-01-01T00:00:00Z"))
+    v, probs = check(copy, env)
+    assert not v.valid and "backdated" in probs
+
+
+def test_signed_report_is_not_replaced_and_supersedes_must_exist(env, copy):
+    from fieldcal.report import write_report as wr
+
+    with pytest.raises(InputError, match="this report is signed"):
+        wr(env["folder"], copy)
+    with pytest.raises(InputError, match="no report with that id"):
+        wr(env["folder"], copy.with_name("x.xlsx"), supersedes="FC-NOPE", reason="r")

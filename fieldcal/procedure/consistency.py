@@ -30,6 +30,8 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
         out[n] = {
             "mean_out": o.mean(axis=0).tolist(),
             "mean_in": i.mean(axis=0).tolist(),
+            "max_dev_out": np.abs(o - o.mean(axis=0)).max(axis=0).tolist(),  # seed table 5
+            "max_dev_in": np.abs(i - i.mean(axis=0)).max(axis=0).tolist(),  # seed table 6
             "mean_diff": mean_diff.tolist(),
             "abs_mean_diff": np.abs(mean_diff).tolist(),
             "max_diff": max_diff.tolist(),

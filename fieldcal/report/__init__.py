@@ -48,6 +48,11 @@ def render_to(folder, out, template=None, supersedes=None, reason=None, signatur
     path = Path(out) if out is not None else default_path(folder, data.report_id)
     if path.suffix.lower() != ".xlsx":
         raise InputError("the report file must end in .xlsx", context=str(path))
+    from fieldcal.report.signing import sig_path_for
+
+    if path.exists() and sig_path_for(path).exists():
+        raise InputError("this report is signed: it is not replaced", context=str(path),
+                         hint="write to another file with -o, or amend it with --supersedes ID --reason TEXT")
     sigs = signatures(data) if callable(signatures) else (signatures or [])
     save(render(data, branding, sigs), path)
     return data, path

@@ -87,9 +87,11 @@ def canonical(obj: Any) -> str:
     return canonical_json(obj)
 
 
-def report_id_for(campaign: str, basis_head: str, supersedes: str | None) -> str:
-    h = hashlib.sha256(canonical(["fieldcal-report-id/v1", campaign, basis_head,
-                                  supersedes or ""]).encode()).hexdigest()
+def report_id_for(campaign: str, basis_head: str, supersedes: str | None, reason: str | None = None) -> str:
+    parts = ["fieldcal-report-id/v1", campaign, basis_head, supersedes or ""]
+    if supersedes:
+        parts.append((reason or "").strip())  # two amendments with different reasons differ
+    h = hashlib.sha256(canonical(parts).encode()).hexdigest()
     return "FC-" + h[:16].upper()
 
 
@@ -143,6 +145,12 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
     plans = _plans(campaign)
     with Store.open(campaign.store_path) as st:
         entries = st.audit_entries()
+        if supersedes is not None:
+            written = {e.detail.get("report_id") for e in entries if e.action == "report_written"}
+            if supersedes not in written:
+                raise InputError(f"--supersedes {supersedes}: no report with that id was written for this campaign",
+                                 context=str(campaign.store_path),
+                                 hint="name the id of the report being amended (its Summary or Signature sheet)")
         n = basis(entries)
         entries = entries[:n]
         head = entries[-1].hash if entries else "0" * 64
@@ -181,7 +189,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
              "last step run": times_run[-1] if times_run else "",
              "data as of (basis audit entry)": entries[-1].created_at if entries else ""}
     return ReportData(
-        report_id=report_id_for(man.campaign, head, supersedes), supersedes=supersedes,
+        report_id=report_id_for(man.campaign, head, supersedes, reason), supersedes=supersedes,
         reason=reason, campaign=man.campaign, site=man.site,
         operator=(man.operator.id, man.operator.name),
         instrument=(man.instrument.model, man.instrument.serial), procedures=procs,

@@ -37,6 +37,8 @@ class Content:
     sha256: str
     sheets: dict[str, str]                        # title -> sheet digest, in workbook order
     signature_fields: dict[str, str] = field(default_factory=dict)  # label -> value
+    # the signatures the Signature sheet shows: (meaning, printed name, signer id, key id, signed at)
+    signature_rows: tuple = ()
 
 
 def content_digest(path) -> Content:
@@ -149,6 +151,7 @@ class _SheetScanner:
         self.grab = False
         self.first = None
         self.sig: dict[str, str] = {} if title == "Signature" else None
+        self.cells: dict[int, dict[int, str]] = {}  # Signature sheet: row -> col -> text
 
     def start(self, tag, attrs):
         if ":" in tag:  # a prefixed element (x:c): namespaces are not expanded
@@ -201,6 +204,7 @@ class _SheetScanner:
             self.h.update(f'[{self.title_js},"{_coord(self.row, self.col)}","{got[0]}",{js}]\n'
                           .encode("utf-8"))
             if self.sig is not None:
+                self.cells.setdefault(self.row, {})[self.col] = str(got[1])
                 if self.col == 1 and got[0] == "s":
                     self.first = got[1]
                 elif self.col == 2 and self.first is not None:
@@ -232,6 +236,7 @@ def _digest_zip(zf: zipfile.ZipFile) -> Content:
     sheets_list, strings = _sheets_and_strings(zf)
     sheets: dict[str, str] = {}
     sig: dict[str, str] = {}
+    rows: tuple = ()
     for title, part in sheets_list:
         h = hashlib.sha256()
         sc = _SheetScanner(title, strings, h)
@@ -247,9 +252,27 @@ def _digest_zip(zf: zipfile.ZipFile) -> Content:
         sheets[title] = h.hexdigest()
         if sc.sig is not None:
             sig = sc.sig
+            rows = _signature_rows(sc.cells)
     top = json.dumps([ALGORITHM, [[t, d] for t, d in sheets.items()]], ensure_ascii=False,
                      separators=(",", ":"))
-    return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig)
+    return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig, rows)
+
+
+SIGNATURE_HEADER = ("Meaning", "Printed name", "Signer id", "Key id", "Signed at (UTC)")
+
+
+def _signature_rows(cells: dict) -> tuple:
+    """The rows under the Signature sheet's table of signatures (header SIGNATURE_HEADER)."""
+    out = []
+    start = next((r for r in sorted(cells)
+                  if tuple(cells[r].get(c, "") for c in range(1, 6)) == SIGNATURE_HEADER), None)
+    if start is None:
+        return ()
+    r = start + 1
+    while r in cells and all(cells[r].get(c) for c in range(1, 6)):
+        out.append(tuple(cells[r][c] for c in range(1, 6)))
+        r += 1
+    return tuple(out)
 
 
 def changed_sheets(signed: dict, now: dict) -> list[str]:

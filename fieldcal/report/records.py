@@ -8,7 +8,7 @@ from fieldcal.report.workbook import INT, MM, Sheet
 
 END_MARKER = "END OF REPORT"
 SIGNATURE_LABELS = ("Report id", "Campaign", "Audit-chain head", "Supersedes", "Reason",
-                    "Software")
+                    "Software", "Data as of (UTC)")
 
 
 def _fits_of(data):
@@ -95,7 +95,7 @@ def signature(sh: Sheet, data, sigs: list[dict]) -> None:
     for label, value in zip(SIGNATURE_LABELS,
                             (data.report_id, data.campaign, data.basis_head,
                              data.supersedes or "none", data.reason or "",
-                             f"fieldcal {data.tool_version}")):
+                             f"fieldcal {data.tool_version}", data.basis_time)):
         sh.line([label, value])
         sh.text(sh.row - 1, 1, label, bold=True)
     sh.skip()

@@ -175,16 +175,20 @@ def consistency(sh: Sheet, data) -> None:
             sh.line(["Skipped methods (no field)", ", ".join(res["skipped"])])
         sh.skip()
         first = next(iter(methods.values()))
-        sh.caption("Table 5: check points measured from outside (mean of the rounds)")
-        sh.header(["Point", "X", "Y", "Z"])
+        sh.caption("Table 5: check points measured from outside: mean of the rounds and the max "
+                   "|deviation| of the rounds from it per axis")
+        sh.header(["Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|"])
         for p, v in first["points"].items():
-            sh.line([p, *v["mean_out"]], [None, MM_COORD, MM_COORD, MM_COORD])
+            sh.line([p, *v["mean_out"], *(v.get("max_dev_out") or [None] * 3)],
+                    [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM])
         sh.skip()
-        sh.caption("Table 6: check points measured from inside, per inner-field method")
-        sh.header(["Method", "Point", "X", "Y", "Z"])
+        sh.caption("Table 6: check points measured from inside, per inner-field method: mean and max "
+                   "|deviation| of the rounds")
+        sh.header(["Method", "Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|"])
         for m, mv in methods.items():
             for p, v in mv["points"].items():
-                sh.line([m, p, *v["mean_in"]], [None, None, MM_COORD, MM_COORD, MM_COORD])
+                sh.line([m, p, *v["mean_in"], *(v.get("max_dev_in") or [None] * 3)],
+                        [None, None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM])
         sh.skip()
         sh.caption("Table 7: differences inside - outside per method, point and axis")
         sh.header(["Method", "Point", "mean dX", "mean dY", "mean dZ", "|mean dX|", "|mean dY|",

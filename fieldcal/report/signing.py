@@ -175,11 +175,19 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
     elif supersedes is not None and shown not in (None, "none", supersedes):
         raise InputError(f"the report itself supersedes {shown}, not {supersedes}",
                          context=str(report))
+    elif supersedes is not None and shown in (None, "none"):
+        raise InputError(f"the report supersedes nothing, so a signature cannot say it supersedes {supersedes}",
+                         context=str(report), hint="write the amended report with fieldcal report --supersedes ID")
     folder = find_campaign(report, campaign)
     from fieldcal.campaign.manifest import STORE
 
     with Store.open(folder / STORE) as st:
         head = fields.get("Audit-chain head") or ""
+        written = {e.detail.get("sha256") for e in st.audit_entries() if e.action == "report_written"}
+        if sha not in written:
+            raise SignatureError("this file is not a report this campaign wrote: its SHA-256 is in no "
+                                 "report_written entry of the audit trail (was it edited?)", context=str(report),
+                                 hint=f"write the report again with fieldcal report {folder}")
         if not st.has_audit_hash(head):
             raise SignatureError("the report's audit-chain head is not in this campaign's store",
                                  context=str(folder), hint="pass the report's own campaign")

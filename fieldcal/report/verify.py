@@ -170,6 +170,7 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
         return cache[0]
 
     heads = []
+    visible = []  # (n, res, predicate) of signatures that claim a row on the Signature sheet
     for n, env in enumerate(doc["envelopes"], start=1):
         dec = _decode(env if isinstance(env, dict) else {}, n, out.problems)
         if dec is None:
@@ -182,10 +183,65 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
         out.signatures.append(res)
         _check_key(n, pred, keyid, body, sig, keyring, res, out.problems)
         _check_file(stmt, n, out.report_sha256, content, res, out.problems)
-        heads.append((n, res, pred.get("campaign") or {}))
+        _check_claims(n, pred, content, res, out.problems)
+        heads.append((n, res, pred.get("campaign") or {}, stmt, keyid))
+        if pred.get("visible_on_signature_sheet"):
+            visible.append((n, res, pred, keyid))
+    _check_sheet(content, visible, out.problems)
     if campaign is not None:
         _check_campaign(campaign, heads, out.problems)
     return out
+
+
+def _check_claims(n, pred, content_fn, res: SigResult, problems) -> None:
+    """What the signed statement says must agree with the report it is attached to: its
+    supersedes, and a signing time not before the report's own data (no backdating)."""
+    from fieldcal.report.keys import parse_time
+
+    try:
+        fields = content_fn().signature_fields
+    except InputError:
+        return  # reported by _check_file
+    shown = fields.get("Supersedes") or "none"
+    signed = pred.get("supersedes") or "none"
+    if shown != signed:
+        res.valid = False
+        problems.append(f"signature {n}: supersedes mismatch: the signature says {signed}, "
+                        f"the report says {shown}")
+    as_of = fields.get("Data as of (UTC)")
+    if as_of:
+        try:
+            # signed_at has whole seconds; the data time has microseconds
+            if parse_time(str(pred.get("signed_at")), "signed_at") < \
+                    parse_time(as_of, "data as of").replace(microsecond=0):
+                res.valid = False
+                problems.append(f"signature {n}: backdated: signed_at {pred.get('signed_at')} is before "
+                                f"the report's data ({as_of})")
+        except SignatureError:
+            pass  # an unreadable signed_at is reported by _check_key
+
+
+def _check_sheet(content_fn, visible, problems) -> None:
+    """Every signature the Signature sheet shows needs a valid signature behind it, and every
+    signature made at report time must be on the sheet (quality.md requirement 1)."""
+    try:
+        rows = list(content_fn().signature_rows)
+    except InputError:
+        return
+    claimed = {}
+    for n, res, pred, keyid in visible:
+        key = (str(pred.get("meaning")), str(pred["signer"].get("name")), str(pred["signer"].get("id")),
+               str(keyid), str(pred.get("signed_at")))
+        claimed[key] = (n, res)
+    for row in rows:
+        hit = claimed.pop(tuple(row), None)
+        if hit is None or not hit[1].valid:
+            problems.append(f"Signature sheet: it shows '{row[0]}' by {row[1]} (key {row[3]}, {row[4]}) "
+                            "but no valid signature in the .sig.json file stands behind it")
+    for (meaning, name, _sid, keyid, at), (n, res) in claimed.items():
+        res.valid = False
+        problems.append(f"signature {n}: made at report time ({meaning} by {name}, key {keyid}, {at}) "
+                        "but not shown on the Signature sheet")
 
 
 def _check_campaign(folder, heads, problems) -> None:
@@ -194,7 +250,20 @@ def _check_campaign(folder, heads, problems) -> None:
 
     with Store.open(Path(folder) / STORE) as st:
         cid = st.meta_get("campaign")
-        for n, res, camp in heads:
+        entries = st.audit_entries()
+        written = {e.detail.get("sha256") for e in entries if e.action == "report_written"}
+        signed = {(e.detail.get("sha256"), e.detail.get("key_id"), e.detail.get("signed_at"))
+                  for e in entries if e.action == "report_signed"}
+        for n, res, camp, stmt, keyid in heads:
+            sha = stmt["subject"][0]["digest"].get("sha256")
+            if sha not in written:
+                res.valid = False
+                problems.append(f"signature {n}: campaign mismatch: the signed file is not a report this "
+                                f"campaign's store records as written (SHA-256 {str(sha)[:16]}...)")
+            elif (sha, keyid, stmt["predicate"].get("signed_at")) not in signed:
+                res.valid = False
+                problems.append(f"signature {n}: campaign mismatch: this signature is not in the campaign's "
+                                "audit trail (made outside fieldcal, or its time was changed)")
             if camp.get("id") != cid:
                 res.valid = False
                 problems.append(f"signature {n}: campaign mismatch: signed for campaign "
