@@ -142,11 +142,13 @@ def verify_command(
         print_json(v.to_json())
     else:
         for s in v.signatures:
-            typer.echo(f"{'ok ' if s.valid else 'BAD'} {s.meaning or '?'} by {s.name or '?'} "
-                       f"(key {s.key_id or '?'}) at {s.signed_at or '?'}")
+            claim = f"{s.meaning or '?'} by {s.name or '?'} (key {s.key_id or '?'}) at {s.signed_at or '?'}"
+            typer.echo(f"ok  {claim}" if s.valid else f"BAD claims (unverified): {claim}")
         for p in v.problems:
             _err(f"problem: {p}")
         typer.echo(f"{report}: {'VALID' if v.valid else 'NOT VALID'} (SHA-256 {v.report_sha256})")
+        if not v.valid:
+            typer.echo("do not rely on this report until the problems above are resolved", err=True)
     if not v.valid:
         raise typer.Exit(1)
 
