@@ -64,12 +64,19 @@ class campaign_lock:
             return self
         self.fh = open(self.path, "a+")
         try:
-            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | (0 if self.wait else fcntl.LOCK_NB))
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            self.fh.close()
-            self.fh = None
-            raise InputError("another fieldcal session or run is using this campaign", context=str(self.path.parent),
-                             hint="finish or quit the other session first") from None
+            if not self.wait:
+                self.fh.close()
+                self.fh = None
+                raise InputError("another fieldcal session or run is using this campaign",
+                                 context=str(self.path.parent), hint="finish or quit the other session first") from None
+            import sys
+
+            sys.stderr.write(f"waiting: another fieldcal run or guided session is using {self.path.parent} "
+                             "(Ctrl-C to give up)\n")
+            sys.stderr.flush()
+            fcntl.flock(self.fh.fileno(), fcntl.LOCK_EX)
         return self
 
     def __exit__(self, *exc) -> None:
