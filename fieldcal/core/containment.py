@@ -81,29 +81,17 @@ def _point_triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
     return np.linalg.norm(P - closest, axis=-1)
 
 
-def _inside_tetrahedra(P: np.ndarray, H: np.ndarray, tol: float) -> np.ndarray:
-    """(K,) True where a point lies in some tetrahedron of the points H."""
+def _inside_simplices(P: np.ndarray, H: np.ndarray, tol: float) -> np.ndarray:
+    """(K,) True where points P (K, d) lie in some simplex (d + 1 points) of the points H (M, d):
+    tetrahedra in 3-D, triangles in the plane of a planar ERS set."""
+    d = H.shape[1]
     inside = np.zeros(len(P), dtype=bool)
-    for quad in combinations(range(len(H)), 4):
-        V = H[list(quad)]
+    for simplex in combinations(range(len(H)), d + 1):
+        V = H[list(simplex)]
         M = (V[1:] - V[0]).T
-        if abs(np.linalg.det(M)) < 1e-9 * max(1.0, np.abs(M).max()) ** 3:
-            continue
-        lam = np.linalg.solve(M, (P - V[0]).T).T  # barycentric of vertices 1..3
-        rel = tol / max(1.0, np.abs(M).max())
-        inside |= np.all(lam >= -rel, axis=1) & (lam.sum(axis=1) <= 1 + rel)
-    return inside
-
-
-def _inside_polygon(q: np.ndarray, H2: np.ndarray, tol: float) -> np.ndarray:
-    """(K,) True where 2-D points lie in some triangle of the 2-D points H2."""
-    inside = np.zeros(len(q), dtype=bool)
-    for tri in combinations(range(len(H2)), 3):
-        V = H2[list(tri)]
-        M = (V[1:] - V[0]).T
-        if abs(np.linalg.det(M)) < 1e-9 * max(1.0, np.abs(M).max()) ** 2:
-            continue
-        lam = np.linalg.solve(M, (q - V[0]).T).T
+        if abs(np.linalg.det(M)) < 1e-9 * max(1.0, np.abs(M).max()) ** d:
+            continue  # a degenerate simplex
+        lam = np.linalg.solve(M, (P - V[0]).T).T  # barycentric coordinates of vertices 1..d
         rel = tol / max(1.0, np.abs(M).max())
         inside |= np.all(lam >= -rel, axis=1) & (lam.sum(axis=1) <= 1 + rel)
     return inside
@@ -131,13 +119,13 @@ def check(hull_names, hull_xyz, target_names, target_xyz, tol_mm: float = 1e-6) 
         off = np.abs(Q @ normal)
         q2 = Q @ basis.T
         H2 = (H - c) @ basis.T
-        inside = _inside_polygon(q2, H2, tol_mm)
+        inside = _inside_simplices(q2, H2, tol_mm)
         H3 = np.hstack([H2, np.zeros((len(H2), 1))])
         d = _point_triangle_distance(np.hstack([q2, np.zeros((len(q2), 1))]), H3[tris[:, 0]], H3[tris[:, 1]],
                                      H3[tris[:, 2]]).min(axis=1)
     else:
         off = np.zeros(len(P))
-        inside = _inside_tetrahedra(P, H, tol_mm)
+        inside = _inside_simplices(P, H, tol_mm)
         d = _point_triangle_distance(P, H[tris[:, 0]], H[tris[:, 1]], H[tris[:, 2]]).min(axis=1)
     return [
         Containment(str(n), bool(ins), 0.0 if ins else float(dist), float(o))
