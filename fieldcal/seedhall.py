@@ -64,3 +64,32 @@ DIRECTION_POINTS_MM = {
 # Table 7 / text: the seed's headline consistency figures
 SEED_MAX_INCONSISTENCY_MM = 0.14
 SEED_MAX_MEAN_DIFF_MM = 0.10
+
+# Table 7: inside - outside per method and check point: |mean difference| per axis and the
+# largest mutual difference among the 6 measurements per axis (dx, dy, dz), mm.
+SEED_TABLE7_MM = {
+    "multipoint": {
+        "P1": ((0.05, 0.04, 0.01), (0.06, 0.05, 0.09)),
+        "P2": ((0.03, 0.01, 0.01), (0.05, 0.06, 0.06)),
+        "P3": ((0.03, 0.04, 0.02), (0.07, 0.09, 0.06)),
+        "P4": ((0.03, 0.00, 0.02), (0.03, 0.03, 0.07)),
+    },
+    "two-point-level": {
+        "P1": ((0.02, 0.01, 0.04), (0.04, 0.03, 0.07)),
+        "P2": ((0.02, 0.06, 0.04), (0.03, 0.09, 0.07)),
+        "P3": ((0.07, 0.10, 0.04), (0.10, 0.14, 0.08)),
+        "P4": ((0.05, 0.07, 0.04), (0.05, 0.08, 0.07)),
+    },
+    "two-station": {
+        "P1": ((0.04, 0.00, 0.05), (0.06, 0.05, 0.11)),
+        "P2": ((0.04, 0.06, 0.06), (0.06, 0.10, 0.09)),
+        "P3": ((0.04, 0.08, 0.04), (0.06, 0.13, 0.07)),
+        "P4": ((0.06, 0.02, 0.03), (0.07, 0.06, 0.06)),
+    },
+}
+
+
+def seed_method_summary() -> dict[str, tuple[float, float]]:
+    """Per method: (largest |mean difference|, largest mutual difference) of table 7, mm."""
+    return {m: (max(max(mean) for mean, _ in pts.values()), max(max(mx) for _, mx in pts.values()))
+            for m, pts in SEED_TABLE7_MM.items()}

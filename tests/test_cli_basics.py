@@ -101,3 +101,13 @@ def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 2
     assert "not a previous demo" in capsys.readouterr().err
     assert (tmp_path / "precious.txt").read_text() == "keep me"
+
+
+def test_seed_table7_summary_matches_the_paper_headlines():
+    # Yu et al. 2017: means within 0.10 mm, at most 0.14 mm among all measurements (table 7)
+    from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM, seed_method_summary
+
+    s = seed_method_summary()
+    assert max(a for a, _ in s.values()) == SEED_MAX_MEAN_DIFF_MM
+    assert max(b for _, b in s.values()) == SEED_MAX_INCONSISTENCY_MM
+    assert s["multipoint"] == (0.05, 0.09)  # method 1 is the most accurate, as the paper says

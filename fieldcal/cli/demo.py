@@ -27,7 +27,7 @@ def demo_command(
     """
     from fieldcal.demo import run_demo
     from fieldcal.procedure.run import outcome_exit_code
-    from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM
+    from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM, seed_method_summary
 
     from fieldcal.report import demo_sign
 
@@ -43,6 +43,11 @@ def demo_command(
                         report={"path": str(report_path), "signature": str(sig_path), "key_id": key_id,
                                 "keyring": str(folder / "keyring.yaml"), "demo_key": True},
                         summary={"max_inconsistency_mm": max_all, "max_mean_diff_mm": max_mean,
+                                 "per_method_mm": {m: {"max_abs_mean_diff": max(max(v["abs_mean_diff"]) for v in p.values()),
+                                                       "max_mutual_diff": max(max(v["max_diff"]) for v in p.values())}
+                                                   for m, p in cons.items()},
+                                 "seed_paper_per_method_mm": {m: {"max_abs_mean_diff": a, "max_mutual_diff": b}
+                                                              for m, (a, b) in seed_method_summary().items()},
                                  "seed_paper": {"max_inconsistency_mm": SEED_MAX_INCONSISTENCY_MM,
                                                 "max_mean_diff_mm": SEED_MAX_MEAN_DIFF_MM}}))
     else:
@@ -53,6 +58,7 @@ def demo_command(
         out_c.print(f"fieldcal demo: the seed hall simulated with a Leica AT901-class tracker (seed {used_seed}), "
                     f"campaign in {folder}")
         render_run(report, out_c)
+        _beside_seed(out_c, cons)
         out_c.print(f"largest inconsistency {max_all:.3f} mm (seed paper: {SEED_MAX_INCONSISTENCY_MM:.2f} mm); "
                     f"mean differences within {max_mean:.3f} mm (seed paper: {SEED_MAX_MEAN_DIFF_MM:.2f} mm)")
         out_c.print(f"report: {report_path}, signed 'prepared' with a THROW-AWAY DEMO KEY {key_id} "
@@ -61,3 +67,21 @@ def demo_command(
     code = outcome_exit_code(report.outcome)
     if code:
         raise typer.Exit(code)
+
+
+def _beside_seed(out, cons: dict) -> None:
+    """Per method: this simulation's largest differences beside the seed's table 7."""
+    from rich.table import Table
+
+    from fieldcal.seedhall import seed_method_summary
+
+    seed = seed_method_summary()
+    t = Table(title="Consistency per method beside the seed paper (Yu et al. 2017, table 7), mm")
+    for c in ("method", "max |mean diff|", "seed", "max mutual diff", "seed"):
+        t.add_column(c, justify="left" if c == "method" else "right")
+    for m, pts in cons.items():
+        mean = max(max(v["abs_mean_diff"]) for v in pts.values())
+        mutual = max(max(v["max_diff"]) for v in pts.values())
+        s_mean, s_mut = seed.get(m, (float("nan"), float("nan")))
+        t.add_row(m, f"{mean:.3f}", f"{s_mean:.2f}", f"{mutual:.3f}", f"{s_mut:.2f}")
+    out.print(t)
