@@ -45,11 +45,29 @@ def test_suggestions_by_order_and_by_spelling():
     assert entry.suggestions(pts, pts) == ({}, "")
 
 
+def test_suggestions_are_one_to_one_and_never_by_number():
+    pts = ["TB1", "TB2", "ERS1", "ERS2", "ERS3", "ERS4"]
+    # station B's export at station OUT: ERS5..ERS8 are other points, not typos of ERS4
+    assert entry.suggestions(["ERS5", "ERS6", "ERS7", "ERS8", "TB2"], pts)[0] == {}
+    assert entry.suggestions(["ERS1", "ERS2", "ERS3", "ERS4", "P1", "P2", "P3", "P4"], pts)[0] == {}
+    assert entry.suggestions(["ers1", "ERS-1", "TB1"], pts)[0] == {}          # never many-to-one
+    assert entry.suggestions(["ers1", "ERS1"], pts)[0] == {}                 # never to a point present
+    assert entry.suggestions(["ESR1", "tb 02", "ERS100"], pts + ["ERS10"])[0] == {"ESR1": "ERS1", "tb 02": "TB2"}
+    # by order only when none of the names is a point of the step
+    assert entry.suggestions(["TB2", "ERS5", "ERS6"], ["TB1", "ERS5", "ERS6"])[0] == {}
+
+
 def test_station_state_rounds_missing_and_repeatability():
     st = entry.StationState(["A", "B"], 3, {1: {"A": [0, 0, 0], "B": [1, 1, 1]}, 2: {"A": [0.02, 0, 0]}})
     assert st.columns() == [1, 2, 3] and not st.complete
     assert st.missing() == {2: ["B"], 3: ["A", "B"]}
-    assert st.round_for("B") == 2 and st.round_for("A") == 3
+    assert st.next_round() == 2 and st.round_for("B") == 2   # typed points go to the round being prompted
+    with pytest.raises(InputError, match="A is already measured in round 2"):
+        st.round_for("A")
+    st.rounds[2]["B"] = [1, 1, 1]
+    assert st.next_round() == 3 and st.round_for("A") == 3
+    gap = entry.StationState(["A", "B"], 2, {1: {"A": [0, 0, 0]}, 2: {"A": [0, 0, 0], "B": [0, 0, 0]}})
+    assert gap.next_round() == 1 and gap.complete_rounds == [2] and not gap.complete
     assert st.repeatability() == pytest.approx((0.01, "A"))
 
 
@@ -68,8 +86,9 @@ def test_prompter_reasks_until_valid_and_audits_every_answer():
     p, out, said, log = _prompter("maybe\n\nn\n")
     assert p.yes_no("Go on?") is True           # Enter takes the default
     assert said == ["answer y or n, not 'maybe'"]
-    assert [(a[1], a[2]) for a in log] == [("maybe", False), ("", True)]
-    assert log[1][3] == "default: y"
+    # every answer is audited before it is acted on (None), a refused one again after (False)
+    assert [(a[1], a[2]) for a in log] == [("maybe", None), ("maybe", False), ("", None)]
+    assert log[2][3] == "default: y" and log[1][3] == "answer y or n, not 'maybe'"
     assert p.yes_no("Again?") is False
     assert "Go on? (Y/n) [y]: maybe" in out.getvalue()
 

@@ -42,6 +42,11 @@ def _env(tmp: Path, plain: bool) -> dict:
     return env
 
 
+def W(pattern: str) -> str:
+    """A pattern that also matches when the terminal (80 columns) wrapped the line at a space."""
+    return pattern.replace(".*", r"[\s\S]*?").replace(" ", r"\s+")
+
+
 def spawn(tmp: Path, *args, plain=False):
     child = pexpect.spawn(EXE[0], EXE[1:] + ["guide", *map(str, args)], env=_env(tmp, plain), cwd=str(tmp),
                           dimensions=(24, 80), encoding="utf-8", codec_errors="replace", timeout=120)
@@ -108,7 +113,7 @@ def test_full_campaign_to_signed_report(campaign, tmp_path):
     child.expect("Starting campaign DEMO-SEED-HALL")
     child.expect(SETUP)
     child.sendline("")
-    child.expect(LEVEL)
+    child.expect(r"Level reading: TX TY \[unit\], levelled or up UX UY UZ \[campaign\.yaml\]: ")  # one line
     child.sendline("levelled")
     child.expect(ROUND)
     assert child.match.group(1) == "1"
@@ -148,6 +153,8 @@ def test_full_campaign_to_signed_report(campaign, tmp_path):
         assert {"guide_session", "report_written", "report_signed"} <= set(actions)
         assert any(a["answer"] == "levelled" and a["step"] == "level-out" for a in answers)
         assert not any(PASSPHRASE in str(a) or "wrong passphrase" in str(a) for a in answers)
+        end = [a for a in answers if a["prompt"].startswith(("Write the report", "Sign it", "Signing key"))]
+        assert len(end) == 3 and all(a == {**a, "context": "campaign end"} and "step" not in a for a in end)
         assert not st.verify()
     assert results(folder) == batch_results(campaign, tmp_path)
 
@@ -170,8 +177,9 @@ def test_kill_in_a_step_and_resume(campaign, tmp_path):
     child.close()
 
     child = spawn(tmp_path, folder, plain=True)
-    child.expect(r"Resuming campaign DEMO-SEED-HALL where it stopped: 2 of 33 steps done; next: "
-                 r"external-field: .*\[measure-out\]; station OUT: 2 import\(s\) kept, 2 of 3 rounds complete")
+    child.expect(W(r"Resuming campaign DEMO-SEED-HALL where it stopped: 2 of 33 steps done; next: "
+                   r"external-field: .*\[measure-out\]; station OUT: 2 import\(s\) kept, 2 of 3 rounds complete"
+                   r" \(the last session ended without a clean stop: killed or lost\)"))
     child.expect(ROUND)
     assert child.match.group(1) == "3"
     child.sendline("")
@@ -183,7 +191,7 @@ def test_kill_in_a_step_and_resume(campaign, tmp_path):
     child.close()
 
     child = spawn(tmp_path, folder, plain=True)
-    child.expect(r"Resuming campaign .*: 12 of 33 steps done; next: inner-field-two-point-level: Level")
+    child.expect(W(r"Resuming campaign .*: 12 of 33 steps done; next: inner-field-two-point-level: Level"))
     drive(child, {}, REPORT)
     child.sendline("n")
     child.expect(pexpect.EOF)
@@ -214,7 +222,7 @@ def test_wrong_answers_get_a_message_and_the_same_prompt(campaign, tmp_path):
 
     def wrong(answer, message, prompt):
         child.sendline(answer)
-        child.expect(message)
+        child.expect(W(message))
         child.expect(prompt)
 
     child.expect(SETUP)
@@ -238,27 +246,27 @@ def test_wrong_answers_get_a_message_and_the_same_prompt(campaign, tmp_path):
     child.expect(ROUND)
     wrong("exports/external-field-out-r1.txt", r"already imported for station OUT", ROUND)
     child.sendline("help")
-    child.expect("type a missed point as NAME X Y Z")
+    child.expect(W("type a missed point as NAME X Y Z"))
     child.expect(ROUND)
     child.sendline("status")
     child.expect(r"external-field\s+2/6\s+next measure-out")
     child.expect(ROUND)
     child.sendline("quit")
-    child.expect(r"Stopped at external-field: measure-out \(quit by the operator\)")
+    child.expect(W(r"Stopped at external-field: measure-out \(quit by the operator\)"))
     child.expect(pexpect.EOF)
     child.close()
     assert child.exitstatus == 0
     child = spawn(tmp_path, folder, plain=True)      # Ctrl-C at a prompt: a clean stop, resumable
     child.expect(ROUND)
     child.sendintr()
-    child.expect(r"Interrupted\. Everything acknowledged is in the store")
+    child.expect(W(r"\r\nInterrupted\. Everything acknowledged is in the store"))   # not on the prompt line
     child.expect(pexpect.EOF)
     child.close()
     assert child.exitstatus == 130
     log = "".join(p.read_text() for p in tmp_path.glob("session-*.log"))
     assert "Traceback" not in log and not list(tmp_path.glob("fieldcal-crash-*"))
     with Store.open(folder / "fieldcal.db") as st:
-        refused = [e.detail for e in st.audit_entries() if e.action == "guide_answer" and not e.detail["accepted"]]
+        refused = [e.detail for e in st.audit_entries() if e.action == "guide_refused"]
         assert len(refused) == 13 and all(a["message"] for a in refused)
         lv = st.levels("external-field", "OUT")
         assert lv.source == "tilts x 0.012 y -0.004 mrad"
@@ -276,3 +284,51 @@ def test_input_end_stops_cleanly_and_resumes(campaign, tmp_path):
     assert r.returncode == 0
     assert "1 import(s) kept, 1 of 3 rounds complete" in r.stdout
     assert "the last session stopped: the input ended" in r.stdout
+
+
+def test_watch_folder_keeps_the_half_typed_line_and_takes_an_undone_file_dropped_again(campaign, tmp_path):
+    folder = copy(campaign, tmp_path, "camp")
+    ex = folder / "exports"
+    watch = tmp_path / "watch"
+    watch.mkdir()
+    child = spawn(tmp_path, folder, "--watch", watch, plain=True)
+    child.expect(SETUP)
+    child.sendline("")
+    child.expect(LEVEL)
+    child.sendline("")
+    child.expect(ROUND)
+    child.send("exports/external-field-out-r")                     # half typed when a file comes in
+    time.sleep(0.3)
+    shutil.copy(ex / "external-field-out-r1.txt", watch / "a.txt")
+    child.expect(r"read a\.txt")
+    child.expect(r"Round 2: export file.*: exports/external-field-out-r")  # typed back into the prompt
+    time.sleep(0.3)
+    child.sendline("2.txt")
+    child.expect(r"read external-field-out-r2\.txt")
+    child.expect(ROUND)
+    child.sendline("undo")
+    child.expect(W(r"undid import #2"))
+    child.expect(ROUND)
+    assert child.match.group(1) == "2"
+    shutil.copy(ex / "external-field-out-r2.txt", watch / "b.txt")
+    child.expect(r"read b\.txt")
+    child.expect(ROUND)
+    child.sendline("undo")
+    child.expect(W(r"undid import #3"))
+    child.expect(ROUND)
+    time.sleep(0.2)
+    shutil.copy(ex / "external-field-out-r2.txt", watch / "b.txt")  # the undone file dropped again
+    child.expect(r"read b\.txt")
+    child.expect(ROUND)
+    assert child.match.group(1) == "3"
+    child.sendline("quit")
+    child.expect(pexpect.EOF)
+    child.close()
+    child = spawn(tmp_path, folder, "--watch", watch, plain=True)   # files lying there since before
+    child.expect(W(r"watch: a\.txt is already imported \(external-field: station OUT, import #1\): skipped"))
+    child.expect(ROUND)
+    child.sendline("quit")
+    child.expect(pexpect.EOF)
+    child.close()
+    with Store.open(folder / "fieldcal.db") as st:
+        assert [i.id for i in st.imports()] == [1, 4]

@@ -22,10 +22,13 @@ def guide_command(
     requirement and a table of the points by round. Give exports by path (Tab completes), or
     let --watch pick them up; type a missed point as NAME X Y Z (mm) and a level as two tilt
     angles. Results show as soon as their data is complete; a failed tolerance offers
-    remeasure, exclude a point, accept with a reason, or stop. undo, status, help and quit work
-    at every prompt. Every answer goes to the audit trail; a session that is stopped, killed
-    or whose input ends resumes where it stopped. Without a tty, answers are read line by line
-    from standard input.
+    remeasure, exclude a point, accept with a reason, or stop. status, help and quit work at
+    every prompt. undo at a measure prompt takes back the station's last import; at the set-up
+    prompt, the report offer, or a station with no imports it takes back the last import of
+    this session even after its step computed, and the steps from that measure step run
+    again. Every answer goes to the audit trail; a session that is stopped, killed, closed
+    (SIGHUP) or whose input ends resumes where it stopped. Without a tty, answers are read
+    line by line from standard input.
 
     Example: fieldcal guide HULL-3 --watch /mnt/tracker/exports
     """

@@ -11,6 +11,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -70,12 +71,22 @@ class StationState:
         (p, _), v = max(dev.items(), key=lambda kv: kv[1])
         return v, p
 
-    def round_for(self, point: str) -> int:
-        """The round a typed point belongs to: the first round that lacks it, else a new one."""
+    def next_round(self) -> int:
+        """The round being prompted: the first one that lacks a point (after the last when all
+        are complete). A typed point and the next export go there."""
         for k in self.columns():
-            if point not in self.rounds.get(k, {}):
+            if any(p not in self.rounds.get(k, {}) for p in self.points):
                 return k
         return max(self.rounds, default=0) + 1
+
+    def round_for(self, point: str) -> int:
+        """The round a typed point belongs to: the round being prompted (InputError when it is
+        already there: undo first to replace it)."""
+        k = self.next_round()
+        if point in self.rounds.get(k, {}):
+            raise InputError(f"{point} is already measured in round {k}",
+                             hint="undo the import that brought it to replace it")
+        return k
 
 
 def station_state(store, procedure: str, station: str, points: list[str], needed: int) -> StationState:
@@ -127,26 +138,49 @@ def preview(path: Path, options, rename: dict) -> Preview:
     return Preview(path, raw, hashlib.sha256(raw).hexdigest(), result, names)
 
 
+def _norm(name: str) -> str:
+    """A name without case, spaces, punctuation or leading zeros: ``ers-01`` -> ``ERS1``."""
+    s = re.sub(r"[^0-9A-Za-z]", "", name).upper()
+    return re.sub(r"(?<!\d)0+(?=\d)", "", s)
+
+
+def _digits(name: str) -> list[str]:
+    return re.findall(r"\d+", _norm(name))
+
+
 def suggestions(names: list[str], points: list[str]) -> tuple[dict[str, str], str]:
     """For names the step does not know: ({name: suggested point}, how).
 
-    By order when the file has as many names as the step has points (``Point 29`` -> ERS1 by
-    order), otherwise by similar spelling.
+    By order when none of the file's names is a point of the step and it has as many names as
+    the step has points (``Point 29`` -> ERS1 by order), otherwise by spelling: the same name
+    but for case, spaces, punctuation or leading zeros (``ers 01`` -> ERS1), or a close spelling
+    with the same numbers (``ESR1`` -> ERS1; ERS5 is never ERS4). One name to one point, never
+    to a point the file already holds, never two names to one point.
     """
     unknown = [n for n in names if n not in points]
     if not unknown:
         return {}, ""
-    if len(names) == len(points):
-        taken = set(names) & set(points)
-        mapping = {n: p for n, p in zip(names, points) if n not in points and p not in taken}
-        if len(mapping) == len(unknown):
-            return mapping, "by order"
-    out = {}
+    if len(unknown) == len(names) and len(names) == len(points):
+        return dict(zip(names, points)), "by order"
+    present = set(names) & set(points)
+    free = [p for p in points if p not in present]
+    by_norm = {}
+    for p in free:
+        by_norm.setdefault(_norm(p), []).append(p)
+    cand = {}
     for n in unknown:
-        close = difflib.get_close_matches(n.upper(), [p.upper() for p in points], n=1, cutoff=0.6)
-        if close:
-            out[n] = next(p for p in points if p.upper() == close[0])
-    return out, "similar name"
+        same = by_norm.get(_norm(n), [])
+        if len(same) == 1:
+            cand[n] = same[0]
+            continue
+        close = difflib.get_close_matches(_norm(n), [_norm(p) for p in free], n=2, cutoff=0.75)
+        close = [c for c in close if _digits(c) == _digits(n)]
+        if len(close) == 1 and len(by_norm.get(close[0], [])) == 1:
+            cand[n] = by_norm[close[0]][0]
+    claimed: dict[str, int] = {}
+    for p in cand.values():
+        claimed[p] = claimed.get(p, 0) + 1
+    return {n: p for n, p in cand.items() if claimed[p] == 1}, "similar name"
 
 
 def parse_typed(text: str, points: list[str]):

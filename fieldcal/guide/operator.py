@@ -27,6 +27,11 @@ WHY = {
     "selfcal": "the distance residuals are too large: a distance was mis-measured or a station moved; the "
                "station coordinates cannot be trusted.",
 }
+SETUP_HELP = ("Enter when the tracker is set up as described; or: undo (take back the last import of this "
+              "session, even after its step computed: the session goes back to that measure step and the "
+              "steps from there on run again), status, quit")
+
+
 class GuidedOperator(MeasureActions):
     def __init__(self, campaign, store, screen, prompter, watcher=None, plans=()) -> None:
         self.campaign, self.store, self.screen, self.prompter = campaign, store, screen, prompter
@@ -37,6 +42,9 @@ class GuidedOperator(MeasureActions):
         self.watcher = watcher
         prompter.poll = watcher.poll if watcher is not None else None
         self.where = {}
+        self.session_imports: list[tuple] = []   # (import id, procedure, station, step id, what)
+        self.session_units: dict[tuple[str, str], str] = {}  # (procedure, station) -> units answered
+        self._accepting: tuple | None = None
 
     # -- helpers ---------------------------------------------------------------------------
     def _pos(self, ctx, step) -> str:
@@ -67,9 +75,16 @@ class GuidedOperator(MeasureActions):
             return {}
         self._enter(ctx, step)
         self.screen.step_panel(self._pos(ctx, step), ctx, step)
-        self._ask("Set up? Press Enter when ready", lambda t: t, default="",
-                  help="Enter when the tracker is set up as described; or: status, quit")
+        self._ask("Set up? Press Enter when ready", self._parse_setup, default="", help=SETUP_HELP)
         return {}
+
+    def _parse_setup(self, text: str) -> str:
+        if not text:
+            return ""
+        if text.lower() == "undo":
+            self._undo_session()  # raises Rewind (back to the measure step), or InputError
+        raise InputError(f"{text!r} is not an answer here: press Enter when the tracker is set up",
+                         hint="or: undo, status, help, quit")
 
     def level(self, ctx, step) -> dict:
         from fieldcal.campaign.manifest import level_up
@@ -84,10 +99,12 @@ class GuidedOperator(MeasureActions):
         extra = [f"campaign.yaml gives: {known[1]} (Enter to use it)"] if known else []
         self.screen.step_panel(self._pos(ctx, step), ctx, step, extra)
         up, source = self._ask(
-            "Level reading: two tilt angles 'TX TY [mrad|urad|arcsec|deg]', 'levelled' or 'up UX UY UZ'",
+            "Level reading: TX TY [unit], levelled or up UX UY UZ",
             lambda t: known if (known and t == "campaign.yaml") else parse_level(t),
             default="campaign.yaml" if known else None,
-            help="e.g. '0.012 -0.004 mrad' from the electronic level, or 'levelled' when the tracker levelled itself")
+            help="two tilt angles from the electronic level, e.g. '0.012 -0.004 mrad' (unit mrad, urad, arcsec "
+                 "or deg; mrad when none), 'levelled' when the tracker levelled itself, or an up vector "
+                 "'up UX UY UZ'")
         reading = {"up": [float(v) for v in up], "source": source}
         self.store.meta_set(key, reading, actor=self.actor)
         latest = self.store.levels(ctx.procedure, station)
@@ -106,11 +123,13 @@ class GuidedOperator(MeasureActions):
         while True:
             state = entry.station_state(self.store, ctx.procedure, station, points, rounds)
             if state.complete:
-                if changed:
+                if changed:  # the summary of the import that completed the step, then compute
                     self.screen.rounds_table(state, tol)
+                    for text, style in notes:
+                        self.screen.say(text, style)
                 return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
             self._enter(ctx, step)
-            missing = state.missing()
+            k = state.next_round()
             have = f"{len(state.complete_rounds)} of {rounds} rounds complete, {len(state.imports)} import(s)"
             if not changed:
                 self.screen.step_panel(self._pos(ctx, step), ctx, step, [have])
@@ -120,9 +139,9 @@ class GuidedOperator(MeasureActions):
             for text, style in notes:
                 self.screen.say(text, style)
             notes = []
-            default = self._next_export(ctx, station)
+            default = self._next_export(ctx, station, k, rounds)
             try:
-                notes = self._ask(f"Round {min(missing)}: export file, NAME X Y Z, undo",
+                notes = self._ask(f"Round {k}: export file, NAME X Y Z, undo",
                                   lambda t: self._act(ctx, step, state, t, tol), default=default, watch=True,
                                   completer=path_completer(("undo", "status", "quit", "help"), self.campaign.folder),
                                   help=MEASURE_HELP)
@@ -156,6 +175,14 @@ class GuidedOperator(MeasureActions):
 
     def show(self, ctx, step, report) -> None:
         self.screen.result(self._pos(ctx, step), step, report, ctx.values.get(step["id"], {}))
+
+    def after_step(self, ctx, step, report) -> None:
+        """The engine's on_step hook: confirm an accepted deviation once it is recorded."""
+        if self._accepting == (ctx.procedure, step["id"]):
+            self._accepting = None
+            dev = ctx.values.get(step["id"], {}).get("deviation") or {}
+            self.screen.say(f"ACCEPTED as a deviation: {step['id']}: {dev.get('reason', '')} (recorded by "
+                            f"{dev.get('actor', self.actor)}; in the audit trail and the report)", "warn")
 
     # -- decisions ---------------------------------------------------------------------------
     def on_failure(self, ctx, step, report):
@@ -194,6 +221,7 @@ class GuidedOperator(MeasureActions):
             reason = self._ask(f"Reason for excluding {point}", parse_reason)
             return {"action": "exclude", "point": point, "reason": reason}
         reason = self._ask("Reason for accepting (recorded as a deviation)", parse_reason)
+        self._accepting = (ctx.procedure, step["id"])
         return {"action": "accept", "reason": reason}
 
     def reset(self, ctx, step) -> None:

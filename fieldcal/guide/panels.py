@@ -20,10 +20,11 @@ def judge(value: float, tol: float | None) -> str:
 
 
 class Screen:
-    def __init__(self, plain: bool, file=None) -> None:
+    def __init__(self, plain: bool, file=None, wrap: bool = False) -> None:
         from rich.console import Console
 
         self.plain = plain
+        self.wrap = wrap  # plain on a terminal (NO_COLOR): wrap at word boundaries, not mid-word
         self.console = Console(file=file, highlight=False, emoji=False, soft_wrap=False,
                                no_color=plain, force_terminal=False if plain else None,
                                color_system=None if plain else "auto")
@@ -33,11 +34,24 @@ class Screen:
         if style == "error":
             text, style = f"error: {text}", "error-msg"
         if self.plain:  # whole lines, unwrapped: for logs, grep and screen readers
-            self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+            self._plain(text)
         else:
             from rich.text import Text
 
             self.console.print(Text(text, style=STYLE.get(style, style)))
+
+    def _plain(self, text: str) -> None:
+        if self.wrap and len(text) > self._width():
+            import textwrap
+
+            text = "\n".join(textwrap.fill(ln, self._width(), break_long_words=False, break_on_hyphens=False)
+                             for ln in text.split("\n"))
+        self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+
+    def _width(self) -> int:
+        import shutil
+
+        return max(20, shutil.get_terminal_size((80, 24)).columns)
 
     def cell(self, text: str, outcome: str = ""):
         if self.plain or not outcome:
@@ -59,18 +73,24 @@ class Screen:
             t.add_row(*r)
         self.console.print(t)
 
-    def panel(self, title: str, lines: list[str], outcome: str = "") -> None:
+    def panel(self, title: str, lines: list[str], outcome: str = "", short: str = "") -> None:
+        """A titled block; in rich mode a title too long for the border goes into the body
+        (under ``short``) instead of being cut."""
         if self.plain:
-            self.console.print(f"== {title} ==", markup=False, soft_wrap=True)
+            self._plain(f"== {title} ==")
             for ln in lines:
-                self.console.print(ln, markup=False, soft_wrap=True)
+                self._plain(ln)
             return
         from rich.panel import Panel
         from rich.text import Text
 
+        width = min(80, self.console.width)
+        if len(title) > width - 6:
+            lines = [title, *lines]
+            title = short or title.split(":")[0]
         body = Text("\n".join(lines))
         self.console.print(Panel(body, title=Text(title, style="bold"), title_align="left",
-                                 border_style=STYLE.get(outcome, "blue"), width=min(80, self.console.width)))
+                                 border_style=STYLE.get(outcome, "blue"), width=width))
 
     # -- step panels ---------------------------------------------------------------------
     def step_panel(self, pos: str, ctx, step, extra: list[str] = ()) -> None:
@@ -87,7 +107,7 @@ class Screen:
             lines.append(f"Station {step['station']}: {spec.title}")
             lines.append(f"Must see: {', '.join(map(str, sees))}   Level: {spec.level}")
         lines.extend(extra)
-        self.panel(f"{pos} {ctx.procedure}: {step['title']}", lines)
+        self.panel(f"{pos} {ctx.procedure}: {step['title']}", lines, short=f"{pos} {step['id']}")
 
     def rounds_table(self, state, tol: float | None) -> None:
         cols = state.columns()
@@ -114,7 +134,9 @@ class Screen:
         kind = step["kind"]
         if sr.reused:
             self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome} (done earlier)", "dim")
-            return
+            if sr.outcome != "fail" or "deviation" in values:
+                return
+            # a failure waiting for a decision: show its data again
         if kind in ("locate", "transfer"):
             self._fits(values)
         elif kind == "consistency":
@@ -151,19 +173,24 @@ class Screen:
         self.say(f"rule: {worst['rule']}", "dim")
 
     def _consistency(self, values: dict) -> None:
-        rows = []
-        for m, res in values.get("methods", {}).items():
+        rows, legend = [], []
+        for i, (m, res) in enumerate(values.get("methods", {}).items()):
+            label = f"M{i + 1}"
+            legend.append(f"{label} {m}")
             for p, v in res["points"].items():
-                rows.append([m[:14], p, *[f"{d:+.3f}" for d in v["mean_diff"]], f"{max(v['max_diff']):.3f}",
+                rows.append([label, p, *[f"{d:+.3f}" for d in v["mean_diff"]], f"{max(v['max_diff']):.3f}",
                              self.cell(v["outcome"], v["outcome"])])
         self.table(["method", "point", "dx", "dy", "dz", "max all", "outcome"], rows,
                    right=["dx", "dy", "dz", "max all"], title="inside - outside (mm): mean difference, largest of all")
+        if legend:
+            self.say("methods: " + ", ".join(legend), "dim")
         if values.get("rule"):
             self.say(f"rule: {values['rule']}", "dim")
 
     def failure(self, step, sr, why: str, options: list[str]) -> None:
         self.panel(f"FAILED: {sr.procedure}: {step['title']}",
-                   [sr.message, "", f"Why it matters: {why}", "", "Options: " + ", ".join(options)], "fail")
+                   [sr.message, "", f"Why it matters: {why}", "", "Options: " + ", ".join(options)], "fail",
+                   short=f"FAILED: {step['id']}")
 
     def summary(self, report, deviations: list[str], exclusions: list[str]) -> None:
         counts: dict[str, int] = {}
@@ -179,7 +206,7 @@ class Screen:
         lines += [f"Deviation accepted: {d}" for d in deviations]
         lines += [f"Excluded: {e}" for e in exclusions]
         lines.append(f"Overall: {report.outcome.upper()}")
-        self.panel(f"Campaign {report.campaign}: summary", lines, report.outcome)
+        self.panel(f"Campaign {report.campaign}: summary", lines, report.outcome, short="Summary")
 
     def status(self, rows: list[tuple[str, str, str, str]]) -> None:
         """rows: (procedure, step, outcome, message); one line per procedure (fits 80x24)."""

@@ -5,7 +5,9 @@ Answers come from a terminal (``input()`` with readline: history and Tab complet
 a tty, line by line from standard input so a session can be scripted; the end of the input
 stops the session cleanly. While the measurement prompt waits, a watch folder is polled
 (SIGALRM on a terminal, ``select`` timeouts on a pipe): a new file ends the wait with
-:class:`WatchEvent`. Every answer, accepted or not, goes to the audit callback.
+:class:`WatchEvent`; on a terminal the half-typed line is kept and typed back into the next
+prompt (GNU readline; with libedit it is lost). Every answer goes to the audit callback before
+it is acted on, and a refused answer again with the reason.
 """
 
 from __future__ import annotations
@@ -49,6 +51,7 @@ class LineSource:
         self._buf = b""
         self._eof = False
         self._readline = None
+        self._partial = ""
         if self.tty:
             try:
                 import readline
@@ -79,13 +82,24 @@ class LineSource:
             echo("\n")
 
     def _read_tty(self, prompt, completer, poll) -> str:
-        if self._readline is not None:
-            self._readline.set_completer(completer)
+        rl = self._readline
+        hook = rl is not None and hasattr(rl, "set_pre_input_hook")
+        if rl is not None:
+            rl.set_completer(completer)
+            if hook and self._partial:  # the line half-typed when a watched file came in
+                partial, self._partial = self._partial, ""
+
+                def put_back():
+                    rl.insert_text(partial)
+                    rl.redisplay()
+                rl.set_pre_input_hook(put_back)
         old = None
         if poll is not None:
             def on_alarm(signum, frame):
                 paths = poll()
                 if paths:
+                    if rl is not None:
+                        self._partial = rl.get_line_buffer()
                     raise WatchEvent(paths)
             old = signal.signal(signal.SIGALRM, on_alarm)
             signal.setitimer(signal.ITIMER_REAL, self.interval, self.interval)
@@ -97,6 +111,8 @@ class LineSource:
             self.write("\n")
             raise
         finally:
+            if hook:
+                rl.set_pre_input_hook(None)
             if old is not None:
                 signal.setitimer(signal.ITIMER_REAL, 0)
                 signal.signal(signal.SIGALRM, old)
@@ -131,7 +147,8 @@ class Prompter:
     def __init__(self, source: LineSource, say, audit, status=None) -> None:
         self.source = source
         self.say = say          # say(text, style) prints a message line
-        self.audit = audit      # audit(question, answer, accepted, message)
+        self.audit = audit      # audit(question, answer, accepted, message); accepted None: received,
+        #                         written before the answer is acted on; False: refused (after it)
         self.status = status    # status() prints the campaign status
         self.poll = None        # the watch folder poll, used where ask(watch=True)
 
@@ -155,16 +172,15 @@ class Prompter:
                 continue
             if not text and default is not None:
                 text = default
+            # audited before parse acts on it (an import, an undo): the trail keeps the order
+            self.audit(question, line, None, f"default: {default}" if default and not line.strip() else "")
             try:
-                value = parse(text)
+                return parse(text)
             except (ValueError, FieldcalError) as exc:
                 msg = exc.one_line() if isinstance(exc, FieldcalError) else str(exc)
                 hint = getattr(exc, "hint", "")
                 self.audit(question, line, False, msg)
                 self.say(f"{msg}" + (f" ({hint})" if hint else ""), "error")
-                continue
-            self.audit(question, line, True, "" if line.strip() or default is None else f"default: {default}")
-            return value
 
     def secret(self, question: str) -> str:
         """A passphrase: not echoed, not audited (the audit says that it was asked)."""

@@ -9,6 +9,7 @@ step where it stopped (it says so). Every prompt, answer and decision goes to th
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from dataclasses import dataclass
 
@@ -22,6 +23,25 @@ class ResumeInfo:
     next: dict
 
 
+def step_done(latest) -> bool:
+    """A recorded step run that the session does not ask about again: not an error, and not a
+    failure without a decision (a failure with an accepted deviation is done)."""
+    if latest is None or latest.outcome == "error":
+        return False
+    return latest.outcome != "fail" or "deviation" in (latest.result or {})
+
+
+def last_stop(store) -> str | None:
+    """How the last session ended: the reason of its guide_stop (only one after the latest
+    guide_session counts); "" when it has none (killed); None when there was no session."""
+    for e in reversed(store.audit_entries()):
+        if e.action == "guide_stop":
+            return e.detail.get("reason")
+        if e.action == "guide_session":
+            return None if e.detail.get("event") == "complete" else ""
+    return None
+
+
 def resume_info(campaign, store, plans) -> ResumeInfo:
     from fieldcal.guide.entry import station_state
 
@@ -30,7 +50,7 @@ def resume_info(campaign, store, plans) -> ResumeInfo:
     for loaded, _, steps in plans:
         for s in steps:
             latest = store.latest_step(loaded.name, s["id"])
-            if nxt is None and latest is not None and latest.outcome != "error":
+            if nxt is None and step_done(latest):
                 done += 1
             elif nxt is None:
                 nxt = (loaded, s)
@@ -47,9 +67,11 @@ def resume_info(campaign, store, plans) -> ResumeInfo:
         st = station_state(store, loaded.name, s["station"], list(s["points"]), int(s["rounds"]))
         msg += (f"; station {s['station']}: {len(st.imports)} import(s) kept, "
                 f"{len(st.complete_rounds)} of {s['rounds']} rounds complete")
-    last = next((e.detail.get("reason") for e in reversed(store.audit_entries()) if e.action == "guide_stop"), None)
+    last = last_stop(store)
     if last:
         msg += f" (the last session stopped: {last})"
+    elif last == "":
+        msg += " (the last session ended without a clean stop: killed or lost)"
     return ResumeInfo(True, msg + ".", {"procedure": loaded.name, "step": s["id"]})
 
 
@@ -63,9 +85,11 @@ def status_rows(store, plans) -> list[tuple[str, str, str, str]]:
 
 
 def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
-    """Run a guided session on a campaign folder. Returns the exit code (0, or 130 on Ctrl-C)."""
+    """Run a guided session on a campaign folder. Returns the exit code (0; 130 on Ctrl-C, 129
+    when the terminal closed)."""
     from fieldcal.campaign.manifest import load_campaign
     from fieldcal.campaign.service import campaign_lock, open_store
+    from fieldcal.guide.measure import Rewind
     from fieldcal.guide.operator import GuidedOperator
     from fieldcal.guide.panels import Screen
     from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested
@@ -78,14 +102,16 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
     tty = stdin.isatty()
     plain = plain or bool(os.environ.get("NO_COLOR")) or not (tty and sys.stdout.isatty())
     watcher = Watcher(watch) if watch else None
-    screen = Screen(plain)
+    screen = Screen(plain, wrap=plain and sys.stdout.isatty())
     with campaign_lock(campaign.folder, wait=False), open_store(campaign, create=True) as store:
         actor = campaign.manifest.operator.id
         where: dict = {}
 
         def audit(question, answer, accepted, message):
-            store.audit(actor, "guide_answer", {**where, "prompt": question, "answer": answer,
-                                                "accepted": accepted, "message": message})
+            # written before the answer is acted on (accepted None: received); a refused answer
+            # gets a guide_refused entry after it, with the reason
+            action = "guide_refused" if accepted is False else "guide_answer"
+            store.audit(actor, action, {**where, "prompt": question, "answer": answer, "message": message})
 
         prompter = Prompter(LineSource(stdin, tty=tty), screen.say, audit,
                             status=lambda: screen.status(status_rows(store, plans)))
@@ -95,26 +121,65 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
         screen.say(info.message, "note")
         store.audit(actor, "guide_session", {"event": "resume" if info.resumed else "start", "next": info.next,
                                              "watch": str(watch) if watch else None, "plain": plain})
+        old_hup = _on_hangup()
         try:
-            report = run_campaign(campaign, store, op)
-            screen.summary(report, *_decisions(store, plans, report))
-            store.audit(actor, "guide_session", {"event": "complete", "outcome": report.outcome})
-            offer_report(campaign, prompter, screen)
+            while True:
+                try:
+                    report = run_campaign(campaign, store, op, on_step=op.after_step)
+                    where.clear()
+                    where["context"] = "campaign end"
+                    screen.summary(report, *_decisions(store, plans, report))
+                    store.audit(actor, "guide_session", {"event": "complete", "outcome": report.outcome})
+                    offer_report(campaign, prompter, screen, undo=op._undo_session)
+                    break
+                except Rewind as rw:
+                    screen.say(rw.message, "note")
         except (RunStopped, QuitRequested, EndOfInput) as exc:
             reason = (exc.reason if isinstance(exc, RunStopped) else
                       "quit by the operator" if isinstance(exc, QuitRequested) else "the input ended")
             store.audit(actor, "guide_stop", {**where, "reason": reason})
-            at = f" at {where['procedure']}: {where['step']}" if where else ""
-            screen.say(f"Stopped{at} ({reason}). Everything acknowledged is in the store; "
+            screen.say(f"Stopped{_at(where)} ({reason}). Everything acknowledged is in the store; "
                        f"fieldcal guide {folder} resumes here.", "note")
+        except Hangup:
+            store.audit(actor, "guide_stop", {**where, "reason": "the terminal closed (SIGHUP)"})
+            try:
+                screen.say(f"Stopped{_at(where)} (the terminal closed). Everything acknowledged is in the store; "
+                           f"fieldcal guide {folder} resumes here.", "note")
+            except (OSError, ValueError):
+                pass  # nobody is there to read it: the audit trail has it
+            return 129
         except KeyboardInterrupt:
             try:
                 store.audit(actor, "guide_stop", {**where, "reason": "interrupted (Ctrl-C)"})
             finally:
+                screen.say("")  # off the prompt line
                 screen.say(f"Interrupted. Everything acknowledged is in the store; fieldcal guide {folder} "
                            "resumes here.", "note")
             return 130
+        finally:
+            if old_hup is not None:
+                signal.signal(signal.SIGHUP, old_hup)
     return 0
+
+
+class Hangup(Exception):
+    """The terminal went away (SIGHUP: a closed SSH session)."""
+
+
+def _on_hangup():
+    """Turn SIGHUP into Hangup (a clean, recorded stop); the previous handler, or None."""
+    def handler(signum, frame):
+        raise Hangup()
+    try:
+        return signal.signal(signal.SIGHUP, handler)
+    except (ValueError, AttributeError, OSError):  # not the main thread, or no SIGHUP here
+        return None
+
+
+def _at(where: dict) -> str:
+    if where.get("step"):
+        return f" at {where['procedure']}: {where['step']}"
+    return f" at the {where['context']}" if where.get("context") else ""
 
 
 def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
@@ -132,14 +197,25 @@ def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
     return deviations, excluded
 
 
-def offer_report(campaign, prompter, screen) -> None:
-    """Offer to write the report and sign it (fieldcal.report, when this version has it)."""
+def offer_report(campaign, prompter, screen, undo=None) -> None:
+    """Offer to write the report and sign it (fieldcal.report, when this version has it).
+    ``undo`` (the session's undo of its last import) is accepted at the first question."""
+    from fieldcal.guide.prompts import parse_yes_no
+
     try:
         from fieldcal.report import write_report
     except ImportError:
         screen.say("No report module in this version (fieldcal.report.write_report): no report written.", "warn")
         return
-    if not prompter.yes_no("Write the report now?"):
+
+    def parse(t):
+        if undo is not None and t.strip().lower() == "undo":
+            undo()  # raises Rewind (the session runs again from that measure step) or InputError
+        return parse_yes_no(t)
+    if not prompter.ask("Write the report now? (Y/n)", parse, default="y",
+                        help="y writes the report (and offers to sign it), n not now; or: undo (take back the "
+                             "last import of this session: the steps from its measure step on run again), "
+                             "status, quit"):
         screen.say(f"No report written; fieldcal guide {campaign.folder} offers it again.", "note")
         return
     signer, meaning = ask_signer(campaign, prompter, screen)

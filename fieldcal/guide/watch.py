@@ -5,7 +5,9 @@ modification time have stayed the same over two polls (so a file still being wri
 read half-way), and reported again only if it changes after that. Hidden and temporary names
 (``.name``, ``*.tmp``, ``*.part``, ``*~``) are ignored. Files already in the folder when the
 session starts are reported too: they may have been dropped while no session was running; the
-session skips the ones whose bytes are already in the campaign store.
+session skips the ones whose bytes are already imported. A file whose import was taken back
+(undo, remeasure) is imported again only when it is dropped again during the session, not
+when it merely lies in the folder since before (``at_start``).
 """
 
 from __future__ import annotations
@@ -29,14 +31,15 @@ class Watcher:
                              hint="give the folder the tracker software exports into")
         self._last: dict[str, tuple[int, int]] = {}
         self._reported: dict[str, tuple[int, int]] = {}
+        self._initial = {p.name: sig for p, sig in self._scan() or []}
 
-    def poll(self) -> list[Path]:
-        ready = []
+    def _scan(self) -> list | None:
+        """[(path, (size, mtime_ns))] of the candidate files; None when the folder cannot be read."""
         try:
             entries = sorted(os.scandir(self.folder), key=lambda e: e.name)
         except OSError:
-            return []  # the folder went away for a moment (network share): try again later
-        seen = set()
+            return None  # the folder went away for a moment (network share): try again later
+        out = []
         for e in entries:
             if e.name.startswith(".") or e.name.endswith(IGNORED_SUFFIXES):
                 continue
@@ -46,14 +49,28 @@ class Watcher:
                 st = e.stat()
             except OSError:
                 continue
-            sig = (st.st_size, st.st_mtime_ns)
-            seen.add(e.name)
-            previous = self._last.get(e.name)
-            self._last[e.name] = sig
-            if sig[0] == 0 or previous != sig or self._reported.get(e.name) == sig:
+            out.append((Path(e.path), (st.st_size, st.st_mtime_ns)))
+        return out
+
+    def at_start(self, path) -> bool:
+        """Whether the file lies in the folder unchanged since the session started."""
+        sig = self._initial.get(Path(path).name)
+        return sig is not None and self._reported.get(Path(path).name, self._last.get(Path(path).name)) == sig
+
+    def poll(self) -> list[Path]:
+        scan = self._scan()
+        if scan is None:
+            return []
+        ready = []
+        seen = set()
+        for path, sig in scan:
+            seen.add(path.name)
+            previous = self._last.get(path.name)
+            self._last[path.name] = sig
+            if sig[0] == 0 or previous != sig or self._reported.get(path.name) == sig:
                 continue
-            self._reported[e.name] = sig
-            ready.append(Path(e.path))
+            self._reported[path.name] = sig
+            ready.append(path)
         for gone in set(self._last) - seen:
             del self._last[gone]
         return ready

@@ -66,9 +66,15 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
 
 
 def store_import(store, filename: str, raw: bytes, result, procedure: str, station: str, rename: dict,
-                 actor: str) -> int:
-    """Store a read export (``result`` of read_export over ``raw``) as one import of the station."""
-    offset = max((o.round for o in store.observations(procedure=procedure, station=station)), default=0)
+                 actor: str, offset: int | None = None) -> int:
+    """Store a read export (``result`` of read_export over ``raw``) as one import of the station.
+
+    The export's round r becomes the station's round ``offset + r``; ``offset`` defaults to the
+    last round already stored (batch: files are rounds in order). The guided session passes
+    the round it is prompting for, minus one, so that a partly measured round is filled.
+    """
+    if offset is None:
+        offset = max((o.round for o in store.observations(procedure=procedure, station=station)), default=0)
     obs = []
     for i, o in enumerate(result.observations):
         name = rename.get(o.point, o.point)
