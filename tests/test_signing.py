@@ -233,7 +233,10 @@ def test_keys(env, tmp_path):
     assert op.key_id == hashlib.sha256(op.public_key).hexdigest()[:16]
     Ed25519PublicKey.from_public_bytes(op.public_key)
     assert stat.S_IMODE(os.stat(op.path).st_mode) == 0o600
-    assert "BEGIN ENCRYPTED PRIVATE KEY" in open(op.path).read()
+    sealed = json.loads(open(op.path).read())["private_key"]
+    assert sealed["kdf"] == "scrypt" and sealed["n"] >= 2**15 and sealed["cipher"] == "chacha20-poly1305"
+    raw = base64.b64decode(sealed["ciphertext"])
+    assert len(raw) == 32 + 16  # the 32-byte key and the Poly1305 tag, nothing in clear
     with pytest.raises(SignatureError, match="wrong passphrase"):
         keys.load_signer("jqi", "nope", env["kd"])
     with pytest.raises(InputError, match="exists already") as exc:
@@ -327,3 +330,17 @@ def test_signed_report_is_not_replaced_and_supersedes_must_exist(env, copy):
         wr(env["folder"], copy)
     with pytest.raises(InputError, match="no report with that id"):
         wr(env["folder"], copy.with_name("x.xlsx"), supersedes="FC-NOPE", reason="r")
+
+
+
+def test_sealed_key_cannot_be_moved_to_another_key_file(env, tmp_path):
+    """The key id is the associated data: a sealed private key pasted into another key file fails."""
+    kd = tmp_path / "k"
+    a = keys.new_key("a", "A A", "pw-a", key_dir=kd)
+    b = keys.new_key("b", "B B", "pw-b", key_dir=kd)
+    doc_a, doc_b = json.loads(open(a.path).read()), json.loads(open(b.path).read())
+    doc_b["private_key"] = doc_a["private_key"]
+    open(b.path, "w").write(json.dumps(doc_b))
+    with pytest.raises(SignatureError, match="wrong passphrase"):
+        keys.load_signer("b", "pw-a", kd)
+    assert keys.load_signer("a", "pw-a", kd).key_id == a.key_id

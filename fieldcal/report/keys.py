@@ -93,7 +93,8 @@ def check_meaning(allowed, meaning, key_id: str) -> None:
 
 
 def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None) -> KeyInfo:
-    """Make an Ed25519 pair; the private key encrypted with ``passphrase``; mode 0600."""
+    """Make an Ed25519 pair; the private key sealed with ``passphrase`` (scrypt + ChaCha20-Poly1305);
+    the key file is created 0600."""
     from cryptography.hazmat.primitives import serialization as ser
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
@@ -115,12 +116,11 @@ def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None
                               f"{id}-2) and retire the old key in the keyring")
     priv = Ed25519PrivateKey.generate()
     pub = priv.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
-    pem = priv.private_bytes(ser.Encoding.PEM, ser.PrivateFormat.PKCS8,
-                             ser.BestAvailableEncryption(passphrase.encode("utf-8")))
+    raw = priv.private_bytes(ser.Encoding.Raw, ser.PrivateFormat.Raw, ser.NoEncryption())
     created = now_utc()  # whole seconds, like signed_at
     doc = {"format": KEY_FORMAT, "id": id, "name": name.strip(), "key_id": key_id_of(pub),
            "public_key": base64.b64encode(pub).decode(), "meanings": list(meanings),
-           "created_at": created, "private_key": pem.decode("ascii")}
+           "created_at": created, "private_key": seal(raw, passphrase, key_id_of(pub))}
     fd = os.open(str(path), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         json.dump(doc, fh, indent=1)
@@ -170,15 +170,56 @@ def find_key(ref: str, key_dir=None) -> tuple[KeyInfo, dict]:
                          hint="fieldcal keys list shows the keys; --key-dir points elsewhere")
 
 
+SCRYPT = {"n": 2**15, "r": 8, "p": 1}  # about 32 MiB and 0.1 s per unlock: slow to brute-force
+
+
+def seal(raw_private: bytes, passphrase: str, key_id: str) -> dict:
+    """The 32-byte Ed25519 private key encrypted under a scrypt-derived key (ChaCha20-Poly1305,
+    the key id as associated data, so a sealed key cannot be moved to another key file)."""
+    from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
+    from cryptography.hazmat.primitives.kdf.scrypt import Scrypt
+
+    salt, nonce = os.urandom(16), os.urandom(12)
+    k = Scrypt(salt=salt, length=32, **SCRYPT).derive(passphrase.encode("utf-8"))
+    ct = ChaCha20Poly1305(k).encrypt(nonce, raw_private, key_id.encode("ascii"))
+    b64 = lambda b: base64.b64encode(b).decode()  # noqa: E731
+    return {"kdf": "scrypt", **SCRYPT, "salt": b64(salt), "cipher": "chacha20-poly1305",
+            "nonce": b64(nonce), "ciphertext": b64(ct)}
+
+
+def _unseal(sealed, passphrase: str, key_id: str, where: str):
+    """The private key object from a sealed dict (or a legacy encrypted PKCS#8 PEM)."""
+    from cryptography.exceptions import InvalidTag
+    from cryptography.hazmat.primitives import serialization as ser
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+    from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
+    from cryptography.hazmat.primitives.kdf.scrypt import Scrypt
+
+    pw = (passphrase or "").encode("utf-8")
+    if isinstance(sealed, str):  # keys written before scrypt sealing: PKCS#8 PBES2
+        return ser.load_pem_private_key(sealed.encode("ascii"), password=pw)
+    try:
+        if sealed.get("kdf") != "scrypt" or sealed.get("cipher") != "chacha20-poly1305":
+            raise SignatureError("unknown private key protection", context=where)
+        k = Scrypt(salt=base64.b64decode(sealed["salt"]), length=32, n=int(sealed["n"]), r=int(sealed["r"]),
+                   p=int(sealed["p"])).derive(pw)
+        raw = ChaCha20Poly1305(k).decrypt(base64.b64decode(sealed["nonce"]), base64.b64decode(sealed["ciphertext"]),
+                                          key_id.encode("ascii"))
+    except InvalidTag:
+        raise ValueError("wrong passphrase") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SignatureError(f"the key file's private key is damaged ({type(exc).__name__})", context=where) from None
+    return Ed25519PrivateKey.from_private_bytes(raw)
+
+
 def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
     from cryptography.hazmat.primitives import serialization as ser
 
     info, doc = find_key(ref, key_dir)
     try:
-        priv = ser.load_pem_private_key(doc["private_key"].encode("ascii"),
-                                        password=(passphrase or "").encode("utf-8"))
+        priv = _unseal(doc["private_key"], passphrase, info.key_id, info.path)
     except (ValueError, TypeError):
-        raise SignatureError(f"wrong passphrase for key {info.id} ({info.key_id})",
+        raise SignatureError(f"wrong passphrase for key {info.id} ({info.key_id}), or the key file was altered",
                              context=info.path) from None
     pub = priv.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
     if key_id_of(pub) != info.key_id or pub != info.public_key:
