@@ -86,13 +86,22 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
               "verdict": data.verdict, "supersedes": supersedes, "reason": reason,
               "signed_by": signer.key_id if signer else None, "meaning": meaning,
               "written_at": utc_now()}
-    signing.record(folder, actor or (signer.id if signer else data.operator[0]),
-                   "report_written", detail)
+    signing.record(folder, actor or (signer.id if signer else _os_user()), "report_written", detail)
     if signer is not None:
         signing.record(folder, signer.id, "report_signed", signing.audit_detail(
             data.report_id, path, sha, signer, meaning, signed_at, supersedes, reason, True))
     return ReportResult(path, data.report_id, data.campaign, data.verdict, sha,
                         content.sha256, sig_path, signer.key_id if signer else None, supersedes)
+
+
+def _os_user() -> str:
+    """Who wrote an unsigned report: the login running fieldcal (not the manifest's operator)."""
+    import getpass
+
+    try:
+        return f"os:{getpass.getuser()}"
+    except Exception:  # noqa: BLE001 - no login name (containers): say so rather than guess
+        return "os:unknown"
 
 
 def demo_sign(folder) -> tuple[Path, Path, str]:
