@@ -122,6 +122,7 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
         store.audit(actor, "guide_session", {"event": "resume" if info.resumed else "start", "next": info.next,
                                              "watch": str(watch) if watch else None, "plain": plain})
         old_hup = _on_hangup()
+        old_int = _ctrl_c_works() if tty else None
         try:
             while True:
                 try:
@@ -159,7 +160,21 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
         finally:
             if old_hup is not None:
                 signal.signal(signal.SIGHUP, old_hup)
+            if old_int is not None:
+                signal.signal(signal.SIGINT, old_int)
     return 0
+
+
+def _ctrl_c_works():
+    """At a terminal, Ctrl-C must stop the session cleanly even when fieldcal was started with
+    SIGINT ignored (a background job, nohup, some CI runners): restore Python's handler.
+    Returns the previous handler, or None when nothing was changed."""
+    try:
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            return None
+        return signal.signal(signal.SIGINT, signal.default_int_handler)
+    except (ValueError, AttributeError, OSError):  # not the main thread
+        return None
 
 
 class Hangup(Exception):
