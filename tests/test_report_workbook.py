@@ -15,7 +15,8 @@ from fieldcal.report import render_to, write_report
 from fieldcal.report.digest import content_digest, read_cells
 
 SHEETS = ["Summary", "External field", "Inner multipoint", "Inner two-point-level",
-          "Inner two-station", "Consistency", "Fits", "Observations", "Audit", "Signature"]
+          "Inner two-station", "Consistency", "Fits", "Imports", "Observations", "Audit",
+          "Signature"]
 EVIL = '=HYPERLINK("http://evil.example/x","click")'
 
 
@@ -79,12 +80,12 @@ def test_summary_names_everything(report, demo):
     assert find(s, "Software")[1] == f"fieldcal {__version__}"
     assert find(s, "Overall verdict")[1] == (demo / "outcome.txt").read_text().upper()
     procs = [r for r in s if r and r[0] in ("external-field", "consistency-check") and r[1] == 1]
-    assert len(procs) == 2 and all(len(r[3]) == 64 for r in procs)
-    # every pass/fail row names its tolerance and decision rule
-    avg = next(r for r in s if r and r[1] == "average-out" and r[0] == "external-field")
-    assert avg[5] == 0.05 and "<= 0.05 mm passes" in avg[7]
-    cons = next(r for r in s if r and r[2] == "consistency")
-    assert (cons[5], cons[6]) == (0.1, 0.15) and "mean inside - mean outside" in cons[7]
+    assert len(procs) == 2 and all(len(r[5]) == 64 for r in procs)
+    # every pass/fail row names its tolerance and decision rule (the decision-rule table)
+    avg = [r for r in s if len(r) > 6 and r[1] == "average-out" and r[0] == "external-field"]
+    assert avg[-1][2] == 0.05 and "<= 0.05 mm passes" in avg[-1][6]
+    cons = [r for r in s if len(r) > 6 and r[1] == "consistency" and r[0] == "consistency-check"]
+    assert (cons[-1][2], cons[-1][3]) == (0.1, 0.15) and "mean inside - mean outside" in cons[-1][6]
 
 
 def test_numbers_are_numeric_with_mm_formats(report, demo):
@@ -109,7 +110,8 @@ def test_text_from_files_stays_text(evil, tmp_path):
         xml = b"".join(zf.read(n) for n in zf.namelist() if n.startswith("xl/worksheets/"))
     assert b"<f>" not in xml and b"<f " not in xml
     wb = load_workbook(path)
-    cells = [c for row in wb["Observations"].iter_rows() for c in row
+    cells = [c for sheet in ("Observations", "Imports") for row in wb[sheet].iter_rows()
+             for c in row
              if isinstance(c.value, str) and c.value.startswith(("=HYP", "=cmd", "@SUM"))]
     assert {c.value for c in cells} >= {EVIL, "=cmd|' /C calc'!A0.txt"}
     assert all(c.data_type == "s" for c in cells)
@@ -153,11 +155,12 @@ def test_consistency_tables_and_chart(report):
     c = rows(report, "Consistency")
     t7 = next(i for i, r in enumerate(c) if r and str(r[0]).startswith("Table 7"))
     hdr = c[t7 + 1]
-    assert hdr[:5] == ["Method", "Point", "mean dX", "mean dY", "mean dZ"]
+    assert hdr[:8] == ["Method", "Point", "mean dX", "mean dY", "mean dZ", "max mutual dX",
+                       "max mutual dY", "max mutual dZ"]
     first = c[t7 + 2]
     assert first[0] == "multipoint" and first[1] == "P1"
-    assert abs(first[5]) == pytest.approx(abs(first[2]))  # signed and absolute shown
-    assert first[-1] in ("pass", "fail") and first[11] in ("pass", "fail")
+    assert all(isinstance(v, float) for v in first[2:8]) and first[5] >= abs(first[2])
+    assert first[8].startswith(("pass", "FAIL"))
     with zipfile.ZipFile(report) as zf:
         charts = [n for n in zf.namelist() if n.startswith("xl/charts/chart")]
     assert len(charts) == 2
@@ -166,20 +169,27 @@ def test_consistency_tables_and_chart(report):
 def test_fits_sheet_has_dof_residuals_and_containment(report):
     f = rows(report, "Fits")
     hdr = next(r for r in f if r and r[0] == "Procedure" and r[5] == "DOF")
-    assert hdr[7:9] == ["RMS", "Max |residual|"]
-    fit = next(r for r in f if r and r[1] == "locate-in")
-    assert fit[5] == 6 and fit[7] > 0
-    assert any(r and r[1] == "locate-in" and r[4] == "ERS1" and isinstance(r[5], float) for r in f)
-    assert any(r and r[4] and "outside the hull" in str(r[4]) for r in f)
+    assert hdr[6:8] == ["RMS", "Max |residual|"]
+    fit = next(r for r in f if len(r) > 6 and r[1] == "locate-in")
+    assert fit[5] == 6 and fit[6] > 0
+    assert any(len(r) > 5 and r[1] == "locate-in" and r[4] == "ERS1" and isinstance(r[5], float)
+               for r in f)
+    assert any(len(r) > 6 and "outside the hull" in str(r[6]) for r in f)
+    assert any(r and "transformed measured minus nominal" in str(r[0]) for r in f)
 
 
 def test_observations_have_provenance(report):
     o = rows(report, "Observations")
     hdr = o[2]
-    assert hdr[9:13] == ["Source file", "Line", "Column", "File SHA-256"]
+    assert hdr[3] == "Import" and hdr[9:12] == ["Line", "Col.", "Source text"]
     first = o[3]
-    assert first[9].startswith("exports/") or first[9].endswith(".txt")
-    assert isinstance(first[10], int) and len(first[12]) == 64
+    assert isinstance(first[9], int) and first[11]
+    imp = rows(report, "Imports")
+    hdr = imp[next(i for i, r in enumerate(imp) if r and r[0] == "Import")]
+    assert hdr[6:8] == ["Source file", "File SHA-256"]
+    row = next(r for r in imp if r and r[0] == first[3])
+    assert row[6].startswith("exports/") or row[6].endswith(".txt")
+    assert len(row[7]) == 64
 
 
 def test_template_branding(demo, tmp_path):

@@ -34,10 +34,14 @@ def default_path(folder, report_id: str) -> Path:
     return Path(folder) / REPORT_DIR / f"{report_id}.xlsx"
 
 
-def render_to(folder, out, template=None, supersedes=None, reason=None, signatures=None):
-    """Gather, render and save; returns (ReportData, path). No audit entry, no signature."""
+def render_to(folder, out, template=None, supersedes=None, reason=None, signatures=None,
+              with_content=False):
+    """Gather, render and save; returns (ReportData, path), and the report's content digest
+    (computed while writing) with ``with_content``. No audit entry, no signature."""
+    from dataclasses import replace
+
     from fieldcal.errors import InputError
-    from fieldcal.report.data import gather
+    from fieldcal.report.data import gather, report_id_for
     from fieldcal.report.template import load_branding
     from fieldcal.report.workbook import render, save
 
@@ -45,6 +49,9 @@ def render_to(folder, out, template=None, supersedes=None, reason=None, signatur
     if template is None and data.extra.get("report_config", {}).get("template"):
         template = Path(folder) / str(data.extra["report_config"]["template"])
     branding = load_branding(template)
+    sigs = signatures(data) if callable(signatures) else (signatures or [])
+    data = replace(data, report_id=report_id_for(data.campaign, data.basis_head, supersedes, reason,
+                                                 rendering=_rendering(data, branding, sigs)))
     path = Path(out) if out is not None else default_path(folder, data.report_id)
     if path.suffix.lower() != ".xlsx":
         raise InputError("the report file must end in .xlsx", context=str(path))
@@ -53,9 +60,31 @@ def render_to(folder, out, template=None, supersedes=None, reason=None, signatur
     if path.exists() and sig_path_for(path).exists():
         raise InputError("this report is signed: it is not replaced", context=str(path),
                          hint="write to another file with -o, or amend it with --supersedes ID --reason TEXT")
-    sigs = signatures(data) if callable(signatures) else (signatures or [])
-    save(render(data, branding, sigs), path)
-    return data, path
+    book = render(data, branding, sigs)
+    save(book, path)
+    return (data, path, book.content()) if with_content else (data, path)
+
+
+def _rendering(data, branding, sigs) -> str:
+    """A digest of what the report shows besides the store's state (docs/report.md):
+    campaign.yaml, the recipes, the software version, the template and the signatures
+    shown; part of the report id, so different renderings never share an id."""
+    import hashlib
+
+    from fieldcal.report.data import canonical
+
+    logo = ""
+    if branding.logo is not None:
+        try:
+            logo = hashlib.sha256(Path(branding.logo).read_bytes()).hexdigest()
+        except OSError:
+            logo = str(branding.logo)
+    parts = ["fieldcal-rendering/v1", data.manifest_sha256,
+             [[p.name, p.version, p.sha256, p.run_sha256] for p in data.procedures],
+             data.tool_version, [branding.company, branding.title, logo,
+                                 [list(kv) for kv in branding.cover_fields], branding.footer],
+             [dict(s) for s in sigs]]
+    return hashlib.sha256(canonical(parts).encode()).hexdigest()
 
 
 def write_report(folder, out=None, template=None, signer=None, meaning=None,
@@ -73,9 +102,9 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
         signed_at = signing.now_utc()
         visible = [{"meaning": meaning, "name": signer.name, "signer": signer.id,
                     "key_id": signer.key_id, "signed_at": signed_at}]
-    data, path = render_to(folder, out, template, supersedes, reason, visible)
+    data, path, content = render_to(folder, out, template, supersedes, reason, visible,
+                                    with_content=True)
     sha = digest.file_sha256(path)
-    content = digest.content_digest(path)
     sig_path = None
     if signer is not None:
         sig_path = signing.add_signature(path, signer, meaning, content=content, sha256=sha,

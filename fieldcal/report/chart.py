@@ -1,8 +1,10 @@
-"""The consistency charts: deviations per check point and axis, one bar series per method.
+"""The consistency charts: deviations per check point and axis, one bar series per method,
+with the tolerance drawn as dashed lines (docs/report.md).
 
 People look before they read: the first chart shows the signed mean differences
-(inside - outside), so a systematic shift of one method stands out; the second the largest
-mutual differences against the tolerance. The charts read a data block written on the sheet.
+(inside - outside) against +/- mean_tol, so a systematic shift of one method stands out; the
+second the largest mutual differences against all_tol. The axis labels sit below the plot
+("low"), never across the bars. The charts read a data block written on the sheet below them.
 """
 
 from __future__ import annotations
@@ -10,42 +12,70 @@ from __future__ import annotations
 from fieldcal.report.workbook import MM, Sheet
 
 AXES = ("x", "y", "z")
+CHART_ROWS = 28  # rows a chart covers (12 cm high; rows are 12.8-15 pt), one chart a page
 
 
-def add_charts(sh: Sheet, methods: dict, anchor_col: str = "Q") -> None:
-    from openpyxl.chart import BarChart, Reference
+def _ref(title: str, c1: int, r1: int, c2: int, r2: int):
+    from openpyxl.chart import Reference
+    from openpyxl.utils import get_column_letter as L, quote_sheetname
+
+    return Reference(range_string=f"{quote_sheetname(title)}!${L(c1)}${r1}:${L(c2)}${r2}")
+
+
+def add_charts(sh: Sheet, methods: dict, mean_tol: float | None, all_tol: float | None) -> None:
+    from openpyxl.chart import BarChart, LineChart
 
     names = list(methods)
     points = list(next(iter(methods.values()))["points"])
+    specs = (("mean_diff", "mean inside - outside", mean_tol, True,
+              "Mean difference inside - outside per check point and axis (mm), tolerance +/- mean_tol"),
+             ("max_diff", "largest mutual difference", all_tol, False,
+              "Largest mutual difference per check point and axis (mm), tolerance all_tol"))
+    sh.page_break()
+    at = sh.row
+    sh.row += 2 * CHART_ROWS + 2
+    sh.breaks.append(at + CHART_ROWS)
+    sh.page_break()
     blocks = []
-    for key, caption in (("mean_diff", "Chart data: signed mean difference inside - outside"),
-                         ("max_diff", "Chart data: largest mutual difference")):
-        sh.caption(caption)
-        head = sh.header(["Point / axis", *names])
+    for key, what, tol, both, _ in specs:
+        sh.caption(f"Chart data: {what} (mm)")
+        tol_heads = ([f"+{'mean_tol' if both else 'all_tol'}"] + (["-mean_tol"] if both else [])
+                     if tol is not None else [])
+        head = sh.line(["Point / axis", None, *names, *tol_heads], style=None, bold=True)
         for p in points:
             for a, ax in enumerate(AXES):
-                sh.line([f"{p} {ax}", *[methods[m]["points"][p][key][a] for m in names]],
-                        [None] + [MM] * len(names))
-        blocks.append((head, sh.row - 1))
+                tols = ([tol] + ([-tol] if both else [])) if tol is not None else []
+                sh.line([f"{p} {ax}", None, *[methods[m]["points"][p][key][a] for m in names],
+                         *tols], [None, None] + [MM] * (len(names) + len(tols)))
+        blocks.append((head, sh.row - 1, len(tol_heads)))
         sh.skip()
-    titles = ("Mean difference inside - outside per check point and axis (mm)",
-              "Largest mutual difference per check point and axis (mm)")
-    anchor_row = 3
-    for (head, last), title in zip(blocks, titles):
+    for i, ((head, last, ntol), spec) in enumerate(zip(blocks, specs)):
         chart = BarChart()
         chart.type = "col"
         chart.grouping = "clustered"
-        chart.title = title
+        chart.title = spec[4]
         chart.y_axis.title = "mm"
         chart.x_axis.title = "check point and axis"
         chart.y_axis.numFmt = "0.000"
-        chart.height, chart.width = 9, 22
-        data = Reference(sh.ws, min_col=2, max_col=1 + len(names), min_row=head, max_row=last)
-        cats = Reference(sh.ws, min_col=1, min_row=head + 1, max_row=last)
-        chart.add_data(data, titles_from_data=True)
+        chart.height, chart.width = 12, 26
+        chart.legend.position = "b"
+        chart.add_data(_ref(sh.name, 3, head, 2 + len(names), last), titles_from_data=True)
+        cats = _ref(sh.name, 1, head + 1, 1, last)
         chart.set_categories(cats)
+        chart.x_axis.tickLblPos = "low"  # labels below the plot, not over negative bars
         # openpyxl hides axes by default (delete=True) in recent versions; show them
         chart.x_axis.delete = False
         chart.y_axis.delete = False
-        sh.ws.add_chart(chart, f"{anchor_col}{anchor_row}")
-        anchor_row += 20
+        if ntol:
+            line = LineChart()
+            c0 = 3 + len(names)
+            line.add_data(_ref(sh.name, c0, head, c0 + ntol - 1, last), titles_from_data=True)
+            line.set_categories(cats)
+            for s in line.series:
+                s.smooth = False
+                s.marker.symbol = "none"
+                s.graphicalProperties.line.solidFill = "C62828"
+                s.graphicalProperties.line.dashStyle = "dash"
+                s.graphicalProperties.line.width = 22000
+            chart += line
+        sh.charts.append((chart, f"A{at + i * (CHART_ROWS + 1)}"))

@@ -51,6 +51,53 @@ class ProcedureInfo:
 
 
 @dataclass(frozen=True)
+class Decision:
+    """A deviation from the plain run that the report must show with its reason: a point
+    excluded from a fit, a failed result accepted as a deviation, or measurements superseded
+    (remeasured). ``what`` says which, in words; ``point`` is "" when it is not about one."""
+
+    procedure: str
+    step: str
+    point: str
+    what: str
+    who: str
+    when: str
+    reason: str
+    kind: str  # exclusion | deviation | superseded
+
+
+class ObservationSource:
+    """The campaign's current observations, read from the store in id order when iterated
+    (pages of ``PAGE`` ids), so a report of 200,000 observations never holds them all.
+    Bounded by the last observation id at gather time: the report shows the basis state."""
+
+    PAGE = 5000
+
+    def __init__(self, store_path, max_id: int, count: int) -> None:
+        self.store_path, self.max_id, self.count = store_path, max_id, count
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __iter__(self):
+        from fieldcal.store import Store
+        from fieldcal.store import records as rec
+
+        if not self.count:
+            return
+        where, args = rec.filters(False)
+        where = (where + " AND " if where else "WHERE ") + "o.id > ? AND o.id <= ?"
+        with Store.open(self.store_path) as st:
+            lo = 0
+            while lo < self.max_id:
+                hi = min(lo + self.PAGE, self.max_id)
+                with st._read() as c:
+                    page = rec.read_observations(c, where, (*args, lo, hi))
+                yield from page
+                lo = hi
+
+
+@dataclass(frozen=True)
 class ReportData:
     report_id: str
     supersedes: str | None
@@ -64,7 +111,7 @@ class ReportData:
     verdict: str
     fields: dict[str, dict[str, list[float]]]
     provenance: dict[str, dict]
-    observations: list[Any]              # ObservationRow
+    observations: Any                    # ObservationSource: iterable of ObservationRow, len()
     imports: dict[int, Any]              # import id -> ImportRow
     raw_names: dict[str, str]            # raw SHA-256 -> file name
     audit: list[Any]                     # AuditEntry, up to the basis head
@@ -73,6 +120,12 @@ class ReportData:
     dates: dict[str, str]
     tool_version: str = __version__
     extra: dict = field(default_factory=dict)
+    decisions: list[Decision] = field(default_factory=list)
+    manifest_sha256: str = ""
+
+    @property
+    def n_observations(self) -> int:
+        return len(self.observations)
 
     def step(self, procedure: str, step_id: str) -> StepInfo | None:
         for s in self.steps:
@@ -87,10 +140,16 @@ def canonical(obj: Any) -> str:
     return canonical_json(obj)
 
 
-def report_id_for(campaign: str, basis_head: str, supersedes: str | None, reason: str | None = None) -> str:
+def report_id_for(campaign: str, basis_head: str, supersedes: str | None, reason: str | None = None,
+                  rendering: str = "") -> str:
+    """``rendering``: a digest of everything else the rendered report depends on (the
+    manifest, the recipes, the template, the software version, the visible signatures),
+    so two renderings that differ get different ids (docs/report.md)."""
     parts = ["fieldcal-report-id/v1", campaign, basis_head, supersedes or ""]
     if supersedes:
         parts.append((reason or "").strip())  # two amendments with different reasons differ
+    if rendering:
+        parts.append(rendering)
     h = hashlib.sha256(canonical(parts).encode()).hexdigest()
     return "FC-" + h[:16].upper()
 
@@ -178,7 +237,13 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
         fields = st.fields()
         provenance = {name: st.field_provenance(name) or {} for name in fields}
         imports = {i.id: i for i in st.imports()}
-        observations = st.observations()
+        with st._read() as c:
+            count, max_id = c.execute(
+                "SELECT COUNT(o.id), COALESCE(MAX(o.id), 0) FROM observations o "
+                "JOIN imports i ON i.id = o.import_id LEFT JOIN supersessions s "
+                "ON s.import_id = i.id WHERE s.id IS NULL").fetchone()
+        observations = ObservationSource(campaign.store_path, max_id, count)
+        decisions = _decisions(st, steps, entries)
     raw_names = {e.detail["sha256"]: e.detail.get("filename", "") for e in entries
                  if e.action == "raw_file" and "sha256" in e.detail}
     times_imp = sorted(i.created_at for i in imports.values())
@@ -197,4 +262,50 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
         provenance=provenance, observations=observations, imports=imports,
         raw_names=raw_names, audit=entries, basis_head=head,
         basis_time=entries[-1].created_at if entries else "", dates=dates,
-        extra={"report_config": dict(man.report)})
+        extra={"report_config": dict(man.report)}, decisions=decisions,
+        manifest_sha256=_file_sha256(campaign.folder / "campaign.yaml"))
+
+
+def _file_sha256(path) -> str:
+    try:
+        return hashlib.sha256(open(path, "rb").read()).hexdigest()
+    except OSError:
+        return ""
+
+
+def _decisions(st, steps: list[StepInfo], entries: list) -> list[Decision]:
+    """Exclusions, accepted deviations and superseded (remeasured) imports, in step order;
+    who and when from their audit entries."""
+    from fieldcal.procedure.decisions import EXCLUDABLE, exclusions
+
+    said = {}
+    for e in entries:
+        d = e.detail
+        if e.action == "decision" and d.get("action") == "exclude":
+            said[("x", d.get("procedure"), d.get("step"), d.get("point"))] = e
+        elif e.action == "supersede" and "import_id" in d:
+            said[("s", d["import_id"])] = e
+    out: list[Decision] = []
+    for s in steps:
+        if s.kind in EXCLUDABLE:
+            for point, reason in sorted(exclusions(st, s.procedure, s.id).items()):
+                e = said.get(("x", s.procedure, s.id, point))
+                out.append(Decision(s.procedure, s.id, point, "excluded from the fit",
+                                    e.actor if e else "", e.created_at if e else "",
+                                    str(reason), "exclusion"))
+        dev = s.result.get("deviation") if isinstance(s.result, dict) else None
+        if isinstance(dev, dict):
+            out.append(Decision(s.procedure, s.id, "", f"{dev.get('outcome', 'fail')} result "
+                                "accepted as a deviation: " + str(dev.get("message", "")),
+                                str(dev.get("actor", "")), s.created_at,
+                                str(dev.get("reason", "")), "deviation"))
+    for imp in st.imports(include_superseded=True):
+        if imp.superseded_by is None:
+            continue
+        e = said.get(("s", imp.id))
+        rnd = f", round {imp.round}" if imp.round is not None else ""
+        out.append(Decision(imp.procedure, "", "", f"import {imp.id} (station {imp.station}"
+                            f"{rnd}) superseded: its observations are not used",
+                            e.actor if e else imp.actor, e.created_at if e else "",
+                            imp.supersede_reason or "", "superseded"))
+    return out

@@ -139,19 +139,59 @@ def _no_dtd(*_args):
     raise ValueError("the XML has a DTD or entity declaration (refused, as defusedxml does)")
 
 
-class _SheetScanner:
-    """Streams one sheet's XML (expat, no DTD allowed): the canonical lines of its cells."""
+class CellSink:
+    """The digest of one sheet, fed cell by cell in row-major order: by the scanner that
+    reads a saved workbook, and by the report writer as it writes (docs/report.md: both
+    ways give the same digest, which a test checks). It also keeps what the Signature
+    sheet says: its label/value pairs and its cells (for the table of signatures)."""
 
-    def __init__(self, title: str, strings: list[str], h) -> None:
-        self.title, self.strings, self.h = title, strings, h
+    def __init__(self, title: str) -> None:
+        self.title = title
         self.title_js = _js(title)
+        self.h = hashlib.sha256()
+        self.sig: dict[str, str] | None = {} if title == "Signature" else None
+        self.cells: dict[int, dict[int, str]] = {}  # Signature sheet: row -> col -> text
+        self._row, self._first = 0, None
+
+    def add(self, row: int, col: int, typ: str, val) -> None:
+        """One cell: typ s/n/b/f/d/e and its value as the digest reads it (a number as
+        ``repr(float(text))`` of the text stored in the file)."""
+        # == json.dumps([title, coord, type, value], separators=(",", ":"),
+        #               ensure_ascii=False), built without the generic encoder
+        js = ("true" if val else "false") if val is True or val is False else _js(val)
+        self.h.update(f'[{self.title_js},"{_coord(row, col)}","{typ}",{js}]\n'.encode("utf-8"))
+        if self.sig is not None:
+            if row != self._row:
+                self._row, self._first = row, None
+            self.cells.setdefault(row, {})[col] = str(val)
+            if col == 1 and typ == "s":
+                self._first = val
+            elif col == 2 and self._first is not None:
+                self.sig.setdefault(self._first, str(val))
+
+
+def content_of(sinks: list[CellSink]) -> Content:
+    """The Content of a workbook whose sheets, in workbook order, were fed to ``sinks``."""
+    sheets = {s.title: s.h.hexdigest() for s in sinks}
+    sig: dict[str, str] = {}
+    rows: tuple = ()
+    for s in sinks:
+        if s.sig is not None:
+            sig, rows = s.sig, _signature_rows(s.cells)
+    top = json.dumps([ALGORITHM, [[t, d] for t, d in sheets.items()]], ensure_ascii=False,
+                     separators=(",", ":"))
+    return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig, rows)
+
+
+class _SheetScanner:
+    """Streams one sheet's XML (expat, no DTD allowed) into a CellSink."""
+
+    def __init__(self, sink: CellSink, strings: list[str]) -> None:
+        self.sink, self.strings = sink, strings
         self.row = self.col = 0
         self.cell = None          # [t, v, f, inline, in_t]
         self.buf: list[str] = []
         self.grab = False
-        self.first = None
-        self.sig: dict[str, str] = {} if title == "Signature" else None
-        self.cells: dict[int, dict[int, str]] = {}  # Signature sheet: row -> col -> text
 
     def start(self, tag, attrs):
         if ":" in tag:  # a prefixed element (x:c): namespaces are not expanded
@@ -163,7 +203,6 @@ class _SheetScanner:
         elif tag == "row":
             self.row = int(attrs.get("r") or self.row + 1)
             self.col = 0
-            self.first = None
         elif self.cell is not None:
             if tag in ("v", "f", "t"):
                 self.grab, self.buf = True, []
@@ -195,20 +234,8 @@ class _SheetScanner:
         elif tag == "c":
             self.cell = None
             got = _value(cell, self.strings)
-            if got is None:
-                return
-            val = got[1]
-            # == json.dumps([title, coord, type, value], separators=(",", ":"),
-            #               ensure_ascii=False), built without the generic encoder
-            js = ("true" if val else "false") if val is True or val is False else _js(val)
-            self.h.update(f'[{self.title_js},"{_coord(self.row, self.col)}","{got[0]}",{js}]\n'
-                          .encode("utf-8"))
-            if self.sig is not None:
-                self.cells.setdefault(self.row, {})[self.col] = str(got[1])
-                if self.col == 1 and got[0] == "s":
-                    self.first = got[1]
-                elif self.col == 2 and self.first is not None:
-                    self.sig.setdefault(self.first, str(got[1]))
+            if got is not None:
+                self.sink.add(self.row, self.col, got[0], got[1])
 
 
 def _value(cell: dict, strings: list[str]):
@@ -234,12 +261,10 @@ def _digest_zip(zf: zipfile.ZipFile) -> Content:
     from xml.parsers import expat
 
     sheets_list, strings = _sheets_and_strings(zf)
-    sheets: dict[str, str] = {}
-    sig: dict[str, str] = {}
-    rows: tuple = ()
+    sinks = []
     for title, part in sheets_list:
-        h = hashlib.sha256()
-        sc = _SheetScanner(title, strings, h)
+        sink = CellSink(title)
+        sc = _SheetScanner(sink, strings)
         p = expat.ParserCreate()
         p.StartDoctypeDeclHandler = _no_dtd
         p.EntityDeclHandler = _no_dtd
@@ -249,13 +274,8 @@ def _digest_zip(zf: zipfile.ZipFile) -> Content:
         p.CharacterDataHandler = sc.data
         with zf.open(part) as fh:
             p.ParseFile(fh)
-        sheets[title] = h.hexdigest()
-        if sc.sig is not None:
-            sig = sc.sig
-            rows = _signature_rows(sc.cells)
-    top = json.dumps([ALGORITHM, [[t, d] for t, d in sheets.items()]], ensure_ascii=False,
-                     separators=(",", ":"))
-    return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig, rows)
+        sinks.append(sink)
+    return content_of(sinks)
 
 
 SIGNATURE_HEADER = ("Meaning", "Printed name", "Signer id", "Key id", "Signed at (UTC)")

@@ -1,7 +1,10 @@
-"""The result sheets: Summary, the field sheets (seed tables 1-4) and Consistency (5-7)."""
+"""The result sheets: Summary (verdict first), the field sheets (tables 1-4 of the seed
+paper), Consistency (tables 5-7) and Self-calibration. One function per sheet; the shared
+row helpers are in workbook.Sheet and the print set-up in layout (docs/report.md)."""
 
 from __future__ import annotations
 
+from fieldcal.report.layout import BOLD, CELL, HEAD, VERDICT_FILLS, Style
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 AXES = ("x", "y", "z")
@@ -51,49 +54,164 @@ def _g(v) -> str:
     return f"{f:g}" if f is not None else "?"
 
 
-def summary(sh: Sheet, data, branding) -> None:
+SUMMARY_WIDTHS = (24, 20, 16, 12, 12, 14, 22, 22)   # landscape: 142 units
+DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
+DECISION_HEAD = ("Procedure / step", "Point", "What", "Who", "When (UTC)", "Reason")
+
+
+def counts(data) -> dict[str, int]:
+    """Steps per outcome, accepted deviations and exclusions, for the verdict line."""
+    out = {"pass": 0, "warn": 0, "fail": 0, "error": 0, "pending": 0}
+    for s in data.steps:
+        out[s.outcome if s.outcome in out else "error"] += 1
+    kinds = [d.kind for d in data.decisions]
+    out["deviations"] = kinds.count("deviation")
+    out["exclusions"] = kinds.count("exclusion")
+    out["superseded"] = kinds.count("superseded")
+    return out
+
+
+def verdict_line(data) -> str:
+    n = counts(data)
+    parts = [f"{n['pass']} steps passed", f"{n['warn']} warned", f"{n['fail']} failed"]
+    if n["error"]:
+        parts.append(f"{n['error']} in error")
+    parts.append(f"{n['pending']} not run")
+    tail = (f"; {n['deviations']} failed result(s) accepted as deviations, {n['exclusions']} "
+            f"point(s) excluded from fits, {n['superseded']} import(s) superseded")
+    return f"Overall verdict {data.verdict.upper()}: " + ", ".join(parts) + tail
+
+
+def signed_text(sigs: list[dict]) -> str:
+    if not sigs:
+        return ("unsigned when written (signatures added later are in REPORT.xlsx.sig.json: "
+                "check them with fieldcal verify)")
+    return "; ".join(f"signed '{s['meaning']}' by {s['name']} ({s['signer']}, key {s['key_id']}) "
+                     f"at {s['signed_at']}" for s in sigs)
+
+
+def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) -> None:
+    """Page 1: the verdict (large, coloured), the counts and who/what/when, the
+    deviations and exclusions with their reasons, the consistency per method; then the
+    procedures, the steps and the decision rules."""
+    sh.widths(*SUMMARY_WIDTHS)
     sh.title(branding.title)
     if branding.company:
         sh.text(2, 1, branding.company, bold=True)
     if branding.logo is not None:
         _logo(sh, branding.logo)
-    sh.caption("Report")
-    rows = [("Report id", data.report_id), ("Supersedes", data.supersedes or "none"),
-            ("Reason for amendment", data.reason or ""), ("Campaign", data.campaign),
-            ("Site", data.site), ("Operator id", data.operator[0]),
-            ("Operator", data.operator[1]), ("Instrument", data.instrument[0]),
-            ("Instrument serial", data.instrument[1]),
-            ("Software", f"fieldcal {data.tool_version}"),
-            ("Overall verdict", data.verdict.upper()), ("Verdict rule", VERDICT_RULE),
-            ("Audit-chain head (basis)", data.basis_head)]
-    rows += [(k.capitalize() + " (UTC)", v) for k, v in data.dates.items()]
-    rows += list(branding.cover_fields)
-    for k, v in rows:
-        sh.line([k, v])
-        sh.text(sh.row - 1, 1, k, bold=True)
+    sh.row = 3
+    v = data.verdict
+    big = Style(bold=True, size=26, colour="FFFFFF", fill="v-" + (v if v in VERDICT_FILLS else "fail"),
+                align="center", valign="center")
+    sh.para_at(sh.row, 1, v.upper(), big, line_pt=34)
+    sh.row += 1
+    sh.para_at(sh.row, 1, verdict_line(data), Style(bold=True, size=12), line_pt=17)
+    sh.row += 1
+    sh.note("How the verdict is reached: " + VERDICT_RULE + ". A failed result accepted as a "
+            "deviation stays failed; its reason is listed below.")
+    sh.skip()
+    sh.kv("Overall verdict", v.upper())
+    sh.kv("Report id", data.report_id)
+    sh.kv("Campaign", data.campaign)
+    sh.kv("Site", data.site)
+    sh.kv("Operator", data.operator[1])
+    sh.kv("Operator id", data.operator[0])
+    sh.kv("Instrument", data.instrument[0])
+    sh.kv("Instrument serial", data.instrument[1])
+    sh.kv("Software", f"fieldcal {data.tool_version}")
+    for k, val in data.dates.items():
+        sh.kv(k[:1].upper() + k[1:] + " (UTC)", val)
+    sh.kv("Supersedes", data.supersedes or "none")
+    if data.supersedes:
+        sh.kv("Reason for amendment", data.reason or "")
+    for k, val in branding.cover_fields:
+        sh.kv(k, val)
+    sh.kv("Signatures", signed_text(sigs))
+    sh.kv("Audit-chain head (basis)", data.basis_head)
+    if len(obs_sheets) > 1:
+        sh.kv("Observations", f"{data.n_observations} observations on {len(obs_sheets)} sheets "
+              f"({', '.join(obs_sheets)}): an Excel sheet holds at most 1,048,576 rows")
+    sh.skip()
+    decisions_table(sh, data.decisions, "Deviations and exclusions (every point left out of a "
+                    "fit, every failed result accepted, every import superseded, with its reason)",
+                    DECISION_SPANS)
+    sh.skip()
+    consistency_summary(sh, data)
     sh.skip()
     sh.caption("Procedures run (recipe name, version and SHA-256 of the recipe file)")
-    sh.header(["Procedure", "Version", "Title", "Recipe SHA-256", "SHA-256 at run time", "Note"])
+    spans = ((1, 1), (2, 2), (3, 5), (6, 8))
+    sh.theader(["Procedure", "Version", "Title", "Recipe SHA-256"], spans)
     for p in data.procedures:
         note = ("" if p.run_sha256 in (None, p.sha256)
-                else "the recipe file changed since the run that published its field")
-        sh.line([p.name, p.version, p.title, p.sha256, p.run_sha256 or "", note],
-                [None, INT])
+                else " (the recipe file changed since the run that published its field)")
+        sh.tline([p.name, p.version, p.title + note, p.sha256], spans, [None, INT])
     sh.skip()
-    sh.caption("Steps, their outcome and the decision rule of every pass/fail")
-    sh.header(["Procedure", "Step", "Kind", "Outcome", "Compared", "Tolerance 1", "Tolerance 2",
-               "Decision rule", "Message", "Run at (UTC)"])
+    sh.caption("Steps and their outcome (failed and warned steps shaded and named in capitals)")
+    spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 6), (7, 8))
+    sh.theader(["Procedure", "Step", "Kind", "Outcome", "Run at (UTC)", "Message"], spans)
+    for s in data.steps:
+        sh.tline([s.procedure, s.id, s.kind, mark(s.outcome), s.created_at, s.message], spans,
+                 outcome=s.outcome)
+    sh.skip()
+    sh.caption("Decision rule of every judged step (tolerances in mm: round_tol, or rms_tol / "
+               "max_tol of a best fit, or mean_tol / all_tol of the consistency check)")
+    spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 6), (7, 8))
+    sh.theader(["Procedure", "Step", "Tolerance 1", "Tolerance 2", "Compared", "Decision rule"],
+               spans)
     for s in data.steps:
         what, t1, t2, rule = rule_of(s)
-        sh.line([s.procedure, s.id, s.kind, s.outcome, what, t1, t2, rule, s.message,
-                 s.created_at])
-    sh.note("Tolerance 1 / 2: round_tol, or rms_tol / max_tol of a best fit, or mean_tol / "
-            "all_tol of the consistency check, in mm.")
+        if rule == NOT_JUDGED:
+            continue
+        sh.tline([s.procedure, s.id, t1, t2, what, rule], spans, outcome=s.outcome)
     if branding.footer:
         sh.skip()
         sh.note(branding.footer)
-    sh.widths(26, 22, 18, 18, 30, 13, 13, 60, 60, 28)
 
+
+def mark(outcome: str) -> str:
+    """The outcome in words, in capitals when it needs attention (black-and-white prints)."""
+    o = str(outcome or "")
+    return o.upper() if o in ("fail", "warn", "error", "pending") else o
+
+
+def decisions_table(sh: Sheet, decisions, caption: str, spans) -> None:
+    """Step, point, what, who, when, reason of each decision; with three spans, compact:
+    (step and point, what/who/when, reason)."""
+    sh.caption(caption)
+    compact = len(spans) == 3
+    sh.theader(("Procedure / step / point", "What, who, when (UTC)", "Reason") if compact
+               else DECISION_HEAD, spans)
+    if not decisions:
+        sh.tline(["none"] + [""] * (len(spans) - 1), spans)
+        return
+    for d in decisions:
+        where = f"{d.procedure} / {d.step}" if d.step else d.procedure
+        values = [where, d.point, d.what, d.who, d.when, d.reason]
+        if compact:
+            values = [where + (f" / {d.point}" if d.point else ""),
+                      f"{d.what}; by {d.who or '?'} at {d.when or '?'}", d.reason]
+        sh.tline(values, spans, outcome="warn" if d.kind != "superseded" else None)
+
+
+def consistency_summary(sh: Sheet, data) -> None:
+    runs = [s for s in data.steps if s.kind == "consistency" and s.result.get("methods")]
+    if not runs:
+        return
+    sh.caption("Consistency inside vs outside per inner-field method (details: tables 5-7 on "
+               "the Consistency sheet; mm)")
+    spans = [(i, i) for i in range(1, 9)]
+    sh.theader(["Method", "Outcome", "Check points", "Largest |mean inside - outside|",
+                "mean_tol", "Largest mutual difference", "all_tol", "Inside best fits"], spans)
+    for s in runs:
+        res = s.result
+        for m, mv in res["methods"].items():
+            pts = mv.get("points") or {}
+            mean = max((max(v["abs_mean_diff"]) for v in pts.values()), default=None)
+            mut = max((max(v["max_diff"]) for v in pts.values()), default=None)
+            fits = ", ".join(f"round {f.get('round')} {f.get('outcome')}" for f in mv.get("fits") or [])
+            sh.tline([m, mark(mv.get("outcome")), len(pts), mean, _f(res.get("mean_tol")), mut,
+                      _f(res.get("all_tol")), fits], spans, [None, None, INT], outcome=mv.get("outcome"))
 
 def _logo(sh: Sheet, path) -> None:
     from fieldcal.errors import InputError
@@ -106,7 +224,12 @@ def _logo(sh: Sheet, path) -> None:
                          context=str(path), hint="pip install pillow, or set logo: null") from None
     except Exception as exc:  # noqa: BLE001 - Pillow's many errors on a bad image
         raise InputError(f"cannot read the logo: {exc}", context=str(path)) from None
-    sh.ws.add_image(img, "H1")
+    sh.images.append((img, "H1"))
+
+
+TABLE_NO = {"external": 1, "inner/multipoint": 2, "inner/two-point-level": 3, "inner/two-station": 4}
+FIELD_WIDTHS = (12, 14, 14, 14, 11, 11, 11, 9)        # portrait: 96 units
+FIELD_DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
 
 
 def field_sheets(data) -> list[tuple[str, str]]:
@@ -120,109 +243,158 @@ def field_sheets(data) -> list[tuple[str, str]]:
             + [(n, "Field " + n) for n in rest])
 
 
+def _table_name(name: str) -> str:
+    no = TABLE_NO.get(name)
+    what = ("external field" if name == "external" else
+            f"inner field, method {name.split('/', 1)[1]}" if name.startswith("inner/") else
+            f"field {name}")
+    return f"Table {no}: {what}" if no else what[:1].upper() + what[1:]
+
+
 def field_sheet(sh: Sheet, data, name: str) -> None:
+    """Tables 1-4: the published field's nominal coordinates and the round deviations."""
+    sh.widths(*FIELD_WIDTHS)
     prov = data.provenance.get(name, {})
     points = data.fields[name]
     src = data.step(prov.get("procedure", ""), prov.get("source_step", ""))
     tol = _f(src.result.get("round_tol")) if src else None
     n = prov.get("rounds")
-    table = ("Table 1: external field" if name == "external" else
-             f"Inner field, method {name.split('/', 1)[1]}" if name.startswith("inner/") else
-             f"Field {name}")
-    sh.title(f"{table}: ERS nominal coordinates and round deviations")
-    sh.line(["Field", name])
-    sh.line(["Procedure", prov.get("procedure", "")])
-    sh.line(["Recipe SHA-256", prov.get("recipe_sha256", "")])
-    sh.line(["Rounds (N)", n], [None, INT])
-    sh.line(["Round tolerance", tol])
-    sh.skip()
-    sh.caption("Nominal = mean of the N rounds (assembly frame); max |deviation| of the rounds "
-               "from the mean per axis")
-    sh.header(["Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|", "Outcome"])
-    max_dev = prov.get("max_dev") or {}
+    sh.title(f"{_table_name(name)}: ERS nominal coordinates and round deviations")
+    sh.kv("Field", name)
+    sh.kv("Procedure", prov.get("procedure", ""))
+    sh.kv("Recipe SHA-256", prov.get("recipe_sha256", ""))
+    sh.kv("Rounds (N)", n, INT)
+    sh.kv("Round tolerance", tol)
+    if src is not None:
+        sh.kv("Averaging step", f"{src.id}: {mark(src.outcome)}")
     wf = _warn_fraction()
+    if tol is not None:
+        sh.kv("Decision rule", f"max |deviation| <= {tol:g} mm per axis passes; over {wf:g} x "
+              f"{tol:g} mm warns; over {tol:g} mm fails")
+    sh.skip()
+    sh.caption(f"{_table_name(name)}. Nominal X, Y, Z = mean of the N rounds in the assembly "
+               "frame; max |dX| = largest |deviation of one round from that mean| per axis (mm)")
+    hdr = sh.header(["Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|", "Outcome"])
+    sh.repeat = (hdr, hdr)
+    max_dev = prov.get("max_dev") or {}
     for p, xyz in points.items():
         dev = max_dev.get(p) or [None, None, None]
         worst = max((d for d in dev if d is not None), default=None)
         outcome = ("" if tol is None or worst is None else "fail" if worst > tol
                    else "warn" if worst > wf * tol else "pass")
-        sh.line([p, *xyz[:3], *dev[:3], outcome],
-                [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM])
+        sh.line([p, *xyz[:3], *dev[:3], mark(outcome)],
+                [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM], outcome=outcome)
     sh.skip()
-    if tol is not None:
-        sh.note(f"Decision rule: max |deviation| <= {tol:g} mm per axis passes; over "
-                f"{wf:g} x {tol:g} mm warns; over {tol:g} mm fails.")
-    sh.widths(16, 16, 16, 16, 14, 14, 14, 10)
+    mine = [d for d in data.decisions if d.procedure == prov.get("procedure")]
+    decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
+                    FIELD_DECISION_SPANS)
+
+
+CONS_WIDTHS = (18, 9, 14, 14, 14, 14, 14, 14, 14, 17)  # landscape: 142 units
 
 
 def consistency(sh: Sheet, data) -> None:
+    """Tables 5-7: the check points from outside, from inside per method, their differences;
+    the charts with their tolerance lines."""
     from fieldcal.report.chart import add_charts
 
+    sh.widths(*CONS_WIDTHS)
     sh.title("Consistency check: inside vs outside (tables 5-7)")
     runs = [s for s in data.steps if s.kind == "consistency" and s.result.get("methods")]
-    if not runs:
-        sh.note("No consistency check has been run in this campaign.")
-        return
+    coords = [MM_COORD, MM_COORD, MM_COORD, MM, MM, MM]
     for s in runs:
         res = s.result
         methods = res["methods"]
-        sh.line(["Procedure / step", f"{s.procedure} / {s.id}"])
-        sh.line(["Outcome", s.outcome])
-        sh.line(["Mean tolerance (mean_tol)", res.get("mean_tol")])
-        sh.line(["Mutual tolerance (all_tol)", res.get("all_tol")])
-        sh.line(["Decision rule", res.get("rule", "")])
+        sh.kv("Procedure / step", f"{s.procedure} / {s.id}")
+        sh.kv("Outcome", mark(s.outcome))
+        sh.kv("Mean tolerance (mean_tol)", res.get("mean_tol"))
+        sh.kv("Mutual tolerance (all_tol)", res.get("all_tol"))
+        sh.kv("Decision rule", res.get("rule", ""))
         if res.get("skipped"):
-            sh.line(["Skipped methods (no field)", ", ".join(res["skipped"])])
+            sh.kv("Skipped methods (no field)", ", ".join(res["skipped"]))
         sh.skip()
         first = next(iter(methods.values()))
-        sh.caption("Table 5: check points measured from outside: mean of the rounds and the max "
-                   "|deviation| of the rounds from it per axis")
-        sh.header(["Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|"])
+        sh.caption("Table 5: check points measured from outside: X, Y, Z = mean of the rounds "
+                   "(assembly frame); max |dX| = largest |deviation of a round from it| (mm)")
+        spans5 = ((1, 2), (3, 3), (4, 4), (5, 5), (6, 6), (7, 7), (8, 8))
+        sh.theader(["Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|"], spans5)
         for p, v in first["points"].items():
-            sh.line([p, *v["mean_out"], *(v.get("max_dev_out") or [None] * 3)],
-                    [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM])
+            sh.tline([p, *v["mean_out"], *(v.get("max_dev_out") or [None] * 3)], spans5,
+                     [None, *coords])
         sh.skip()
-        sh.caption("Table 6: check points measured from inside, per inner-field method: mean and max "
-                   "|deviation| of the rounds")
+        sh.caption("Table 6: check points measured from inside, per inner-field method: X, Y, Z "
+                   "= mean of the rounds; max |dX| = largest |deviation of a round from it| (mm)")
         sh.header(["Method", "Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|"])
         for m, mv in methods.items():
             for p, v in mv["points"].items():
                 sh.line([m, p, *v["mean_in"], *(v.get("max_dev_in") or [None] * 3)],
-                        [None, None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM])
+                        [None, None, *coords])
         sh.skip()
-        sh.caption("Table 7: differences inside - outside per method, point and axis")
-        sh.header(["Method", "Point", "mean dX", "mean dY", "mean dZ", "|mean dX|", "|mean dY|",
-                   "|mean dZ|", "max mutual dX", "max mutual dY", "max mutual dZ",
-                   "X", "Y", "Z", "Outcome"])
+        sh.caption("Table 7: differences inside - outside per method and point: mean dX = mean "
+                   "inside minus mean outside (signed); max mutual dX = largest difference among "
+                   "all inside and outside measurements (mm)")
+        spans7 = [(i, i) for i in range(1, 9)] + [(9, 10)]
+        sh.theader(["Method", "Point", "mean dX", "mean dY", "mean dZ", "max mutual dX",
+                    "max mutual dY", "max mutual dZ", "Outcome (failed axes)"], spans7)
         for m, mv in methods.items():
             for p, v in mv["points"].items():
-                sh.line([m, p, *v["mean_diff"], *v["abs_mean_diff"], *v["max_diff"],
-                         *v["outcome_axes"], v["outcome"]])
-        sh.text(sh.row, 1, "Method outcome (points and the inside best fits):", bold=True)
-        sh.row += 1
+                bad = [ax for ax, o in zip(AXES, v.get("outcome_axes") or ()) if o != "pass"]
+                out = mark(v["outcome"]) + (f" ({', '.join(bad)})" if bad else "")
+                sh.tline([m, p, *v["mean_diff"], *v["max_diff"], out], spans7,
+                         outcome=v["outcome"])
+        sh.skip()
+        sh.caption("Outcome per method (its check points and its inside best fits)")
+        spans = ((1, 1), (2, 3), (4, 10))
+        sh.theader(["Method", "Outcome", "Inside best fits (round: outcome, RMS)"], spans)
         for m, mv in methods.items():
-            sh.line([m, mv["outcome"]])
+            fits = "; ".join(f"round {f.get('round')}: {f.get('outcome')}, RMS {_g(f.get('rms'))} mm"
+                             for f in mv.get("fits") or [])
+            sh.tline([m, mark(mv["outcome"]), fits], spans, outcome=mv["outcome"])
         sh.skip()
-        add_charts(sh, methods)
+        mine = [d for d in data.decisions if d.procedure == s.procedure]
+        decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
+                        ((1, 2), (3, 3), (4, 5), (6, 6), (7, 7), (8, 10)))
         sh.skip()
-    sh.widths(26, 14, 14, 14, 14, 14, 14, 14, 14, 14, 14, 8, 8, 8, 10)
+        add_charts(sh, methods, _f(res.get("mean_tol")), _f(res.get("all_tol")))
+
+
+def has_consistency(data) -> bool:
+    return any(s.kind == "consistency" and s.result.get("methods") for s in data.steps)
+
+
+SELFCAL_WIDTHS = (34, 20, 20, 20)  # portrait: 94 units
+E_FMT = "0.000000E+00"
 
 
 def selfcal(sh: Sheet, data) -> None:
-    """Station self-calibration: coordinates, sigmas by each propagation, residuals, layout verdict."""
+    """Station self-calibration: layout verdict, coordinates, sigmas by each propagation,
+    distance residuals."""
+    sh.widths(*SELFCAL_WIDTHS)
     runs = [s for s in data.steps if s.kind == "selfcal" and s.result.get("points")]
-    sh.title("Multilateration station self-calibration (domain.md §8)")
+    sh.title("Multilateration station self-calibration")
     for s in runs:
         res = s.result
-        sh.line(["Procedure / step", f"{s.procedure} / {s.id}"])
-        sh.line(["Outcome", s.outcome])
-        sh.line(["Method", res.get("method", "")])
-        sh.line(["Degrees of freedom", res.get("dof")], [None, INT])
-        sh.line(["Distance sigma (default)", res.get("sigma_d")])
-        sh.line(["Decision rule", f"largest |computed - measured distance| <= {_g(res.get('residual_tol'))} mm "
-                 f"passes; over {_warn_fraction():g} x that warns; over it fails"])
+        sh.kv("Procedure / step", f"{s.procedure} / {s.id}")
+        sh.kv("Outcome", mark(s.outcome))
+        sh.kv("Method", res.get("method", ""))
+        sh.kv("Degrees of freedom", res.get("dof"), INT)
+        sh.kv("Distance sigma (default)", res.get("sigma_d"))
+        sh.kv("Decision rule", f"largest |computed - measured distance| <= "
+              f"{_g(res.get('residual_tol'))} mm passes; over {_warn_fraction():g} x that warns; "
+              "over it fails")
         sh.skip()
-        sh.caption("Station coordinates, datum 3-2-1 (M1 origin, M2 on +x, M3 in the xy plane, M4 above), mm")
+        v = res.get("layout_verdict") or {}
+        sh.caption("Layout verdict (" + str(v.get("criterion", "")) + ")")
+        sh.kv("Verdict", v.get("text") or v.get("reason", ""))
+        std = v.get("standard") or {}
+        if std:
+            sh.header(["Layout", "Variance sum (mm^2)", "Inner-constraint trace (mm^2)"])
+            for name, c in std.items():
+                sh.line([name, c["variance_sum_mm2"], c["inner_trace_mm2"]],
+                        [None, E_FMT, E_FMT], wrap=(1,))
+        sh.skip()
+        sh.caption("Station coordinates, datum 3-2-1 (M1 origin, M2 on +x, M3 in the xy plane, "
+                   "M4 above), mm")
         sh.header(["Station", "X", "Y", "Z"])
         for name, xyz in res["points"].items():
             sh.line([name, *xyz], [None, MM_COORD, MM_COORD, MM_COORD])
@@ -231,21 +403,18 @@ def selfcal(sh: Sheet, data) -> None:
             sh.caption(f"Standard uncertainty by {method} propagation, mm "
                        f"(variance sum {_g(res['variance_sum'][method])} mm^2)")
             sh.header(["Station", "sX", "sY", "sZ"])
-            for name, v in sig.items():
-                sh.line([name, *v], [None, MM, MM, MM])
+            for name, val in sig.items():
+                sh.line([name, *val], [None, MM, MM, MM])
             sh.skip()
-        sh.line(["Inner-constraint trace (mm^2)", res.get("inner_constraint_trace")], [None, "0.000000E+00"])
+        sh.kv("Inner-constraint trace (mm^2)", res.get("inner_constraint_trace"), E_FMT)
         sh.skip()
-        sh.caption("Distance residuals (computed - measured), mm")
-        sh.header(["Pair", "Residual"])
+        sh.caption("Distance residuals: computed minus measured distance, mm")
+        hdr = sh.header(["Pair", "Residual"])
+        sh.repeat = sh.repeat or (hdr, hdr)
         for pair, r in (res.get("residuals") or {}).items():
             sh.line([pair, r], [None, MM])
         sh.skip()
-        v = res.get("layout_verdict") or {}
-        sh.caption("Layout verdict (" + str(v.get("criterion", "")) + ")")
-        sh.line(["Verdict", v.get("text") or v.get("reason", "")])
-        for name, c in (v.get("standard") or {}).items():
-            sh.line([f"{name}: variance sum / inner trace (mm^2)", c["variance_sum_mm2"], c["inner_trace_mm2"]],
-                    [None, "0.000000E+00", "0.000000E+00"])
+        mine = [d for d in data.decisions if d.procedure == s.procedure]
+        decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
+                        ((1, 1), (2, 3), (4, 4)))
         sh.skip(2)
-    sh.widths(36, 18, 18, 18)

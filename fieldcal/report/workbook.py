@@ -7,22 +7,27 @@ Rules every sheet follows (quality.md, "Formula injection"):
 - every text is a string cell, whatever it starts with: a point named ``=HYPERLINK(...)``
   stays text; control characters openpyxl cannot store are shown as ``\\xNN``.
 
-``render(data, branding, signatures)`` builds the Workbook; ``save(wb, path)`` writes it to a
-temp file in the same folder, fsyncs it and renames it over ``path``.
+``render(data, branding, signatures)`` builds the workbook (write-only: sheets are written out
+as they are finished, big ones streamed) and its content digest as it writes;
+``save(book, path)`` writes it to a temp file in the same folder, fsyncs it and renames it
+over ``path``. How it prints: layout.py and docs/report.md.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable
+
+from fieldcal.report.layout import (PAGE_WIDTH, BOLD, CAPTION, CELL, CELL_WRAP, HEAD, LABEL, LINE_PT, PLAIN, TITLE, WRAP, Print,
+                                    Style, Styles, lines_needed, outcome_fill, page_setup)
 
 MM = '0.0000" mm"'
 MM_COORD = '0.000" mm"'
 INT = "0"
 MAX_TEXT = 32767
-
-_FONT = {}
+MAX_SHEET_ROWS = 1_048_576  # rows of an Excel sheet; longer tables go on in more sheets
 
 
 def _illegal():
@@ -34,6 +39,8 @@ def _illegal():
 def clean_text(value: Any) -> str:
     """A text as it may sit in a string cell."""
     s = str(value)
+    if "\r" in s:  # XML readers turn a stored CR into LF: show it, as other controls
+        s = s.replace("\r", "\\x0d")
     rx = _illegal()
     if rx.search(s):
         s = rx.sub(lambda m: f"\\x{ord(m.group()):02x}", s)
@@ -43,96 +50,356 @@ def clean_text(value: Any) -> str:
 
 
 class Sheet:
-    """A worksheet with a write cursor. ``row`` is the next free row."""
+    """A sheet being composed: cells by (row, column), written out in row order by
+    :class:`Book` (openpyxl write-only, so a finished sheet holds no memory).
 
-    def __init__(self, ws) -> None:
-        self.ws = ws
+    ``row`` is the write cursor (the next free row). Every helper writes numbers as numeric
+    cells with a number format and texts as string cells (never formulas)."""
+
+    def __init__(self, ws, title: str, pr: Print) -> None:
+        self.ws, self.name, self.print = ws, title, pr
+        self.cells: dict[int, dict[int, tuple]] = {}
         self.row = 1
+        self.col_widths: list[float] = []
+        self.heights: dict[int, float] = {}
+        self.merges: list[str] = []
+        self.breaks: list[int] = []
+        self.charts: list[tuple] = []
+        self.images: list[tuple] = []
+        self.repeat: tuple[int, int] | None = pr.repeat_rows
 
-    def text(self, r: int, c: int, value: Any, bold: bool = False):
-        cell = self.ws.cell(row=r, column=c)
+    # -- single cells ------------------------------------------------------------------
+    def set(self, r: int, c: int, value: Any, style: Style = PLAIN, fmt: str = MM) -> None:
+        """Write ``value`` at (r, c): a number numeric with ``fmt``, anything else text."""
         if value is None:
-            return cell
-        cell.value = clean_text(value)
-        cell.data_type = "s"  # never a formula, whatever the text starts with
-        if bold:
-            cell.font = _bold()
-        return cell
-
-    def num(self, r: int, c: int, value: Any, fmt: str = MM):
-        if value is None:
-            return self.ws.cell(row=r, column=c)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return self.text(r, c, value)
-        if not math.isfinite(value):
-            return self.text(r, c, "n/a")
-        cell = self.ws.cell(row=r, column=c, value=value)
-        cell.number_format = fmt
-        return cell
-
-    def put(self, r: int, c: int, value: Any, fmt: str = MM):
+            if style is not PLAIN:
+                self.cells.setdefault(r, {})[c] = (None, "s", style)
+            return
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return self.num(r, c, value, fmt)
-        return self.text(r, c, value)
+            if not math.isfinite(value):
+                self.cells.setdefault(r, {})[c] = ("n/a", "s", style)
+            else:
+                self.cells.setdefault(r, {})[c] = (value, "n", with_fmt(style, fmt))
+            return
+        self.cells.setdefault(r, {})[c] = (clean_text(value), "s", style)
 
+    def text(self, r: int, c: int, value: Any, bold: bool = False, style: Style | None = None):
+        self.set(r, c, None if value is None else str(value), style or (BOLD if bold else PLAIN))
+
+    def num(self, r: int, c: int, value: Any, fmt: str = MM, style: Style = PLAIN):
+        self.set(r, c, value, style, fmt)
+
+    put = num
+
+    # -- rows at the cursor ------------------------------------------------------------
     def line(self, values: Iterable[Any], fmts: Iterable[str] | None = None,
-             bold: bool = False) -> int:
-        """Write one row at the cursor (numbers numeric, the rest text); returns its row."""
+             bold: bool = False, outcome: str | None = None, style: Style | None = None,
+             wrap: Iterable[int] = ()) -> int:
+        """One table row at the cursor (bordered cells); ``outcome`` fail/warn colours the
+        row; columns in ``wrap`` (1-based) wrap their text. Returns the row."""
         r = self.row
         fmts = list(fmts) if fmts is not None else []
+        base = style or CELL
+        if bold:
+            base = replace(base, bold=True)
+        fill = outcome_fill(outcome)
+        if fill:
+            base = replace(base, fill=fill)
+        wrapped = replace(base, wrap=True)
+        wrap = set(wrap)
+        values = list(values)
         for c, v in enumerate(values, start=1):
             fmt = fmts[c - 1] if c - 1 < len(fmts) and fmts[c - 1] else MM
-            cell = self.put(r, c, v, fmt)
-            if bold and v is not None:
-                cell.font = _bold()
+            self.set(r, c, v, wrapped if c in wrap else base, fmt)
+        self.fit_height(r, values, wrap)
         self.row += 1
         return r
 
+    def tline(self, values: Iterable[Any], spans: Iterable[tuple[int, int]],
+              fmts: Iterable[str | None] | None = None, outcome: str | None = None,
+              style: Style | None = None) -> int:
+        """One table row whose cells span columns (first, last), merged; texts wrap and
+        the row is as high as its longest text needs. ``outcome`` fail/warn colours it."""
+        from openpyxl.utils import get_column_letter
+
+        r = self.row
+        base = style or CELL
+        fill = outcome_fill(outcome)
+        if fill:
+            base = replace(base, fill=fill)
+        wrapped = replace(base, wrap=True)
+        fmts = list(fmts or [])
+        lines = 1
+        for i, (v, (a, b)) in enumerate(zip(values, spans)):
+            fmt = fmts[i] if i < len(fmts) and fmts[i] else MM
+            is_text = not (isinstance(v, (int, float)) and not isinstance(v, bool))
+            self.set(r, a, v, wrapped if is_text else base, fmt)
+            for c in range(a + 1, b + 1):
+                self.set(r, c, None, base)
+            if b > a:
+                self.merges.append(f"{get_column_letter(a)}{r}:{get_column_letter(b)}{r}")
+            if is_text and v is not None:
+                lines = max(lines, lines_needed(str(v), self.span_width(a, b)))
+        if lines > 1 or style is HEAD:
+            self.heights[r] = lines * LINE_PT + 3
+        self.row += 1
+        return r
+
+    def theader(self, values: Iterable[Any], spans: Iterable[tuple[int, int]]) -> int:
+        """A header row of a spanned table (see :meth:`tline`)."""
+        return self.tline(values, spans, style=HEAD)
+
     def header(self, values: Iterable[Any]) -> int:
-        r = self.line(values, bold=True)
-        fill = _fill()
-        for c in range(1, len(list(values)) + 1):
-            self.ws.cell(row=r, column=c).fill = fill
+        """A table header row (bold, shaded, wrapped); printed again on every page when
+        it is the sheet's repeated header."""
+        r = self.row
+        values = list(values)
+        for c, v in enumerate(values, start=1):
+            self.set(r, c, v, HEAD)
+        self.fit_height(r, values, range(1, len(values) + 1))
+        self.row += 1
+        return r
+
+    def fit_height(self, r: int, values, wrap) -> None:
+        """Make row r as high as its wrapped texts need (Calc does not size rows of an
+        xlsx that openpyxl streamed)."""
+        n = 1
+        for c in wrap:
+            v = values[c - 1] if c - 1 < len(values) else None
+            if isinstance(v, str) and v:
+                n = max(n, lines_needed(v, self.span_width(c, c)))
+        if n > 1:
+            self.heights[r] = max(self.heights.get(r, 0), n * LINE_PT + 3)
+
+    def kv(self, label: str, value: Any, fmt: str = MM, style: Style = PLAIN) -> int:
+        """A label (bold, column A) and its value (column B on; long texts wrap across)."""
+        from openpyxl.utils import get_column_letter
+
+        r = self.row
+        self.set(r, 1, label, LABEL)
+        last = max(len(self.col_widths), 2)
+        if isinstance(value, str):
+            self.para_at(r, 2, value, style)
+        else:
+            self.set(r, 2, value, replace(style, align="left"), fmt)
+            self.merges.append(f"B{r}:{get_column_letter(last)}{r}")
+        n = lines_needed(label, self.span_width(1, 1))
+        if n > 1:
+            self.heights[r] = max(self.heights.get(r, 0), n * LINE_PT + 3)
+        self.row += 1
         return r
 
     def title(self, text: str) -> None:
-        self.text(self.row, 1, text).font = _bold(14)
+        self.para_at(self.row, 1, text, TITLE, line_pt=20)
         self.row += 2
 
     def caption(self, text: str) -> None:
-        self.text(self.row, 1, text, bold=True)
+        """A table's heading: says what the numbers are (and the table number)."""
+        self.para_at(self.row, 1, text, CAPTION, line_pt=17)
         self.row += 1
 
     def note(self, text: str) -> None:
-        self.text(self.row, 1, text)
+        self.para_at(self.row, 1, text, WRAP)
         self.row += 1
+
+    def para_at(self, r: int, c: int, text: str, style: Style = WRAP, line_pt: float = LINE_PT,
+                last: int | None = None) -> None:
+        """``text`` wrapped in columns c..last (default: the last column) of row r, merged,
+        with a row height for its lines (Calc does not size merged cells)."""
+        last = last or max(len(self.col_widths), c)
+        style = replace(style, wrap=True)
+        self.set(r, c, text, style)
+        if last > c:
+            from openpyxl.utils import get_column_letter
+
+            self.merges.append(f"{get_column_letter(c)}{r}:{get_column_letter(last)}{r}")
+        n = lines_needed(text, self.span_width(c, last))
+        if n > 1 or line_pt != LINE_PT:
+            self.heights[r] = max(self.heights.get(r, 0), n * line_pt + 3)
+
+    def span_width(self, c: int, last: int | None = None) -> float:
+        w = self.col_widths or [10.0]
+        last = last or len(w)
+        return sum(w[c - 1:last]) or 10.0
 
     def skip(self, n: int = 1) -> None:
         self.row += n
 
+    def page_break(self) -> None:
+        """Start a new printed page at the cursor."""
+        if self.row > 1:
+            self.breaks.append(self.row - 1)
+
     def widths(self, *w: float) -> None:
+        """Column widths; set them first (notes and captions wrap across them). Their sum
+        must fit the page: wider sets are scaled down to layout.PAGE_WIDTH."""
+        budget = PAGE_WIDTH[self.print.orientation]
+        k = min(1.0, budget / sum(w)) if w else 1.0
+        self.col_widths = [round(x * k, 2) for x in w]
+
+    def chart(self, chart, rows: int) -> None:
+        """A chart at the cursor, ``rows`` rows high, kept on one page."""
+        self.charts.append((chart, f"A{self.row}"))
+        self.row += rows
+
+
+_FMT_CACHE: dict = {}
+
+
+def with_fmt(style: Style, fmt: str) -> Style:
+    key = (style, fmt)
+    got = _FMT_CACHE.get(key)
+    if got is None:
+        got = _FMT_CACHE[key] = replace(style, fmt=fmt)
+    return got
+
+
+class Book:
+    """The write-only workbook being rendered, and the content digest of what it writes
+    (docs/report.md): every cell goes through :meth:`_emit`, which feeds the digest the
+    same line the reader of the saved file computes."""
+
+    def __init__(self, header: dict) -> None:
+        from openpyxl import Workbook
+
+        self.wb = Workbook(write_only=True)
+        self.styles = Styles(self.wb)
+        self.header = header
+        self.taken: set[str] = set()
+        self.sinks: list = []
+
+    def sheet(self, name: str, pr: Print = Print()) -> Sheet:
+        title = safe_title(name, self.taken)
+        return Sheet(self.wb.create_sheet(title), title, pr)
+
+    def write(self, sh: Sheet) -> None:
+        """Write the composed sheet out (page setup, widths, rows, merges, charts)."""
+        from openpyxl.worksheet.pagebreak import Break
+
+        from fieldcal.report.digest import CellSink
+
+        ws = sh.ws
+        self._prepare(ws, sh.col_widths, replace(sh.print, repeat_rows=sh.repeat))
+        for r, h in sh.heights.items():
+            ws.row_dimensions[r].height = h
+        for rng in sh.merges:
+            ws.merged_cells.add(rng)
+        for r in sh.breaks:
+            ws.row_breaks.append(Break(id=r))
+        for chart, anchor in sh.charts:
+            ws.add_chart(chart, anchor)
+        for img, anchor in sh.images:
+            ws.add_image(img, anchor)
+        sink = CellSink(sh.name)
+        self.sinks.append(sink)
+        last = max(sh.cells, default=0)
+        for r in range(1, last + 1):
+            self._emit(ws, sink, r, sh.cells.get(r))
+        sh.cells = {}
+
+    def _prepare(self, ws, widths, pr: Print) -> None:
         from openpyxl.utils import get_column_letter
 
-        for i, x in enumerate(w, start=1):
-            self.ws.column_dimensions[get_column_letter(i)].width = x
+        for i, w in enumerate(widths, start=1):
+            ws.column_dimensions[get_column_letter(i)].width = w
+        page_setup(ws, pr, self.header)
+
+    def _emit(self, ws, sink, r: int, row: dict | None) -> None:
+        from copy import copy
+
+        from openpyxl.cell import WriteOnlyCell
+        from openpyxl.compat.strings import safe_string
+
+        if not row:
+            ws.append([])
+            return
+        out: list = [None] * max(row)
+        array = self.styles.array
+        for c, (value, kind, st) in row.items():
+            cell = WriteOnlyCell(ws)
+            if st is not PLAIN:
+                cell._style = copy(array(st))
+            if value is not None:
+                cell._value = value
+                cell.data_type = kind  # text stays text, whatever it starts with
+                if kind == "n":
+                    sink.add(r, c, "n", repr(float(safe_string(value))))
+                elif value != "":
+                    sink.add(r, c, "s", value)
+            out[c - 1] = cell
+        ws.append(out)
+
+    def stream(self, name: str, pr: Print, head, widths, rows, fmts, max_rows: int,
+               wrap: Iterable[int] = ()) -> list[str]:
+        """A big table streamed straight to the file: ``head(sheet)`` writes the rows above
+        the data (title, notes, the header row last), ``rows`` yields lists of values. When
+        a sheet would pass ``max_rows`` rows the table goes on in "<name> (2)" and so on,
+        each with the same head. Columns in ``wrap`` (1-based) wrap their text (Calc sizes
+        those rows itself). Returns the titles of the sheets written."""
+        titles = []
+        it = iter(rows)
+        more = True
+        part = 1
+        while more:
+            sh = self.sheet(name if part == 1 else f"{name} ({part})", pr)
+            sh.widths(*widths)
+            head(sh, part)
+            hdr = sh.row - 1
+            sh.repeat = (hdr, hdr)
+            fixed = sh.cells
+            sh.cells = {}
+            self.write(sh)  # widths, page setup, merges and heights of the head
+            sink = self.sinks[-1]
+            for r in range(1, hdr + 1):
+                self._emit(sh.ws, sink, r, fixed.get(r))
+            r = hdr
+            wrap = set(wrap)
+            st = [with_fmt(CELL_WRAP if c in wrap else CELL, f or MM)
+                  for c, f in enumerate(fmts, start=1)]
+            more = False
+            dims = sh.ws.row_dimensions
+            for values in it:
+                r += 1
+                lines = 1
+                for c in wrap:
+                    v = values[c - 1] if c - 1 < len(values) else None
+                    if isinstance(v, str) and len(v) > 8:
+                        lines = max(lines, lines_needed(v, sh.col_widths[c - 1]))
+                if lines > 1:
+                    dims[r].height = lines * LINE_PT + 3
+                row = {}
+                for c, v in enumerate(values, start=1):
+                    if v is None:
+                        continue
+                    if isinstance(v, (int, float)) and not isinstance(v, bool):
+                        row[c] = (v, "n", st[c - 1]) if math.isfinite(v) else ("n/a", "s", st[c - 1])
+                    else:
+                        row[c] = (clean_text(v), "s", st[c - 1])
+                self._emit(sh.ws, sink, r, row)
+                if lines > 1:
+                    del dims[r]  # written: keep memory flat
+                if r >= max_rows:
+                    more = True
+                    break
+            titles.append(sh.name)
+            part += 1
+            if more:  # is there another row at all?
+                try:
+                    first = next(it)
+                except StopIteration:
+                    break
+                it = _chain(first, it)
+        return titles
+
+    def content(self):
+        from fieldcal.report.digest import content_of
+
+        return content_of(self.sinks)
 
 
-def _bold(size: int | None = None):
-    key = ("b", size)
-    if key not in _FONT:
-        from openpyxl.styles import Font
-
-        _FONT[key] = Font(bold=True, size=size) if size else Font(bold=True)
-    return _FONT[key]
-
-
-def _fill():
-    if "fill" not in _FONT:
-        from openpyxl.styles import PatternFill
-
-        _FONT["fill"] = PatternFill("solid", fgColor="DDE4EE")
-    return _FONT["fill"]
-
+def _chain(first, rest):
+    yield first
+    yield from rest
 
 def safe_title(name: str, taken: set[str]) -> str:
     """A valid, unique sheet title (31 characters, none of []:*?/\\)."""
@@ -147,48 +414,53 @@ def safe_title(name: str, taken: set[str]) -> str:
     return t
 
 
-def render(data, branding, signatures: list[dict] | None = None):
-    """The report Workbook for ``data`` (ReportData), sheets in the order of issue 5."""
-    from openpyxl import Workbook
-
+def render(data, branding, signatures: list[dict] | None = None) -> Book:
+    """The report of ``data`` (ReportData) as a write-only Book; only the sheets that apply,
+    in this order: Summary, the field sheets, Consistency, Self-calibration, Fits, Imports,
+    Observations (more sheets past Excel's row limit), Audit, Signature (docs/report.md)."""
     from fieldcal.report import records, sheets
 
-    wb = Workbook()
-    taken: set[str] = set()
-    fresh = [wb.active]
+    sigs = signatures or []
+    book = Book({"report_id": data.report_id, "campaign": data.campaign,
+                 "signed": ("SIGNED when written: " + ", ".join(
+                     f"{s['meaning']} by {s['name']}" for s in sigs)) if sigs else
+                 "UNSIGNED when written (see fieldcal verify)"})
+    obs_titles = (records.observation_sheet_titles(data.n_observations, MAX_SHEET_ROWS)
+                  if data.n_observations else [])
 
-    def new(name: str) -> Sheet:
-        ws = fresh.pop() if fresh else wb.create_sheet()
-        ws.title = safe_title(name, taken)
-        return Sheet(ws)
+    def one(name: str, fn, *args, orientation: str = "landscape") -> None:
+        sh = book.sheet(name, Print(orientation))
+        fn(sh, data, *args)
+        book.write(sh)
 
-    sheets.summary(new("Summary"), data, branding)
+    one("Summary", sheets.summary, branding, sigs, obs_titles)
     for name, title in sheets.field_sheets(data):
-        sheets.field_sheet(new(title), data, name)
-    sheets.consistency(new("Consistency"), data)
-    if any(s.kind == "selfcal" for s in data.steps):
-        sheets.selfcal(new("Self-calibration"), data)
-    records.fits(new("Fits"), data)
-    records.observations(new("Observations"), data)
-    records.audit(new("Audit"), data)
-    records.signature(new("Signature"), data, signatures or [])
-    for ws in wb.worksheets:  # printable: landscape, every column on the page width
-        ws.page_setup.orientation = "landscape"
-        ws.page_setup.paperSize = ws.PAPERSIZE_A4
-        ws.sheet_properties.pageSetUpPr.fitToPage = True
-        ws.page_setup.fitToWidth = 1
-        ws.page_setup.fitToHeight = 0
-    props = wb.properties
+        one(title, sheets.field_sheet, name, orientation="portrait")
+    if sheets.has_consistency(data):
+        one("Consistency", sheets.consistency)
+    if any(s.kind == "selfcal" and s.result.get("points") for s in data.steps):
+        one("Self-calibration", sheets.selfcal, orientation="portrait")
+    if records.has_fits(data):
+        one("Fits", records.fits)
+    if data.imports:
+        one("Imports", records.imports)
+    if data.n_observations:
+        records.observations(book, data, MAX_SHEET_ROWS)
+    records.audit(book, data, MAX_SHEET_ROWS)
+    one("Signature", records.signature, sigs, orientation="portrait")
+    props = book.wb.properties
     props.creator = f"fieldcal {data.tool_version}"
     props.title = clean_text(f"fieldcal report {data.report_id} ({data.campaign})")
     props.identifier = data.report_id
-    return wb
+    return book
 
 
-def save(wb, path) -> Path:
-    """Write ``wb`` to ``path`` atomically: temp file in the same folder, fsync, rename."""
+def save(book, path) -> Path:
+    """Write the rendered ``book`` to ``path`` atomically: temp file in the same folder,
+    fsync, rename."""
     from fieldcal.fileio import atomic_write
 
+    wb = book.wb if isinstance(book, Book) else book
     return atomic_write(path, wb.save)
 
 
