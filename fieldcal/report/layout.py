@@ -18,6 +18,10 @@ from dataclasses import dataclass
 # checked by rendering with LibreOffice (tests/test_report_print.py)
 PAGE_WIDTH = {"landscape": 137.0, "portrait": 92.0}
 LINE_PT = 15.0          # height of one line of 11 pt text
+ROW_PT = 12.8           # height Calc gives a one-line row
+# printable height of A4 between the top and bottom margins (0.75 in), in points, divided
+# by 0.85: the row-height estimates run about 15 % tall (measured with Calc)
+PAGE_HEIGHT_PT = {"landscape": 487.0 / 0.85, "portrait": 734.0 / 0.85}
 CHARS_PER_UNIT = 1.15   # characters of ordinary text per column-width unit
 
 FILLS = {"fail": "F4B6B6", "error": "F4B6B6", "warn": "FBE3A6", "incomplete": "E0E0E0",
@@ -91,11 +95,18 @@ class Styles:
         return proto._style
 
 
-def lines_needed(text: str, width_units: float) -> int:
+def lines_needed(text: str, width_units: float, size: float | None = None) -> int:
     """Printed lines of ``text`` wrapped in a cell ``width_units`` wide (an estimate that
     errs on the tall side, for merged cells, whose height Calc does not compute)."""
-    per = max(1.0, width_units * CHARS_PER_UNIT - 2)
-    return sum(max(1, math.ceil(len(part) / per)) for part in str(text).split("\n"))
+    per = max(1.0, width_units * CHARS_PER_UNIT * 11.0 / (size or 11.0) - 2)
+    if size and size > 11:
+        per *= 0.9  # headings are bold
+    n = 0
+    for part in str(text).split("\n"):
+        # an unbroken token (a time stamp, a hash, JSON) breaks at odd places: fewer a line
+        p = per if (" " in part.strip() or "-" in part) else per * 0.8
+        n += max(1, math.ceil(len(part) / p))
+    return n
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ def _g(v) -> str:
     return f"{f:g}" if f is not None else "?"
 
 
-SUMMARY_WIDTHS = (24, 20, 16, 12, 12, 14, 22, 22)   # landscape: 142 units
+SUMMARY_WIDTHS = (24, 16, 16, 12, 12, 20, 19, 18)   # landscape: 137 units
 DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
 DECISION_HEAD = ("Procedure / step", "Point", "What", "Who", "When (UTC)", "Reason")
 
@@ -228,7 +228,7 @@ def _logo(sh: Sheet, path) -> None:
 
 
 TABLE_NO = {"external": 1, "inner/multipoint": 2, "inner/two-point-level": 3, "inner/two-station": 4}
-FIELD_WIDTHS = (12, 14, 14, 14, 11, 11, 11, 9)        # portrait: 96 units
+FIELD_WIDTHS = (16, 13, 13, 13, 11, 11, 11, 9)        # portrait: 97 units (scaled to fit)
 FIELD_DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
 
 

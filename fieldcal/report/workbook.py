@@ -20,7 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable
 
-from fieldcal.report.layout import (PAGE_WIDTH, BOLD, CAPTION, CELL, CELL_WRAP, HEAD, LABEL, LINE_PT, PLAIN, TITLE, WRAP, Print,
+from fieldcal.report.layout import (PAGE_HEIGHT_PT, PAGE_WIDTH, ROW_PT, BOLD, CAPTION, CELL, CELL_WRAP, HEAD, LABEL, LINE_PT, PLAIN, TITLE, WRAP, Print,
                                     Style, Styles, lines_needed, outcome_fill, page_setup)
 
 MM = '0.0000" mm"'
@@ -139,7 +139,8 @@ class Sheet:
             if b > a:
                 self.merges.append(f"{get_column_letter(a)}{r}:{get_column_letter(b)}{r}")
             if is_text and v is not None:
-                lines = max(lines, lines_needed(str(v), self.span_width(a, b)))
+                lines = max(lines, lines_needed(str(v), self.span_width(a, b),
+                                                12 if style is HEAD else None))
         if lines > 1 or style is HEAD:
             self.heights[r] = lines * LINE_PT + 3
         self.row += 1
@@ -156,18 +157,18 @@ class Sheet:
         values = list(values)
         for c, v in enumerate(values, start=1):
             self.set(r, c, v, HEAD)
-        self.fit_height(r, values, range(1, len(values) + 1))
+        self.fit_height(r, values, range(1, len(values) + 1), size=12)
         self.row += 1
         return r
 
-    def fit_height(self, r: int, values, wrap) -> None:
+    def fit_height(self, r: int, values, wrap, size: float | None = None) -> None:
         """Make row r as high as its wrapped texts need (Calc does not size rows of an
         xlsx that openpyxl streamed)."""
         n = 1
         for c in wrap:
             v = values[c - 1] if c - 1 < len(values) else None
             if isinstance(v, str) and v:
-                n = max(n, lines_needed(v, self.span_width(c, c)))
+                n = max(n, lines_needed(v, self.span_width(c, c), size))
         if n > 1:
             self.heights[r] = max(self.heights.get(r, 0), n * LINE_PT + 3)
 
@@ -193,10 +194,24 @@ class Sheet:
         self.para_at(self.row, 1, text, TITLE, line_pt=20)
         self.row += 2
 
-    def caption(self, text: str) -> None:
-        """A table's heading: says what the numbers are (and the table number)."""
+    def caption(self, text: str, keep: int = 4) -> None:
+        """A table's heading: says what the numbers are (and the table number). Starts a
+        new page when the heading and ``keep`` rows after it would not fit on this one."""
+        need = (lines_needed(text, self.span_width(1), 12) * 17 + 3) + keep * LINE_PT
+        if self.used_pt() + need > PAGE_HEIGHT_PT[self.print.orientation]:
+            self.page_break()
         self.para_at(self.row, 1, text, CAPTION, line_pt=17)
         self.row += 1
+
+    def used_pt(self) -> float:
+        """Estimated height already filled on the current printed page, in points."""
+        start = (self.breaks[-1] + 1) if self.breaks else 1
+        cap = PAGE_HEIGHT_PT[self.print.orientation]
+        used = 0.0
+        for r in range(start, self.row):  # Calc breaks a full page before the row that overflows
+            h = self.heights.get(r, ROW_PT)
+            used = h if used + h > cap else used + h
+        return used
 
     def note(self, text: str) -> None:
         self.para_at(self.row, 1, text, WRAP)
@@ -213,7 +228,7 @@ class Sheet:
             from openpyxl.utils import get_column_letter
 
             self.merges.append(f"{get_column_letter(c)}{r}:{get_column_letter(last)}{r}")
-        n = lines_needed(text, self.span_width(c, last))
+        n = lines_needed(text, self.span_width(c, last), style.size)
         if n > 1 or line_pt != LINE_PT:
             self.heights[r] = max(self.heights.get(r, 0), n * line_pt + 3)
 
