@@ -177,7 +177,12 @@ def _odd(folder: Path) -> Path:
     return folder
 
 
-def test_digest_computed_while_writing_agrees_with_the_file(demo, qa, tmp_path):
+@pytest.mark.parametrize("cells", [False, True], ids=["xml-rows", "openpyxl-cells"])
+def test_digest_computed_while_writing_agrees_with_the_file(cells, demo, qa, tmp_path, monkeypatch):
+    import openpyxl.xml
+
+    if cells:  # the writer openpyxl uses when lxml is installed
+        monkeypatch.setattr(openpyxl.xml, "LXML", True)
     odd = _odd(Path(shutil.copytree(demo, tmp_path / "odd")))
     for folder in (demo, qa, odd):
         _, path, content = render_to(folder, tmp_path / f"{folder.name}.xlsx", with_content=True)

@@ -67,6 +67,7 @@ class Styles:
     def __init__(self, wb) -> None:
         self.wb = wb
         self._protos: dict = {}
+        self._sids: dict = {}
 
     def array(self, st: Style):
         proto = self._protos.get(st)
@@ -93,6 +94,18 @@ class Styles:
                 proto.number_format = st.fmt
             self._protos[st] = proto
         return proto._style
+
+    def sid(self, st: Style) -> int:
+        """The workbook's cell-style index of ``st`` (0: the default)."""
+        got = self._sids.get(st)
+        if got is None:
+            if st == PLAIN:
+                got = 0
+            else:
+                self.array(st)
+                got = self._protos[st].style_id
+            self._sids[st] = got
+        return got
 
 
 def lines_needed(text: str, width_units: float, size: float | None = None) -> int:
