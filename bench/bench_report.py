@@ -1,11 +1,14 @@
-"""Benchmark: writing the report of the demo campaign and of a 10,000-observation campaign.
+"""Benchmark: writing the report of the demo campaign, of a 10,000-observation campaign and
+(whole ``fieldcal report`` process) of a 210,000-observation campaign.
 
-Prints one JSON object. Targets (issue 5): demo report <= 0.5 s, 10,000 observations <= 5 s.
+Prints one JSON object. Targets: demo report <= 0.5 s, 10,000 observations <= 5 s;
+210,000 observations <= 60 s and <= 1 GB peak memory (``big.rss_mb``, the process's maximum
+resident set). ``loadavg`` is printed too: on a loaded machine the times are inflated.
 ``report_s`` is the in-process time of gather + render + atomic save (what the target
 covers); ``cli_s`` the whole ``fieldcal report`` process (Python start-up and imports
 included); ``sign_s``/``verify_s`` the signing and verification passes (content digest).
 
-    python bench/bench_report.py [--repeat 3]
+    python bench/bench_report.py [--repeat 3] [--big 210000]
 """
 
 from __future__ import annotations
@@ -39,6 +42,30 @@ def grow(folder: Path, n_total: int) -> int:
         return len(st.observations())
 
 
+_MEASURE = """
+import json, resource, subprocess, sys, time
+t = time.perf_counter()
+rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+wall = time.perf_counter() - t
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"rc": rc.returncode, "err": rc.stderr.decode()[-400:], "wall_s": wall,
+                  "cpu_s": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024}))
+"""
+
+
+def whole_report(exe: Path, folder: Path, xlsx: Path) -> dict:
+    """``fieldcal report`` as a process: wall time, CPU time and peak resident memory. It is
+    started from a small fresh interpreter: a child forked from this (big) process would
+    count this one's pages in its peak."""
+    got = json.loads(subprocess.run(
+        [sys.executable, "-c", _MEASURE, str(exe), "report", str(folder), "-o", str(xlsx)],
+        capture_output=True, text=True, check=True, env=dict(os.environ, NO_COLOR="1")).stdout)
+    if got["rc"] != 0:
+        raise SystemExit(f"fieldcal report failed: {got['err']}")
+    return {"wall_s": round(got["wall_s"], 2), "cpu_s": round(got["cpu_s"], 2),
+            "rss_mb": round(got["rss_mb"], 1), "xlsx_bytes": xlsx.stat().st_size}
+
+
 def best(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
@@ -51,6 +78,7 @@ def best(fn, repeat: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--big", type=int, default=210_000, help="observations of the big case (0: skip)")
     args = ap.parse_args()
     from fieldcal.demo import run_demo
     from fieldcal.report import keys, render_to, write_report
@@ -98,9 +126,17 @@ def main() -> None:
 
         with Store.open(demo / "fieldcal.db") as st:
             out["demo"]["observations"] = len(st.observations())
+        if args.big:
+            huge = tmp / "huge"
+            shutil.copytree(demo, huge)
+            n = grow(huge, args.big)
+            out["big"] = dict(observations=n, **whole_report(exe, huge, tmp / "huge.xlsx"),
+                              target_s=60.0, target_rss_mb=1024)
+            out["big"]["ok"] = out["big"]["wall_s"] <= 60.0 and out["big"]["rss_mb"] <= 1024
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     out["python"] = sys.version.split()[0]
+    out["loadavg"] = [round(x, 2) for x in os.getloadavg()]
     print(json.dumps(out))
 
 
