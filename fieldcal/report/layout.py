@@ -22,7 +22,7 @@ ROW_PT = 12.8           # height Calc gives a one-line row
 # printable height of A4 between the top and bottom margins (0.75 in), in points, divided
 # by 0.85: the row-height estimates run about 15 % tall (measured with Calc)
 PAGE_HEIGHT_PT = {"landscape": 487.0 / 0.85, "portrait": 734.0 / 0.85}
-CHARS_PER_UNIT = 1.15   # characters of ordinary text per column-width unit
+CHARS_PER_UNIT = 1.2    # characters of ordinary text per column-width unit
 
 FILLS = {"fail": "F4B6B6", "error": "F4B6B6", "warn": "FBE3A6", "incomplete": "E0E0E0",
          "pending": "E0E0E0", "head": "DDE4EE", "pass": "C9E7C2"}

@@ -46,9 +46,8 @@ def fits(sh: Sheet, data) -> None:
     all_fits = list(_fits_of(data))
     sh.caption("Fits, one row per round (RMS and max |residual| in mm; DOF = 3 x points - "
                "free parameters)")
-    hdr = sh.header(["Procedure", "Step", "Method", "Round", "Points", "DOF", "RMS",
-                     "Max |residual|", "Outcome", "Free parameters"])
-    sh.repeat = (hdr, hdr)
+    sh.header(["Procedure", "Step", "Method", "Round", "Points", "DOF", "RMS",
+               "Max |residual|", "Outcome", "Free parameters"])
     for s, m, f in all_fits:
         sh.line([s.procedure, s.id, m, f.get("round"), f.get("n_points"), f.get("dof"),
                  f.get("rms"), f.get("max"), _mark(f.get("outcome")), " ".join(f.get("free") or [])],
@@ -65,7 +64,9 @@ def fits(sh: Sheet, data) -> None:
     sh.skip()
     sh.caption("Residuals per point: transformed measured minus nominal, assembly frame (mm); "
                "points excluded from a fit still get residuals and are marked")
-    sh.header(["Procedure", "Step", "Method", "Round", "Point", "dX", "dY", "dZ", "|e|", "Note"])
+    hdr = sh.header(["Procedure", "Step", "Method", "Round", "Point", "dX", "dY", "dZ", "|e|",
+                     "Note"])
+    sh.repeat = (hdr, hdr)  # the long table: its header on every page after
     for s, m, f in all_fits:
         excl = _excluded(s, m)
         for p, e in (f.get("residuals") or {}).items():
