@@ -245,6 +245,16 @@ def _squash(s: str) -> str:
     return re.sub(r"\s+", "", s)
 
 
+def printed(text: str, words: list[str]) -> bool:
+    """Is ``text`` printed among ``words`` (one page's, in drawing order)? A wrapped cell's
+    lines may be drawn interleaved with its neighbours' lines, so: its characters in order,
+    and each of its words (4 letters or more) whole."""
+    page = _squash(" ".join(words))
+    it = iter(page)
+    in_order = all(ch in it for ch in _squash(text))
+    return in_order and all(w in page for w in text.split() if len(w) >= 4)
+
+
 @pytest.mark.parametrize("which", ["demo", "qa"])
 def test_printed_report_is_legible_verdict_first_reasons_shown(which, demo, qa, tmp_path):
     _tools()
@@ -262,9 +272,9 @@ def test_printed_report_is_legible_verdict_first_reasons_shown(which, demo, qa, 
     first = [w for _, w in pages[0]]
     assert data.verdict.upper() in first and "Deviations" in first
     assert max(h for h, w in pages[0] if w == data.verdict.upper()) >= 20  # in large type
-    everything = _squash(" ".join(w for p in pages for _, w in p))
     for d in data.decisions:
-        assert _squash(d.reason) in everything, d.reason
+        assert any(printed(d.reason, [w for _, w in p]) for p in pages), d.reason
     if which == "qa":
         assert len(data.decisions) == 2
-        assert _squash(EXCLUDE_REASON) in _squash(" ".join(w for _, w in pages[0]))
+        assert printed(EXCLUDE_REASON, first)
+        assert not printed("a reason nobody wrote down", first)

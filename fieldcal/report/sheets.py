@@ -54,7 +54,8 @@ def _g(v) -> str:
     return f"{f:g}" if f is not None else "?"
 
 
-SUMMARY_WIDTHS = (24, 16, 16, 12, 12, 20, 19, 18)   # landscape: 137 units
+SUMMARY_WIDTHS = (24, 16, 16, 12, 20, 16, 17, 16)   # landscape: 137 units
+SUMMARY_SPLIT = 5                                    # the right-hand label/value pairs start at E
 DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
 DECISION_HEAD = ("Procedure / step", "Point", "What", "Who", "When (UTC)", "Reason")
 
@@ -111,18 +112,16 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
     sh.note("How the verdict is reached: " + VERDICT_RULE + ". A failed result accepted as a "
             "deviation stays failed; its reason is listed below.")
     sh.skip()
-    sh.kv("Overall verdict", v.upper())
-    sh.kv("Report id", data.report_id)
-    sh.kv("Campaign", data.campaign)
-    sh.kv("Site", data.site)
-    sh.kv("Operator", data.operator[1])
-    sh.kv("Operator id", data.operator[0])
-    sh.kv("Instrument", data.instrument[0])
-    sh.kv("Instrument serial", data.instrument[1])
-    sh.kv("Software", f"fieldcal {data.tool_version}")
-    for k, val in data.dates.items():
-        sh.kv(k[:1].upper() + k[1:] + " (UTC)", val)
-    sh.kv("Supersedes", data.supersedes or "none")
+    dates = [(k[:1].upper() + k[1:] + " (UTC)", val) for k, val in data.dates.items()]
+    pairs = [(("Overall verdict", v.upper()), ("Report id", data.report_id)),
+             (("Campaign", data.campaign), ("Site", data.site)),
+             (("Operator", data.operator[1]), ("Operator id", data.operator[0])),
+             (("Instrument", data.instrument[0]), ("Instrument serial", data.instrument[1])),
+             (("Software", f"fieldcal {data.tool_version}"), ("Supersedes", data.supersedes or "none"))]
+    pairs += [(dates[i], dates[i + 1] if i + 1 < len(dates) else None)
+              for i in range(0, len(dates), 2)]
+    for left, right in pairs:
+        sh.kv2(left, right, SUMMARY_SPLIT)
     if data.supersedes:
         sh.kv("Reason for amendment", data.reason or "")
     for k, val in branding.cover_fields:
@@ -200,31 +199,18 @@ def consistency_summary(sh: Sheet, data) -> None:
         return
     sh.caption("Consistency inside vs outside per inner-field method (details: tables 5-7 on "
                "the Consistency sheet; mm)")
-    spans = [(i, i) for i in range(1, 9)]
-    sh.theader(["Method", "Outcome", "Check points", "Largest |mean inside - outside|",
-                "mean_tol", "Largest mutual difference", "all_tol", "Inside best fits"], spans)
+    spans = ((1, 1), (2, 2), (3, 3), (4, 5), (6, 6), (7, 7), (8, 8))
+    sh.theader(["Method", "Outcome (check points and inside fits)", "Check points",
+                "Largest |mean inside - mean outside|", "mean_tol", "Largest mutual difference",
+                "all_tol"], spans)
     for s in runs:
         res = s.result
         for m, mv in res["methods"].items():
             pts = mv.get("points") or {}
             mean = max((max(v["abs_mean_diff"]) for v in pts.values()), default=None)
             mut = max((max(v["max_diff"]) for v in pts.values()), default=None)
-            fits = ", ".join(f"round {f.get('round')} {f.get('outcome')}" for f in mv.get("fits") or [])
             sh.tline([m, mark(mv.get("outcome")), len(pts), mean, _f(res.get("mean_tol")), mut,
-                      _f(res.get("all_tol")), fits], spans, [None, None, INT], outcome=mv.get("outcome"))
-
-def _logo(sh: Sheet, path) -> None:
-    from fieldcal.errors import InputError
-
-    try:
-        from openpyxl.drawing.image import Image
-        img = Image(str(path))
-    except ImportError:
-        raise InputError("the report template names a logo, which needs Pillow",
-                         context=str(path), hint="pip install pillow, or set logo: null") from None
-    except Exception as exc:  # noqa: BLE001 - Pillow's many errors on a bad image
-        raise InputError(f"cannot read the logo: {exc}", context=str(path)) from None
-    sh.images.append((img, "H1"))
+                      _f(res.get("all_tol"))], spans, [None, None, INT], outcome=mv.get("outcome"))
 
 
 TABLE_NO = {"external": 1, "inner/multipoint": 2, "inner/two-point-level": 3, "inner/two-station": 4}

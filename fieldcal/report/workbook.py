@@ -174,21 +174,35 @@ class Sheet:
 
     def kv(self, label: str, value: Any, fmt: str = MM, style: Style = PLAIN) -> int:
         """A label (bold, column A) and its value (column B on; long texts wrap across)."""
-        from openpyxl.utils import get_column_letter
-
         r = self.row
-        self.set(r, 1, label, LABEL)
-        last = max(len(self.col_widths), 2)
-        if isinstance(value, str):
-            self.para_at(r, 2, value, style)
-        else:
-            self.set(r, 2, value, replace(style, align="left"), fmt)
-            self.merges.append(f"B{r}:{get_column_letter(last)}{r}")
-        n = lines_needed(label, self.span_width(1, 1))
-        if n > 1:
-            self.heights[r] = max(self.heights.get(r, 0), n * LINE_PT + 3)
+        self._kv_at(r, 1, max(len(self.col_widths), 2), label, value, fmt, style)
         self.row += 1
         return r
+
+    def kv2(self, left: tuple, right: tuple | None, split: int) -> int:
+        """Two label/value pairs side by side: (label, value[, fmt]) in columns 1..split-1
+        and split..last (the identity block of a cover page)."""
+        r = self.row
+        self._kv_at(r, 1, split - 1, *left)
+        if right is not None:
+            self._kv_at(r, split, max(len(self.col_widths), split + 1), *right)
+        self.row += 1
+        return r
+
+    def _kv_at(self, r: int, c: int, last: int, label: str, value: Any, fmt: str = MM,
+               style: Style = PLAIN) -> None:
+        from openpyxl.utils import get_column_letter
+
+        self.set(r, c, label, LABEL)
+        if isinstance(value, str):
+            self.para_at(r, c + 1, value, style, last=last)
+        else:
+            self.set(r, c + 1, value, replace(style, align="left"), fmt)
+            if last > c + 1:
+                self.merges.append(f"{get_column_letter(c + 1)}{r}:{get_column_letter(last)}{r}")
+        n = lines_needed(label, self.span_width(c, c))
+        if n > 1:
+            self.heights[r] = max(self.heights.get(r, 0), n * LINE_PT + 3)
 
     def title(self, text: str) -> None:
         self.para_at(self.row, 1, text, TITLE, line_pt=20)
