@@ -186,14 +186,14 @@ class GuidedOperator(MeasureActions):
 
     # -- decisions ---------------------------------------------------------------------------
     def on_failure(self, ctx, step, report):
-        from fieldcal.procedure.decisions import EXCLUDABLE, exclusions, measurement_steps
+        from fieldcal.procedure.decisions import exclude_key, exclusions, measurement_steps
 
         self._enter(ctx, step)
         steps = self.steps_of.get(ctx.procedure, [])
         options = {"s": "stop", "a": "accept"}
         if measurement_steps(steps, step):
             options["r"] = "remeasure"
-        fit_points = list(step.get(EXCLUDABLE.get(step["kind"], ""), []) or [])
+        fit_points = list(step.get(exclude_key(step) or "", []) or [])
         excl = exclusions(self.store, ctx.procedure, step["id"])
         if fit_points and len(fit_points) - len(excl) > 3:
             options["e"] = "exclude"

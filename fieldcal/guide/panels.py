@@ -131,17 +131,19 @@ class Screen:
 
     # -- results -------------------------------------------------------------------------
     def result(self, pos: str, step, sr, values: dict) -> None:
-        kind = step["kind"]
+        from fieldcal.procedure import kinds
+
+        kind = kinds.kind(step["kind"])
         if sr.reused:
             self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome} (done earlier)", "dim")
             if sr.outcome != "fail" or "deviation" in values:
                 return
             # a failure waiting for a decision: show its data again
-        if kind in ("locate", "transfer"):
+        if kind.panel == "fits":
             self._fits(values)
-        elif kind == "consistency":
+        elif kind.panel == "consistency":
             self._consistency(values)
-        elif kind in ("average", "publish", "selfcal"):
+        elif kind.panel == "points":
             tol = values.get("round_tol")
             rows = []
             for p, xyz in values.get("points", {}).items():
@@ -152,9 +154,7 @@ class Screen:
                     row.append(self.cell(f"{d:.4f}" + ("!" if o == "fail" else ""), o))
                 rows.append(row)
             cols = ["point", "x", "y", "z"] + (["max dev"] if "max_dev" in values else [])
-            title = (f"published field {values['field']!r} (mm)" if kind == "publish" else
-                     "station coordinates, datum 3-2-1 (mm)" if kind == "selfcal" else "mean of rounds (mm)")
-            self.table(cols, rows, title=title, right=cols[1:])
+            self.table(cols, rows, title=kind.panel_title(values), right=cols[1:])
         self.say(f"{sr.outcome.upper()}: {sr.id}: {sr.message}", sr.outcome)
 
     def _fits(self, values: dict) -> None:

@@ -198,7 +198,7 @@ def _at(where: dict) -> str:
 
 
 def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
-    from fieldcal.procedure.decisions import EXCLUDABLE, exclusions
+    from fieldcal.procedure.decisions import exclude_key, exclusions
 
     deviations, excluded = [], []
     for loaded, _, steps in plans:
@@ -206,7 +206,7 @@ def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
             dev = report.details.get(loaded.name, {}).get(s["id"], {}).get("deviation")
             if dev:
                 deviations.append(f"{loaded.name}: {s['id']}: {dev['reason']} ({dev['actor']})")
-            if s["kind"] in EXCLUDABLE:
+            if exclude_key(s) is not None:
                 for p, why in exclusions(store, loaded.name, s["id"]).items():
                     excluded.append(f"{loaded.name}: {s['id']}: {p}: {why}")
     return deviations, excluded

@@ -5,10 +5,7 @@ the store so that ``fieldcal run`` computes the same thing."""
 from __future__ import annotations
 
 from fieldcal.errors import InputError
-
-EXCLUDABLE = {"locate": "points", "transfer": "common", "consistency": "reference"}  # kind -> fit points key
-OPERATOR_KINDS = ("station", "level", "measure", "distances")
-_REF_KEYS = ("level", "measure", "transforms", "source", "target", "outside", "inside", "distances")
+from fieldcal.procedure import kinds
 
 
 class RunStopped(Exception):
@@ -29,20 +26,18 @@ def exclusions(store, procedure: str, step_id: str) -> dict:
     return dict(store.meta_get(exclusion_key(procedure, step_id)) or {})
 
 
+def exclude_key(step: dict) -> str | None:
+    """The key of the step's fit points a decision may exclude from (None: nothing to exclude)."""
+    return kinds.kind(step["kind"]).exclude
+
+
 def _refs(step: dict) -> list[str]:
-    refs = []
-    for key in _REF_KEYS:
-        v = step.get(key)
-        if isinstance(v, str):
-            refs.append(v)
-        elif isinstance(v, list):
-            refs.extend(v)
-    return refs
+    return kinds.kind(step["kind"]).refs_of(step)
 
 
 def _with_exclusions(store, procedure: str, step: dict) -> dict:
     """The step with ``exclude`` from the store's decisions; unchanged (same digest) when none."""
-    if step["kind"] not in EXCLUDABLE:
+    if exclude_key(step) is None:
         return step
     excl = exclusions(store, procedure, step["id"])
     return dict(step, exclude=sorted(excl)) if excl else step
@@ -63,7 +58,7 @@ def _audit_decision(ctx, step, decision: dict, actor: str, **extra) -> None:
 
 def _exclude(ctx, step, decision: dict, actor: str) -> None:
     point, reason = decision.get("point"), (decision.get("reason") or "").strip()
-    key = EXCLUDABLE.get(step["kind"])
+    key = exclude_key(step)
     where = f"{ctx.procedure}: step '{step['id']}'"
     if key is None or point not in step[key]:
         raise InputError(f"cannot exclude {point!r} from this step", context=where,
@@ -86,9 +81,10 @@ def measurement_steps(steps: list[dict], step: dict) -> list[dict]:
         s = by_id.get(ref)
         if s is None or ref in found:
             continue
-        if s["kind"] in ("measure", "distances"):
+        k = kinds.kind(s["kind"])
+        if k.measurement:
             found[ref] = s
-        elif s["kind"] not in OPERATOR_KINDS:
+        elif not k.operator:
             todo.extend(_refs(s))
     return [s for s in steps if s["id"] in found]
 

@@ -12,13 +12,13 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from fieldcal.errors import RecipeError
-from fieldcal.procedure import yamlsrc
-from fieldcal.procedure.schema import STEP_REFS, Recipe
+from fieldcal.procedure import kinds, yamlsrc
+from fieldcal.procedure.schema import recipe_model
 
 
 @dataclass(frozen=True)
 class LoadedRecipe:
-    recipe: Recipe
+    recipe: object  # schema.recipe_model() instance
     path: str
     sha256: str
     lines: dict = field(repr=False, compare=False)
@@ -59,7 +59,7 @@ def load_recipe(path) -> LoadedRecipe:
     if not isinstance(data, dict):
         raise RecipeError("a recipe is a YAML mapping (name, version, title, stations, steps)", context=f"{path}:1")
     try:
-        recipe = Recipe.model_validate(data)
+        recipe = recipe_model().model_validate(data)
     except ValidationError as exc:
         raise _step_error(exc, str(path), lines, data) from None
     loaded = LoadedRecipe(recipe, str(path), hashlib.sha256(path.read_bytes()).hexdigest(), lines)
@@ -77,16 +77,12 @@ def _step_error(exc: ValidationError, name: str, lines: dict, data: dict) -> Rec
         # drop ('steps', i, <kind tag>) from the key shown
         err = exc.errors()[0]
         rest = list(err["loc"][2:])
-        key_loc = rest[1:] if rest and rest[0] in _KIND_TAGS else rest  # drop the union's kind tag only
+        key_loc = rest[1:] if rest and rest[0] in kinds.kinds() else rest  # drop the union's kind tag only
         line = yamlsrc.line_of(lines, ("steps", loc[1]) + tuple(key_loc))
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
         key = ".".join(str(x) for x in key_loc) or "kind"
         return RecipeError(f"{what}{key}: {msg}", context=f"{name}:{line}" if line else name)
     return yamlsrc.pydantic_error(exc, name, lines)
-
-
-_KIND_TAGS = {"station", "level", "measure", "check", "frame", "locate", "transfer", "average", "publish",
-              "consistency", "distances", "selfcal"}
 
 
 def resolve_value(value, params: dict, where: str, key: str):
@@ -215,7 +211,8 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
                 f" ({', '.join(rec.stations)})",
                 context=loaded.where(i, "station"),
             )
-        for key, kinds in STEP_REFS.get(step["kind"], {}).items():
+        kind = kinds.kind(step["kind"])
+        for key, ref_kinds in kind.refs.items():
             refs = step.get(key)
             if refs is None:
                 continue
@@ -228,25 +225,18 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
                 if ref not in seen:
                     raise RecipeError(f"step '{sid}': {key}: no step '{ref}' before this one", context=loaded.where(i, key))
                 ref_kind = steps[seen[ref]]["kind"]
-                if ref_kind not in kinds:
+                if ref_kind not in ref_kinds:
                     raise RecipeError(
-                        f"step '{sid}': {key}: '{ref}' is a {ref_kind} step; expected {' or '.join(kinds)}",
+                        f"step '{sid}': {key}: '{ref}' is a {ref_kind} step; expected {' or '.join(ref_kinds)}",
                         context=loaded.where(i, key),
                     )
-        _check_points(loaded, i, step, produced)
+        kind.check(step, _Checker(loaded, i, step, produced, params))
         bad_dof = [d for d in step.get("dof") or () if d not in _DOF]
         if bad_dof:
             raise RecipeError(f"step '{sid}': dof: unknown degrees of freedom {', '.join(map(str, bad_dof))}"
                               f" (use {', '.join(_DOF)})", context=loaded.where(i, "dof"))
-        if step["kind"] == "measure":
-            sees = resolve_value(rec.stations[step["station"]].sees, params, loaded.path, "sees")
-            unseen = [p for p in step["points"] if sees and p not in sees]
-            if unseen:
-                raise RecipeError(
-                    f"step '{sid}': points: station {step['station']} is not said to see {', '.join(unseen)}"
-                    " (its sees: list)", context=loaded.where(i, "points"))
         seen[sid] = i
-        produced[sid] = _points_out(step, produced)
+        produced[sid] = set(kind.points_out(step))
     for name, spec in rec.stations.items():
         if spec.level == "required" and not any(s["kind"] == "level" and s["station"] == name for s in steps):
             line = yamlsrc.line_of(loaded.lines, ("stations", name))
@@ -254,50 +244,23 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
                               context=f"{loaded.path}:{line}" if line else loaded.path)
 
 
-def _points_out(step: dict, produced: dict) -> set:
-    kind = step["kind"]
-    if kind == "measure":
-        return set(step["points"])
-    if kind == "transfer":
-        return set(step["carry"])
-    if kind == "average":
-        return set(step["points"])
-    return set()
+class _Checker:
+    """What a kind's ``check(step, c)`` may use: ``need`` points of earlier steps, ``fail``, ``sees``."""
 
+    def __init__(self, loaded: LoadedRecipe, i: int, step: dict, produced: dict, params: dict):
+        self.loaded, self.i, self.step, self.produced, self.params = loaded, i, step, produced, params
 
-def _check_points(loaded: LoadedRecipe, i: int, step: dict, produced: dict) -> None:
-    sid = step["id"]
+    def fail(self, key: str, message: str):
+        raise RecipeError(f"step '{self.step['id']}': {key}: {message}", context=self.loaded.where(self.i, key))
 
-    def need(names, refs, key):
-        have = set().union(*(produced.get(r, set()) for r in refs)) if refs else set()
+    def need(self, names, refs, key: str) -> None:
+        """Every one of ``names`` is produced by one of the steps ``refs``."""
+        have = set().union(*(self.produced.get(r, set()) for r in refs)) if refs else set()
         missing = [n for n in names if n not in have]
         if missing:
-            raise RecipeError(
-                f"step '{sid}': {key}: point(s) {', '.join(missing)} are not measured by {', '.join(refs)}",
-                context=loaded.where(i, key),
-            )
+            self.fail(key, f"point(s) {', '.join(missing)} are not measured by {', '.join(refs)}")
 
-    kind = step["kind"]
-    if kind == "frame":
-        if len(step["direction_points"]) != 2:
-            raise RecipeError(f"step '{sid}': direction_points: expected two points (TB1, TB2)", context=loaded.where(i, "direction_points"))
-        need(step["direction_points"], step["measure"], "direction_points")
-    elif kind == "locate":
-        need(step["points"], [step["measure"]], "points")
-        need(step["targets"], [step["measure"]], "targets")
-    elif kind == "transfer":
-        need(step["common"], [step["source"]], "common")
-        tgt = produced.get(step["target"], set())
-        missing = [n for n in step["common"] if n not in tgt]
-        if missing:
-            raise RecipeError(
-                f"step '{sid}': common: point(s) {', '.join(missing)} are not measured by {step['target']}",
-                context=loaded.where(i, "common"),
-            )
-        need(step["carry"], [step["source"]], "carry")
-    elif kind == "average":
-        need(step["points"], step["measure"], "points")
-    elif kind == "consistency":
-        need(step["reference"], [step["inside"]], "reference")
-        need(step["check_points"], [step["inside"]], "check_points")
-        need(step["check_points"], [step["outside"]], "check_points")
+    def sees(self, station: str) -> list:
+        """The points the recipe says ``station`` sees (empty: not said)."""
+        rec = self.loaded.recipe
+        return resolve_value(rec.stations[station].sees, self.params, self.loaded.path, "sees")

@@ -10,6 +10,7 @@ that set different values are an error naming both lines.
 from __future__ import annotations
 
 from fieldcal.errors import RecipeError
+from fieldcal.procedure import kinds
 from fieldcal.procedure.load import LoadedRecipe, check_semantics, load_recipe, parameter_values, resolve_path, resolved_steps
 
 SHARED = ("origin", "direction_points", "outer_ers", "inner_ers", "check_points")
@@ -53,12 +54,13 @@ def plan(campaign) -> list[tuple[LoadedRecipe, dict, list[dict]]]:
                     context=campaign.where("procedures", i, "stations", st))
         steps = resolved_steps(loaded, params)
         for k, s in enumerate(steps):
-            if s["kind"] == "locate" and s["field"] not in published:
-                raise RecipeError(
-                    f"step '{s['id']}': field: {s['field']!r} is not published by an earlier procedure",
-                    context=loaded.where(k, "field"),
-                    hint=f"campaign {campaign.where('procedures', i)}: list the procedure that publishes it first")
-            if s["kind"] == "publish":
-                published.add(s["field"])
+            kind = kinds.kind(s["kind"])
+            for key, name in kind.fields_required(s):
+                if name not in published:
+                    raise RecipeError(
+                        f"step '{s['id']}': {key}: {name!r} is not published by an earlier procedure",
+                        context=loaded.where(k, key),
+                        hint=f"campaign {campaign.where('procedures', i)}: list the procedure that publishes it first")
+            published.update(kind.fields_published(s))
         out.append((loaded, params, steps))
     return out

@@ -20,13 +20,11 @@ from dataclasses import dataclass, field
 
 from fieldcal import __version__
 from fieldcal.errors import FieldcalError, InputError
-from fieldcal.procedure.decisions import (
-    OPERATOR_KINDS, RunStopped, _accept, _decision, _exclude, _refs, _remeasure, _with_exclusions,
-)
+from fieldcal.procedure import kinds
+from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclude, _remeasure, _with_exclusions
+from fieldcal.procedure.kinds._base import OUTCOME_ORDER, PUBLISH_KEY, Publish, worst
 from fieldcal.procedure.load import LoadedRecipe
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
-from fieldcal.procedure.steps import OUTCOME_ORDER, REGISTRY, worst
-
 
 
 def digest(obj) -> str:
@@ -82,7 +80,6 @@ class Context:
         self.campaign = campaign
         self.values: dict[str, dict] = {}
         self.digests: dict[str, str] = {}
-        self.pending_publish = None
 
     def field(self, name: str, required: bool = True):
         pts = self.store.field(name)
@@ -112,7 +109,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
         k = 0
         while k < len(steps):
             step = _with_exclusions(store, loaded.name, steps[k])
-            kind = REGISTRY[step["kind"]]
+            kind = kinds.kind(step["kind"])
             try:
                 sr = _run_step(ctx, kind, step, upstream, store, operator)
             except FieldcalError as exc:
@@ -147,22 +144,23 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
         report.steps.extend(done)
         report.details[loaded.name] = dict(ctx.values)
         for s in steps:
-            if s["kind"] == "consistency":
-                report.consistency.update(_consistency_json(ctx.values[s["id"]]))
+            run_json = getattr(kinds.kind(s["kind"]).module, "run_json", None)
+            if run_json is not None:
+                report.consistency.update(run_json(ctx.values[s["id"]]))
     report.fields = {name: pts for name, pts in store.fields().items()}
     return report
 
 
 def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
-    refs = _refs(step)
+    refs = kind.refs_of(step)
     inputs = {"recipe": ctx.recipe_sha256, "step": step, "upstream": {r: upstream.get(r) for r in refs}}
-    if step["kind"] in ("locate", "consistency"):
-        names = [step["field"]] if step["kind"] == "locate" else ["inner/" + m for m in step["methods"]]
-        inputs["fields"] = {n: store.field(n) for n in names}
+    read = list(kind.fields_read(step))
+    if read:
+        inputs["fields"] = {n: store.field(n) for n in read}
     latest = store.latest_step(ctx.procedure, step["id"])
     out = None
-    if step["kind"] in OPERATOR_KINDS:
-        out = kind.fn(ctx, step)  # operator data (imports are idempotent)
+    if kind.operator:
+        out = kind.run(ctx, step)  # operator data (imports are idempotent)
         inputs["data"] = digest(out.values)
     d = digest(inputs)
     reused = latest is not None and latest.inputs_digest == d and latest.outcome != "error"
@@ -170,20 +168,22 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
         values = latest.result
         outcome, message = latest.outcome, latest.message
         run_id = latest.id
-        if step["kind"] == "publish":
-            kind.fn(ctx, step)
+        publish = Publish.from_json(values[PUBLISH_KEY]) if PUBLISH_KEY in values else None
+        if publish is None and kind.fields_published(step):
+            publish = kind.run(ctx, step).publish  # a store from before the field was kept with the step
     else:
         if out is None:
-            out = kind.fn(ctx, step)
+            out = kind.run(ctx, step)
         values, outcome, message = out.values, out.outcome, out.message
+        publish = out.publish
+        if publish is not None:
+            values = dict(values, **{PUBLISH_KEY: publish.to_json()})
         run_id = store.record_step(ctx.procedure, step["id"], outcome, message, d, values, actor=operator.actor)
-    if step["kind"] == "publish" and ctx.pending_publish:
-        name, points, prov = ctx.pending_publish
-        prov = dict(prov, inputs_digest=d, step_run_id=run_id)
-        current = store.field_provenance(name) or {}
-        if current.get("inputs_digest") != d or store.field(name) != points:
-            store.publish_field(name, points, prov, run_id, actor=operator.actor)
-        ctx.pending_publish = None
+    if publish is not None:
+        prov = dict(publish.provenance, inputs_digest=d, step_run_id=run_id)
+        current = store.field_provenance(publish.field) or {}
+        if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
+            store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
     ctx.values[step["id"]] = values
     ctx.digests[step["id"]] = d
     upstream[step["id"]] = digest(values)
@@ -216,14 +216,6 @@ def _apply_redo(store, plans, redo, actor) -> None:
         latest = store.latest_step(procedure, step_id)
         if latest is not None:
             store.supersede_step(latest.id, f"--redo {key}", actor)
-
-
-def _consistency_json(values: dict) -> dict:
-    out = {}
-    for m, res in values.get("methods", {}).items():
-        out[m] = {p: {k: v[k] for k in ("mean_diff", "abs_mean_diff", "max_diff", "mean_out", "mean_in",
-                                         "outcome_axes", "outcome")} for p, v in res["points"].items()}
-    return out
 
 
 def outcome_exit_code(outcome: str) -> int:

@@ -1,21 +1,18 @@
 """The recipe schema (pydantic): unknown keys are rejected, every step kind has its own keys.
 
 Values that may come from a parameter are written ``$name`` (a list parameter inside a list
-is spliced). Step references name an earlier step's ``id``. Lengths in mm.
+is spliced). Step references name an earlier step's ``id``. Lengths in mm. The steps' models
+come from the step kind registry (fieldcal/procedure/kinds, docs/step-kinds.md).
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-Num = Union[float, str]          # a number or "$param"
-Names = Union[list[str], str]     # a list of point names (items may be "$param") or "$param"
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+from fieldcal.procedure import kinds
+from fieldcal.procedure.kinds._base import Names, Strict as _Strict
 
 
 ParamType = Literal["points", "number", "length", "integer", "vector3", "choices"]
@@ -41,142 +38,42 @@ class StationSpec(_Strict):
     level: Literal["required", "optional", "none"] = "none"
 
 
-class _Step(_Strict):
-    id: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*$")
-    title: str
-    instruction: str = ""
+def _recipe_model(steps_union) -> type:
+    class Recipe(_Strict):
+        name: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*$")
+        version: int = Field(ge=1)
+        title: str
+        description: str = ""
+        parameters: dict[str, Parameter] = Field(default_factory=dict)
+        stations: dict[str, StationSpec]
+        steps: list[steps_union] = Field(min_length=1)
+
+    return Recipe
 
 
-class StationStep(_Step):
-    kind: Literal["station"]
-    station: str
+_built: dict[int, type] = {}
 
 
-class LevelStep(_Step):
-    kind: Literal["level"]
-    station: str
+def recipe_model() -> type:
+    """The Recipe model for the kinds registered now (rebuilt when the registry changes)."""
+    v = kinds.version()
+    if v not in _built:
+        models = tuple(k.model for k in kinds.kinds().values())
+        union = Annotated[Union[models], Field(discriminator="kind")] if len(models) > 1 else models[0]
+        _built.clear()
+        _built[v] = _recipe_model(union)
+    return _built[v]
 
 
-class MeasureStep(_Step):
-    kind: Literal["measure"]
-    station: str
-    points: Names
-    rounds: Union[int, str] = "$rounds"
-
-
-class CheckStep(_Step):
-    kind: Literal["check"]
-    measure: str
-    tol: Num
-
-
-class FrameStep(_Step):
-    kind: Literal["frame"]
-    level: str
-    measure: list[str]
-    direction_points: Names = "$direction_points"
-    origin: Union[list[float], str] = "$origin"
-
-
-class LocateStep(_Step):
-    kind: Literal["locate"]
-    measure: str
-    field: str
-    points: Names
-    targets: Names = Field(default_factory=list)
-    level: str | None = None
-    dof: Names = Field(default_factory=lambda: ["tx", "ty", "tz", "rx", "ry", "rz"])
-    rms_tol: Num
-    max_tol: Num
-
-
-class TransferStep(_Step):
-    kind: Literal["transfer"]
-    source: str
-    target: str
-    common: Names
-    carry: Names
-    dof: Names = Field(default_factory=lambda: ["tx", "ty", "tz", "rx", "ry", "rz"])
-    rms_tol: Num
-    max_tol: Num
-
-
-class AverageStep(_Step):
-    kind: Literal["average"]
-    measure: list[str]
-    transforms: str
-    points: Names
-    round_tol: Num
-
-
-class PublishStep(_Step):
-    kind: Literal["publish"]
-    field: str
-    source: str
-
-
-class ConsistencyStep(_Step):
-    kind: Literal["consistency"]
-    outside: str
-    inside: str
-    reference: Names
-    check_points: Names
-    methods: Names = "$methods"
-    dof: Names = Field(default_factory=lambda: ["tx", "ty", "tz", "rx", "ry", "rz"])
-    mean_tol: Num
-    all_tol: Num
-    rms_tol: Num
-    max_tol: Num
-
-
-class DistancesStep(_Step):
-    kind: Literal["distances"]
-    station: str
-
-
-class SelfCalStep(_Step):
-    kind: Literal["selfcal"]
-    distances: str
-    stations: Names
-    sigma_d: Num
-    residual_tol: Num
-
-
-Step = Annotated[
-    Union[
-        StationStep, LevelStep, MeasureStep, CheckStep, FrameStep, LocateStep, TransferStep,
-        AverageStep, PublishStep, ConsistencyStep, DistancesStep, SelfCalStep,
-    ],
-    Field(discriminator="kind"),
-]
-
-
-class Recipe(_Strict):
-    name: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*$")
-    version: int = Field(ge=1)
-    title: str
-    description: str = ""
-    parameters: dict[str, Parameter] = Field(default_factory=dict)
-    stations: dict[str, StationSpec]
-    steps: list[Step] = Field(min_length=1)
-
-
-# Which keys of each kind name other steps, and the kinds they may name.
-STEP_REFS: dict[str, dict[str, tuple[str, ...]]] = {
-    "check": {"measure": ("measure", "transfer")},
-    "frame": {"level": ("level",), "measure": ("measure", "transfer")},
-    "locate": {"measure": ("measure",), "level": ("level",)},
-    "transfer": {"source": ("measure",), "target": ("measure",)},
-    "average": {"measure": ("measure", "transfer"), "transforms": ("frame", "locate")},
-    "publish": {"source": ("average", "selfcal")},
-    "consistency": {"outside": ("average",), "inside": ("measure",)},
-    "selfcal": {"distances": ("distances",)},
-}
+def __getattr__(name: str):
+    if name == "Recipe":  # the model of the registered kinds, as a module attribute
+        return recipe_model()
+    raise AttributeError(name)
 
 
 def json_schema() -> dict:
     """JSON Schema of a recipe file, for editors."""
-    schema = Recipe.model_json_schema()
+    schema = recipe_model().model_json_schema()
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "fieldcal procedure recipe"
     return schema

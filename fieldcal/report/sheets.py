@@ -16,29 +16,6 @@ def _warn_fraction() -> float:
     return WARN_FRACTION
 
 
-def rule_of(step) -> tuple[str, float | None, float | None, str]:
-    """(what is compared, tolerance 1 mm, tolerance 2 mm, the decision rule) of a step."""
-    spec, res, wf = step.spec, step.result, _warn_fraction()
-    if step.kind in ("average", "check"):
-        tol = res.get("round_tol", res.get("tol", spec.get("round_tol", spec.get("tol"))))
-        what = ("max |deviation from the mean of the rounds| per point and axis"
-                if step.kind == "average" else "repeatability of the rounds per point and axis")
-        return what, _f(tol), None, (f"<= {_g(tol)} mm passes; over {wf:g} x {_g(tol)} mm warns; "
-                                     f"over {_g(tol)} mm fails")
-    if step.kind in ("locate", "transfer"):
-        fits = res.get("fits") or []
-        rule = fits[0]["rule"] if fits else ""
-        return ("best-fit RMS and max |residual| of the fit points, each round",
-                _f(spec.get("rms_tol")), _f(spec.get("max_tol")), rule)
-    if step.kind == "consistency":
-        return ("inside vs outside per check point and axis: |mean difference| and the largest "
-                "mutual difference", _f(res.get("mean_tol", spec.get("mean_tol"))),
-                _f(res.get("all_tol", spec.get("all_tol"))), res.get("rule", ""))
-    if "rule" in res:
-        return step.kind, None, None, str(res["rule"])
-    return "", None, None, NOT_JUDGED
-
-
 def _f(v):
     try:
         return float(v)
@@ -49,6 +26,20 @@ def _f(v):
 def _g(v) -> str:
     f = _f(v)
     return f"{f:g}" if f is not None else "?"
+
+
+def rule_of(step) -> tuple[str, float | None, float | None, str]:
+    """(what is compared, tolerance 1 mm, tolerance 2 mm, the decision rule) of a step: the
+    step kind's own rule (fieldcal/procedure/kinds), else the rule recorded with its result."""
+    from fieldcal.procedure import kinds
+
+    kind = kinds.get(step.kind)
+    ruled = kind.rule(step.spec, step.result) if kind is not None else None
+    if ruled is not None:
+        return ruled
+    if "rule" in step.result:
+        return step.kind, None, None, str(step.result["rule"])
+    return "", None, None, NOT_JUDGED
 
 
 def summary(sh: Sheet, data, branding) -> None:

@@ -1,14 +1,66 @@
-"""The inside/outside consistency step (domain.md §7)."""
+"""``consistency``: the inside/outside consistency of the inner fields (domain.md §7)."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
+from pydantic import Field
 
 from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
-from fieldcal.procedure.steps import StepOutput, _fit_summary, _tol, _xyz, rounds_of, step_kind, worst
+from fieldcal.procedure.kinds._base import (
+    ALL_DOF, Names, Num, StepModel, StepOutput, as_float, dof_of, excluded, fit_summary, rounds_of, tol_mm, worst,
+    xyz,
+)
 
+KIND = "consistency"
+REFS = {"outside": ("average",), "inside": ("measure",)}
+EXCLUDE = "reference"
+PANEL = "consistency"
 FIELD_PREFIX = "inner/"
+
+
+class ConsistencyStep(StepModel):
+    kind: Literal["consistency"]
+    outside: str
+    inside: str
+    reference: Names
+    check_points: Names
+    methods: Names = "$methods"
+    dof: Names = Field(default_factory=lambda: list(ALL_DOF))
+    mean_tol: Num
+    all_tol: Num
+    rms_tol: Num
+    max_tol: Num
+
+
+Step = ConsistencyStep
+
+
+def check(step: dict, c) -> None:
+    c.need(step["reference"], [step["inside"]], "reference")
+    c.need(step["check_points"], [step["inside"]], "check_points")
+    c.need(step["check_points"], [step["outside"]], "check_points")
+
+
+def fields_read(step: dict) -> list[str]:
+    return [FIELD_PREFIX + m for m in step["methods"]]
+
+
+def rule(spec: dict, result: dict) -> tuple:
+    return ("inside vs outside per check point and axis: |mean difference| and the largest mutual difference",
+            as_float(result.get("mean_tol", spec.get("mean_tol"))),
+            as_float(result.get("all_tol", spec.get("all_tol"))), result.get("rule", ""))
+
+
+def run_json(values: dict) -> dict:
+    """The --json ``consistency`` entry of a run: per method, point: the differences and outcome."""
+    out = {}
+    for m, res in values.get("methods", {}).items():
+        out[m] = {p: {k: v[k] for k in ("mean_diff", "abs_mean_diff", "max_diff", "mean_out", "mean_in",
+                                         "outcome_axes", "outcome")} for p, v in res["points"].items()}
+    return out
 
 
 def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: float) -> dict:
@@ -43,10 +95,9 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
     return out
 
 
-@step_kind("consistency", needs=("average", "measure", "field"), produces="inside vs outside per method")
-def consistency_step(ctx, step) -> StepOutput:
-    mean_tol, all_tol = _tol(step["mean_tol"]), _tol(step["all_tol"])
-    fit_tol = Tolerance(_tol(step["rms_tol"]), _tol(step["max_tol"]))
+def run(ctx, step) -> StepOutput:
+    mean_tol, all_tol = tol_mm(step["mean_tol"]), tol_mm(step["all_tol"])
+    fit_tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
     ref, checks = list(step["reference"]), list(step["check_points"])
     outside = ctx.values[step["outside"]]["rounds"]
     inside = rounds_of(ctx, step["inside"])
@@ -58,14 +109,13 @@ def consistency_step(ctx, step) -> StepOutput:
             skipped.append(m)
             continue
         fits, in_rounds, fit_outcomes = [], [], []
-        nominal = _xyz(field, ref)
-        excl = [n for n in step.get("exclude") or () if n in ref]
+        nominal = xyz(field, ref)
+        excl = excluded(step, ref)
         for k, r in enumerate(inside, start=1):
-            res = fit(ref, _xyz(r, ref), nominal, tolerance=fit_tol, exclude=excl,
-                      free=tuple(step.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz")))
-            fits.append(_fit_summary(res, k))
+            res = fit(ref, xyz(r, ref), nominal, tolerance=fit_tol, exclude=excl, free=dof_of(step))
+            fits.append(fit_summary(res, k))
             fit_outcomes.append(res.outcome)
-            in_rounds.append(dict(zip(checks, res.transform.apply(_xyz(r, checks)).tolist())))
+            in_rounds.append(dict(zip(checks, res.transform.apply(xyz(r, checks)).tolist())))
         points = compare(outside, in_rounds, checks, mean_tol, all_tol)
         m_out = worst(*(p["outcome"] for p in points.values()), *fit_outcomes)
         outcomes.append(m_out)
@@ -81,7 +131,7 @@ def consistency_step(ctx, step) -> StepOutput:
     outcome = worst(*outcomes) if outcomes else "fail"
     if skipped and outcome == "pass":
         outcome = "warn"
-    excl = [n for n in step.get("exclude") or () if n in ref]
+    excl = excluded(step, ref)
     if excl:
         parts.append(f"excluded from the fits: {', '.join(excl)}")
     return StepOutput(outcome, "; ".join(parts) or "no inner field published",

@@ -1,28 +1,42 @@
-"""Step kinds for laser multilateration: the distance table and the self-calibration."""
+"""``selfcal``: station coordinates (3-2-1 datum) with covariance from a distance table."""
 
 from __future__ import annotations
+
+from typing import Literal
 
 import numpy as np
 
 from fieldcal.core.tolerance import WARN_FRACTION
 from fieldcal.errors import InputError
-from fieldcal.procedure.steps import StepOutput, _tol, step_kind
+from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
+
+KIND = "selfcal"
+REFS = {"distances": ("distances",)}
+PANEL = "points"
 
 
-@step_kind("distances", needs=("operator",), produces="station-to-station distances, mm")
-def distances_step(ctx, step) -> StepOutput:
-    data = ctx.operator.distances(ctx, step)
-    return StepOutput("pass", f"{len(data['records'])} distances from {data['file']}", data)
+class SelfCalStep(StepModel):
+    kind: Literal["selfcal"]
+    distances: str
+    stations: Names
+    sigma_d: Num
+    residual_tol: Num
 
 
-@step_kind("selfcal", needs=("distances",), produces="station coordinates (3-2-1 datum) with covariance")
-def selfcal_step(ctx, step) -> StepOutput:
+Step = SelfCalStep
+
+
+def panel_title(values: dict) -> str:
+    return "station coordinates, datum 3-2-1 (mm)"
+
+
+def run(ctx, step) -> StepOutput:
     """Self-calibration (domain.md §8) with acceptance on the distance residuals."""
     from fieldcal.core.propagation import propagate
     from fieldcal.core.selfcal import calibrate, observations
 
-    sigma_d = _tol(step["sigma_d"])
-    tol = _tol(step["residual_tol"])
+    sigma_d = tol_mm(step["sigma_d"])
+    tol = tol_mm(step["residual_tol"])
     records = [tuple(r) for r in ctx.values[step["distances"]]["records"]]
     order = list(step["stations"])
     present = {str(r[0]).strip() for r in records} | {str(r[1]).strip() for r in records}

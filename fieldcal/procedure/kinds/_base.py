@@ -1,0 +1,151 @@
+"""What every step kind module shares: the step's base schema, its output and small helpers.
+
+A kind's function takes the step context and the resolved step (a dict) and returns a
+:class:`StepOutput`. Values are plain JSON (lists, dicts, floats) so that a finished step can
+be stored and reused on a rerun exactly. Coordinates: mm; per-round data are lists of
+``{point: [x, y, z]}`` in the frame named by the step. See docs/step-kinds.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from fieldcal.errors import InputError
+
+Num = Union[float, str]          # a number or "$param"
+Names = Union[list[str], str]     # a list of point names (items may be "$param") or "$param"
+ALL_DOF = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+OUTCOME_ORDER = {"pass": 0, "warn": 1, "fail": 2, "error": 3}
+
+
+def worst(*outcomes: str) -> str:
+    return max(outcomes, key=lambda o: OUTCOME_ORDER[o]) if outcomes else "pass"
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class StepModel(Strict):
+    """The keys every step has; a kind's model adds ``kind: Literal[...]`` and its own keys."""
+
+    id: str = Field(pattern=r"^[a-z0-9][a-z0-9-]*$")
+    title: str
+    instruction: str = ""
+
+
+@dataclass(frozen=True)
+class Publish:
+    """A field a step publishes to the campaign store: name, {point: [x, y, z]} mm, provenance."""
+
+    field: str
+    points: dict
+    provenance: dict
+
+    def to_json(self) -> dict:
+        return {"field": self.field, "points": self.points, "provenance": self.provenance}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Publish":
+        return cls(d["field"], d["points"], d["provenance"])
+
+
+@dataclass(frozen=True)
+class StepOutput:
+    outcome: str
+    message: str
+    values: dict = field(default_factory=dict)
+    publish: Publish | None = None   # stored with the values (key PUBLISH_KEY), published by the engine
+
+
+PUBLISH_KEY = "publish"
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def rounds_of(ctx, refs) -> list[dict]:
+    """Per-round points merged from one or more earlier steps (all with the same rounds)."""
+    refs = refs if isinstance(refs, list) else [refs]
+    lists = [ctx.values[r]["rounds"] for r in refs]
+    n = {len(x) for x in lists}
+    if len(n) != 1:
+        raise InputError(f"steps {', '.join(refs)} have different numbers of rounds ({sorted(n)})")
+    merged = []
+    for per_round in zip(*lists):
+        m: dict = {}
+        for d in per_round:
+            m.update(d)
+        merged.append(m)
+    return merged
+
+
+def xyz(points: dict, names) -> np.ndarray:
+    return np.array([points[n] for n in names], dtype=float)
+
+
+def fit_summary(r, round_no: int) -> dict:
+    return {
+        "round": round_no,
+        "rms": r.rms,
+        "max": r.max_abs,
+        "dof": r.dof,
+        "n_points": r.n_points,
+        "free": list(r.free),
+        "outcome": r.outcome,
+        "rule": r.tolerance.rule(),
+        "residuals": {row["point"]: [row["dx"], row["dy"], row["dz"]] for row in r.residual_table()},
+        "transform": r.transform.to_dict(),
+    }
+
+
+def tol_mm(value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"expected a tolerance in mm, got {value!r}") from None
+    if not v > 0:
+        raise InputError(f"a tolerance must be positive, got {v}")
+    return v
+
+
+def dof_of(step: dict) -> tuple[str, ...]:
+    """The free parameters a recipe states for a fit (a level fixes rx, ry in the fit itself)."""
+    return tuple(step.get("dof") or ALL_DOF)
+
+
+def excluded(step: dict, names) -> list[str]:
+    """Fit points a decision excluded (``exclude`` in the step, set by the engine); [] when none."""
+    return [n for n in step.get("exclude") or () if n in names]
+
+
+def as_float(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def g(v) -> str:
+    f = as_float(v)
+    return f"{f:g}" if f is not None else "?"
+
+
+def round_tol_rule(what: str, spec: dict, result: dict) -> tuple:
+    """The report's rule of a step judged on one round tolerance (``round_tol`` or ``tol``, mm)."""
+    from fieldcal.core.tolerance import WARN_FRACTION
+
+    tol = result.get("round_tol", result.get("tol", spec.get("round_tol", spec.get("tol"))))
+    return what, as_float(tol), None, (f"<= {g(tol)} mm passes; over {WARN_FRACTION:g} x {g(tol)} mm warns; "
+                                       f"over {g(tol)} mm fails")
+
+
+def fit_rule(spec: dict, result: dict) -> tuple:
+    """The report's rule of a best-fit step (rms_tol / max_tol, mm)."""
+    fits = result.get("fits") or []
+    return ("best-fit RMS and max |residual| of the fit points, each round",
+            as_float(spec.get("rms_tol")), as_float(spec.get("max_tol")), fits[0]["rule"] if fits else "")

@@ -1,0 +1,38 @@
+"""``check``: repeatability of the rounds of a measure (or transfer) step, station frame, mm."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+
+from fieldcal.core.tolerance import WARN_FRACTION
+from fieldcal.procedure.kinds._base import Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
+
+KIND = "check"
+REFS = {"measure": ("measure", "transfer")}
+
+
+class CheckStep(StepModel):
+    kind: Literal["check"]
+    measure: str
+    tol: Num
+
+
+Step = CheckStep
+
+
+def rule(spec: dict, result: dict) -> tuple:
+    return round_tol_rule("repeatability of the rounds per point and axis", spec, result)
+
+
+def run(ctx, step) -> StepOutput:
+    tol = tol_mm(step["tol"])
+    rounds = rounds_of(ctx, step["measure"])
+    names = sorted(set.intersection(*(set(r) for r in rounds)))
+    arr = np.stack([xyz(r, names) for r in rounds])
+    dev = np.abs(arr - arr.mean(axis=0)).max(axis=0)
+    worst_dev = float(dev.max()) if dev.size else 0.0
+    outcome = "fail" if worst_dev > tol else "warn" if worst_dev > WARN_FRACTION * tol else "pass"
+    return StepOutput(outcome, f"round repeatability {worst_dev:.4f} mm (tolerance {tol:g} mm)",
+                      {"max_dev": dict(zip(names, dev.tolist())), "tol": tol})

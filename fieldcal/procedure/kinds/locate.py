@@ -1,0 +1,88 @@
+"""``locate``: T_assembly_from_station per round, a best fit of measured points on a field."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from fieldcal.core.bestfit import fit
+from fieldcal.core.containment import check as containment_check
+from fieldcal.core.tolerance import Tolerance
+from fieldcal.errors import InputError
+from fieldcal.procedure.kinds._base import (
+    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, rounds_of, tol_mm, worst,
+    xyz,
+)
+
+KIND = "locate"
+REFS = {"measure": ("measure",), "level": ("level",)}
+EXCLUDE = "points"
+PANEL = "fits"
+
+
+class LocateStep(StepModel):
+    kind: Literal["locate"]
+    measure: str
+    field: str
+    points: Names
+    targets: Names = Field(default_factory=list)
+    level: str | None = None
+    dof: Names = Field(default_factory=lambda: list(ALL_DOF))
+    rms_tol: Num
+    max_tol: Num
+
+
+Step = LocateStep
+
+
+def check(step: dict, c) -> None:
+    c.need(step["points"], [step["measure"]], "points")
+    c.need(step["targets"], [step["measure"]], "targets")
+
+
+def fields_read(step: dict) -> list[str]:
+    return [step["field"]]
+
+
+def fields_required(step: dict) -> list[tuple[str, str]]:
+    return [("field", step["field"])]
+
+
+rule = fit_rule
+
+
+def run(ctx, step) -> StepOutput:
+    nominal = ctx.field(step["field"])
+    names = list(step["points"])
+    missing = [n for n in names if n not in nominal]
+    if missing:
+        raise InputError(f"field {step['field']!r} has no {', '.join(missing)}")
+    tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
+    up = ctx.values[step["level"]]["up"] if step.get("level") else None
+    transforms, fits, outcomes, outside = [], [], [], {}
+    nominal_xyz = xyz(nominal, names)
+    excl = excluded(step, names)
+    hull = [i for i, n in enumerate(names) if n not in excl]
+    for k, r in enumerate(rounds_of(ctx, step["measure"]), start=1):
+        res = fit(names, xyz(r, names), nominal_xyz, up=up, tolerance=tol, exclude=excl, free=dof_of(step))
+        transforms.append(res.transform.to_dict())
+        fits.append(fit_summary(res, k))
+        outcomes.append(res.outcome)
+        targets = list(step["targets"])
+        if targets:
+            for c in containment_check([names[i] for i in hull], nominal_xyz[hull], targets,
+                                       res.transform.apply(xyz(r, targets))):
+                if not c.inside:
+                    outside[c.point] = max(outside.get(c.point, 0.0), c.outside_mm)
+    outcome = worst(*outcomes, *(["warn"] if outside else []))
+    msg = f"located on {step['field']} ({', '.join(names)}): RMS max {max(f['rms'] for f in fits):.4f} mm, " \
+          f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}"
+    if outside:
+        msg += "; containment warning (Abbe): outside the hull of the fit points: " + ", ".join(
+            f"{p} by {d:.0f} mm" for p, d in outside.items())
+    if excl:
+        msg += f"; excluded: {', '.join(excl)}"
+    return StepOutput(outcome, msg, {"transforms": transforms, "fits": fits, "containment_outside_mm": outside,
+                                     "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
+                                     **({"excluded": excl} if excl else {})})

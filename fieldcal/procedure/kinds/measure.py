@@ -1,0 +1,42 @@
+"""``measure``: rounds of points in the station frame, from the operator (mm)."""
+
+from __future__ import annotations
+
+from typing import Literal, Union
+
+from fieldcal.procedure.kinds._base import Names, StepModel, StepOutput
+
+KIND = "measure"
+OPERATOR = True
+MEASUREMENT = True
+
+
+class MeasureStep(StepModel):
+    kind: Literal["measure"]
+    station: str
+    points: Names
+    rounds: Union[int, str] = "$rounds"
+
+
+Step = MeasureStep
+
+
+def points_out(step: dict) -> set:
+    return set(step["points"])
+
+
+def check(step: dict, c) -> None:
+    sees = c.sees(step["station"])
+    unseen = [p for p in step["points"] if sees and p not in sees]
+    if unseen:
+        c.fail("points", f"station {step['station']} is not said to see {', '.join(unseen)} (its sees: list)")
+
+
+def run(ctx, step) -> StepOutput:
+    rounds = int(step["rounds"])
+    data = ctx.operator.measurements(ctx, step, list(step["points"]), rounds)
+    return StepOutput(
+        "pass",
+        f"{len(step['points'])} points x {len(data['rounds'])} rounds from station {step['station']}",
+        {"station": step["station"], "rounds": data["rounds"], "imports": data.get("imports", [])},
+    )

@@ -1,0 +1,70 @@
+"""``transfer``: points of one station carried into another station's frame by a best fit."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from fieldcal.core.bestfit import fit
+from fieldcal.core.tolerance import Tolerance
+from fieldcal.errors import InputError
+from fieldcal.procedure.kinds._base import (
+    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, rounds_of, tol_mm, worst,
+    xyz,
+)
+
+KIND = "transfer"
+REFS = {"source": ("measure",), "target": ("measure",)}
+EXCLUDE = "common"
+PANEL = "fits"
+
+
+class TransferStep(StepModel):
+    kind: Literal["transfer"]
+    source: str
+    target: str
+    common: Names
+    carry: Names
+    dof: Names = Field(default_factory=lambda: list(ALL_DOF))
+    rms_tol: Num
+    max_tol: Num
+
+
+Step = TransferStep
+
+
+def points_out(step: dict) -> set:
+    return set(step["carry"])
+
+
+def check(step: dict, c) -> None:
+    c.need(step["common"], [step["source"]], "common")
+    c.need(step["common"], [step["target"]], "common")
+    c.need(step["carry"], [step["source"]], "carry")
+
+
+rule = fit_rule
+
+
+def run(ctx, step) -> StepOutput:
+    src = rounds_of(ctx, step["source"])
+    dst = rounds_of(ctx, step["target"])
+    if len(src) != len(dst):
+        raise InputError(f"{step['source']} has {len(src)} rounds but {step['target']} has {len(dst)}")
+    common, carry = list(step["common"]), list(step["carry"])
+    tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
+    out_rounds, fits, outcomes = [], [], []
+    excl = excluded(step, common)
+    for k, (a, b) in enumerate(zip(src, dst), start=1):
+        res = fit(common, xyz(a, common), xyz(b, common), tolerance=tol, exclude=excl, free=dof_of(step))
+        fits.append(fit_summary(res, k))
+        outcomes.append(res.outcome)
+        out_rounds.append(dict(zip(carry, res.transform.apply(xyz(a, carry)).tolist())))
+    return StepOutput(
+        worst(*outcomes),
+        f"{step['source']} located in {step['target']} on {', '.join(common)}: RMS max "
+        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}"
+        + (f"; excluded: {', '.join(excl)}" if excl else ""),
+        {"rounds": out_rounds, "fits": fits, **({"excluded": excl} if excl else {})},
+    )
