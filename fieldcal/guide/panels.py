@@ -8,15 +8,16 @@ Everything fits 80 columns.
 
 from __future__ import annotations
 
+from fieldcal.core.tolerance import judge_limit
+
 PENDING = "-"
 STYLE = {"pass": "green", "warn": "yellow", "fail": "bold red", "error": "bold red", "pending": "dim",
          "error-msg": "red", "dim": "dim", "ok": "green", "note": "cyan"}
 
 
 def judge(value: float, tol: float | None) -> str:
-    if tol is None:
-        return ""
-    return "fail" if value > tol else "warn" if value > 0.8 * tol else "pass"
+    """pass/warn/fail of a deviation against a round tolerance, mm ("" without a tolerance)."""
+    return "" if tol is None else judge_limit(value, tol)
 
 
 class Screen:

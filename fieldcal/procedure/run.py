@@ -22,7 +22,8 @@ from fieldcal import __version__
 from fieldcal.errors import FieldcalError, InputError
 from fieldcal.procedure import kinds
 from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclude, _remeasure, _with_exclusions
-from fieldcal.procedure.kinds._base import OUTCOME_ORDER, PUBLISH_KEY, Publish, worst
+from fieldcal.core.tolerance import is_failure, worst
+from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
 
@@ -219,4 +220,4 @@ def _apply_redo(store, plans, redo, actor) -> None:
 
 
 def outcome_exit_code(outcome: str) -> int:
-    return 1 if OUTCOME_ORDER[outcome] >= OUTCOME_ORDER["fail"] else 0
+    return 1 if is_failure(outcome) else 0

@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fieldcal import __version__
+from fieldcal.core.tolerance import worst_verdict
 from fieldcal.errors import InputError, StoreError
 
 REPORT_ACTIONS = ("report_written", "report_signed")
-VERDICT_ORDER = {"pass": 0, "warn": 1, "incomplete": 2, "fail": 3, "error": 4}
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,7 @@ def _verdict(outcomes: list[str]) -> str:
     if not outcomes:
         return "incomplete"
     mapped = ["incomplete" if o == "pending" else o for o in outcomes]
-    return max(mapped, key=lambda o: VERDICT_ORDER[o])
+    return worst_verdict(*mapped)
 
 
 def _plans(campaign) -> list[tuple]:

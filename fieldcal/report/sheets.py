@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
+from fieldcal.core.tolerance import WARN_FRACTION, judge_limit
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 AXES = ("x", "y", "z")
 NOT_JUDGED = "recorded, not judged"
 VERDICT_RULE = ("overall verdict: the worst outcome of all steps (pass < warn < incomplete < fail "
                 "< error); a step not yet run makes the report incomplete")
-
-
-def _warn_fraction() -> float:
-    from fieldcal.core.tolerance import WARN_FRACTION
-
-    return WARN_FRACTION
 
 
 def _f(v):
@@ -131,12 +126,11 @@ def field_sheet(sh: Sheet, data, name: str) -> None:
                "from the mean per axis")
     sh.header(["Point", "X", "Y", "Z", "max |dX|", "max |dY|", "max |dZ|", "Outcome"])
     max_dev = prov.get("max_dev") or {}
-    wf = _warn_fraction()
+    wf = WARN_FRACTION
     for p, xyz in points.items():
         dev = max_dev.get(p) or [None, None, None]
         worst = max((d for d in dev if d is not None), default=None)
-        outcome = ("" if tol is None or worst is None else "fail" if worst > tol
-                   else "warn" if worst > wf * tol else "pass")
+        outcome = "" if tol is None or worst is None else judge_limit(worst, tol)
         sh.line([p, *xyz[:3], *dev[:3], outcome],
                 [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM])
     sh.skip()
@@ -211,7 +205,7 @@ def selfcal(sh: Sheet, data) -> None:
         sh.line(["Degrees of freedom", res.get("dof")], [None, INT])
         sh.line(["Distance sigma (default)", res.get("sigma_d")])
         sh.line(["Decision rule", f"largest |computed - measured distance| <= {_g(res.get('residual_tol'))} mm "
-                 f"passes; over {_warn_fraction():g} x that warns; over it fails"])
+                 f"passes; over {WARN_FRACTION:g} x that warns; over it fails"])
         sh.skip()
         sh.caption("Station coordinates, datum 3-2-1 (M1 origin, M2 on +x, M3 in the xy plane, M4 above), mm")
         sh.header(["Station", "X", "Y", "Z"])

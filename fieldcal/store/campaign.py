@@ -21,7 +21,7 @@ from fieldcal.store import records as rec
 from fieldcal.store.connection import Connection
 from fieldcal.store.records import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
 
-OUTCOMES = ("pass", "warn", "fail", "error")
+OUTCOMES = ("pass", "warn", "fail", "error")  # as the CHECK in migrations; the vocabulary is core/tolerance.OUTCOMES
 
 
 class Store(Connection):

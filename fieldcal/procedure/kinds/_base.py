@@ -14,18 +14,12 @@ from typing import Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from fieldcal.core.tolerance import WARN_FRACTION, worst  # noqa: F401  (re-exported for kind modules)
 from fieldcal.errors import InputError
 
 Num = Union[float, str]          # a number or "$param"
 Names = Union[list[str], str]     # a list of point names (items may be "$param") or "$param"
 ALL_DOF = ("tx", "ty", "tz", "rx", "ry", "rz")
-
-OUTCOME_ORDER = {"pass": 0, "warn": 1, "fail": 2, "error": 3}
-
-
-def worst(*outcomes: str) -> str:
-    return max(outcomes, key=lambda o: OUTCOME_ORDER[o]) if outcomes else "pass"
-
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -137,8 +131,6 @@ def g(v) -> str:
 
 def round_tol_rule(what: str, spec: dict, result: dict) -> tuple:
     """The report's rule of a step judged on one round tolerance (``round_tol`` or ``tol``, mm)."""
-    from fieldcal.core.tolerance import WARN_FRACTION
-
     tol = result.get("round_tol", result.get("tol", spec.get("round_tol", spec.get("tol"))))
     return what, as_float(tol), None, (f"<= {g(tol)} mm passes; over {WARN_FRACTION:g} x {g(tol)} mm warns; "
                                        f"over {g(tol)} mm fails")

@@ -6,7 +6,7 @@ from typing import Literal
 
 import numpy as np
 
-from fieldcal.core.tolerance import WARN_FRACTION
+from fieldcal.core.tolerance import judge_limit
 from fieldcal.core.transforms import Transform
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
@@ -54,7 +54,7 @@ def run(ctx, step) -> StepOutput:
     mean = arr.mean(axis=0)
     dev = np.abs(arr - mean).max(axis=0)
     worst_dev = float(dev.max())
-    outcome = "fail" if worst_dev > tol else "warn" if worst_dev > WARN_FRACTION * tol else "pass"
+    outcome = judge_limit(worst_dev, tol)
     worst_round = np.abs(arr - mean).argmax(axis=0) + 1  # (points, 3): the round furthest from the mean
     bad = [f"{n} {'xyz'[a]} (round {worst_round[i, a]})" for i, n in enumerate(names) for a in range(3)
            if dev[i, a] > tol]

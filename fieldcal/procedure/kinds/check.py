@@ -6,7 +6,7 @@ from typing import Literal
 
 import numpy as np
 
-from fieldcal.core.tolerance import WARN_FRACTION
+from fieldcal.core.tolerance import judge_limit
 from fieldcal.procedure.kinds._base import Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
 
 KIND = "check"
@@ -33,6 +33,6 @@ def run(ctx, step) -> StepOutput:
     arr = np.stack([xyz(r, names) for r in rounds])
     dev = np.abs(arr - arr.mean(axis=0)).max(axis=0)
     worst_dev = float(dev.max()) if dev.size else 0.0
-    outcome = "fail" if worst_dev > tol else "warn" if worst_dev > WARN_FRACTION * tol else "pass"
+    outcome = judge_limit(worst_dev, tol)
     return StepOutput(outcome, f"round repeatability {worst_dev:.4f} mm (tolerance {tol:g} mm)",
                       {"max_dev": dict(zip(names, dev.tolist())), "tol": tol})

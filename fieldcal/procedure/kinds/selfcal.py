@@ -6,7 +6,7 @@ from typing import Literal
 
 import numpy as np
 
-from fieldcal.core.tolerance import WARN_FRACTION
+from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
 
@@ -47,7 +47,7 @@ def run(ctx, step) -> StepOutput:
     res = calibrate(observations(records, sigma_default=sigma_d, order=order))
     summaries, _ = propagate(res, ("sequential", "rigorous"))
     worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
-    outcome = "fail" if worst_res > tol else "warn" if worst_res > WARN_FRACTION * tol else "pass"
+    outcome = judge_limit(worst_res, tol)
     labels, count = [], {}
     for k in range(len(res.residuals)):
         lab = res.observations.pair_label(k)
