@@ -118,9 +118,9 @@ def _accept(ctx, step, sr, decision: dict, upstream: dict, actor: str):
     _audit_decision(ctx, step, decision, actor)
     ctx.store.record_step(ctx.procedure, step["id"], sr.outcome, message, ctx.digests[step["id"]], values, actor=actor)
     ctx.values[step["id"]] = values
-    from fieldcal.procedure.run import digest
+    from fieldcal.procedure.run import step_digest  # run imports this module
 
-    upstream[step["id"]] = digest(values)
+    upstream[step["id"]] = step_digest(values)
     from dataclasses import replace
 
     return replace(sr, message=message)

@@ -15,7 +15,6 @@ None (and an operator without the hook, like the batch operator) continues.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 
 from fieldcal import __version__
@@ -25,11 +24,18 @@ from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclud
 from fieldcal.core.tolerance import is_failure, worst
 from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
+from fieldcal.store.audit import canonical_json
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
 
 
-def digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
+def step_digest(obj) -> str:
+    """SHA-256 of a step's inputs or values (the reuse digest kept with every step run).
+
+    Canonical JSON with non-ASCII text escaped and anything else JSON cannot encode as its
+    str(): the encoding every stored digest was made with, so it must never change (a
+    change would make every finished step of every campaign run again).
+    """
+    return hashlib.sha256(canonical_json(obj, ascii_only=True, default=str).encode("ascii")).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -162,8 +168,8 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
     out = None
     if kind.operator:
         out = kind.run(ctx, step)  # operator data (imports are idempotent)
-        inputs["data"] = digest(out.values)
-    d = digest(inputs)
+        inputs["data"] = step_digest(out.values)
+    d = step_digest(inputs)
     reused = latest is not None and latest.inputs_digest == d and latest.outcome != "error"
     if reused:
         values = latest.result
@@ -187,7 +193,7 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
             store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
     ctx.values[step["id"]] = values
     ctx.digests[step["id"]] = d
-    upstream[step["id"]] = digest(values)
+    upstream[step["id"]] = step_digest(values)
     sr = StepReport(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
     operator.show(ctx, step, sr)
     return sr

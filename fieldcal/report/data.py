@@ -24,6 +24,7 @@ from typing import Any
 from fieldcal import __version__
 from fieldcal.core.tolerance import worst_verdict
 from fieldcal.errors import InputError, StoreError
+from fieldcal.store.audit import canonical_json
 
 REPORT_ACTIONS = ("report_written", "report_signed")
 
@@ -81,17 +82,11 @@ class ReportData:
         return None
 
 
-def canonical(obj: Any) -> str:
-    from fieldcal.store.audit import canonical_json
-
-    return canonical_json(obj)
-
-
 def report_id_for(campaign: str, basis_head: str, supersedes: str | None, reason: str | None = None) -> str:
     parts = ["fieldcal-report-id/v1", campaign, basis_head, supersedes or ""]
     if supersedes:
         parts.append((reason or "").strip())  # two amendments with different reasons differ
-    h = hashlib.sha256(canonical(parts).encode()).hexdigest()
+    h = hashlib.sha256(canonical_json(parts).encode("utf-8")).hexdigest()
     return "FC-" + h[:16].upper()
 
 

@@ -21,12 +21,12 @@ DTD and entity declaration refused, as defusedxml does.
 from __future__ import annotations
 
 import hashlib
-import json
 import json.encoder
 import zipfile
 from dataclasses import dataclass, field
 
 from fieldcal.errors import InputError
+from fieldcal.store.audit import canonical_json
 from fieldcal.report.xlsxfile import check_zip, defused, file_sha256, read_cells  # noqa: F401
 
 ALGORITHM = "fieldcal-cells/v1"
@@ -253,8 +253,7 @@ def _digest_zip(zf: zipfile.ZipFile) -> Content:
         if sc.sig is not None:
             sig = sc.sig
             rows = _signature_rows(sc.cells)
-    top = json.dumps([ALGORITHM, [[t, d] for t, d in sheets.items()]], ensure_ascii=False,
-                     separators=(",", ":"))
+    top = canonical_json([ALGORITHM, [[t, d] for t, d in sheets.items()]])
     return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig, rows)
 
 

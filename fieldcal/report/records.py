@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from fieldcal.report.workbook import INT, MM, Sheet
+from fieldcal.store.audit import canonical_json
 
 END_MARKER = "END OF REPORT"
 SIGNATURE_LABELS = ("Report id", "Campaign", "Audit-chain head", "Supersedes", "Reason",
@@ -78,8 +79,6 @@ def observations(sh: Sheet, data) -> None:
 def audit(sh: Sheet, data) -> None:
     sh.title(f"Audit trail (append-only, hash-chained) up to {data.basis_head}")
     sh.header(["Seq", "Time (UTC)", "Actor", "Action", "Detail", "Hash", "Previous hash"])
-    from fieldcal.store.audit import canonical_json
-
     for e in data.audit:
         sh.line([e.seq, e.created_at, e.actor, e.action, canonical_json(e.detail), e.hash,
                  e.prev_hash], [INT])

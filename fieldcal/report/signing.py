@@ -23,6 +23,7 @@ from pathlib import Path
 
 from fieldcal import __version__
 from fieldcal.errors import InputError, SignatureError
+from fieldcal.store.audit import canonical_json
 
 SIG_FORMAT = "fieldcal-signatures/v1"
 PAYLOAD_TYPE = "application/vnd.in-toto+json"
@@ -67,7 +68,7 @@ def statement(report_name: str, sha256: str, signer, meaning: str, signed_at: st
 
 
 def envelope(stmt: dict, signer) -> dict:
-    body = json.dumps(stmt, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    body = canonical_json(stmt).encode("utf-8")
     sig = signer.private_key.sign(pae(PAYLOAD_TYPE, body))
     return {"payloadType": PAYLOAD_TYPE, "payload": base64.b64encode(body).decode(),
             "signatures": [{"keyid": signer.key_id, "sig": base64.b64encode(sig).decode()}]}

@@ -41,14 +41,17 @@ def utc_now() -> str:
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
-def canonical_json(obj: Any) -> str:
-    """Canonical JSON: sorted keys, no spaces, UTF-8 text kept (ensure_ascii=False).
+def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
+    """Canonical JSON, the one encoding behind every digest and signature: sorted keys, no
+    spaces, text kept as UTF-8 (``ascii_only``: non-ASCII text escaped as \\uXXXX, the
+    encoding of the step reuse digests).
 
-    Floats use Python's shortest round-trip repr, so they decode bit-exact. Raises
-    StoreError on anything JSON cannot encode.
+    Floats use Python's shortest round-trip repr, so they decode bit-exact. ``default``
+    turns what JSON cannot encode into something it can; without it such a value raises
+    StoreError.
     """
     try:
-        return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+        return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=ascii_only, default=default)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"value is not JSON-serialisable: {exc}",
                          hint="pass dicts, lists, str, int, float, bool or None") from exc
