@@ -122,9 +122,9 @@ def demo_sign(folder) -> tuple[Path, Path, str]:
         signer = keys.load_signer("demo", passphrase, key_dir=key_dir)
         res = write_report(folder, folder / "report.xlsx", signer=signer, meaning="prepared",
                            actor="demo")
-        from fieldcal.report.workbook import write_bytes_atomic
+        from fieldcal.fileio import atomic_write
 
-        write_bytes_atomic(folder / "keyring.yaml", keys.export_keyring(
+        atomic_write(folder / "keyring.yaml", keys.export_keyring(
             [info], comment="throw-away key of fieldcal demo: trust it for this demo only"
         ).encode("utf-8"))
     finally:

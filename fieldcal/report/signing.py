@@ -23,6 +23,7 @@ from pathlib import Path
 
 from fieldcal import __version__
 from fieldcal.errors import InputError, SignatureError
+from fieldcal.fileio import atomic_write
 from fieldcal.store.audit import canonical_json
 
 SIG_FORMAT = "fieldcal-signatures/v1"
@@ -95,7 +96,6 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
     """Sign the report's exact bytes; create or extend REPORT.sig.json (atomically)."""
     from fieldcal.report import digest
     from fieldcal.report.keys import check_meaning
-    from fieldcal.report.workbook import write_bytes_atomic
 
     report = Path(report)
     check_meaning(signer.meanings, meaning, signer.key_id)
@@ -121,7 +121,7 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
     stmt = statement(report.name, sha256, signer, meaning, signed_at or now_utc(), content,
                      fields, supersedes, reason, visible)
     doc["envelopes"].append(envelope(stmt, signer))
-    write_bytes_atomic(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
+    atomic_write(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
     return sp
 
 

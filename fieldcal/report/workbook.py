@@ -191,9 +191,3 @@ def save(wb, path) -> Path:
 
     return atomic_write(path, wb.save)
 
-
-def write_bytes_atomic(path, data: bytes) -> Path:
-    """Same discipline for any small file fieldcal writes (signature files, keyrings)."""
-    from fieldcal.fileio import atomic_write
-
-    return atomic_write(path, data)
