@@ -25,3 +25,4 @@ def test_audit_digest_of_non_ascii_text_is_pinned():
 
 def test_canonical_json_is_sorted_and_compact():
     assert canonical_json({"b": [1, 2.5], "a": "x"}) == '{"a":"x","b":[1,2.5]}'
+

@@ -64,13 +64,14 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
     Signature sheet shows the signature and those exact bytes are signed at once."""
     from fieldcal.report import digest, signing
     from fieldcal.report.keys import check_meaning
-    from fieldcal.store.audit import utc_now
+    from fieldcal.store.audit import utc_now, whole_seconds
 
     visible = []
     signed_at = None
+    written_at = utc_now()  # one instant for the audit entry and the signature
     if signer is not None:
         check_meaning(signer.meanings, meaning, signer.key_id)
-        signed_at = signing.now_utc()
+        signed_at = whole_seconds(written_at)
         visible = [{"meaning": meaning, "name": signer.name, "signer": signer.id,
                     "key_id": signer.key_id, "signed_at": signed_at}]
     data, path = render_to(folder, out, template, supersedes, reason, visible)
@@ -85,7 +86,7 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
               "content_sha256": content.sha256, "basis_head": data.basis_head,
               "verdict": data.verdict, "supersedes": supersedes, "reason": reason,
               "signed_by": signer.key_id if signer else None, "meaning": meaning,
-              "written_at": utc_now()}
+              "written_at": written_at}
     signing.record(folder, actor or (signer.id if signer else _os_user()), "report_written", detail)
     if signer is not None:
         signing.record(folder, signer.id, "report_signed", signing.audit_detail(

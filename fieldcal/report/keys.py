@@ -98,7 +98,7 @@ def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None
     from cryptography.hazmat.primitives import serialization as ser
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    from fieldcal.report.signing import now_utc
+    from fieldcal.store.audit import utc_now
 
     if not isinstance(id, str) or not ID_RE.match(id):
         raise InputError(f"key name {id!r}: use letters, digits, '.', '_' or '-' (up to 64)")
@@ -117,7 +117,7 @@ def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None
     priv = Ed25519PrivateKey.generate()
     pub = priv.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
     raw = priv.private_bytes(ser.Encoding.Raw, ser.PrivateFormat.Raw, ser.NoEncryption())
-    created = now_utc()  # whole seconds, like signed_at
+    created = utc_now(whole_seconds=True)  # like signed_at
     doc = {"format": KEY_FORMAT, "id": id, "name": name.strip(), "key_id": key_id_of(pub),
            "public_key": base64.b64encode(pub).decode(), "meanings": list(meanings),
            "created_at": created, "private_key": seal(raw, passphrase, key_id_of(pub))}

@@ -18,22 +18,17 @@ from __future__ import annotations
 
 import base64
 import json
-from datetime import datetime, timezone
 from pathlib import Path
 
 from fieldcal import __version__
 from fieldcal.errors import InputError, SignatureError
 from fieldcal.fileio import atomic_write
-from fieldcal.store.audit import canonical_json
+from fieldcal.store.audit import canonical_json, utc_now
 
 SIG_FORMAT = "fieldcal-signatures/v1"
 PAYLOAD_TYPE = "application/vnd.in-toto+json"
 STATEMENT_TYPE = "https://in-toto.io/Statement/v1"
 PREDICATE_TYPE = "https://fieldcal.dev/report-signature/v1"
-
-
-def now_utc() -> str:
-    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def sig_path_for(report) -> Path:
@@ -118,7 +113,7 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
             if subj != sha256:
                 raise SignatureError("the existing signatures are for other bytes than this "
                                      "report", context=str(sp), hint="fieldcal verify REPORT")
-    stmt = statement(report.name, sha256, signer, meaning, signed_at or now_utc(), content,
+    stmt = statement(report.name, sha256, signer, meaning, signed_at or utc_now(whole_seconds=True), content,
                      fields, supersedes, reason, visible)
     doc["envelopes"].append(envelope(stmt, signer))
     atomic_write(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
@@ -192,7 +187,7 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
         if not st.has_audit_hash(head):
             raise SignatureError("the report's audit-chain head is not in this campaign's store",
                                  context=str(folder), hint="pass the report's own campaign")
-        signed_at = now_utc()
+        signed_at = utc_now(whole_seconds=True)
         sp = add_signature(report, signer, meaning, content, sha, signed_at, False,
                            supersedes, reason)
         st.audit(signer.id, "report_signed", audit_detail(

@@ -36,9 +36,17 @@ class AuditEntry:
     hash: str
 
 
-def utc_now() -> str:
-    """UTC time as ISO-8601 with microseconds and a 'Z': 2024-05-01T12:00:00.123456Z."""
-    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+def utc_now(whole_seconds: bool = False) -> str:
+    """The one clock: UTC time as ISO-8601 with a 'Z', with microseconds
+    (2024-05-01T12:00:00.123456Z: the store, the audit trail) or in whole seconds
+    (2024-05-01T12:00:00Z: signatures and keys)."""
+    now = datetime.now(timezone.utc)
+    return now.strftime("%Y-%m-%dT%H:%M:%SZ" if whole_seconds else "%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def whole_seconds(stamp: str) -> str:
+    """A :func:`utc_now` time in whole seconds (the same instant, truncated)."""
+    return stamp[:19] + "Z"
 
 
 def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
