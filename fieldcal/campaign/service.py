@@ -85,19 +85,9 @@ class campaign_lock:
             self.fh = None
 
 
-@dataclass(frozen=True)
-class StepStatus:
-    procedure: str
-    id: str
-    kind: str
-    title: str
-    outcome: str  # pass | warn | fail | error | pending
-    message: str
-    when: str
-
-
-def status(folder) -> tuple[object, list[StepStatus], dict]:
+def status(folder) -> tuple[object, list[StepOutcome], dict]:
     """Every step of the campaign with its latest outcome (pending when never run)."""
+    from fieldcal.procedure.outcome import StepOutcome
     from fieldcal.procedure.run import plan
 
     campaign = load_campaign(folder)
@@ -106,17 +96,12 @@ def status(folder) -> tuple[object, list[StepStatus], dict]:
     fields = {}
     if not campaign.store_path.exists():
         for loaded, _, steps in plans:
-            rows += [StepStatus(loaded.name, s["id"], s["kind"], s["title"], "pending", "", "") for s in steps]
+            rows += [StepOutcome.of(loaded.name, s) for s in steps]
         return campaign, rows, fields
     with open_store(campaign, create=False) as store:
         for loaded, _, steps in plans:
             for s in steps:
-                latest = store.latest_step(loaded.name, s["id"])
-                if latest is None:
-                    rows.append(StepStatus(loaded.name, s["id"], s["kind"], s["title"], "pending", "", ""))
-                else:
-                    rows.append(StepStatus(loaded.name, s["id"], s["kind"], s["title"], latest.outcome,
-                                           latest.message, latest.created_at))
+                rows.append(StepOutcome.of(loaded.name, s, store.latest_step(loaded.name, s["id"])))
         fields = {n: len(p) for n, p in store.fields().items()}
     return campaign, rows, fields
 

@@ -44,7 +44,7 @@ def status_command(
         from fieldcal.cli._output import print_json
 
         print_json({"campaign": campaign.manifest.campaign, "fields": fields,
-                    "steps": [r.__dict__ for r in rows]})
+                    "steps": [r.status_json() for r in rows]})
         return
     from rich.table import Table
 

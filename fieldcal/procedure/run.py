@@ -24,6 +24,7 @@ from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclud
 from fieldcal.core.tolerance import is_failure, worst
 from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
+from fieldcal.procedure.outcome import StepOutcome
 from fieldcal.store.audit import canonical_json
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
 
@@ -38,21 +39,10 @@ def step_digest(obj) -> str:
     return hashlib.sha256(canonical_json(obj, ascii_only=True, default=str).encode("ascii")).hexdigest()
 
 
-@dataclass(frozen=True)
-class StepReport:
-    procedure: str
-    id: str
-    kind: str
-    title: str
-    outcome: str
-    message: str
-    reused: bool = False
-
-
 @dataclass
 class RunReport:
     campaign: str
-    steps: list[StepReport] = field(default_factory=list)
+    steps: list[StepOutcome] = field(default_factory=list)
     fields: dict = field(default_factory=dict)
     consistency: dict = field(default_factory=dict)
     details: dict = field(default_factory=dict)  # procedure -> step id -> values
@@ -112,7 +102,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
     for i, (loaded, params, steps) in enumerate(plans):
         ctx = Context(i, loaded, params, store, operator, campaign)
         upstream: dict[str, str] = {}
-        done: list[StepReport] = []
+        done: list[StepOutcome] = []
         k = 0
         while k < len(steps):
             step = _with_exclusions(store, loaded.name, steps[k])
@@ -158,7 +148,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
     return report
 
 
-def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
+def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
     refs = kind.refs_of(step)
     inputs = {"recipe": ctx.recipe_sha256, "step": step, "upstream": {r: upstream.get(r) for r in refs}}
     read = list(kind.fields_read(step))
@@ -194,7 +184,7 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
     ctx.values[step["id"]] = values
     ctx.digests[step["id"]] = d
     upstream[step["id"]] = step_digest(values)
-    sr = StepReport(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
+    sr = StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
     operator.show(ctx, step, sr)
     return sr
 

@@ -24,22 +24,10 @@ from typing import Any
 from fieldcal import __version__
 from fieldcal.core.tolerance import worst_verdict
 from fieldcal.errors import InputError, StoreError
+from fieldcal.procedure.outcome import StepOutcome
 from fieldcal.store.audit import canonical_json
 
 REPORT_ACTIONS = ("report_written", "report_signed")
-
-
-@dataclass(frozen=True)
-class StepInfo:
-    procedure: str
-    id: str
-    kind: str
-    title: str
-    outcome: str  # pass | warn | fail | error | pending
-    message: str
-    created_at: str
-    result: dict
-    spec: dict  # the resolved recipe step (tolerances, points ...)
 
 
 @dataclass(frozen=True)
@@ -61,7 +49,7 @@ class ReportData:
     operator: tuple[str, str]            # (id, printed name)
     instrument: tuple[str, str]          # (model, serial)
     procedures: list[ProcedureInfo]
-    steps: list[StepInfo]
+    steps: list[StepOutcome]
     verdict: str
     fields: dict[str, dict[str, list[float]]]
     provenance: dict[str, dict]
@@ -75,7 +63,7 @@ class ReportData:
     tool_version: str = __version__
     extra: dict = field(default_factory=dict)
 
-    def step(self, procedure: str, step_id: str) -> StepInfo | None:
+    def step(self, procedure: str, step_id: str) -> StepOutcome | None:
         for s in self.steps:
             if s.procedure == procedure and s.id == step_id:
                 return s
@@ -158,13 +146,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
             run_sha = None
             for s in psteps:
                 latest = st.latest_step(loaded.name, s["id"])
-                if latest is None:
-                    steps.append(StepInfo(loaded.name, s["id"], s["kind"], s["title"], "pending",
-                                          "not run yet", "", {}, s))
-                else:
-                    steps.append(StepInfo(loaded.name, s["id"], s["kind"], s["title"],
-                                          latest.outcome, latest.message, latest.created_at,
-                                          latest.result, s))
+                steps.append(StepOutcome.of(loaded.name, s, latest, pending="not run yet", spec=True))
                 if s["kind"] == "publish":
                     prov = st.field_provenance(s["field"]) or {}
                     run_sha = prov.get("recipe_sha256", run_sha)
