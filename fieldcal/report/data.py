@@ -24,7 +24,9 @@ from typing import Any
 from fieldcal import __version__
 from fieldcal.core.tolerance import worst_verdict
 from fieldcal.errors import InputError, StoreError
+from fieldcal.procedure import kinds
 from fieldcal.procedure.outcome import StepOutcome
+from fieldcal.procedure.plan import plan
 from fieldcal.store.audit import canonical_json
 
 REPORT_ACTIONS = ("report_written", "report_signed")
@@ -93,26 +95,6 @@ def _verdict(outcomes: list[str]) -> str:
     return worst_verdict(*mapped)
 
 
-def _plans(campaign) -> list[tuple]:
-    """(recipe, params, resolved steps) per procedure, as ``procedure.run.plan`` loads them,
-    without the step engine (which would load numpy and scipy for nothing)."""
-    from fieldcal.errors import RecipeError
-    from fieldcal.procedure.load import load_recipe, parameter_values, resolve_path, resolved_steps
-
-    out = []
-    for i, entry in enumerate(campaign.manifest.procedures):
-        try:
-            loaded = load_recipe(resolve_path(entry.run, campaign.folder))
-        except RecipeError as exc:
-            if not exc.context:
-                exc.context = campaign.where("procedures", i, "run")
-            raise
-        params = parameter_values(loaded, entry.parameters,
-                                  campaign.where("procedures", i, "parameters"))
-        out.append((loaded, params, resolved_steps(loaded, params)))
-    return out
-
-
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
     """Everything the report shows, from ``folder``'s campaign.yaml and fieldcal.db."""
     from fieldcal.campaign.manifest import load_campaign
@@ -125,7 +107,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
     if not campaign.store_path.exists():
         raise StoreError("no campaign store yet", context=str(campaign.store_path),
                          hint=f"fieldcal run {folder} creates it")
-    plans = _plans(campaign)
+    plans = plan(campaign)  # the run's own loader: shared parameters, duplicates, stations
     with Store.open(campaign.store_path) as st:
         entries = st.audit_entries()
         if supersedes is not None:
@@ -147,8 +129,8 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
             for s in psteps:
                 latest = st.latest_step(loaded.name, s["id"])
                 steps.append(StepOutcome.of(loaded.name, s, latest, pending="not run yet", spec=True))
-                if s["kind"] == "publish":
-                    prov = st.field_provenance(s["field"]) or {}
+                for name in kinds.kind(s["kind"]).fields_published(s):
+                    prov = st.field_provenance(name) or {}
                     run_sha = prov.get("recipe_sha256", run_sha)
             procs.append(ProcedureInfo(loaded.name, loaded.recipe.version, loaded.recipe.title,
                                        loaded.sha256, run_sha))
