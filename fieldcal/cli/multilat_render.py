@@ -5,12 +5,7 @@ from __future__ import annotations
 import math
 
 from fieldcal.cli._output import console
-
-PROPAGATION_LABEL = {
-    "sequential": "sequential (paper eq. 5, intermediate unknowns treated as independent)",
-    "rigorous": "rigorous (first order, full Jacobian, correlations kept)",
-    "monte_carlo": "monte_carlo (GUM Supplement 1)",
-}
+from fieldcal.multilat import PROPAGATION_LABEL  # noqa: F401  (re-exported for the commands)
 
 
 def _fmt(v: float, digits: int = 4) -> str:

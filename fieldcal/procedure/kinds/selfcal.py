@@ -6,8 +6,11 @@ from typing import Literal
 
 import numpy as np
 
+from fieldcal.core import layout as lay
+from fieldcal.core.selfcal import calibrate
 from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
+from fieldcal.multilat import self_calibrate
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
 
 KIND = "selfcal"
@@ -32,9 +35,6 @@ def panel_title(values: dict) -> str:
 
 def run(ctx, step) -> StepOutput:
     """Self-calibration (domain.md §8) with acceptance on the distance residuals."""
-    from fieldcal.core.propagation import propagate
-    from fieldcal.core.selfcal import calibrate, observations
-
     sigma_d = tol_mm(step["sigma_d"])
     tol = tol_mm(step["residual_tol"])
     records = [tuple(r) for r in ctx.values[step["distances"]]["records"]]
@@ -44,15 +44,10 @@ def run(ctx, step) -> StepOutput:
     if unknown:
         raise InputError(f"distances name stations not in the recipe's stations: {', '.join(unknown)}",
                          hint=f"stations: {', '.join(order)}")
-    res = calibrate(observations(records, sigma_default=sigma_d, order=order))
-    summaries, _ = propagate(res, ("sequential", "rigorous"))
+    run = self_calibrate(records, sigma_d=sigma_d, propagation="both", order=order)
+    res, summaries = run.result, run.summaries
     worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
     outcome = judge_limit(worst_res, tol)
-    labels, count = [], {}
-    for k in range(len(res.residuals)):
-        lab = res.observations.pair_label(k)
-        count[lab] = count.get(lab, 0) + 1
-        labels.append(lab if count[lab] == 1 else f"{lab}#{count[lab]}")  # repeated distances, as selfcal --json
     points = {n: res.coordinates[k].tolist() for k, n in enumerate(res.names)}
     sig = {m: {n: s.sigma[k].tolist() for k, n in enumerate(res.names)} for m, s in summaries.items()}
     vsum = {m: s.variance_sum for m, s in summaries.items()}
@@ -69,7 +64,7 @@ def run(ctx, step) -> StepOutput:
         "sigma": sig,
         "variance_sum": vsum,
         "inner_constraint_trace": res.inner_trace,
-        "residuals": dict(zip(labels, res.residuals.tolist())),
+        "residuals": run.residuals,  # labelled as selfcal --json
         "method": res.method,
         "dof": res.dof,
         "s0": res.s0,
@@ -87,9 +82,6 @@ def layout_verdict(res, sigma_d: float) -> dict:
     Criterion: the rigorous variance sum sigma_m^2 (paper eq. 8, 3-2-1 datum) and the
     inner-constraint trace, all for the same sigma_d. Only for 4 stations (the paper's case).
     """
-    from fieldcal.core import layout as lay
-    from fieldcal.core.selfcal import calibrate
-
     if len(res.names) != 4:
         return {"available": False, "reason": "the standard layouts have 4 stations; this network has "
                 f"{len(res.names)}"}

@@ -1,0 +1,310 @@
+"""Library entry for multilateration: self-calibration of the stations from their mutual
+distances, locating targets from known stations, and the layout studies (domain.md §8).
+
+The commands (fieldcal/cli/multilat.py) and the ``selfcal`` recipe step
+(fieldcal/procedure/kinds/selfcal.py) call these functions; they only parse options and render.
+Lengths in mm, variances in mm^2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fieldcal import __version__
+from fieldcal.core import layout as lay
+from fieldcal.core import propagation as pr
+from fieldcal.core import selfcal as sc
+from fieldcal.errors import GeometryError, InputError
+
+PROPAGATIONS = ("sequential", "rigorous", "both")
+PROPAGATION_LABEL = {
+    "sequential": "sequential (paper eq. 5, intermediate unknowns treated as independent)",
+    "rigorous": "rigorous (first order, full Jacobian, correlations kept)",
+    "monte_carlo": "monte_carlo (GUM Supplement 1)",
+}
+
+
+def software() -> str:
+    return f"fieldcal {__version__}"
+
+
+def rng_of(seed: int | None):
+    """A PCG64 generator and the seed it was made from (drawn and recorded if not given)."""
+    if seed is None:
+        seed = int(np.random.SeedSequence().entropy % (2**63))
+    return np.random.default_rng(seed), seed
+
+
+def check_positive(value: float, flag: str) -> None:
+    if not (value > 0 and math.isfinite(value)):
+        raise InputError(f"{flag} must be a positive number of mm, got {value}", context=flag)
+
+
+def _check_propagation(propagation: str) -> None:
+    if propagation not in PROPAGATIONS:
+        raise InputError(f"--propagation must be sequential, rigorous or both, got {propagation!r}",
+                         context="--propagation")
+
+
+def residual_labels(obs: sc.DistanceObservations) -> list[str]:
+    """One label per distance, ``M1-M2``; a repeated pair gets ``#2``, ``#3`` ..."""
+    labels, count = [], {}
+    for k in range(len(obs.d)):
+        lab = obs.pair_label(k)
+        count[lab] = count.get(lab, 0) + 1
+        labels.append(lab if count[lab] == 1 else f"{lab}#{count[lab]}")
+    return labels
+
+
+@dataclass(frozen=True)
+class SelfCalRun:
+    """A self-calibration with its propagated uncertainties."""
+
+    observations: sc.DistanceObservations
+    result: sc.SelfCalResult
+    summaries: dict              # propagation method -> Summary
+    monte_carlo: object | None   # MonteCarloResult
+    seed: int | None
+    warnings: tuple[str, ...]
+    sigma_d: float               # mm, for distances without their own sigma
+
+    @property
+    def residuals(self) -> dict:
+        """Computed - observed distance, mm, by pair label."""
+        return dict(zip(residual_labels(self.observations), map(float, self.result.residuals)))
+
+    @property
+    def inner_trace(self) -> float:
+        return float(np.trace(self.result.free_covariance))
+
+    def to_json(self, free_network: bool = False) -> dict:
+        """The ``fieldcal selfcal --json`` object."""
+        obs, result, summaries, mcres = self.observations, self.result, self.summaries, self.monte_carlo
+        out = {
+            "stations": {nm: result.coordinates[k] for k, nm in enumerate(obs.names)},
+            "sigma": {m: {nm: s.sigma[k] for k, nm in enumerate(obs.names) if k > 0}
+                      for m, s in summaries.items()},
+            "variance_sum": {m: s.variance_sum for m, s in summaries.items()},
+            "inner_constraint_trace": self.inner_trace,
+            "residuals": self.residuals,
+            "propagation": {m: PROPAGATION_LABEL[m] for m in summaries},
+            "method": result.method, "dof": result.dof, "s0": result.s0,
+            "sigma_d_default_mm": self.sigma_d, "units": "mm",
+            "covariance": {"order": [f"{nm}.{ax}" for nm in obs.names for ax in "xyz"],
+                           "matrix_mm2": result.covariance, "propagation": "rigorous"},
+            "warnings": list(self.warnings), "software": software(),
+        }
+        if mcres is not None:
+            out["monte_carlo_info"] = {"trials": mcres.n, "valid": mcres.n_valid, "seed": self.seed,
+                                       "generator": mcres.generator}
+            out["inner_constraint_trace_monte_carlo"] = summaries["monte_carlo"].inner_trace
+        if free_network:
+            fs = np.sqrt(np.clip(np.diag(result.free_covariance), 0, None)).reshape(-1, 3)
+            out["free_network"] = {"stations": {nm: result.free_coordinates[k] for k, nm in enumerate(obs.names)},
+                                   "sigma": {nm: fs[k] for k, nm in enumerate(obs.names)},
+                                   "trace": self.inner_trace}
+        return out
+
+
+def self_calibrate(records, *, sigma_d: float, propagation: str = "both", order=None, mc: int = 0,
+                   seed: int | None = None, context: str | None = None) -> SelfCalRun:
+    """Self-calibrate the stations of ``records`` (from, to, distance mm[, sigma mm]); datum 3-2-1.
+
+    ``propagation``: sequential (paper eq. 5, 4 stations only), rigorous or both; ``mc`` Monte
+    Carlo trials (GUM S1) seeded by ``seed``. A geometry error names ``context`` when given.
+    """
+    _check_propagation(propagation)
+    obs = sc.observations(records, sigma_default=sigma_d, order=order)
+    try:
+        result = sc.calibrate(obs)
+    except GeometryError as exc:
+        if context is None:
+            raise
+        raise GeometryError(exc.message, context=context, hint=exc.hint) from None
+    n = obs.n_stations
+    if propagation == "sequential" and n != 4:
+        raise InputError(f"the sequential propagation (paper eq. 5) exists only for the 4-station "
+                         f"closed form; this network has {n} stations", context="--propagation",
+                         hint="use --propagation rigorous")
+    methods = ("sequential", "rigorous") if propagation == "both" else (propagation,)
+    rng, seed = rng_of(seed) if mc else (None, seed)
+    summaries, mcres = pr.propagate(result, methods, mc_n=mc, rng=rng, seed=seed)
+    warnings = []
+    if "sequential" in summaries and "rigorous" in summaries:
+        warnings = pr.disagreements(summaries["sequential"], summaries["rigorous"], obs.names)
+    if mcres is not None and mcres.n_valid < mcres.n:
+        warnings.append(f"{mcres.n - mcres.n_valid} of {mcres.n} Monte Carlo trials had no real "
+                        "solution and were left out")
+    if propagation == "both" and n != 4:
+        warnings.append("sequential propagation not shown: it exists only for the 4-station closed form")
+    return SelfCalRun(obs, result, summaries, mcres, seed, tuple(warnings), sigma_d)
+
+
+def selfcal_file(path, *, sigma_d: float, propagation: str = "both", mc: int = 0,
+                 seed: int | None = None) -> SelfCalRun:
+    """``fieldcal selfcal``: the distance table at ``path`` self-calibrated."""
+    from fieldcal.io.distances import read_distances
+
+    _check_propagation(propagation)
+    check_positive(sigma_d, "--sigma-d")
+    if mc < 0:
+        raise InputError("--mc must be >= 0", context="--mc")
+    records = read_distances(str(path))
+    return self_calibrate(records, sigma_d=sigma_d, propagation=propagation, mc=mc, seed=seed, context=str(path))
+
+
+def parse_side(text: str) -> list[float]:
+    """``--side``: +x, -x, +y, -y, +z, -z or a direction x,y,z."""
+    axes = {"x": 0, "y": 1, "z": 2}
+    t = text.strip().lower()
+    if len(t) == 2 and t[0] in "+-" and t[1] in axes:
+        v = [0.0, 0.0, 0.0]
+        v[axes[t[1]]] = 1.0 if t[0] == "+" else -1.0
+        return v
+    try:
+        v = [float(p) for p in t.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3 or not any(v):
+        raise InputError(f"--side must be +x, -x, +y, -y, +z, -z or a direction x,y,z; got {text!r}",
+                         context="--side")
+    return v
+
+
+def multilaterate_files(stations, distances, *, sigma_d: float, side: str) -> tuple[dict, str]:
+    """``fieldcal multilaterate``: every target of the distance table located (paper eq. 1).
+
+    Returns ({target: position, sigma, covariance ...}, what the covariance comes from)."""
+    from fieldcal.core.multilateration import locate
+    from fieldcal.io.distances import read_stations, read_target_distances
+
+    check_positive(sigma_d, "--sigma-d")
+    side_v = parse_side(side)
+    sf = read_stations(str(stations))
+    index = {nm: k for k, nm in enumerate(sf.names)}
+    coords = np.array(sf.coordinates, dtype=float)
+    cov = None if sf.covariance is None else np.array(sf.covariance, dtype=float)
+    rows = read_target_distances(str(distances))
+    targets: dict[str, list] = {}
+    for tgt, st, d, s, where in rows:
+        if st not in index:
+            raise InputError(f"station {st!r} is not in {stations}", context=where)
+        if d <= 0:
+            raise InputError(f"distance must be positive, got {d}", context=where)
+        if s is not None and s <= 0:
+            raise InputError(f"sigma must be positive, got {s}", context=where)
+        targets.setdefault(tgt, []).append((index[st], d, sigma_d if s is None else s, where))
+    out = {}
+    for tgt, obs in targets.items():
+        k = np.array([o[0] for o in obs])
+        flat = np.concatenate([np.arange(3 * i, 3 * i + 3) for i in k])
+        try:
+            fix = locate(coords[k], np.array([o[1] for o in obs]), np.array([o[2] for o in obs]),
+                         station_covariance=None if cov is None else cov[np.ix_(flat, flat)], side=side_v)
+        except GeometryError as exc:
+            raise GeometryError(f"target {tgt}: {exc.message}", context=obs[0][3], hint=exc.hint) from None
+        out[tgt] = {
+            "position": fix.position, "sigma": fix.sigma, "covariance_mm2": fix.covariance,
+            "sigma_distances": np.sqrt(np.diag(fix.covariance_distances)),
+            "sigma_stations": np.sqrt(np.diag(fix.covariance_stations)),
+            "residuals": {sf.names[o[0]]: float(r) for o, r in zip(obs, fix.residuals)},
+            "dof": fix.dof, "s0": fix.s0, "mirror_resolved_by_side": side if fix.mirror else None,
+        }
+    note = "distances and stations" if cov is not None else "distances only (no station covariance given)"
+    return out, note
+
+
+def load_layouts(names, x2=None, y3=None, z4=None, edge=None) -> list:
+    """Standard layouts by name (sized by x2, y3, z4 or edge, mm) or station files."""
+    from fieldcal.io.distances import read_stations
+
+    names = list(names) or ["tri-rectangular", "regular-tetrahedron"]
+    tri_from = None
+    if x2 is None and y3 is None and z4 is None and "general" in names and "regular-tetrahedron" not in names:
+        tri_from = lay.general().datum          # paper table 3: layout 1 sized like layout 3
+    out = []
+    for nm in names:
+        if nm in lay.STANDARD:
+            if nm == "tri-rectangular" and tri_from is not None:
+                out.append(lay.tri_rectangular(tri_from[1, 0], tri_from[2, 1], tri_from[3, 2]))
+            else:
+                out.append(lay.standard_layout(nm, x2=x2, y3=y3, z4=z4, edge=edge))
+            continue
+        if not Path(nm).exists():
+            raise InputError(f"unknown layout {nm!r}: not a standard layout and no such file",
+                             context="--layout", hint="use " + ", ".join(lay.STANDARD) + " or a YAML file")
+        sf = read_stations(nm)
+        if len(sf.names) < 4:
+            raise InputError(f"a layout needs at least 4 stations, found {len(sf.names)}", context=nm)
+        out.append(lay.Layout(Path(sf.title).stem if sf.title == nm else sf.title, tuple(sf.names),
+                              np.array(sf.coordinates, dtype=float)))
+    return out
+
+
+@dataclass(frozen=True)
+class LayoutComparison:
+    studies: list
+    verdicts: list
+    notes: list
+    seed: int
+
+
+def compare_layouts(names, *, x2=None, y3=None, z4=None, edge=None, sigma_d: float = 0.01,
+                    experiments: int = 3, calibrations: int = 10, mc: int = 200_000,
+                    seed: int | None = None) -> LayoutComparison:
+    """``fieldcal layout compare``: the paper's layout simulation (tables 2, 3) per layout."""
+    check_positive(sigma_d, "--sigma-d")
+    for flag, v in (("--x2", x2), ("--y3", y3), ("--z4", z4), ("--edge", edge)):
+        if v is not None:
+            check_positive(v, flag)
+    if experiments < 1 or calibrations < 2 or mc < 0:
+        raise InputError("need --experiments >= 1, --calibrations >= 2 and --mc >= 0")
+    layouts = load_layouts(names or [], x2, y3, z4, edge)
+    rng, seed = rng_of(seed)
+    studies, verdicts = lay.compare(layouts, sigma_d, experiments=experiments,
+                                    calibrations=calibrations, mc_n=mc, rng=rng)
+    notes = []
+    if any(s.layout.name == "general" for s in studies):
+        notes.append("general layout: y4 = 5500 mm, as the paper's table 3 values imply (its table 1 prints 550)")
+    if len({len(s.layout.names) for s in studies}) > 1:
+        notes.append("the layouts have different numbers of stations: their variance sums add up "
+                     "different numbers of unknowns; the inner-constraint trace compares them better")
+    for s in studies:
+        if "sequential" in s.summaries:
+            for w in pr.disagreements(s.summaries["sequential"], s.summaries["rigorous"], s.layout.names):
+                notes.append(f"{s.layout.name}: {w}")
+    return LayoutComparison(studies, verdicts, notes, seed)
+
+
+@dataclass(frozen=True)
+class LayoutOptimum:
+    result: object        # layout_optimize result
+    names: list
+    bounds: list
+    volume: list | None
+    seed: int
+
+
+def optimize_layout(criterion: str, *, volume: str | None, bounds: str, min_spacing: float, stations: int,
+                    sigma_d: float, starts: int, seed: int | None) -> LayoutOptimum:
+    """``fieldcal layout optimize``: station positions optimised against ``criterion``."""
+    from fieldcal.core.layout_optimize import CRITERIA
+    from fieldcal.core.layout_optimize import optimize_layout as optimize
+    from fieldcal.io.distances import parse_box
+
+    if criterion not in CRITERIA:
+        raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}",
+                         context="--criterion")
+    check_positive(sigma_d, "--sigma-d")
+    if min_spacing < 0 or starts < 1 or stations < 4:
+        raise InputError("need --min-spacing >= 0, --starts >= 1 and --stations >= 4")
+    box = parse_box(bounds, "--bounds")
+    vol = parse_box(volume, "--volume") if volume else None
+    rng, seed = rng_of(seed)
+    res = optimize(criterion, n_stations=stations, bounds=box, volume=vol,
+                   min_spacing=min_spacing, sigma_d=sigma_d, starts=starts, rng=rng)
+    return LayoutOptimum(res, [f"M{k + 1}" for k in range(stations)], box, vol, seed)
