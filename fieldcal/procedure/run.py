@@ -15,39 +15,34 @@ None (and an operator without the hook, like the batch operator) continues.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass, field
 
 from fieldcal import __version__
 from fieldcal.errors import FieldcalError, InputError
-from fieldcal.procedure.decisions import (
-    OPERATOR_KINDS, RunStopped, _accept, _decision, _exclude, _refs, _remeasure, _with_exclusions,
-)
+from fieldcal.procedure import kinds
+from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclude, _remeasure, _with_exclusions
+from fieldcal.core.tolerance import is_failure, worst
+from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
+from fieldcal.procedure.outcome import StepOutcome
+from fieldcal.store.audit import canonical_json
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
-from fieldcal.procedure.steps import OUTCOME_ORDER, REGISTRY, worst
 
 
+def step_digest(obj) -> str:
+    """SHA-256 of a step's inputs or values (the reuse digest kept with every step run).
 
-def digest(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
-
-
-@dataclass(frozen=True)
-class StepReport:
-    procedure: str
-    id: str
-    kind: str
-    title: str
-    outcome: str
-    message: str
-    reused: bool = False
+    Canonical JSON with non-ASCII text escaped and anything else JSON cannot encode as its
+    str(): the encoding every stored digest was made with, so it must never change (a
+    change would make every finished step of every campaign run again).
+    """
+    return hashlib.sha256(canonical_json(obj, ascii_only=True, default=str).encode("ascii")).hexdigest()
 
 
 @dataclass
 class RunReport:
     campaign: str
-    steps: list[StepReport] = field(default_factory=list)
+    steps: list[StepOutcome] = field(default_factory=list)
     fields: dict = field(default_factory=dict)
     consistency: dict = field(default_factory=dict)
     details: dict = field(default_factory=dict)  # procedure -> step id -> values
@@ -82,7 +77,6 @@ class Context:
         self.campaign = campaign
         self.values: dict[str, dict] = {}
         self.digests: dict[str, str] = {}
-        self.pending_publish = None
 
     def field(self, name: str, required: bool = True):
         pts = self.store.field(name)
@@ -108,11 +102,11 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
     for i, (loaded, params, steps) in enumerate(plans):
         ctx = Context(i, loaded, params, store, operator, campaign)
         upstream: dict[str, str] = {}
-        done: list[StepReport] = []
+        done: list[StepOutcome] = []
         k = 0
         while k < len(steps):
             step = _with_exclusions(store, loaded.name, steps[k])
-            kind = REGISTRY[step["kind"]]
+            kind = kinds.kind(step["kind"])
             try:
                 sr = _run_step(ctx, kind, step, upstream, store, operator)
             except FieldcalError as exc:
@@ -147,47 +141,50 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
         report.steps.extend(done)
         report.details[loaded.name] = dict(ctx.values)
         for s in steps:
-            if s["kind"] == "consistency":
-                report.consistency.update(_consistency_json(ctx.values[s["id"]]))
+            run_json = getattr(kinds.kind(s["kind"]).module, "run_json", None)
+            if run_json is not None:
+                report.consistency.update(run_json(ctx.values[s["id"]]))
     report.fields = {name: pts for name, pts in store.fields().items()}
     return report
 
 
-def _run_step(ctx, kind, step, upstream, store, operator) -> StepReport:
-    refs = _refs(step)
+def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
+    refs = kind.refs_of(step)
     inputs = {"recipe": ctx.recipe_sha256, "step": step, "upstream": {r: upstream.get(r) for r in refs}}
-    if step["kind"] in ("locate", "consistency"):
-        names = [step["field"]] if step["kind"] == "locate" else ["inner/" + m for m in step["methods"]]
-        inputs["fields"] = {n: store.field(n) for n in names}
+    read = list(kind.fields_read(step))
+    if read:
+        inputs["fields"] = {n: store.field(n) for n in read}
     latest = store.latest_step(ctx.procedure, step["id"])
     out = None
-    if step["kind"] in OPERATOR_KINDS:
-        out = kind.fn(ctx, step)  # operator data (imports are idempotent)
-        inputs["data"] = digest(out.values)
-    d = digest(inputs)
+    if kind.operator:
+        out = kind.run(ctx, step)  # operator data (imports are idempotent)
+        inputs["data"] = step_digest(out.values)
+    d = step_digest(inputs)
     reused = latest is not None and latest.inputs_digest == d and latest.outcome != "error"
     if reused:
         values = latest.result
         outcome, message = latest.outcome, latest.message
         run_id = latest.id
-        if step["kind"] == "publish":
-            kind.fn(ctx, step)
+        publish = Publish.from_json(values[PUBLISH_KEY]) if PUBLISH_KEY in values else None
+        if publish is None and kind.fields_published(step):
+            publish = kind.run(ctx, step).publish  # a store from before the field was kept with the step
     else:
         if out is None:
-            out = kind.fn(ctx, step)
+            out = kind.run(ctx, step)
         values, outcome, message = out.values, out.outcome, out.message
+        publish = out.publish
+        if publish is not None:
+            values = dict(values, **{PUBLISH_KEY: publish.to_json()})
         run_id = store.record_step(ctx.procedure, step["id"], outcome, message, d, values, actor=operator.actor)
-    if step["kind"] == "publish" and ctx.pending_publish:
-        name, points, prov = ctx.pending_publish
-        prov = dict(prov, inputs_digest=d, step_run_id=run_id)
-        current = store.field_provenance(name) or {}
-        if current.get("inputs_digest") != d or store.field(name) != points:
-            store.publish_field(name, points, prov, run_id, actor=operator.actor)
-        ctx.pending_publish = None
+    if publish is not None:
+        prov = dict(publish.provenance, inputs_digest=d, step_run_id=run_id)
+        current = store.field_provenance(publish.field) or {}
+        if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
+            store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
     ctx.values[step["id"]] = values
     ctx.digests[step["id"]] = d
-    upstream[step["id"]] = digest(values)
-    sr = StepReport(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
+    upstream[step["id"]] = step_digest(values)
+    sr = StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
     operator.show(ctx, step, sr)
     return sr
 
@@ -218,13 +215,5 @@ def _apply_redo(store, plans, redo, actor) -> None:
             store.supersede_step(latest.id, f"--redo {key}", actor)
 
 
-def _consistency_json(values: dict) -> dict:
-    out = {}
-    for m, res in values.get("methods", {}).items():
-        out[m] = {p: {k: v[k] for k in ("mean_diff", "abs_mean_diff", "max_diff", "mean_out", "mean_in",
-                                         "outcome_axes", "outcome")} for p, v in res["points"].items()}
-    return out
-
-
 def outcome_exit_code(outcome: str) -> int:
-    return 1 if OUTCOME_ORDER[outcome] >= OUTCOME_ORDER["fail"] else 0
+    return 1 if is_failure(outcome) else 0

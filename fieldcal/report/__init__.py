@@ -71,7 +71,7 @@ def _rendering(data, branding, sigs) -> str:
     shown; part of the report id, so different renderings never share an id."""
     import hashlib
 
-    from fieldcal.report.data import canonical
+    from fieldcal.store.audit import canonical_json
 
     logo = ""
     if branding.logo is not None:
@@ -84,7 +84,7 @@ def _rendering(data, branding, sigs) -> str:
              data.tool_version, [branding.company, branding.title, logo,
                                  [list(kv) for kv in branding.cover_fields], branding.footer],
              [dict(s) for s in sigs]]
-    return hashlib.sha256(canonical(parts).encode()).hexdigest()
+    return hashlib.sha256(canonical_json(parts).encode("utf-8")).hexdigest()
 
 
 def write_report(folder, out=None, template=None, signer=None, meaning=None,
@@ -93,13 +93,14 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
     Signature sheet shows the signature and those exact bytes are signed at once."""
     from fieldcal.report import digest, signing
     from fieldcal.report.keys import check_meaning
-    from fieldcal.store.audit import utc_now
+    from fieldcal.store.audit import utc_now, whole_seconds
 
     visible = []
     signed_at = None
+    written_at = utc_now()  # one instant for the audit entry and the signature
     if signer is not None:
         check_meaning(signer.meanings, meaning, signer.key_id)
-        signed_at = signing.now_utc()
+        signed_at = whole_seconds(written_at)
         visible = [{"meaning": meaning, "name": signer.name, "signer": signer.id,
                     "key_id": signer.key_id, "signed_at": signed_at}]
     data, path, content = render_to(folder, out, template, supersedes, reason, visible,
@@ -114,7 +115,7 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
               "content_sha256": content.sha256, "basis_head": data.basis_head,
               "verdict": data.verdict, "supersedes": supersedes, "reason": reason,
               "signed_by": signer.key_id if signer else None, "meaning": meaning,
-              "written_at": utc_now()}
+              "written_at": written_at}
     signing.record(folder, actor or (signer.id if signer else _os_user()), "report_written", detail)
     if signer is not None:
         signing.record(folder, signer.id, "report_signed", signing.audit_detail(
@@ -151,9 +152,9 @@ def demo_sign(folder) -> tuple[Path, Path, str]:
         signer = keys.load_signer("demo", passphrase, key_dir=key_dir)
         res = write_report(folder, folder / "report.xlsx", signer=signer, meaning="prepared",
                            actor="demo")
-        from fieldcal.report.workbook import write_bytes_atomic
+        from fieldcal.fileio import atomic_write
 
-        write_bytes_atomic(folder / "keyring.yaml", keys.export_keyring(
+        atomic_write(folder / "keyring.yaml", keys.export_keyring(
             [info], comment="throw-away key of fieldcal demo: trust it for this demo only"
         ).encode("utf-8"))
     finally:

@@ -22,23 +22,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fieldcal import __version__
+from fieldcal.core.tolerance import worst_verdict
 from fieldcal.errors import InputError, StoreError
+from fieldcal.procedure import kinds
+from fieldcal.procedure.outcome import StepOutcome
+from fieldcal.procedure.plan import plan
+from fieldcal.store.audit import canonical_json
 
 REPORT_ACTIONS = ("report_written", "report_signed")
-VERDICT_ORDER = {"pass": 0, "warn": 1, "incomplete": 2, "fail": 3, "error": 4}
-
-
-@dataclass(frozen=True)
-class StepInfo:
-    procedure: str
-    id: str
-    kind: str
-    title: str
-    outcome: str  # pass | warn | fail | error | pending
-    message: str
-    created_at: str
-    result: dict
-    spec: dict  # the resolved recipe step (tolerances, points ...)
 
 
 @dataclass(frozen=True)
@@ -107,7 +98,7 @@ class ReportData:
     operator: tuple[str, str]            # (id, printed name)
     instrument: tuple[str, str]          # (model, serial)
     procedures: list[ProcedureInfo]
-    steps: list[StepInfo]
+    steps: list[StepOutcome]
     verdict: str
     fields: dict[str, dict[str, list[float]]]
     provenance: dict[str, dict]
@@ -127,17 +118,11 @@ class ReportData:
     def n_observations(self) -> int:
         return len(self.observations)
 
-    def step(self, procedure: str, step_id: str) -> StepInfo | None:
+    def step(self, procedure: str, step_id: str) -> StepOutcome | None:
         for s in self.steps:
             if s.procedure == procedure and s.id == step_id:
                 return s
         return None
-
-
-def canonical(obj: Any) -> str:
-    from fieldcal.store.audit import canonical_json
-
-    return canonical_json(obj)
 
 
 def report_id_for(campaign: str, basis_head: str, supersedes: str | None, reason: str | None = None,
@@ -150,7 +135,7 @@ def report_id_for(campaign: str, basis_head: str, supersedes: str | None, reason
         parts.append((reason or "").strip())  # two amendments with different reasons differ
     if rendering:
         parts.append(rendering)
-    h = hashlib.sha256(canonical(parts).encode()).hexdigest()
+    h = hashlib.sha256(canonical_json(parts).encode("utf-8")).hexdigest()
     return "FC-" + h[:16].upper()
 
 
@@ -166,27 +151,7 @@ def _verdict(outcomes: list[str]) -> str:
     if not outcomes:
         return "incomplete"
     mapped = ["incomplete" if o == "pending" else o for o in outcomes]
-    return max(mapped, key=lambda o: VERDICT_ORDER[o])
-
-
-def _plans(campaign) -> list[tuple]:
-    """(recipe, params, resolved steps) per procedure, as ``procedure.run.plan`` loads them,
-    without the step engine (which would load numpy and scipy for nothing)."""
-    from fieldcal.errors import RecipeError
-    from fieldcal.procedure.load import load_recipe, parameter_values, resolve_path, resolved_steps
-
-    out = []
-    for i, entry in enumerate(campaign.manifest.procedures):
-        try:
-            loaded = load_recipe(resolve_path(entry.run, campaign.folder))
-        except RecipeError as exc:
-            if not exc.context:
-                exc.context = campaign.where("procedures", i, "run")
-            raise
-        params = parameter_values(loaded, entry.parameters,
-                                  campaign.where("procedures", i, "parameters"))
-        out.append((loaded, params, resolved_steps(loaded, params)))
-    return out
+    return worst_verdict(*mapped)
 
 
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
@@ -201,7 +166,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
     if not campaign.store_path.exists():
         raise StoreError("no campaign store yet", context=str(campaign.store_path),
                          hint=f"fieldcal run {folder} creates it")
-    plans = _plans(campaign)
+    plans = plan(campaign)  # the run's own loader: shared parameters, duplicates, stations
     with Store.open(campaign.store_path) as st:
         entries = st.audit_entries()
         if supersedes is not None:
@@ -222,15 +187,9 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
             run_sha = None
             for s in psteps:
                 latest = st.latest_step(loaded.name, s["id"])
-                if latest is None:
-                    steps.append(StepInfo(loaded.name, s["id"], s["kind"], s["title"], "pending",
-                                          "not run yet", "", {}, s))
-                else:
-                    steps.append(StepInfo(loaded.name, s["id"], s["kind"], s["title"],
-                                          latest.outcome, latest.message, latest.created_at,
-                                          latest.result, s))
-                if s["kind"] == "publish":
-                    prov = st.field_provenance(s["field"]) or {}
+                steps.append(StepOutcome.of(loaded.name, s, latest, pending="not run yet", spec=True))
+                for name in kinds.kind(s["kind"]).fields_published(s):
+                    prov = st.field_provenance(name) or {}
                     run_sha = prov.get("recipe_sha256", run_sha)
             procs.append(ProcedureInfo(loaded.name, loaded.recipe.version, loaded.recipe.title,
                                        loaded.sha256, run_sha))
@@ -273,10 +232,10 @@ def _file_sha256(path) -> str:
         return ""
 
 
-def _decisions(st, steps: list[StepInfo], entries: list) -> list[Decision]:
+def _decisions(st, steps: list[StepOutcome], entries: list) -> list[Decision]:
     """Exclusions, accepted deviations and superseded (remeasured) imports, in step order;
     who and when from their audit entries."""
-    from fieldcal.procedure.decisions import EXCLUDABLE, exclusions
+    from fieldcal.procedure.decisions import exclusions
 
     said = {}
     for e in entries:
@@ -287,7 +246,8 @@ def _decisions(st, steps: list[StepInfo], entries: list) -> list[Decision]:
             said[("s", d["import_id"])] = e
     out: list[Decision] = []
     for s in steps:
-        if s.kind in EXCLUDABLE:
+        k = kinds.get(s.kind)
+        if k is not None and k.exclude is not None:
             for point, reason in sorted(exclusions(st, s.procedure, s.id).items()):
                 e = said.get(("x", s.procedure, s.id, point))
                 out.append(Decision(s.procedure, s.id, point, "excluded from the fit",

@@ -21,12 +21,12 @@ DTD and entity declaration refused, as defusedxml does.
 from __future__ import annotations
 
 import hashlib
-import json
 import json.encoder
 import zipfile
 from dataclasses import dataclass, field
 
 from fieldcal.errors import InputError
+from fieldcal.store.audit import canonical_json
 from fieldcal.report.xlsxfile import check_zip, defused, file_sha256, read_cells  # noqa: F401
 
 ALGORITHM = "fieldcal-cells/v1"
@@ -178,8 +178,7 @@ def content_of(sinks: list[CellSink]) -> Content:
     for s in sinks:
         if s.sig is not None:
             sig, rows = s.sig, _signature_rows(s.cells)
-    top = json.dumps([ALGORITHM, [[t, d] for t, d in sheets.items()]], ensure_ascii=False,
-                     separators=(",", ":"))
+    top = canonical_json([ALGORITHM, [[t, d] for t, d in sheets.items()]])
     return Content(hashlib.sha256(top.encode("utf-8")).hexdigest(), sheets, sig, rows)
 
 

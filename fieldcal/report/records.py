@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from fieldcal.report.workbook import INT, MM, MM_COORD, Book, Print, Sheet
+from fieldcal.store.audit import canonical_json
 
 END_MARKER = "END OF REPORT"
 SIGNATURE_LABELS = ("Report id", "Campaign", "Audit-chain head", "Supersedes", "Reason",
@@ -154,8 +155,6 @@ DETAIL_CHUNK = 1500  # characters of an entry's detail per printed row (longer: 
 
 
 def audit(book: Book, data, max_rows: int) -> list[str]:
-    from fieldcal.store.audit import canonical_json
-
     def head(sh: Sheet, part: int) -> None:
         sh.title(f"Audit trail (append-only, hash-chained) up to {data.basis_head}")
         sh.row = 2

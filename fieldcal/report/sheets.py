@@ -4,42 +4,14 @@ row helpers are in workbook.Sheet and the print set-up in layout (docs/report.md
 
 from __future__ import annotations
 
-from fieldcal.report.layout import BOLD, CELL, HEAD, VERDICT_FILLS, Style
+from fieldcal.core.tolerance import WARN_FRACTION, judge_limit
+from fieldcal.report.layout import VERDICT_FILLS, Style
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 AXES = ("x", "y", "z")
 NOT_JUDGED = "recorded, not judged"
 VERDICT_RULE = ("overall verdict: the worst outcome of all steps (pass < warn < incomplete < fail "
                 "< error); a step not yet run makes the report incomplete")
-
-
-def _warn_fraction() -> float:
-    from fieldcal.core.tolerance import WARN_FRACTION
-
-    return WARN_FRACTION
-
-
-def rule_of(step) -> tuple[str, float | None, float | None, str]:
-    """(what is compared, tolerance 1 mm, tolerance 2 mm, the decision rule) of a step."""
-    spec, res, wf = step.spec, step.result, _warn_fraction()
-    if step.kind in ("average", "check"):
-        tol = res.get("round_tol", res.get("tol", spec.get("round_tol", spec.get("tol"))))
-        what = ("max |deviation from the mean of the rounds| per point and axis"
-                if step.kind == "average" else "repeatability of the rounds per point and axis")
-        return what, _f(tol), None, (f"<= {_g(tol)} mm passes; over {wf:g} x {_g(tol)} mm warns; "
-                                     f"over {_g(tol)} mm fails")
-    if step.kind in ("locate", "transfer"):
-        fits = res.get("fits") or []
-        rule = fits[0]["rule"] if fits else ""
-        return ("best-fit RMS and max |residual| of the fit points, each round",
-                _f(spec.get("rms_tol")), _f(spec.get("max_tol")), rule)
-    if step.kind == "consistency":
-        return ("inside vs outside per check point and axis: |mean difference| and the largest "
-                "mutual difference", _f(res.get("mean_tol", spec.get("mean_tol"))),
-                _f(res.get("all_tol", spec.get("all_tol"))), res.get("rule", ""))
-    if "rule" in res:
-        return step.kind, None, None, str(res["rule"])
-    return "", None, None, NOT_JUDGED
 
 
 def _f(v):
@@ -52,6 +24,20 @@ def _f(v):
 def _g(v) -> str:
     f = _f(v)
     return f"{f:g}" if f is not None else "?"
+
+
+def rule_of(step) -> tuple[str, float | None, float | None, str]:
+    """(what is compared, tolerance 1 mm, tolerance 2 mm, the decision rule) of a step: the
+    step kind's own rule (fieldcal/procedure/kinds), else the rule recorded with its result."""
+    from fieldcal.procedure import kinds
+
+    kind = kinds.get(step.kind)
+    ruled = kind.rule(step.spec, step.result) if kind is not None else None
+    if ruled is not None:
+        return ruled
+    if "rule" in step.result:
+        return step.kind, None, None, str(step.result["rule"])
+    return "", None, None, NOT_JUDGED
 
 
 SUMMARY_WIDTHS = (24, 16, 16, 12, 20, 16, 17, 16)   # landscape: 137 units
@@ -213,6 +199,20 @@ def consistency_summary(sh: Sheet, data) -> None:
                       _f(res.get("all_tol"))], spans, [None, None, INT], outcome=mv.get("outcome"))
 
 
+def _logo(sh: Sheet, path) -> None:
+    from fieldcal.errors import InputError
+
+    try:
+        from openpyxl.drawing.image import Image
+        img = Image(str(path))
+    except ImportError:
+        raise InputError("the report template names a logo, which needs Pillow",
+                         context=str(path), hint="pip install pillow, or set logo: null") from None
+    except Exception as exc:  # noqa: BLE001 - Pillow's many errors on a bad image
+        raise InputError(f"cannot read the logo: {exc}", context=str(path)) from None
+    sh.images.append((img, "H1"))
+
+
 TABLE_NO = {"external": 1, "inner/multipoint": 2, "inner/two-point-level": 3, "inner/two-station": 4}
 FIELD_WIDTHS = (16, 13, 13, 13, 11, 11, 11, 9)        # portrait: 97 units (scaled to fit)
 FIELD_DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
@@ -253,7 +253,7 @@ def field_sheet(sh: Sheet, data, name: str) -> None:
     sh.kv("Round tolerance", tol)
     if src is not None:
         sh.kv("Averaging step", f"{src.id}: {mark(src.outcome)}")
-    wf = _warn_fraction()
+    wf = WARN_FRACTION
     if tol is not None:
         sh.kv("Decision rule", f"max |deviation| <= {tol:g} mm per axis passes; over {wf:g} x "
               f"{tol:g} mm warns; over {tol:g} mm fails")
@@ -266,8 +266,7 @@ def field_sheet(sh: Sheet, data, name: str) -> None:
     for p, xyz in points.items():
         dev = max_dev.get(p) or [None, None, None]
         worst = max((d for d in dev if d is not None), default=None)
-        outcome = ("" if tol is None or worst is None else "fail" if worst > tol
-                   else "warn" if worst > wf * tol else "pass")
+        outcome = "" if tol is None or worst is None else judge_limit(worst, tol)
         sh.line([p, *xyz[:3], *dev[:3], mark(outcome)],
                 [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM], outcome=outcome)
     sh.skip()
@@ -366,7 +365,7 @@ def selfcal(sh: Sheet, data) -> None:
         sh.kv("Degrees of freedom", res.get("dof"), INT)
         sh.kv("Distance sigma (default)", res.get("sigma_d"))
         sh.kv("Decision rule", f"largest |computed - measured distance| <= "
-              f"{_g(res.get('residual_tol'))} mm passes; over {_warn_fraction():g} x that warns; "
+              f"{_g(res.get('residual_tol'))} mm passes; over {WARN_FRACTION:g} x that warns; "
               "over it fails")
         sh.skip()
         v = res.get("layout_verdict") or {}

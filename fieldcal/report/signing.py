@@ -18,20 +18,17 @@ from __future__ import annotations
 
 import base64
 import json
-from datetime import datetime, timezone
 from pathlib import Path
 
 from fieldcal import __version__
 from fieldcal.errors import InputError, SignatureError
+from fieldcal.fileio import atomic_write
+from fieldcal.store.audit import canonical_json, utc_now
 
 SIG_FORMAT = "fieldcal-signatures/v1"
 PAYLOAD_TYPE = "application/vnd.in-toto+json"
 STATEMENT_TYPE = "https://in-toto.io/Statement/v1"
 PREDICATE_TYPE = "https://fieldcal.dev/report-signature/v1"
-
-
-def now_utc() -> str:
-    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def sig_path_for(report) -> Path:
@@ -67,7 +64,7 @@ def statement(report_name: str, sha256: str, signer, meaning: str, signed_at: st
 
 
 def envelope(stmt: dict, signer) -> dict:
-    body = json.dumps(stmt, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    body = canonical_json(stmt).encode("utf-8")
     sig = signer.private_key.sign(pae(PAYLOAD_TYPE, body))
     return {"payloadType": PAYLOAD_TYPE, "payload": base64.b64encode(body).decode(),
             "signatures": [{"keyid": signer.key_id, "sig": base64.b64encode(sig).decode()}]}
@@ -94,7 +91,6 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
     """Sign the report's exact bytes; create or extend REPORT.sig.json (atomically)."""
     from fieldcal.report import digest
     from fieldcal.report.keys import check_meaning
-    from fieldcal.report.workbook import write_bytes_atomic
 
     report = Path(report)
     check_meaning(signer.meanings, meaning, signer.key_id)
@@ -117,10 +113,10 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
             if subj != sha256:
                 raise SignatureError("the existing signatures are for other bytes than this "
                                      "report", context=str(sp), hint="fieldcal verify REPORT")
-    stmt = statement(report.name, sha256, signer, meaning, signed_at or now_utc(), content,
+    stmt = statement(report.name, sha256, signer, meaning, signed_at or utc_now(whole_seconds=True), content,
                      fields, supersedes, reason, visible)
     doc["envelopes"].append(envelope(stmt, signer))
-    write_bytes_atomic(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
+    atomic_write(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
     return sp
 
 
@@ -191,7 +187,7 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
         if not st.has_audit_hash(head):
             raise SignatureError("the report's audit-chain head is not in this campaign's store",
                                  context=str(folder), hint="pass the report's own campaign")
-        signed_at = now_utc()
+        signed_at = utc_now(whole_seconds=True)
         sp = add_signature(report, signer, meaning, content, sha, signed_at, False,
                            supersedes, reason)
         st.audit(signer.id, "report_signed", audit_detail(

@@ -556,9 +556,3 @@ def save(book, path) -> Path:
     wb = book.wb if isinstance(book, Book) else book
     return atomic_write(path, wb.save)
 
-
-def write_bytes_atomic(path, data: bytes) -> Path:
-    """Same discipline for any small file fieldcal writes (signature files, keyrings)."""
-    from fieldcal.fileio import atomic_write
-
-    return atomic_write(path, data)

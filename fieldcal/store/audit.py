@@ -36,19 +36,30 @@ class AuditEntry:
     hash: str
 
 
-def utc_now() -> str:
-    """UTC time as ISO-8601 with microseconds and a 'Z': 2024-05-01T12:00:00.123456Z."""
-    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+def utc_now(whole_seconds: bool = False) -> str:
+    """The one clock: UTC time as ISO-8601 with a 'Z', with microseconds
+    (2024-05-01T12:00:00.123456Z: the store, the audit trail) or in whole seconds
+    (2024-05-01T12:00:00Z: signatures and keys)."""
+    now = datetime.now(timezone.utc)
+    return now.strftime("%Y-%m-%dT%H:%M:%SZ" if whole_seconds else "%Y-%m-%dT%H:%M:%S.%fZ")
 
 
-def canonical_json(obj: Any) -> str:
-    """Canonical JSON: sorted keys, no spaces, UTF-8 text kept (ensure_ascii=False).
+def whole_seconds(stamp: str) -> str:
+    """A :func:`utc_now` time in whole seconds (the same instant, truncated)."""
+    return stamp[:19] + "Z"
 
-    Floats use Python's shortest round-trip repr, so they decode bit-exact. Raises
-    StoreError on anything JSON cannot encode.
+
+def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
+    """Canonical JSON, the one encoding behind every digest and signature: sorted keys, no
+    spaces, text kept as UTF-8 (``ascii_only``: non-ASCII text escaped as \\uXXXX, the
+    encoding of the step reuse digests).
+
+    Floats use Python's shortest round-trip repr, so they decode bit-exact. ``default``
+    turns what JSON cannot encode into something it can; without it such a value raises
+    StoreError.
     """
     try:
-        return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+        return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=ascii_only, default=default)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"value is not JSON-serialisable: {exc}",
                          hint="pass dicts, lists, str, int, float, bool or None") from exc

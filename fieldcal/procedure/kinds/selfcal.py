@@ -1,28 +1,42 @@
-"""Step kinds for laser multilateration: the distance table and the self-calibration."""
+"""``selfcal``: station coordinates (3-2-1 datum) with covariance from a distance table."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 
-from fieldcal.core.tolerance import WARN_FRACTION
+from fieldcal.core import layout as lay
+from fieldcal.core.selfcal import calibrate
+from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
-from fieldcal.procedure.steps import StepOutput, _tol, step_kind
+from fieldcal.multilat import self_calibrate
+from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
+
+KIND = "selfcal"
+REFS = {"distances": ("distances",)}
+PANEL = "points"
 
 
-@step_kind("distances", needs=("operator",), produces="station-to-station distances, mm")
-def distances_step(ctx, step) -> StepOutput:
-    data = ctx.operator.distances(ctx, step)
-    return StepOutput("pass", f"{len(data['records'])} distances from {data['file']}", data)
+class SelfCalStep(StepModel):
+    kind: Literal["selfcal"]
+    distances: str
+    stations: Names
+    sigma_d: Num
+    residual_tol: Num
 
 
-@step_kind("selfcal", needs=("distances",), produces="station coordinates (3-2-1 datum) with covariance")
-def selfcal_step(ctx, step) -> StepOutput:
+Step = SelfCalStep
+
+
+def panel_title(values: dict) -> str:
+    return "station coordinates, datum 3-2-1 (mm)"
+
+
+def run(ctx, step) -> StepOutput:
     """Self-calibration (domain.md §8) with acceptance on the distance residuals."""
-    from fieldcal.core.propagation import propagate
-    from fieldcal.core.selfcal import calibrate, observations
-
-    sigma_d = _tol(step["sigma_d"])
-    tol = _tol(step["residual_tol"])
+    sigma_d = tol_mm(step["sigma_d"])
+    tol = tol_mm(step["residual_tol"])
     records = [tuple(r) for r in ctx.values[step["distances"]]["records"]]
     order = list(step["stations"])
     present = {str(r[0]).strip() for r in records} | {str(r[1]).strip() for r in records}
@@ -30,15 +44,10 @@ def selfcal_step(ctx, step) -> StepOutput:
     if unknown:
         raise InputError(f"distances name stations not in the recipe's stations: {', '.join(unknown)}",
                          hint=f"stations: {', '.join(order)}")
-    res = calibrate(observations(records, sigma_default=sigma_d, order=order))
-    summaries, _ = propagate(res, ("sequential", "rigorous"))
+    run = self_calibrate(records, sigma_d=sigma_d, propagation="both", order=order)
+    res, summaries = run.result, run.summaries
     worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
-    outcome = "fail" if worst_res > tol else "warn" if worst_res > WARN_FRACTION * tol else "pass"
-    labels, count = [], {}
-    for k in range(len(res.residuals)):
-        lab = res.observations.pair_label(k)
-        count[lab] = count.get(lab, 0) + 1
-        labels.append(lab if count[lab] == 1 else f"{lab}#{count[lab]}")  # repeated distances, as selfcal --json
+    outcome = judge_limit(worst_res, tol)
     points = {n: res.coordinates[k].tolist() for k, n in enumerate(res.names)}
     sig = {m: {n: s.sigma[k].tolist() for k, n in enumerate(res.names)} for m, s in summaries.items()}
     vsum = {m: s.variance_sum for m, s in summaries.items()}
@@ -55,7 +64,7 @@ def selfcal_step(ctx, step) -> StepOutput:
         "sigma": sig,
         "variance_sum": vsum,
         "inner_constraint_trace": res.inner_trace,
-        "residuals": dict(zip(labels, res.residuals.tolist())),
+        "residuals": run.residuals,  # labelled as selfcal --json
         "method": res.method,
         "dof": res.dof,
         "s0": res.s0,
@@ -73,9 +82,6 @@ def layout_verdict(res, sigma_d: float) -> dict:
     Criterion: the rigorous variance sum sigma_m^2 (paper eq. 8, 3-2-1 datum) and the
     inner-constraint trace, all for the same sigma_d. Only for 4 stations (the paper's case).
     """
-    from fieldcal.core import layout as lay
-    from fieldcal.core.selfcal import calibrate
-
     if len(res.names) != 4:
         return {"available": False, "reason": "the standard layouts have 4 stations; this network has "
                 f"{len(res.names)}"}
