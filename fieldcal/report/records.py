@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import math
 
-from fieldcal.report.workbook import INT, MM, MM_COORD, Book, Print, Sheet
+from fieldcal.report.book import Book
+from fieldcal.report.layout import Print
+from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 from fieldcal.store.audit import canonical_json
 
 END_MARKER = "END OF REPORT"

@@ -20,8 +20,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable
 
-from fieldcal.report.layout import (PAGE_HEIGHT_PT, PAGE_WIDTH, ROW_PT, BOLD, CAPTION, CELL, CELL_WRAP, HEAD, LABEL, LINE_PT, PLAIN, TITLE, WRAP, Print,
-                                    Style, Styles, lines_needed, outcome_fill, page_setup)
+from fieldcal.report.layout import (BOLD, CAPTION, CELL, HEAD, LABEL, LINE_PT, PAGE_HEIGHT_PT,
+                                    PAGE_WIDTH, PLAIN, ROW_PT, TITLE, WRAP, Print, Style,
+                                    lines_needed, outcome_fill)
 
 MM = '0.0000" mm"'
 MM_COORD = '0.000" mm"'
@@ -283,217 +284,6 @@ def with_fmt(style: Style, fmt: str) -> Style:
     return got
 
 
-class Book:
-    """The write-only workbook being rendered, and the content digest of what it writes
-    (docs/report.md): every cell goes through :meth:`_emit`, which feeds the digest the
-    same line the reader of the saved file computes."""
-
-    def __init__(self, header: dict) -> None:
-        from openpyxl import Workbook
-
-        self.wb = Workbook(write_only=True)
-        self.styles = Styles(self.wb)
-        self.header = header
-        self.taken: set[str] = set()
-        self.sinks: list = []
-
-    def sheet(self, name: str, pr: Print = Print()) -> Sheet:
-        title = safe_title(name, self.taken)
-        return Sheet(self.wb.create_sheet(title), title, pr)
-
-    def write(self, sh: Sheet, keep_open: bool = False):
-        """Write the composed sheet out (page setup, widths, rows, merges, charts); with
-        ``keep_open`` return its row writer, for more rows (:meth:`stream`)."""
-        from openpyxl.worksheet.pagebreak import Break
-
-        from fieldcal.report.digest import CellSink
-
-        ws = sh.ws
-        self._prepare(ws, sh.col_widths, replace(sh.print, repeat_rows=sh.repeat))
-        for rng in sh.merges:
-            ws.merged_cells.add(rng)
-        for r in sh.breaks:
-            ws.row_breaks.append(Break(id=r))
-        for chart, anchor in sh.charts:
-            ws.add_chart(chart, anchor)
-        for img, anchor in sh.images:
-            ws.add_image(img, anchor)
-        sink = CellSink(sh.name)
-        self.sinks.append(sink)
-        rows = _Rows(self, ws, sink)
-        last = max(sh.cells, default=0)
-        for r in range(1, last + 1):
-            rows.row(r, sh.cells.get(r), sh.heights.get(r))
-        sh.cells = {}
-        return rows if keep_open else None
-
-    def _prepare(self, ws, widths, pr: Print) -> None:
-        from openpyxl.utils import get_column_letter
-
-        for i, w in enumerate(widths, start=1):
-            ws.column_dimensions[get_column_letter(i)].width = w
-        page_setup(ws, pr, self.header)
-
-    def stream(self, name: str, pr: Print, head, widths, rows, fmts, max_rows: int,
-               wrap: Iterable[int] = ()) -> list[str]:
-        """A big table streamed straight to the file: ``head(sheet, part)`` writes the rows
-        above the data (title, notes, the header row last), ``rows`` yields lists of values.
-        When a sheet would pass ``max_rows`` rows the table goes on in "<name> (2)" and so
-        on, each with the same head. Columns in ``wrap`` (1-based) wrap their text, and a
-        row is made as high as they need. Returns the titles of the sheets written."""
-        titles = []
-        it = iter(rows)
-        wrap = [c for c in wrap if c <= len(fmts)]
-        part = 1
-        while True:
-            sh = self.sheet(name if part == 1 else f"{name} ({part})", pr)
-            sh.widths(*widths)
-            head(sh, part)
-            r = sh.row - 1
-            sh.repeat = (r, r)
-            out = self.write(sh, keep_open=True)
-            st = [with_fmt(CELL_WRAP if c in wrap else CELL, f or MM)
-                  for c, f in enumerate(fmts, start=1)]
-            full = False
-            for values in it:
-                r += 1
-                lines = 1
-                for c in wrap:
-                    v = values[c - 1] if c - 1 < len(values) else None
-                    if isinstance(v, str) and len(v) > 8:
-                        lines = max(lines, lines_needed(v, sh.col_widths[c - 1]))
-                row = {}
-                for c, v in enumerate(values, start=1):
-                    if v is None:
-                        continue
-                    if isinstance(v, (int, float)) and not isinstance(v, bool):
-                        row[c] = (v, "n", st[c - 1]) if math.isfinite(v) else ("n/a", "s", st[c - 1])
-                    else:
-                        row[c] = (clean_text(v), "s", st[c - 1])
-                out.row(r, row, lines * LINE_PT + 3 if lines > 1 else None)
-                if r >= max_rows:
-                    full = True
-                    break
-            titles.append(sh.name)
-            if not full:
-                return titles
-            try:  # is there another row at all?
-                first = next(it)
-            except StopIteration:
-                return titles
-            it = _chain(first, it)
-            part += 1
-
-    def content(self):
-        from fieldcal.report.digest import content_of
-
-        return content_of(self.sinks)
-
-
-def _xml_text(s: str) -> str:
-    return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
-
-
-def _sheet_data(writer):
-    """openpyxl's write-only row loop, taking ready XML: ``<sheetData>`` then each piece sent
-    in, ``</sheetData>`` when closed (as WriteOnlyWorksheet._write_rows does)."""
-    xf = writer.xf.send(True)
-    out = xf._file
-    with xf.element("sheetData"):
-        try:
-            while True:
-                out((yield))
-        except GeneratorExit:
-            pass
-    writer.xf.send(None)
-
-
-class _Rows:
-    """Writes one write-only sheet's rows and feeds each cell to the digest sink. With
-    openpyxl's own XML writer (et_xmlfile) rows go in as XML text, built here: 5-10 times
-    faster than cell objects, which matters at 200,000 rows; with lxml present openpyxl's
-    cells are used. Either way a cell is ``<c r s t><v>`` or an inline string, as openpyxl
-    writes it, and the digest sees exactly the text stored."""
-
-    def __init__(self, book: Book, ws, sink) -> None:
-        from openpyxl.xml import LXML
-
-        self.book, self.ws, self.sink = book, ws, sink
-        self.raw = not LXML
-        self.letters: list[str] = [""]
-        if self.raw:
-            ws._get_writer()
-            self.g = _sheet_data(ws._writer)
-            next(self.g)
-            ws._rows = self.g  # ws.close() (at save) ends sheetData and writes the tail
-
-    def _letter(self, c: int) -> str:
-        from openpyxl.utils import get_column_letter
-
-        while len(self.letters) <= c:
-            self.letters.append(get_column_letter(len(self.letters)))
-        return self.letters[c]
-
-    def row(self, r: int, row: dict | None, height: float | None = None) -> None:
-        if not self.raw:
-            return self._cells(r, row, height)
-        sid, add = self.book.styles.sid, self.sink.add
-        ht = f' ht="{height:g}" customHeight="1"' if height else ""
-        parts = [f'<row r="{r}"{ht}>']
-        for c in sorted(row or ()):
-            value, kind, st = row[c]
-            ref = f"{self._letter(c)}{r}"
-            s = sid(st)
-            s_attr = f' s="{s}"' if s else ""
-            if value is None or value == "":
-                parts.append(f'<c r="{ref}"{s_attr}/>')
-            elif kind == "n":
-                txt = "%.16g" % value  # openpyxl's safe_string
-                parts.append(f'<c r="{ref}"{s_attr} t="n"><v>{txt}</v></c>')
-                add(r, c, "n", repr(float(txt)))
-            else:
-                sp = ' xml:space="preserve"' if value != value.strip() else ""
-                parts.append(f'<c r="{ref}"{s_attr} t="inlineStr"><is><t{sp}>{_xml_text(value)}'
-                             '</t></is></c>')
-                add(r, c, "s", value)
-        parts.append("</row>")
-        self.g.send("".join(parts))
-
-    def _cells(self, r: int, row: dict | None, height: float | None) -> None:
-        from copy import copy
-
-        from openpyxl.cell import WriteOnlyCell
-        from openpyxl.compat.strings import safe_string
-
-        ws = self.ws
-        if height:
-            ws.row_dimensions[r].height = height
-        if not row:
-            ws.append([])
-        else:
-            out: list = [None] * max(row)
-            array = self.book.styles.array
-            for c, (value, kind, st) in row.items():
-                cell = WriteOnlyCell(ws)
-                if st is not PLAIN:
-                    cell._style = copy(array(st))
-                if value is not None:
-                    cell._value = value
-                    cell.data_type = kind  # text stays text, whatever it starts with
-                    if kind == "n":
-                        self.sink.add(r, c, "n", repr(float(safe_string(value))))
-                    elif value != "":
-                        self.sink.add(r, c, "s", value)
-                out[c - 1] = cell
-            ws.append(out)
-        if height:
-            del ws.row_dimensions[r]  # written: keep memory flat
-
-
-def _chain(first, rest):
-    yield first
-    yield from rest
-
 def safe_title(name: str, taken: set[str]) -> str:
     """A valid, unique sheet title (31 characters, none of []:*?/\\)."""
     t = "".join("-" if ch in '[]:*?/\\' else ch for ch in clean_text(name)).strip("'") or "Sheet"
@@ -507,11 +297,12 @@ def safe_title(name: str, taken: set[str]) -> str:
     return t
 
 
-def render(data, branding, signatures: list[dict] | None = None) -> Book:
+def render(data, branding, signatures: list[dict] | None = None):
     """The report of ``data`` (ReportData) as a write-only Book; only the sheets that apply,
     in this order: Summary, the field sheets, Consistency, Self-calibration, Fits, Imports,
     Observations (more sheets past Excel's row limit), Audit, Signature (docs/report.md)."""
     from fieldcal.report import records, sheets
+    from fieldcal.report.book import Book
 
     sigs = signatures or []
     book = Book({"report_id": data.report_id, "campaign": data.campaign,
@@ -553,6 +344,6 @@ def save(book, path) -> Path:
     fsync, rename."""
     from fieldcal.fileio import atomic_write
 
-    wb = book.wb if isinstance(book, Book) else book
+    wb = getattr(book, "wb", book)  # a Book, or an openpyxl Workbook
     return atomic_write(path, wb.save)
 
