@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "fieldcal.cli.fit",
     "fieldcal.cli.imports",
     "fieldcal.cli.multilat",
+    "fieldcal.cli.network",
     "fieldcal.cli.report",
 )
 

@@ -88,3 +88,65 @@ def cartesian_cov(hvd: np.ndarray, cov_hvd: np.ndarray) -> np.ndarray:
     xyz = from_spherical(hvd)
     J = np.linalg.inv(hvd_jacobian(xyz))
     return J @ cov_hvd @ np.transpose(J, (0, 2, 1))
+
+
+def write_example(folder, seed: int = 4, n_stations: int = 4, n_points: int = 12) -> list[str]:
+    """A small levelled network as exports + network.yaml (templates/network is made by this).
+
+    ST1, ST2: spherical readings (name,hz,v,d; gon, ccw, zenith, metres); the others Cartesian
+    station-frame tables (name,x,y,z in mm); one scale bar table (from,to,distance,sigma in mm).
+    """
+    import os
+
+    net, truth = simulate_network(n_stations, n_points, seed=seed, hall_mm=(16000.0, 8000.0, 3000.0), distances=2,
+                                  sigma_dist_mm=0.005)
+    os.makedirs(folder, exist_ok=True)
+    names = [f"P{j + 1:02d}" for j in range(n_points)]
+    written = []
+    for i, spec in enumerate(net.stations):
+        sel = np.flatnonzero(net.shots.station == i)
+        path = os.path.join(folder, f"{spec.name.lower()}.csv")
+        with open(path, "w", encoding="utf-8") as fh:
+            if i < 2:
+                fh.write("name,hz,v,d\n")
+                for k in sel:
+                    hz, v, d = net.shots.hvd[k]
+                    fh.write(f"{names[net.shots.point[k]]},{(hz * 200 / np.pi) % 400:.8f},{v * 200 / np.pi:.8f},"
+                             f"{d / 1000:.8f}\n")
+            else:
+                fh.write("name,x,y,z\n")
+                for k in sel:
+                    x, y, z = net.shots.xyz[k]
+                    fh.write(f"{names[net.shots.point[k]]},{x:.5f},{y:.5f},{z:.5f}\n")
+        written.append(path)
+    path = os.path.join(folder, "scalebars.csv")
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("from,to,distance,sigma\n")
+        for a, b, d, s in zip(net.distances.i, net.distances.j, net.distances.d_mm, net.distances.sigma_mm):
+            fh.write(f"{names[a]},{names[b]},{d:.5f},{s}\n")
+    written.append(path)
+    lines = ["# fieldcal network adjustment: fieldcal adjust network.yaml   (docs/network.md)",
+             "# Simulated: 4 levelled Leica AT500-class stations measuring 12 points, one scale bar table.",
+             "network: EXAMPLE-4",
+             "instrument: {model: leica-at500}     # or sigma_hz_arcsec, sigma_v_arcsec, sigma_transverse_mm, ...",
+             "stations:"]
+    for i, spec in enumerate(net.stations):
+        lines.append(f"  {spec.name}:")
+        lines.append(f"    exports: [{spec.name.lower()}.csv]")
+        if i < 2:
+            lines.append("    format: spherical")
+            lines.append("    angles: gon")
+            lines.append("    hz: ccw")
+            lines.append("    vertical: zenith")
+            lines.append("    units: m")
+        else:
+            lines.append("    format: csv")
+            lines.append("    units: mm")
+        lines.append("    levelled: true")
+    lines += ["datum:", "  free: [P01, P02, P03, P04]        # or free: all | fixed: nominals.csv | station: ST1",
+              "distances: [scalebars.csv]", ""]
+    path = os.path.join(folder, "network.yaml")
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines))
+    written.append(path)
+    return written

@@ -74,6 +74,7 @@ class Network:
     shots: Shots
     distances: Distances
     datum: Datum
+    context: str = ""            # where the datum is stated (for messages)
 
     def describe(self, what: str, index: int) -> str:
         if what == "point":

@@ -1,0 +1,1 @@
+"""network.yaml, imports and results around the core network adjustment (docs/network.md)."""

@@ -1,0 +1,235 @@
+"""Results of ``fieldcal adjust``: the --json object (a contract), CSV files and rich tables.
+
+Lengths mm, covariances mm^2 (a priori, sigma0 = 1), angle residuals and MDBs in arcsec,
+distance residuals in mm; the frame is the datum's (docs/network.md).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+
+import numpy as np
+
+from fieldcal import __version__
+from fieldcal.core.instrument import ARCSEC
+from fieldcal.core.network import LEVELLED
+from fieldcal.core.network.stats import K95_3D
+
+ANGLE_KINDS = ("hz", "v", "level_x", "level_y")
+
+
+def _unit(kind: str) -> float:
+    return 1.0 / ARCSEC if kind in ANGLE_KINDS else 1.0
+
+
+def _f(x):
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def station_rows(res) -> list[dict]:
+    net = res.network
+    out = []
+    counts = np.bincount(net.shots.station[res.active], minlength=len(net.stations))
+    for i, spec in enumerate(net.stations):
+        C = res.stations_cov[i]
+        pos = np.sqrt(np.clip(np.diag(C)[:3], 0, None))
+        if spec.kind == LEVELLED:
+            rot = [0.0, 0.0, float(np.sqrt(max(C[3, 3], 0.0)) / ARCSEC)]
+        else:
+            rot = (np.sqrt(np.clip(np.diag(C)[3:6], 0, None)) / ARCSEC).tolist()
+        R = res.state.R[i]
+        row = {"name": spec.name, "position": res.state.c[i].tolist(), "rotation": R.tolist(),
+               "levelled": spec.kind == LEVELLED, "sigma_position": pos.tolist(), "sigma_rotation_arcsec": rot,
+               "kind": spec.kind, "shots": int(counts[i]),
+               "tilt_arcsec": float(np.arccos(np.clip(R[2, 2], -1, 1)) / ARCSEC)}
+        if spec.range_scale:
+            row["range_scale_ppm"] = float(res.state.scale[i] * 1e6)
+            row["sigma_range_scale_ppm"] = float(np.sqrt(max(C[-1, -1], 0.0)) * 1e6)
+        out.append(row)
+    return out
+
+
+def point_rows(res) -> list[dict]:
+    net = res.network
+    cov = res.points_cov
+    ell = res.ellipsoids_95()
+    act = res.active
+    pairs = np.unique(np.column_stack([net.shots.point[act], net.shots.station[act]]), axis=0)
+    n_st = np.bincount(pairs[:, 0], minlength=len(net.point_names))
+    return [{"name": n, "xyz": res.points_xyz[j].tolist(), "cov": cov[j].tolist(),
+             "sigma": np.sqrt(np.clip(np.diag(cov[j]), 0, None)).tolist(), "ellipsoid_95": ell[j].tolist(),
+             "stations": int(n_st[j])} for j, n in enumerate(net.point_names)]
+
+
+def observation_rows(res) -> list[dict]:
+    r = res.rows
+    out = []
+    for i, kind in enumerate(r["kind"]):
+        u = _unit(kind)
+        out.append({"station": r["station"][i], "point": r["point"][i], "kind": kind,
+                    "residual": _f(r["residual"][i] * u), "w": _f(r["w"][i]), "redundancy": _f(r["redundancy"][i]),
+                    "mdb": _f(r["mdb"][i] * u), "outlier": bool(r["outlier"][i]),
+                    "tau": _f(r["tau"][i]), "estimated_error": _f(r["estimated_error"][i] * u),
+                    "mdb_effect_mm": _f(r["mdb_effect_mm"][i]), "removed": bool(r["removed"][i]),
+                    "where": r["where"][i]})
+    return out
+
+
+def outlier_rows(res) -> list[dict]:
+    out = []
+    for rm in res.removed:
+        out.append({"station": rm["station"], "point": rm["point"], "kind": rm["kind"], "w": rm["w"],
+                    "estimated_error": rm["estimated_error"] * _unit(rm["kind"]), "removed": True,
+                    "where": rm["where"]})
+    r = res.rows
+    for i in np.flatnonzero(res.flagged()):
+        kind = r["kind"][i]
+        out.append({"station": r["station"][i], "point": r["point"][i], "kind": kind, "w": float(r["w"][i]),
+                    "estimated_error": float(r["estimated_error"][i] * _unit(kind)), "removed": False,
+                    "where": r["where"][i]})
+    return out
+
+
+def to_json(res, loaded) -> dict:
+    crit = res.critical
+    stations = {}
+    for row in station_rows(res):
+        name = row.pop("name")
+        stations[name] = row
+    points = {}
+    for row in point_rows(res):
+        name = row.pop("name")
+        points[name] = row
+    return {
+        "network": res.network.name, "converged": res.converged, "iterations": res.iterations,
+        "sigma0": res.sigma0, "dof": res.dof, "global_test": res.global_test,
+        "datum": {"kind": res.datum_kind, "points": res.datum_points, "reference_station": res.reference},
+        "points": points, "stations": stations, "observations": observation_rows(res),
+        "outliers": outlier_rows(res),
+        "critical_values": {"alpha": crit.alpha, "alpha_per_test": crit.alpha_i, "tests": crit.n_tests,
+                            "w": crit.w, "tau": crit.tau, "correction": "sidak", "delta0": crit.delta0},
+        "instruments": {name: (m.as_dict() if getattr(m, "stated", False) else {"model": m.name, "stated": False})
+                        for name, m in loaded.instruments.items()},
+        "variance_factors": res.variance_factors,
+        "ellipsoid_k": K95_3D,
+        "units": {"length": "mm", "cov": "mm^2", "angle_residual": "arcsec", "distance_residual": "mm",
+                  "covariance_scale": "a priori (sigma0 = 1)"},
+        "fieldcal_version": __version__,
+    }
+
+
+def _csv_text(header, rows) -> bytes:
+    from fieldcal.io.csvout import safe_cell
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    for row in rows:
+        w.writerow([safe_cell(v) if isinstance(v, str) else ("" if v is None else repr(v) if isinstance(v, float)
+                                                              else v) for v in row])
+    return buf.getvalue().encode("utf-8")
+
+
+def write_csv(res, folder: str) -> list[str]:
+    """points.csv, stations.csv, observations.csv in ``folder`` (created), atomically."""
+    from fieldcal.io.csvout import atomic_write
+
+    os.makedirs(folder, exist_ok=True)
+    pts = point_rows(res)
+    p_rows = [[p["name"], *p["xyz"], *p["sigma"], *p["ellipsoid_95"], p["cov"][0][1], p["cov"][0][2],
+               p["cov"][1][2], p["stations"]] for p in pts]
+    files = []
+    path = os.path.join(folder, "points.csv")
+    atomic_write(path, _csv_text(["name", "x", "y", "z", "sx", "sy", "sz", "e1_95", "e2_95", "e3_95",
+                                  "cov_xy", "cov_xz", "cov_yz", "stations"], p_rows))
+    files.append(path)
+    s_rows = [[s["name"], s["kind"], *s["position"], *s["sigma_position"], *s["sigma_rotation_arcsec"],
+               s["tilt_arcsec"], s.get("range_scale_ppm"), s["shots"]] for s in station_rows(res)]
+    path = os.path.join(folder, "stations.csv")
+    atomic_write(path, _csv_text(["name", "kind", "x", "y", "z", "sx", "sy", "sz", "s_rx_arcsec", "s_ry_arcsec",
+                                  "s_rz_arcsec", "tilt_arcsec", "range_scale_ppm", "shots"], s_rows))
+    files.append(path)
+    keys = ["station", "point", "kind", "residual", "w", "tau", "redundancy", "mdb", "mdb_effect_mm",
+            "estimated_error", "outlier", "removed", "where"]
+    o_rows = [[o[k] for k in keys] for o in observation_rows(res)]
+    path = os.path.join(folder, "observations.csv")
+    atomic_write(path, _csv_text(keys, o_rows))
+    files.append(path)
+    return files
+
+
+def render(out, top: int = 20) -> None:
+    """Rich tables on stdout; wide enough that nothing is cut when piped."""
+    import sys
+
+    from rich.console import Console
+    from rich.table import Table
+
+    res, js = out.result, out.json
+    con = Console(width=None if sys.stdout.isatty() else 200, highlight=False, soft_wrap=False,
+                  no_color=bool(os.environ.get("NO_COLOR")))
+    g = js["global_test"]
+    con.print(f"Network {js['network']}: {len(js['stations'])} stations, {len(js['points'])} points, "
+              f"{len(res.network.shots)} shots, {len(res.network.distances)} distances; "
+              f"datum {res.datum_kind} ({len(res.datum_points)} points"
+              f"{', reference ' + res.reference if res.reference else ''}); {res.iterations} iterations")
+    style = "green" if g["outcome"] == "pass" else "red"
+    lo = "-" if g["lower"] is None else f"{np.sqrt(g['lower'] / max(res.dof, 1)):.3f}"
+    hi = "-" if g["upper"] is None else f"{np.sqrt(g['upper'] / max(res.dof, 1)):.3f}"
+    con.print(f"sigma0 {res.sigma0:.4f} (accepted {lo} .. {hi}), redundancy {res.dof}, global test "
+              f"[{style}]{g['outcome'].upper()}[/{style}]; critical |w| {res.critical.w:.2f} "
+              f"(Sidak, {res.critical.n_tests} tests, alpha {res.critical.alpha:g})")
+    t = Table(title="Stations (network frame, mm)")
+    for c in ("station", "kind", "x", "y", "z", "sx", "sy", "sz", "s_rot (arcsec)", "tilt (arcsec)", "shots"):
+        t.add_column(c, justify="left" if c in ("station", "kind") else "right", no_wrap=True)
+    for name, s in js["stations"].items():
+        t.add_row(name, s["kind"], *(f"{v:.4f}" for v in s["position"]), *(f"{v:.4f}" for v in s["sigma_position"]),
+                  "/".join(f"{v:.2f}" for v in s["sigma_rotation_arcsec"]), f"{s['tilt_arcsec']:.1f}",
+                  str(s["shots"]))
+    con.print(t)
+    t = Table(title="Points (mm; ellipsoid semi-axes at 95 %)")
+    for c in ("point", "x", "y", "z", "sx", "sy", "sz", "e1", "e2", "e3", "stations"):
+        t.add_column(c, justify="left" if c == "point" else "right", no_wrap=True)
+    items = list(js["points"].items())
+    for name, p in items if len(items) <= 200 else items[:200]:
+        t.add_row(name, *(f"{v:.4f}" for v in p["xyz"]), *(f"{v:.4f}" for v in p["sigma"]),
+                  *(f"{v:.4f}" for v in p["ellipsoid_95"]), str(p["stations"]))
+    con.print(t)
+    if len(items) > 200:
+        con.print(f"(first 200 of {len(items)} points; all of them with --json or --csv DIR)")
+    obs = [o for o in js["observations"] if o["w"] is not None and not o["removed"]]
+    obs.sort(key=lambda o: -abs(o["w"]))
+    t = Table(title=f"Largest |w| ({min(top, len(obs))} of {len(obs)} observations; residuals arcsec or mm)")
+    for c in ("station", "point", "kind", "residual", "at target (um)", "w", "r", "MDB", "flag"):
+        t.add_column(c, justify="left" if c in ("station", "point", "kind", "flag") else "right", no_wrap=True)
+    dist_of = _target_distance(res)
+    for o in obs[:top]:
+        at = ""
+        if o["kind"] in ("hz", "v") and o["residual"] is not None:
+            d, v = dist_of.get((o["station"], o["point"]), (np.nan, np.nan))
+            lever = d * abs(np.sin(v)) if o["kind"] == "hz" else d
+            at = f"{o['residual'] * ARCSEC * lever * 1000:.1f}"
+        elif o["residual"] is not None:
+            at = f"{o['residual'] * 1000:.1f}"
+        t.add_row(str(o["station"] or "-"), str(o["point"] or "-"), o["kind"], f"{o['residual']:+.4f}",
+                  at, f"{o['w']:+.2f}", f"{o['redundancy']:.2f}", "-" if o["mdb"] is None else f"{o['mdb']:.4f}",
+                  "OUTLIER" if o["outlier"] else "")
+    con.print(t)
+    for o in js["outliers"]:
+        unit = "arcsec" if o["kind"] in ANGLE_KINDS else "mm"
+        verb = "removed" if o.get("removed") else "flagged"
+        con.print(f"{verb}: {o['station'] or '-'} -> {o['point']}: {o['kind'].upper() if o['kind'] == 'd' else o['kind']}"
+                  f" w = {o['w']:.1f}, estimated error {o['estimated_error']:+.4f} {unit}")
+    if res.variance_factors:
+        con.print("variance factors: " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(res.variance_factors.items())))
+
+
+def _target_distance(res) -> dict:
+    net = res.network
+    out = {}
+    for s, p, (_, v, d) in zip(net.shots.station, net.shots.point, net.shots.hvd):
+        out[(net.stations[int(s)].name, net.point_names[int(p)])] = (float(d), float(v))
+    return out

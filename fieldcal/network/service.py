@@ -1,0 +1,243 @@
+"""``fieldcal adjust`` and ``fieldcal export gama``: network.yaml -> imports -> the core adjustment
+(docs/network.md). One library call per command:
+
+    from fieldcal.network.service import run_adjust
+    out = run_adjust("network.yaml", alpha=0.05, snoop=True, csv_dir=None)
+    out.json, out.ok, out.result
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fieldcal.core.instrument import ARCSEC, InstrumentModel, is_unknown
+from fieldcal.core.network import (LEVEL_OBSERVED, LEVELLED, SIX_DOF, Adjustment, Datum, Distances, Network,
+                                   Options, Shots, StationSpec, adjust)
+from fieldcal.core.network.model import hvd_jacobian, to_hvd
+from fieldcal.errors import FieldcalError, GeometryError, InputError
+from fieldcal.network.config import NetworkFile, load_network_file, where
+
+
+@dataclass
+class Loaded:
+    path: str
+    spec: NetworkFile
+    network: Network
+    instruments: dict        # station -> InstrumentModel
+    files: dict              # station -> list of export paths
+
+
+def _instrument(spec: NetworkFile, name: str, data, path, lines):
+    base = InstrumentModel.from_mapping(spec.instrument or {}, where(path, lines, "instrument"))
+    if data.instrument is not None:
+        return base.overridden(data.instrument, where(path, lines, "stations", name, "instrument"))
+    return base
+
+
+def _station_spec(name: str, data, model, path, lines) -> StationSpec:
+    from fieldcal.campaign.manifest import level_up
+
+    label = getattr(model, "name", None) or "instrument"
+    if data.levelled:
+        return StationSpec(name, LEVELLED, np.array([0.0, 0.0, 1.0]), 0.0, data.range_scale, label)
+    lv = level_up(data)
+    if lv is None:
+        return StationSpec(name, SIX_DOF, None, 0.0, data.range_scale, label)
+    up = np.asarray(lv[0], float)
+    up /= np.linalg.norm(up)
+    s_level = 0.0 if is_unknown(model) else model.sigma_level_rad
+    if s_level > 0:
+        return StationSpec(name, LEVEL_OBSERVED, up, s_level, data.range_scale, label)
+    return StationSpec(name, LEVELLED, up, 0.0, data.range_scale, label)
+
+
+def _read_station(folder: Path, name: str, data, path, lines):
+    """(names, xyz (n, 3) mm, sigma (n, 3) or None, where list) of one station's exports."""
+    from fieldcal.io import read_exports
+    from fieldcal.procedure.operator import export_options, export_path
+
+    ctx = where(path, lines, "stations", name, "exports")
+    if not data.exports:
+        raise InputError(f"station {name} lists no exports", context=ctx, hint="exports: [file.csv, ...]")
+    files = [str(export_path(folder, f)) for f in data.exports]
+    for f in files:
+        if not Path(f).is_file():
+            raise InputError(f"export not found: {f}", context=ctx, hint="paths are relative to network.yaml")
+    opts = export_options(folder, data).merged(angles=data.angles, hz=data.hz, vertical=data.vertical)
+    try:
+        res = read_exports(files, opts)
+    except FieldcalError as exc:
+        raise type(exc)(f"station {name}: {exc.message}", context=exc.context or ctx, hint=exc.hint) from None
+    labels = res.station_names()
+    if len(labels) > 1:
+        raise InputError(f"station {name}: the exports hold several stations ({', '.join(labels)})",
+                         context=ctx, hint="give each station its own exports")
+    names = [data.rename.get(n, n) for n in res.names]
+    seen: dict = {}
+    for i, n in enumerate(names):
+        key = (int(res.file_index[i]), n)
+        if key in seen:
+            f = res.files[key[0]].path
+            raise InputError(f"point {n} appears twice in one export (lines {int(res.lines[seen[key]])} and "
+                             f"{int(res.lines[i])}): a point is shot once per export",
+                             context=f"{f}:{int(res.lines[i])}",
+                             hint="put repeated shots in separate export files, or rename one of them")
+        seen[key] = i
+    wh = [f"{res.files[int(k)].path}:{int(ln)}" for k, ln in zip(res.file_index, res.lines)]
+    return names, np.asarray(res.xyz, float), res.sigma, wh, files
+
+
+def _nominals(folder: Path, spec, path, lines, key: str):
+    from fieldcal.io.pointtable import load_point_table
+
+    entry = getattr(spec.datum, key)
+    file, units, sigma = (entry, None, None) if isinstance(entry, str) else (entry.file, entry.units, entry.sigma_mm)
+    p = Path(file)
+    p = p if p.is_absolute() else folder / p
+    if not p.is_file():
+        raise InputError(f"nominal file not found: {p}", context=where(path, lines, "datum", key))
+    ps = load_point_table(str(p), units=units)
+    xyz = {n: np.asarray(ps.xyz[i], float) for i, n in enumerate(ps.names)}
+    cov = {}
+    if key == "weighted":
+        for i, n in enumerate(ps.names):
+            if sigma is not None:
+                cov[n] = np.eye(3) * sigma ** 2
+            elif ps.sigma is not None and np.all(np.isfinite(ps.sigma[i])) and np.all(ps.sigma[i] > 0):
+                cov[n] = np.diag(np.asarray(ps.sigma[i], float) ** 2)
+            else:
+                raise InputError(f"weighted datum: no sigma for nominal {n}", context=where(path, lines, "datum"),
+                                 hint="give weighted: {file: ..., sigma_mm: 0.02} or sigma columns in the file")
+    return xyz, cov
+
+
+def _distances(folder: Path, spec, index: dict, path, lines) -> Distances:
+    from fieldcal.io.distances import read_distances
+
+    rows = []
+    for k, f in enumerate(spec.distances):
+        p = Path(f)
+        p = p if p.is_absolute() else folder / p
+        if not p.is_file():
+            raise InputError(f"distance file not found: {p}", context=where(path, lines, "distances", k))
+        for a, b, d, s, wh in read_distances(str(p)):
+            for n in (a, b):
+                if n not in index:
+                    raise InputError(f"distance between {a} and {b}: point {n} is not shot from any station",
+                                     context=wh)
+            if s is None or not s > 0:
+                raise InputError(f"distance {a}-{b} has no sigma > 0", context=wh,
+                                 hint="a distance table needs from,to,distance,sigma (mm)")
+            rows.append((index[a], index[b], d, s, wh))
+    if not rows:
+        return Distances.empty()
+    i, j, d, s, wh = zip(*rows)
+    return Distances(np.array(i), np.array(j), np.array(d, float), np.array(s, float), list(wh))
+
+
+def load_network(path: str) -> Loaded:
+    spec, lines = load_network_file(path)
+    folder = Path(path).resolve().parent
+    st_specs, instruments, files = [], {}, {}
+    all_names, st_idx, xyz_all, cov_all, where_all = [], [], [], [], []
+    index: dict = {}
+    per_station = []
+    for k, (name, data) in enumerate(spec.stations.items()):
+        model = _instrument(spec, name, data, path, lines)
+        instruments[name] = model
+        st_specs.append(_station_spec(name, data, model, path, lines))
+        names, xyz, sigma, wh, files[name] = _read_station(folder, name, data, path, lines)
+        u = xyz
+        hvd = to_hvd(u)
+        if np.any(hvd[:, 2] <= 0):
+            bad = int(np.flatnonzero(hvd[:, 2] <= 0)[0])
+            raise InputError(f"station {name}: point {names[bad]} is at the station (distance 0)", context=wh[bad])
+        cov = np.zeros((len(names), 3, 3))
+        has = np.zeros(len(names), bool)
+        if sigma is not None:
+            has = np.all(np.isfinite(sigma), axis=1) & np.all(sigma > 0, axis=1)
+            if has.any():
+                Jh = hvd_jacobian(u[has])
+                C = np.zeros((int(has.sum()), 3, 3))
+                C[:, [0, 1, 2], [0, 1, 2]] = sigma[has] ** 2
+                cov[has] = Jh @ C @ np.transpose(Jh, (0, 2, 1))
+        if not has.all():
+            if is_unknown(model) or model.is_zero():
+                label = getattr(model, "name", None)
+                raise InputError(f"station {name}: no uncertainty is stated for instrument "
+                                 f"{label!r} and the export has no sigmas",
+                                 context=where(path, lines, "instrument"),
+                                 hint="give a shipped model (leica-at500) or the sigma_* keys")
+            s_hz, s_v, s_d = model.sigmas(hvd[~has, 2], hvd[~has, 1])
+            cov[~has, 0, 0], cov[~has, 1, 1], cov[~has, 2, 2] = s_hz ** 2, s_v ** 2, s_d ** 2
+        for n in names:
+            if n not in index:
+                index[n] = len(all_names)
+                all_names.append(n)
+        st_idx += [k] * len(names)
+        xyz_all.append(xyz)
+        cov_all.append(cov)
+        where_all += wh
+        per_station.append(names)
+    pt = np.array([index[n] for names in per_station for n in names], int)
+    xyz = np.concatenate(xyz_all)
+    shots = Shots(np.array(st_idx, int), pt, to_hvd(xyz), np.concatenate(cov_all), xyz, where_all)
+    dist = _distances(folder, spec, index, path, lines)
+    kind = spec.datum.kind
+    ctx = where(path, lines, "datum")
+    if kind == "free":
+        datum = Datum("free", None if spec.datum.free == "all" else list(spec.datum.free))
+    elif kind == "station":
+        datum = Datum("station", station=spec.datum.station)
+    else:
+        xyz_n, cov_n = _nominals(folder, spec, path, lines, kind)
+        datum = Datum(kind, nominal=xyz_n, nominal_cov=cov_n)
+    net = Network(spec.network, all_names, st_specs, shots, dist, datum, context=ctx)
+    return Loaded(path, spec, net, instruments, files)
+
+
+@dataclass
+class AdjustOutput:
+    result: Adjustment
+    json: dict
+    loaded: Loaded
+
+    @property
+    def ok(self) -> bool:
+        return self.result.ok()
+
+
+def run_adjust(path: str, alpha: float = 0.05, snoop: bool = True, csv_dir: str | None = None) -> AdjustOutput:
+    if not 0 < alpha < 1:
+        raise InputError(f"--alpha must be between 0 and 1, got {alpha}")
+    loaded = load_network(path)
+    opt = Options(alpha=alpha, snoop=snoop, variance_components=loaded.spec.variance_components,
+                  max_iterations=loaded.spec.max_iterations)
+    try:
+        res = adjust(loaded.network, opt)
+    except FieldcalError as exc:
+        raise type(exc)(exc.message, context=exc.context or _context(loaded, exc), hint=exc.hint) from None
+    from fieldcal.network.report import to_json, write_csv
+
+    js = to_json(res, loaded)
+    if csv_dir:
+        write_csv(res, csv_dir)
+    return AdjustOutput(res, js, loaded)
+
+
+def _context(loaded: Loaded, exc) -> str:
+    msg = exc.message
+    if "datum" in msg:
+        return loaded.network.context
+    return loaded.path
+
+
+def angle_units(kind: str) -> float:
+    """Factor from the internal unit of an observation kind to its reported unit (arcsec or mm)."""
+    return 1.0 / ARCSEC if kind in ("hz", "v", "level_x", "level_y") else 1.0
+
+
+__all__ = ["run_adjust", "load_network", "AdjustOutput", "Loaded", "GeometryError"]
