@@ -1,7 +1,7 @@
 """Network adjustment of tracker stations and points in one least-squares solution
 (docs/network.md): model, datum, sparse Schur solver, statistics and data snooping.
 
-Pure core: numpy, scipy and fieldcal.errors only (plus the best-fit code of fieldcal.core).
+Pure core: numpy, the standard library and fieldcal.errors only (plus the best-fit code of fieldcal.core).
 """
 
 from fieldcal.core.network.adjust import Adjustment, adjust

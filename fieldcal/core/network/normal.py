@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from fieldcal.errors import GeometryError
 
@@ -126,9 +125,9 @@ def factor(nm: Normal, damping: float = 0.0, describe=None) -> Factor:
     scale[scale == 0] = 1.0
     Sn = S / scale[:, None] / scale[None, :]
     try:
-        cho = scipy.linalg.cho_factor(Sn, lower=True, check_finite=False)
-        ok = np.all(np.diag(cho[0]) > 1e-7)
-    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+        cho = np.linalg.cholesky(Sn)
+        ok = bool(np.all(np.diag(cho) > 1e-7))
+    except np.linalg.LinAlgError:
         ok = False
     if not ok:
         raise GeometryError("the datum does not determine the network (the reduced normal matrix is singular)",
@@ -144,11 +143,16 @@ def solve(f: Factor, nm: Normal) -> tuple[np.ndarray, np.ndarray]:
     if n_s:
         rhs = nm.bs - nm.Nps.reshape(-1, n_s).T @ bp_red.ravel()
         cho, scale = f.cho
-        dx_s = scipy.linalg.cho_solve(cho, rhs / scale, check_finite=False) / scale
+        dx_s = _cho_solve(cho, rhs / scale) / scale
     else:
         dx_s = np.zeros(0)
     dx_p = bp_red - np.einsum("nas,s->na", f.Y, dx_s)
     return dx_p, dx_s
+
+
+def _cho_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with L L^T x = b (numpy only: scipy.linalg would cost the CLI a fifth of a second)."""
+    return np.linalg.solve(L.T, np.linalg.solve(L, b))
 
 
 @dataclass
@@ -162,7 +166,8 @@ def covariance(f: Factor) -> Covariance:
     n_s = f.Y.shape[2]
     if n_s:
         cho, scale = f.cho
-        Qss = scipy.linalg.cho_solve(cho, np.diag(1.0 / scale), check_finite=False) / scale[:, None]
+        Li = np.linalg.inv(cho)
+        Qss = (Li.T @ Li) / scale[:, None] / scale[None, :]
         Qss = 0.5 * (Qss + Qss.T)
     else:
         Qss = np.zeros((0, 0))

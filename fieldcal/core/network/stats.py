@@ -19,11 +19,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats as sps
+from fieldcal.core.network import distributions as dist
 
 from fieldcal.core.network.normal import Block, Covariance, hat_blocks, influence
 
-K95_3D = float(np.sqrt(sps.chi2.ppf(0.95, 3)))
+K95_3D = float(np.sqrt(dist.chi2_isf(0.05, 3)))     # sqrt of the 95 % quantile of chi2(3)
 
 
 @dataclass
@@ -77,10 +77,10 @@ class Critical:
 def critical_values(alpha: float, power: float, n_tests: int, dof: int) -> Critical:
     n = max(n_tests, 1)
     alpha_i = -np.expm1(np.log1p(-alpha) / n)           # Sidak: 1 - (1 - alpha)^(1/n)
-    cw = float(sps.norm.isf(alpha_i / 2))
-    delta0 = cw + float(sps.norm.ppf(power))
+    cw = dist.norm_isf(alpha_i / 2)
+    delta0 = cw + dist.norm_ppf(power)
     if dof > 1:
-        t = float(sps.t.isf(alpha_i / 2, dof - 1))
+        t = dist.t_isf(alpha_i / 2, dof - 1)
         ctau = float(np.sqrt(dof) * t / np.sqrt(dof - 1 + t * t))
     else:
         ctau = float("nan")
@@ -91,8 +91,8 @@ def global_test(chi2: float, dof: int, alpha: float) -> dict:
     """Two-sided chi-square test of v^T W v with dof degrees of freedom (a priori sigma0 = 1)."""
     if dof <= 0:
         return {"chi2": chi2, "lower": None, "upper": None, "outcome": "fail" if dof < 0 else "pass"}
-    lower = float(sps.chi2.ppf(alpha / 2, dof))
-    upper = float(sps.chi2.isf(alpha / 2, dof))
+    lower = dist.chi2_ppf(alpha / 2, dof)
+    upper = dist.chi2_isf(alpha / 2, dof)
     return {"chi2": float(chi2), "lower": lower, "upper": upper,
             "outcome": "pass" if lower <= chi2 <= upper else "fail"}
 
