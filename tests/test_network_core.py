@@ -144,3 +144,17 @@ def test_unknown_datum_point_and_non_converging_start_are_one_line_errors():
         adjust(net, Options(max_iterations=1))
     with pytest.raises(FieldcalError, match="unknown datum station"):
         adjust(_copy_datum(net, Datum("station", station="ST9")))
+
+
+def test_variance_components_recover_a_too_optimistic_angle_model():
+    net, truth = simulate_network(6, 120, seed=13)
+    rng = np.random.default_rng(1)
+    extra = np.sqrt(net.shots.cov[:, 0, 0]) * np.sqrt(3.0)       # Hz noise is really 2x the stated sigma
+    net.shots.hvd[:, 0] += rng.standard_normal(len(extra)) * extra
+    plain = adjust(net, Options(snoop=False))
+    assert plain.global_test["outcome"] == "fail"
+    res = adjust(net, Options(snoop=False, variance_components=True))
+    f = res.variance_factors
+    assert f["leica-at500:hz"] == pytest.approx(2.0, rel=0.1)
+    assert f["leica-at500:v"] == pytest.approx(1.0, rel=0.1) and f["leica-at500:d"] == pytest.approx(1.0, rel=0.15)
+    assert res.global_test["outcome"] == "pass"
