@@ -221,7 +221,8 @@ def render(out, top: int = 20) -> None:
     for o in js["outliers"]:
         unit = "arcsec" if o["kind"] in ANGLE_KINDS else "mm"
         verb = "removed" if o.get("removed") else "flagged"
-        con.print(f"{verb}: {o['station'] or '-'} -> {o['point']}: {o['kind'].upper() if o['kind'] == 'd' else o['kind']}"
+        label = {"hz": "Hz", "v": "V", "d": "D"}.get(o["kind"], o["kind"])
+        con.print(f"{verb}: {o['station'] or '-'} -> {o['point']}: {label}"
                   f" w = {o['w']:.1f}, estimated error {o['estimated_error']:+.4f} {unit}")
     if res.variance_factors:
         con.print("variance factors: " + ", ".join(f"{k} {v:.3f}" for k, v in sorted(res.variance_factors.items())))
