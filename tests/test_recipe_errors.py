@@ -25,7 +25,7 @@ def validate(path, capsys):
 
 def test_shipped_recipes_validate(capsys):
     files = sorted(str(p) for p in data_dir("procedures").glob("*.yaml"))
-    assert len(files) == 6
+    assert len(files) == 7
     assert main(["procedures", "validate", *files, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["valid"] is True
 
@@ -108,7 +108,8 @@ def test_procedures_list_show_schema(capsys):
     assert main(["procedures", "list", "--json"]) == 0
     names = {p["name"] for p in json.loads(capsys.readouterr().out)["procedures"]}
     assert names == {"external-field", "inner-field-multipoint", "inner-field-two-point-level",
-                     "inner-field-two-station", "consistency-check", "station-self-calibration"}
+                     "inner-field-two-station", "consistency-check", "station-self-calibration",
+                     "network-adjustment"}
     assert main(["procedures", "show", "inner-field-two-station", "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert set(shown["stations"]) == {"A", "B"} and shown["stations"]["B"]["level"] == "required"

@@ -48,7 +48,7 @@ def _campaign_with(tmp_path, step: dict, **site):
 def test_every_shipped_kind_is_one_registered_module():
     names = list(kinds.kinds())
     assert names == ["station", "level", "measure", "check", "frame", "locate", "transfer", "average",
-                     "publish", "consistency", "distances", "selfcal"]
+                     "publish", "consistency", "distances", "selfcal", "adjust"]
     assert len(kinds.SHIPPED) == len(names)
     for k in kinds.kinds().values():
         assert k.module.__name__ == f"fieldcal.procedure.kinds.{k.name}"

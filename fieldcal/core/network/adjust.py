@@ -186,7 +186,7 @@ def adjust(net: Network, opt: Options | None = None) -> Adjustment:
         state, blocks, nm, it2 = _iterate(net, lay, w, state, active, dist_active, opt.max_iterations)
         iterations += it2
     removed = []
-    cap = max(1, int(opt.max_removed_fraction * len(net.shots)))
+    cap = max(5, int(opt.max_removed_fraction * len(net.shots)))
     while True:
         f = factor(nm, 0.0, net.describe)
         cov = covariance(f)

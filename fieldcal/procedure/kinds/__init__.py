@@ -28,6 +28,7 @@ SHIPPED = (
     "fieldcal.procedure.kinds.consistency",
     "fieldcal.procedure.kinds.distances",
     "fieldcal.procedure.kinds.selfcal",
+    "fieldcal.procedure.kinds.adjust",
 )
 
 
