@@ -183,3 +183,33 @@ def test_gnu_gama_agrees_with_the_adjustment(tmp_path, capsys):
     # measured on the shipped example: coordinates within 2e-7 mm, sigma0 equal to 8 digits
     assert max(diffs) < 1e-5
     assert dof == ours["dof"] and m0 == pytest.approx(ours["sigma0"], rel=1e-6)
+
+
+@pytest.mark.parametrize("datum", ["fixed", "weighted", "station", "free-all"])
+def test_every_datum_kind_reads_from_network_yaml(example, capsys, datum):
+    rc, free = _json(capsys, ["adjust", str(example / "network.yaml"), "--json"])
+    rows = ["name,x,y,z"] + [f"{n},{p['xyz'][0]!r},{p['xyz'][1]!r},{p['xyz'][2]!r}"
+                             for n, p in free["points"].items() if n in ("P01", "P02", "P03", "P05")]
+    (example / "nominals.csv").write_text("\n".join(rows) + "\n")
+    new = {"fixed": "fixed: nominals.csv", "weighted": "weighted: {file: nominals.csv, sigma_mm: 0.01}",
+           "station": "station: ST2", "free-all": "free: all"}[datum]
+    _edit(example, "free: [P01, P02, P03, P04]", new)
+    rc, out = _json(capsys, ["adjust", str(example / "network.yaml"), "--json"])
+    assert rc == 0
+    assert out["datum"]["kind"] == datum.split("-")[0]
+    if datum == "fixed":
+        assert out["points"]["P01"]["xyz"] == free["points"]["P01"]["xyz"] and out["points"]["P01"]["sigma"] == [0, 0, 0]
+    if datum == "station":
+        assert out["stations"]["ST2"]["position"] == [0.0, 0.0, 0.0] and out["sigma0"] == pytest.approx(free["sigma0"])
+    if datum == "free-all":
+        assert len(out["datum"]["points"]) == 12
+
+
+def test_a_level_reading_with_a_level_sigma_makes_a_level_observed_station(example, capsys):
+    _edit(example, "{model: leica-at500}", "{model: leica-at500, sigma_level_arcsec: 1.0}")
+    _edit(example, "    units: mm\n    levelled: true\n  ST4", "    units: mm\n    level: {up: [0, 0, 1]}\n  ST4")
+    rc, out = _json(capsys, ["adjust", str(example / "network.yaml"), "--json"])
+    assert rc == 0
+    assert out["stations"]["ST3"]["kind"] == "level-observed" and out["stations"]["ST4"]["kind"] == "levelled"
+    assert {o["kind"] for o in out["observations"] if o["station"] == "ST3"} >= {"level_x", "level_y"}
+    assert out["instruments"]["ST1"]["sigma_level_arcsec"] == pytest.approx(1.0)
