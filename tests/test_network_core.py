@@ -11,9 +11,10 @@ from fieldcal.sim.network import simulate_network
 
 def _mahalanobis(res, truth, names):
     """Squared Mahalanobis distances of the points from the truth moved into the result's datum."""
-    K = list(range(len(names)))
+    K = [names.index(n) for n in res.datum_points]
     up = None if all(s.kind == "6dof" for s in res.network.stations) else [0.0, 0.0, 1.0]
-    T = fit(names, truth.points[K], res.points_xyz[K], up=up).transform if res.datum_kind == "free" else None
+    T = fit([names[k] for k in K], truth.points[K], res.points_xyz[K], up=up).transform \
+        if res.datum_kind == "free" else None
     tp = T.apply(truth.points) if T is not None else truth.points
     e = res.points_xyz - tp
     return np.einsum("ni,nij,nj->n", e, np.linalg.inv(res.points_cov), e)
@@ -28,6 +29,16 @@ def test_adjusted_points_lie_within_their_stated_uncertainty():
         m2.append(_mahalanobis(res, truth, net.point_names))
     mean = float(np.mean(np.concatenate(m2)))
     assert 2.7 <= mean <= 3.3, mean
+
+
+def test_a_free_datum_over_a_few_points_has_a_consistent_covariance():
+    m2 = []
+    for seed in range(20):
+        net, truth = simulate_network(5, 40, seed=200 + seed, kind="6dof")
+        res = adjust(_copy_datum(net, Datum("free", ["P0001", "P0007", "P0013", "P0020", "P0031"])),
+                     Options(snoop=False))
+        m2.append(_mahalanobis(res, truth, net.point_names))
+    assert 2.6 <= float(np.mean(np.concatenate(m2))) <= 3.4
 
 
 @pytest.mark.parametrize("kind", ["6dof", "level-observed"])
