@@ -6,7 +6,9 @@ from typing import Optional
 
 import typer
 
-export_app = typer.Typer(help="Write a network in another program's format.", no_args_is_help=True)
+export_app = typer.Typer(help="Write a network in another program's format (GNU Gama gama-local XML).\n\n"
+                         "Example: fieldcal export gama templates/network/network.yaml -o net.xml",
+                         no_args_is_help=True, rich_markup_mode=None)
 
 
 def register(app: typer.Typer) -> None:
