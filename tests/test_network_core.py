@@ -169,3 +169,18 @@ def test_variance_components_recover_a_too_optimistic_angle_model():
     assert f["leica-at500:hz"] == pytest.approx(2.0, rel=0.1)
     assert f["leica-at500:v"] == pytest.approx(1.0, rel=0.1) and f["leica-at500:d"] == pytest.approx(1.0, rel=0.15)
     assert res.global_test["outcome"] == "pass"
+
+
+def test_collinear_free_datum_points_are_refused():
+    net, truth = simulate_network(4, 30, seed=3, kind="6dof")
+    line = [0, 1, 2]
+    for k, j in enumerate(line):
+        truth_p = truth.points[0] + k * np.array([1000.0, 500.0, 100.0])
+        sel = net.shots.point == j
+        u = np.einsum("nji,nj->ni", truth.R[net.shots.station[sel]], truth_p - truth.c[net.shots.station[sel]])
+        from fieldcal.core.network.model import to_hvd
+
+        net.shots.hvd[sel] = to_hvd(u)
+        net.shots.xyz[sel] = u
+    with pytest.raises(GeometryError, match="collinear"):
+        adjust(_copy_datum(net, Datum("free", ["P0001", "P0002", "P0003"])), Options(snoop=False))

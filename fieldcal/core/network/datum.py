@@ -130,7 +130,14 @@ def free_transform(net: Network, lay: Layout, state: State, start: State, cov: C
     for j in np.flatnonzero(sp):
         GS[scol[j]] = Gp[j]
     GK = Gp[K].reshape(-1, d)
-    Ginv = np.linalg.inv(GK.T @ GK)
+    GtG = GK.T @ GK
+    ev = np.linalg.eigvalsh(GtG / np.abs(np.diag(GtG)).max())
+    if ev.min() < 1e-12:
+        names = ", ".join(net.point_names[j] for j in K)
+        raise GeometryError(f"the free datum points ({names}) are collinear: they cannot fix the network's "
+                            "rotation", hint="list at least three well-spread, non-collinear points under "
+                                             "datum: free:")
+    Ginv = np.linalg.inv(GtG)
     inK = np.zeros(len(net.point_names), bool)
     inK[K] = True
     GSK = np.zeros_like(GS)

@@ -119,6 +119,14 @@ def check_network(net: Network) -> None:
         raise InputError(f"unknown datum kind {net.datum.kind!r}", hint="use free, fixed, weighted or station")
     if not np.all(np.isfinite(net.shots.hvd)) or np.any(net.shots.hvd[:, 2] <= 0):
         raise GeometryError("a shot has a non-finite value or a distance <= 0")
+    rho = np.hypot(net.shots.xyz[:, 0], net.shots.xyz[:, 1])
+    if np.any(rho <= 1e-9 * np.maximum(net.shots.hvd[:, 2], 1.0)):
+        k = int(np.flatnonzero(rho <= 1e-9 * np.maximum(net.shots.hvd[:, 2], 1.0))[0])
+        raise GeometryError(f"point {net.point_names[int(net.shots.point[k])]} is straight above or below station "
+                            f"{net.stations[int(net.shots.station[k])].name}: its Hz is undefined",
+                            context=net.shots.where[k] if net.shots.where else "")
+    if not np.all(np.isfinite(net.shots.cov)):
+        raise InputError("a shot has a non-finite covariance")
     if len(net.distances) and np.any(net.distances.sigma_mm <= 0):
         raise InputError("a distance needs a sigma > 0 mm")
     if all(s.range_scale for s in net.stations) and len(net.distances) == 0:
