@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from fieldcal.core.instrument import ARCSEC, InstrumentModel, is_unknown
+from fieldcal.core.instrument import InstrumentModel, is_unknown
 from fieldcal.core.network import (LEVEL_OBSERVED, LEVELLED, SIX_DOF, Adjustment, Datum, Distances, Network,
                                    Options, Shots, StationSpec, adjust)
 from fieldcal.core.network.model import hvd_jacobian, to_hvd
-from fieldcal.errors import FieldcalError, GeometryError, InputError
+from fieldcal.errors import FieldcalError, InputError
 from fieldcal.network.config import NetworkFile, load_network_file, where
 
 
@@ -253,9 +253,4 @@ def _context(loaded: Loaded, exc) -> str:
     return loaded.path
 
 
-def angle_units(kind: str) -> float:
-    """Factor from the internal unit of an observation kind to its reported unit (arcsec or mm)."""
-    return 1.0 / ARCSEC if kind in ("hz", "v", "level_x", "level_y") else 1.0
-
-
-__all__ = ["run_adjust", "load_network", "AdjustOutput", "Loaded", "GeometryError"]
+__all__ = ["run_adjust", "load_network", "network_of", "shot_covariance", "station_spec", "AdjustOutput", "Loaded"]

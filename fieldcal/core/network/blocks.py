@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fieldcal.core.network.model import LEVEL_OBSERVED, LEVELLED, SIX_DOF, State, apply_station_step, level_model, \
-    shot_model
+from fieldcal.core.network.model import LEVEL_OBSERVED, LEVELLED, State, apply_station_step, level_model, shot_model
 from fieldcal.core.network.normal import Block
 from fieldcal.core.network.problem import Network, rotation_defect
 
@@ -168,4 +167,4 @@ def apply_step(net: Network, lay: Layout, state: State, dx_p: np.ndarray, dx_s: 
     return big
 
 
-__all__ = ["Layout", "make_layout", "make_weights", "build_blocks", "apply_step", "SIX_DOF"]
+__all__ = ["Layout", "make_layout", "make_weights", "build_blocks", "apply_step"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from fieldcal.core.bestfit import fit
-from fieldcal.core.network.model import LEVELLED, SIX_DOF, State, rot_z
+from fieldcal.core.network.model import LEVELLED, SIX_DOF, State
 from fieldcal.core.network.problem import Network, rotation_defect
 from fieldcal.core.transforms import rotation_aligning
 from fieldcal.errors import GeometryError
@@ -122,4 +122,4 @@ def _unplaced_hint(net: Network) -> str:
     return "measure more common points from that station, or check the point names (rename:)"
 
 
-__all__ = ["start_state", "reference_station", "level_rotation", "rot_z"]
+__all__ = ["start_state", "reference_station", "level_rotation"]
