@@ -99,7 +99,10 @@ def export_gama(path: str, output: str) -> str:
     gama_xml(net, np.zeros((len(net.point_names), 3)), np.zeros((len(net.stations), 3)), path)   # refuse early
     res = adjust(net, Options(snoop=False))
     text = gama_xml(net, res.points_xyz, res.state.c, path)
-    atomic_write(output, text.encode("utf-8"))
+    try:
+        atomic_write(output, text.encode("utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot write {output}: {exc.strerror or exc}", context=str(output)) from None
     n_obs = 3 * len(net.shots) + len(net.distances)
     return (f"wrote {output}: gama-local XML, {len(net.stations)} levelled stations, {len(net.point_names)} points, "
             f"{n_obs} observations (datum {net.datum.kind}); check it with: gama-local {output} --xml result.xml")

@@ -242,7 +242,11 @@ def run_adjust(path: str, alpha: float = 0.05, snoop: bool = True, csv_dir: str 
 
     js = to_json(res, loaded)
     if csv_dir:
-        write_csv(res, csv_dir)
+        try:
+            write_csv(res, csv_dir)
+        except OSError as exc:
+            raise InputError(f"cannot write the CSV files: {exc.strerror or exc}", context=str(csv_dir),
+                             hint="--csv names a folder (it is created)") from None
     return AdjustOutput(res, js, loaded)
 
 
