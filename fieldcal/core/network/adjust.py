@@ -73,7 +73,7 @@ def _iterate(net, lay, w, state: State, active, dist_active, max_iterations: int
     blocks, nm = _linearise(net, lay, w, state, active, dist_active)
     lam = 0.0
     for it in range(1, max_iterations + 1):
-        f = factor(nm, lam, net.describe)
+        f, f_lam = factor(nm, lam, net.describe), lam
         dx_p, dx_s = solve(f, nm)
         trial = state.copy()
         big = apply_step(net, lay, trial, dx_p, dx_s)
@@ -85,7 +85,9 @@ def _iterate(net, lay, w, state: State, active, dist_active, max_iterations: int
             state, blocks, nm = trial, t_blocks, t_nm
             lam = lam / 10 if lam > 1e-7 else 0.0
             if small:
-                return state, blocks, nm, it
+                # the factor of the last linearisation serves the covariance: the final step was
+                # below 1e-7 mm, so its Jacobian is the solution's to that level
+                return state, blocks, nm, it, (f if f_lam == 0.0 else factor(nm, 0.0, net.describe))
         else:
             lam = 1e-4 if lam == 0 else lam * 10
             if lam > 1e10:
@@ -156,7 +158,7 @@ def _variance_components(net, lay, w, state, active, dist_active, opt, groups):
                     w.shots[i, k, :] /= np.sqrt(c)
                 else:
                     w.dist[i] /= np.sqrt(c)
-        state, *_ = _iterate(net, lay, w, state, active, dist_active, opt.max_iterations)
+        state = _iterate(net, lay, w, state, active, dist_active, opt.max_iterations)[0]
         if change < 1e-3:
             break
     return state, {k: float(np.sqrt(v)) for k, v in factors.items()}
@@ -173,7 +175,8 @@ def adjust(net: Network, opt: Options | None = None) -> Adjustment:
     w = make_weights(net)
     active = np.ones(len(net.shots), bool)
     dist_active = np.ones(len(net.distances), bool)
-    state, blocks, nm, iterations = _iterate(net, lay, w, start.copy(), active, dist_active, opt.max_iterations)
+    state, blocks, nm, iterations, f = _iterate(net, lay, w, start.copy(), active, dist_active,
+                                                opt.max_iterations)
     factors = {}
     if opt.variance_components:
         groups = {}
@@ -183,12 +186,11 @@ def adjust(net: Network, opt: Options | None = None) -> Adjustment:
         for i in range(len(net.distances)):
             groups[("dist", i, 0)] = "distances"
         state, factors = _variance_components(net, lay, w, state, active, dist_active, opt, groups)
-        state, blocks, nm, it2 = _iterate(net, lay, w, state, active, dist_active, opt.max_iterations)
+        state, blocks, nm, it2, f = _iterate(net, lay, w, state, active, dist_active, opt.max_iterations)
         iterations += it2
     removed = []
     cap = max(5, int(opt.max_removed_fraction * len(net.shots)))
     while True:
-        f = factor(nm, 0.0, net.describe)
         cov = covariance(f)
         dof = int(sum(b.l.size for b in blocks)) - lay.n_p * 3 - lay.n_s
         crit, sts = _all_stats(net, blocks, cov, dof, opt, _n_tests(blocks))
@@ -201,13 +203,13 @@ def adjust(net: Network, opt: Options | None = None) -> Adjustment:
         mask = active if kind == "shot" else dist_active
         mask[idx] = False
         try:
-            state2, blocks2, nm2, it2 = _iterate(net, lay, w, state.copy(), active, dist_active, opt.max_iterations)
-            factor(nm2, 0.0, net.describe)
+            state2, blocks2, nm2, it2, f2 = _iterate(net, lay, w, state.copy(), active, dist_active,
+                                                     opt.max_iterations)
         except GeometryError:
             mask[idx] = True       # removing it would leave the network undetermined: keep it flagged
             break
         removed.append(_removed_row(net, kind, idx, k, wval, est, sts, active if kind == "shot" else dist_active))
-        state, blocks, nm = state2, blocks2, nm2
+        state, blocks, nm, f = state2, blocks2, nm2, f2
         iterations += it2
     chi2 = float(nm.cost)
     sigma0 = float(np.sqrt(chi2 / dof)) if dof > 0 else float("nan")

@@ -44,6 +44,11 @@ def _clean(idx: np.ndarray, J: np.ndarray, axis_cols: bool):
     return idx, J
 
 
+def _parts(blk: Block, kind: str) -> list:
+    """The block's parts of one side, cleaned; parts without any unknown are left out."""
+    return [_clean(i, J, kind == "S") for k, i, J in blk.parts if k == kind and np.any(i >= 0)]
+
+
 @dataclass
 class Normal:
     Npp: np.ndarray     # (n_p, 3, 3)
@@ -66,8 +71,8 @@ def assemble(blocks: list[Block], n_p: int, n_s: int) -> Normal:
             continue
         l = blk.l
         cost += float(np.sum(l * l))
-        P = [(_clean(i, J, False)) for kind, i, J in blk.parts if kind == "P"]
-        S = [(_clean(c, J, True)) for kind, c, J in blk.parts if kind == "S"]
+        P = _parts(blk, "P")
+        S = _parts(blk, "S")
         for pi, Jp in P:
             JpT = np.transpose(Jp, (0, 2, 1))
             NT = JpT @ Jp
@@ -181,8 +186,8 @@ def hat_blocks(blk: Block, cov: Covariance) -> np.ndarray:
     """Diagonal blocks (m, k, k) of J_w Q J_w^T for one whitened observation block."""
     m, k = blk.l.shape
     H = np.zeros((m, k, k))
-    P = [(_clean(i, J, False)) for kind, i, J in blk.parts if kind == "P"]
-    S = [(_clean(c, J, True)) for kind, c, J in blk.parts if kind == "S"]
+    P = _parts(blk, "P")
+    S = _parts(blk, "S")
     for pi, Jp in P:
         H += Jp @ cov.Qpp[pi] @ np.transpose(Jp, (0, 2, 1))
         for cols, Js in S:
@@ -198,8 +203,8 @@ def hat_blocks(blk: Block, cov: Covariance) -> np.ndarray:
 
 def influence(blk: Block, cov: Covariance, point_part: int = 0) -> np.ndarray | None:
     """(m, 3, k): d(point of part `point_part`)/d(whitened obs), Q_{j,.} J_w^T, for MDB effects."""
-    P = [(_clean(i, J, False)) for kind, i, J in blk.parts if kind == "P"]
-    S = [(_clean(c, J, True)) for kind, c, J in blk.parts if kind == "S"]
+    P = _parts(blk, "P")
+    S = _parts(blk, "S")
     if len(P) <= point_part:
         return None
     pi, Jp = P[point_part]
@@ -207,4 +212,6 @@ def influence(blk: Block, cov: Covariance, point_part: int = 0) -> np.ndarray | 
     for cols, Js in S:
         Qps = -cov.Z[pi[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]]
         G = G + Qps @ np.transpose(Js, (0, 2, 1))
+    raw = next(i for k, i, _ in blk.parts if k == "P" and np.any(i >= 0))
+    G[raw < 0] = np.nan          # fixed or S-side points: not reported
     return G
