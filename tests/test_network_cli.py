@@ -56,6 +56,9 @@ def test_shipped_example_adjusts_with_the_json_contract(capsys, tmp_path):
     assert kinds == {"hz", "v", "d", "dist"}
     assert sum(o["redundancy"] for o in out["observations"]) == pytest.approx(out["dof"], rel=1e-9)
     assert out["outliers"] == []
+    rng = out["diagnostics"]["range"]
+    assert len(rng) == 4 and sum(r["shots"] for r in rng) == 48
+    assert all(0.3 < r["rms_w_d"] < 2.0 for r in rng)
     for name in ("points.csv", "stations.csv", "observations.csv"):
         assert (tmp_path / "csv" / name).stat().st_size > 100
 

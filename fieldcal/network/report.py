@@ -93,6 +93,34 @@ def outlier_rows(res) -> list[dict]:
     return out
 
 
+def diagnostics(res, bins: int = 4) -> dict:
+    """RMS of Baarda w per observable in range and zenith-angle quartiles of the shots still used.
+
+    About 1 everywhere when the instrument model fits; a trend with range or V exposes a wrong
+    term (a transverse term too small shows as angle w growing at short range)."""
+    net = res.network
+    act = np.flatnonzero(res.active)
+    r = res.rows
+    out = {}
+    n_act = len(act)
+    w = np.asarray(r["w"][:3 * n_act]).reshape(3, n_act)          # shot rows come first: hz, v, d
+    for what, values, unit, scale in (("range", net.shots.hvd[act, 2], "m", 1e-3),
+                                      ("zenith", net.shots.hvd[act, 1], "deg", 180 / np.pi)):
+        if n_act < bins:
+            continue
+        edges = np.quantile(values, np.linspace(0, 1, bins + 1))
+        idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, bins - 1)
+        rows = []
+        for b in range(bins):
+            sel = idx == b
+            rows.append({f"{what}_{unit}": [float(edges[b] * scale), float(edges[b + 1] * scale)],
+                         "shots": int(sel.sum()),
+                         **{f"rms_w_{k}": float(np.sqrt(np.mean(w[c, sel] ** 2))) if sel.any() else None
+                            for c, k in enumerate(("hz", "v", "d"))}})
+        out[what] = rows
+    return out
+
+
 def to_json(res, loaded) -> dict:
     crit = res.critical
     stations = {}
@@ -114,6 +142,7 @@ def to_json(res, loaded) -> dict:
         "instruments": {name: (m.as_dict() if getattr(m, "stated", False) else {"model": m.name, "stated": False})
                         for name, m in loaded.instruments.items()},
         "variance_factors": res.variance_factors,
+        "diagnostics": diagnostics(res),
         "ellipsoid_k": K95_3D,
         "units": {"length": "mm", "cov": "mm^2", "angle_residual": "arcsec", "distance_residual": "mm",
                   "covariance_scale": "a priori (sigma0 = 1)"},
@@ -218,6 +247,16 @@ def render(out, top: int = 20) -> None:
                   at, f"{o['w']:+.2f}", f"{o['redundancy']:.2f}", "-" if o["mdb"] is None else f"{o['mdb']:.4f}",
                   "OUTLIER" if o["outlier"] else "")
     con.print(t)
+    for what, rows in js["diagnostics"].items():
+        t = Table(title=f"RMS of w by {what} (about 1 when the instrument model fits)")
+        key = next(k for k in rows[0] if k.startswith(what))
+        for c in (key.replace("_", " (") + ")", "shots", "Hz", "V", "D"):
+            t.add_column(c, justify="right", no_wrap=True)
+        for row in rows:
+            lo, hi = row[key]
+            t.add_row(f"{lo:.1f} - {hi:.1f}", str(row["shots"]),
+                      *("-" if row[f"rms_w_{k}"] is None else f"{row[f'rms_w_{k}']:.2f}" for k in ("hz", "v", "d")))
+        con.print(t)
     for o in js["outliers"]:
         unit = "arcsec" if o["kind"] in ANGLE_KINDS else "mm"
         verb = "removed" if o.get("removed") else "flagged"
