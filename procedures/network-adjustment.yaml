@@ -21,6 +21,7 @@ parameters:
   sigma_transverse_mm: {type: number, default: 0, description: overrides the transverse term when > 0}
   sigma_d_mm: {type: number, default: 0, description: overrides the distance term when > 0}
   sigma_d_ppm: {type: number, default: 0, description: overrides the distance ppm term when > 0}
+  sigma_level_arcsec: {type: number, default: 0, description: the level's sigma per axis; > 0 adjusts the stations as 6-DOF with the level as an observation}
 stations:
   ST1:
     title: Levelled tracker, station 1
@@ -83,3 +84,4 @@ steps:
     sigma_transverse_mm: $sigma_transverse_mm
     sigma_d_mm: $sigma_d_mm
     sigma_d_ppm: $sigma_d_ppm
+    sigma_level_arcsec: $sigma_level_arcsec

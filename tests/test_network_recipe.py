@@ -78,3 +78,16 @@ def test_a_campaign_instrument_without_stated_uncertainty_is_refused(tmp_path, c
     err = capsys.readouterr().err.splitlines()
     assert rc == 2
     assert err[0].startswith("error: ") and "no uncertainty is stated for instrument 'Leica AT901'" in err[0]
+
+
+def test_a_level_sigma_parameter_makes_level_observed_stations(tmp_path, capsys):
+    folder, _ = _campaign(tmp_path)
+    p = folder / "campaign.yaml"
+    p.write_text(p.read_text().replace("  - run: network-adjustment\n",
+                                       "  - run: network-adjustment\n    parameters: {sigma_level_arcsec: 1.0}\n"))
+    rc, out = _run(folder, capsys)
+    assert rc == 0
+    with Store.open(folder / "fieldcal.db") as st:
+        prov = st.field_provenance("network")
+    assert {s["kind"] for s in prov["stations"].values()} == {"level-observed"}
+    assert prov["instrument"]["sigma_level_arcsec"] == pytest.approx(1.0)
