@@ -110,3 +110,24 @@ def test_optimize_bad_input():
         lo.optimize_layout("volume", rng=np.random.default_rng(0))
     with pytest.raises(InputError, match="criterion"):
         lo.optimize_layout("pdop", rng=np.random.default_rng(0))
+
+
+def test_degenerate_layouts_score_as_degenerate_not_crash():
+    # coincident stations give NaN directions: the criterion is DEGENERATE, never LinAlgError
+    x = np.zeros((4, 3))
+    x[1, 0] = 1000.0
+    x[2] = x[3] = [0.0, 1000.0, 0.0]
+    nan = np.full((4, 3), np.nan)
+    for name in lo.CRITERIA[:2]:
+        assert lo.criterion_value(name, x, SD) == lo.DEGENERATE
+        assert lo.criterion_value(name, nan, SD) == lo.DEGENERATE
+    assert lo.inner_covariance(nan, SD) is None
+
+
+@pytest.mark.parametrize("seed", [8, 14])
+def test_optimize_variance_sum_skips_degenerate_starts(seed):
+    # the README's example crashed with LinAlgError at these CLI seeds (default 8 starts)
+    r = lo.optimize_layout("variance-sum", rng=np.random.default_rng(seed))
+    assert np.isfinite(r.value) and r.value <= r.standard["regular-tetrahedron"]
+    x = r.coordinates
+    assert min(np.linalg.norm(x[a] - x[b]) for a in range(4) for b in range(a)) >= 500 - 1e-3

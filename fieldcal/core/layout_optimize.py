@@ -34,8 +34,20 @@ def _pairs(n: int):
 
 def _normal(x: np.ndarray, sigma_d: float) -> np.ndarray:
     i, j = _pairs(len(x))
-    _, a = sc.design_matrix(x, i, j)
+    with np.errstate(invalid="ignore", divide="ignore"):  # coincident stations: NaN, caught by _eigh
+        _, a = sc.design_matrix(x, i, j)
     return a.T @ a / sigma_d**2
+
+
+def _eigh(m: np.ndarray, vectors: bool = False):
+    """Eigen-decomposition of a normal matrix, or None when it is not finite or LAPACK does not
+    converge (a degenerate start: coincident stations give NaN directions)."""
+    if not np.all(np.isfinite(m)):
+        return None
+    try:
+        return np.linalg.eigh(m) if vectors else np.linalg.eigvalsh(m)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def variance_sum(x: np.ndarray, sigma_d: float) -> float:
@@ -46,15 +58,18 @@ def variance_sum(x: np.ndarray, sigma_d: float) -> float:
         return DEGENERATE
     f = sc.free_index(len(x))
     nm = _normal(xd, sigma_d)[np.ix_(f, f)]
-    ev = np.linalg.eigvalsh(nm)
-    if not np.all(np.isfinite(ev)) or ev[0] <= 1e-12 * ev[-1]:
+    ev = _eigh(nm)
+    if ev is None or not np.all(np.isfinite(ev)) or ev[0] <= 1e-12 * ev[-1]:
         return DEGENERATE
     return float(np.sum(1.0 / ev))
 
 
 def inner_covariance(x: np.ndarray, sigma_d: float) -> np.ndarray | None:
     """Inner-constraint covariance (3n, 3n) = pseudo-inverse of the full normal matrix."""
-    ev, v = np.linalg.eigh(_normal(x, sigma_d))
+    dec = _eigh(_normal(x, sigma_d), vectors=True)
+    if dec is None:
+        return None
+    ev, v = dec
     keep = ev[6:]
     if not np.all(np.isfinite(ev)) or keep[0] <= 1e-12 * keep[-1]:
         return None
@@ -64,7 +79,10 @@ def inner_covariance(x: np.ndarray, sigma_d: float) -> np.ndarray | None:
 
 def inner_trace(x: np.ndarray, sigma_d: float) -> float:
     """Trace of the minimum-trace covariance (mm^2): the sum of 1/lambda over non-null modes."""
-    ev = np.linalg.eigvalsh(_normal(x, sigma_d))[6:]
+    ev = _eigh(_normal(x, sigma_d))
+    if ev is None:
+        return DEGENERATE
+    ev = ev[6:]
     if not np.all(np.isfinite(ev)) or ev[0] <= 1e-12 * ev[-1]:
         return DEGENERATE
     return float(np.sum(1.0 / ev))
@@ -182,8 +200,8 @@ def optimize_layout(criterion: str, *, n_stations: int = 4, bounds=(0, 0, 0, 500
                        constraints=[{"type": "ineq", "fun": spacing}],
                        options={"maxiter": 300, "ftol": 1e-10})
         v = np.clip(res.x, 0, 1)
-        ok = np.all(spacing(v) >= -1e-9)
-        val = criterion_value(criterion, to_x(v), sigma_d, targets)
+        ok = bool(np.all(np.isfinite(v))) and np.all(spacing(v) >= -1e-9)
+        val = criterion_value(criterion, to_x(v), sigma_d, targets) if ok else DEGENERATE
         start_vals.append(float(val) if ok else float("inf"))
         if ok and val < best_val:
             best, best_val = v, val
