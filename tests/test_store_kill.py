@@ -15,6 +15,7 @@ import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -109,10 +110,22 @@ def test_sigkill_loses_no_acknowledged_import(tmp_path: Path) -> None:
             while not db.exists() and time.monotonic() < deadline:
                 time.sleep(0.0005)
             time.sleep(rng.uniform(0.0, 0.005))
+            first = b""
         else:
-            time.sleep(rng.uniform(0.08, 0.3))
+            # a loaded machine may take seconds to start the child: wait for its first
+            # acknowledgement (the event), then kill at a random moment after it; a watchdog
+            # ends a child that never answers, so the test cannot hang
+            watchdog = threading.Timer(600, proc.kill)
+            watchdog.start()
+            try:
+                first = proc.stdout.readline()
+            finally:
+                watchdog.cancel()
+            assert first, "the child ended before its first acknowledgement: " + proc.stderr.read().decode()
+            time.sleep(rng.uniform(0.0, 0.2))
         proc.send_signal(signal.SIGKILL)
         out, err = proc.communicate()
+        out = first + out
         assert proc.returncode == -signal.SIGKILL, err.decode()
         lines = out.decode().split("\n")[:-1]          # complete lines only
         killed_mid_run += bool(lines)
