@@ -12,6 +12,13 @@ procedures:                              # run in this order
       OUT:                               # station names are the recipe's
         levelled: true                   # or: level: {up: [ux, uy, uz]}  (gravity-up, station frame)
                                          # or: level: {tilt_x: 0.012, tilt_y: -0.004, unit: mrad}
+        # Tilts need their unit (mrad, urad, arcsec, deg, mm/m); beyond 3 mrad is refused.
+        # Signs: right-hand rotations of the station about its own x and y axes, looking
+        # along the axis (into the page):
+        #     tilt_y > 0:   z  z'              tilt_x > 0:   z  z'
+        #                   | /                              | /
+        #               ----+----> x                  y <----+----
+        #     +X side down, z' tips to +X      +Y side up, z' tips to -Y
         exports: [exports/out-r1.txt, exports/out-r2.txt, exports/out-r3.txt]
         format: sa                       # optional; otherwise auto-detected
         # units: mm                      # for exports that do not state their units

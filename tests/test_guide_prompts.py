@@ -21,7 +21,7 @@ def test_level_forms_match_campaign_yaml_wording():
     assert parse_level("2 3 arcsec")[1] == "tilts x 2 y 3 arcsec"
     assert parse_level("up 0 0 2")[1] == "up vector"
     for bad, msg in [("1", "two tilt angles"), ("a b", "not a number"), ("1 2 parsec", "unknown angle unit"),
-                     ("2 0 deg", "exceed 1 degree"), ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
+                     ("2 0 deg", "compensator range"), ("1 2", "no unit"), ("4.03 0 mrad", "compensator range"), ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
         with pytest.raises(InputError, match=msg):
             parse_level(bad)
 
@@ -121,3 +121,28 @@ def test_yes_no():
     assert parse_yes_no("Y") and not parse_yes_no("no")
     with pytest.raises(InputError):
         parse_yes_no("perhaps")
+
+
+def test_tilt_units_never_assumed_and_range_checked():
+    from fieldcal.campaign.manifest import COMPENSATOR_RANGE_RAD, Level, tilt_rad
+
+    # mm/m is a slope: angle = atan(slope); 0.5 mm/m = atan(5e-4) rad
+    up, src = parse_level("0.5 -0.25 mm/m")
+    assert src == "tilts x 0.5 y -0.25 mm/m"
+    assert math.isclose(tilt_rad(0.5, "mm/m"), math.atan(5e-4), rel_tol=1e-15)
+    # 831 arcsec = 4.03 mrad: beyond the range, refused; 600 arcsec = 2.9 mrad is accepted
+    with pytest.raises(ValueError, match="compensator range"):
+        tilt_rad(831, "arcsec")
+    assert tilt_rad(600, "arcsec") < COMPENSATOR_RANGE_RAD
+    with pytest.raises(ValueError, match="no unit"):
+        Level(tilt_x=0.01, tilt_y=0.0)
+    assert Level(tilt_x=0.01, tilt_y=0.0, unit="mm/m").unit == "mm/m"
+
+
+def test_tilt_signs_match_the_documented_diagram():
+    # +tilt_y: the station's z tips to +X, so gravity-up seen in the station frame leans to -X;
+    # +tilt_x: z tips to -Y, so up leans to +Y (README and docs/operator.md, Tilt signs)
+    up_tx = parse_level("1 0 mrad")[0]  # tilt_x = 1 mrad
+    up_ty = parse_level("0 1 mrad")[0]  # tilt_y = 1 mrad
+    assert math.isclose(up_tx[0], 0.0, abs_tol=1e-15) and math.isclose(up_tx[1], math.sin(1e-3), rel_tol=1e-12)
+    assert math.isclose(up_ty[0], -math.sin(1e-3), rel_tol=1e-12) and math.isclose(up_ty[1], 0.0, abs_tol=1e-15)

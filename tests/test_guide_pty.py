@@ -113,7 +113,7 @@ def test_full_campaign_to_signed_report(campaign, tmp_path):
     child.expect("Starting campaign DEMO-SEED-HALL")
     child.expect(SETUP)
     child.sendline("")
-    child.expect(r"Level reading: TX TY \[unit\], levelled or up UX UY UZ \[campaign\.yaml\]: ")  # one line
+    child.expect(r"Level reading: TX TY UNIT, levelled or up UX UY UZ \[campaign\.yaml\]: ")  # one line
     child.sendline("levelled")
     child.expect(ROUND)
     assert child.match.group(1) == "1"
@@ -231,7 +231,8 @@ def test_wrong_answers_get_a_message_and_the_same_prompt(campaign, tmp_path):
     wrong("abc", r"give two tilt angles", LEVEL)
     wrong("0.1 x mrad", r"'x' is not a number", LEVEL)
     wrong("3 4 furlong", r"unknown angle unit 'furlong'", LEVEL)
-    wrong("90 0 deg", r"exceed 1 degree", LEVEL)
+    wrong("90 0 deg", r"beyond the compensator range", LEVEL)
+    wrong("0.012 -0.004", r"have no unit", LEVEL)
     child.sendline("0.012 -0.004 mrad")
     child.expect(ROUND)
     wrong("no/such/file.txt", r"no such file: no/such/file\.txt", ROUND)

@@ -32,6 +32,35 @@ STORE = "fieldcal.db"
 
 ANGLE_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6, "deg": 3.141592653589793 / 180.0,
                "arcsec": 3.141592653589793 / 648000.0, "gon": 3.141592653589793 / 200.0}
+# Tilt units: the angle units and mm/m, the slope electronic levels show (angle = atan(slope)).
+TILT_UNITS = tuple(ANGLE_UNITS) + ("mm/m",)
+# A tilt beyond this is refused (docs/operator.md, Tilt signs): larger than the working range of
+# trackers' built-in levels and of precision electronic levels; such a station is relevelled.
+COMPENSATOR_RANGE_RAD = 3e-3
+TILT_SIGNS = ("tilt_x and tilt_y are right-hand rotations of the station about its own x and y axes: "
+              "positive tilt_x raises the +Y side (z tips to -Y), positive tilt_y lowers the +X side "
+              "(z tips to +X)")
+
+
+def tilt_rad(value: float, unit: str | None, label: str = "tilt") -> float:
+    """One tilt reading in rad, from its value and unit (never assumed: None is refused), checked
+    against the compensator range. Raises ValueError with a one-line message."""
+    import math
+
+    if unit is None:
+        raise ValueError(f"{label} {value:g} has no unit: state it (one of {', '.join(TILT_UNITS)}); "
+                         "a tilt's unit is never assumed")
+    if unit not in TILT_UNITS:
+        raise ValueError(f"unknown tilt unit {unit!r}: use one of {', '.join(TILT_UNITS)}")
+    if not math.isfinite(value):
+        raise ValueError(f"{label} {value!r} is not a finite number")
+    rad = math.atan(value * 1e-3) if unit == "mm/m" else value * ANGLE_UNITS[unit]
+    if abs(rad) > COMPENSATOR_RANGE_RAD:
+        lim = COMPENSATOR_RANGE_RAD
+        raise ValueError(f"{label} = {value:g} {unit} ({rad * 1e3:.3g} mrad) is not a plausible level reading: "
+                         f"beyond the compensator range of {lim * 1e3:g} mrad ({math.degrees(lim) * 3600:.0f} "
+                         "arcsec); check the unit, or relevel the tracker")
+    return rad
 
 
 class _Strict(BaseModel):
@@ -64,7 +93,7 @@ class Level(_Strict):
     up: Optional[list[float]] = Field(default=None, min_length=3, max_length=3)
     tilt_x: Optional[float] = None
     tilt_y: Optional[float] = None
-    unit: Literal["rad", "mrad", "urad", "deg", "arcsec", "gon"] = "mrad"
+    unit: Optional[Literal["rad", "mrad", "urad", "deg", "arcsec", "gon", "mm/m"]] = None
 
     @model_validator(mode="after")
     def _one_form(self):
@@ -80,10 +109,9 @@ class Level(_Strict):
                 raise ValueError(f"up is {tilt_deg:.1f} deg from the station z axis: not a level reading "
                                  "(a tracker's level is within a few degrees of its z axis)")
         if tilts:
-            k = ANGLE_UNITS[self.unit]
             for label, t in (("tilt_x", self.tilt_x), ("tilt_y", self.tilt_y)):
-                if t is not None and (not math.isfinite(t) or abs(t * k) > math.radians(10)):
-                    raise ValueError(f"{label} = {t} {self.unit} is not a plausible level reading (|tilt| <= 10 deg)")
+                if t is not None:
+                    tilt_rad(t, self.unit, label)
         if self.up is not None and tilts:
             raise ValueError("give either up or tilt_x/tilt_y, not both")
         if self.up is None and not (self.tilt_x is not None and self.tilt_y is not None):
@@ -172,6 +200,6 @@ def level_up(data: StationData):
         return None
     if data.level.up is not None:
         return list(data.level.up), "up vector"
-    k = ANGLE_UNITS[data.level.unit]
-    up = up_from_tilts(data.level.tilt_x * k, data.level.tilt_y * k)
+    lv = data.level
+    up = up_from_tilts(tilt_rad(lv.tilt_x, lv.unit, "tilt_x"), tilt_rad(lv.tilt_y, lv.unit, "tilt_y"))
     return up.tolist(), f"tilts x {data.level.tilt_x:g} y {data.level.tilt_y:g} {data.level.unit}"

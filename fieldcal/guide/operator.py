@@ -27,6 +27,17 @@ WHY = {
     "selfcal": "the distance residuals are too large: a distance was mis-measured or a station moved; the "
                "station coordinates cannot be trusted.",
 }
+# The tilt sign convention at the level prompt (docs/operator.md, Tilt signs): two lines in
+# the step panel, the diagram under help.
+TILT_PANEL = ["tilts: right-hand rotations about the station's x and y axes, with a unit;",
+              "+tilt_x raises the +Y side (z tips to -Y), +tilt_y lowers the +X side (z tips to +X)"]
+TILT_HELP = ("two tilt angles from the electronic level with their unit, e.g. '0.012 -0.004 mrad' (mrad, urad, "
+             "arcsec, deg or mm/m; never assumed; beyond 3 mrad is refused: relevel), 'levelled' when the tracker "
+             "levelled itself, or an up vector 'up UX UY UZ'. Signs, looking along the axis (into the page):\n"
+             "   tilt_y > 0:   z  z'          tilt_x > 0:   z  z'\n"
+             "                 | /                         | /\n"
+             "             ----+----> x             y <----+----\n"
+             "   +X side down, z' to +X        +Y side up, z' to -Y")
 SETUP_HELP = ("Enter when the tracker is set up as described; or: undo (take back the last import of this "
               "session, even after its step computed: the session goes back to that measure step and the "
               "steps from there on run again), status, quit")
@@ -97,14 +108,13 @@ class GuidedOperator(MeasureActions):
         self._enter(ctx, step)
         known = level_up(self._data(ctx, station))
         extra = [f"campaign.yaml gives: {known[1]} (Enter to use it)"] if known else []
+        extra += TILT_PANEL
         self.screen.step_panel(self._pos(ctx, step), ctx, step, extra)
         up, source = self._ask(
-            "Level reading: TX TY [unit], levelled or up UX UY UZ",
+            "Level reading: TX TY UNIT, levelled or up UX UY UZ",
             lambda t: known if (known and t == "campaign.yaml") else parse_level(t),
             default="campaign.yaml" if known else None,
-            help="two tilt angles from the electronic level, e.g. '0.012 -0.004 mrad' (unit mrad, urad, arcsec "
-                 "or deg; mrad when none), 'levelled' when the tracker levelled itself, or an up vector "
-                 "'up UX UY UZ'")
+            help=TILT_HELP)
         reading = {"up": [float(v) for v in up], "source": source}
         self.store.meta_set(key, reading, actor=self.actor)
         latest = self.store.levels(ctx.procedure, station)

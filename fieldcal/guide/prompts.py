@@ -230,11 +230,11 @@ def parse_number(text: str, what: str = "a number") -> float:
 
 
 def parse_level(text: str):
-    """A level reading: 'levelled', two tilt angles 'TX TY [unit]' (default mrad) or 'up UX UY UZ'.
+    """A level reading: 'levelled', two tilt angles with their unit 'TX TY UNIT' or 'up UX UY UZ'.
 
     Returns (up, source) with the same wording as campaign.yaml's level entries.
     """
-    from fieldcal.campaign.manifest import ANGLE_UNITS
+    from fieldcal.campaign.manifest import TILT_UNITS, tilt_rad
     from fieldcal.core.frames import up_from_tilts
 
     t = text.strip().lower().split()
@@ -250,18 +250,21 @@ def parse_level(text: str):
         if up[2] / n < math.cos(math.radians(5)):
             raise InputError("the up vector is more than 5 degrees from the tracker's z axis: is it the level reading?")
         return up, "up vector"
-    unit = "mrad"
-    if len(t) == 3:
-        unit = t[2]
-        if unit not in ANGLE_UNITS:
-            raise InputError(f"unknown angle unit {t[2]!r}", hint=f"use {', '.join(ANGLE_UNITS)}")
-    elif len(t) != 2:
-        raise InputError("give two tilt angles 'TX TY [unit]' (default mrad), 'levelled', or 'up UX UY UZ'")
+    if len(t) == 2:
+        parse_number(t[0], "a tilt angle"), parse_number(t[1], "a tilt angle")
+        raise InputError(f"the tilts {t[0]} {t[1]} have no unit: type it after them, e.g. '{t[0]} {t[1]} mrad' "
+                         f"({', '.join(TILT_UNITS)}); a tilt's unit is never assumed")
+    if len(t) != 3:
+        raise InputError("give two tilt angles and their unit 'TX TY UNIT', 'levelled', or 'up UX UY UZ'")
+    unit = t[2]
+    if unit not in TILT_UNITS:
+        raise InputError(f"unknown angle unit {t[2]!r}", hint=f"use {', '.join(TILT_UNITS)}")
     tx, ty = (parse_number(v, "a tilt angle") for v in t[:2])
-    k = ANGLE_UNITS[unit]
-    if max(abs(tx), abs(ty)) * k > math.radians(1):
-        raise InputError(f"tilts of {tx:g} / {ty:g} {unit} exceed 1 degree: check the unit or level the tracker")
-    up = up_from_tilts(tx * k, ty * k)
+    try:
+        rx, ry = tilt_rad(tx, unit, "tilt_x"), tilt_rad(ty, unit, "tilt_y")
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    up = up_from_tilts(rx, ry)
     return up.tolist(), f"tilts x {tx:g} y {ty:g} {unit}"
 
 
