@@ -92,6 +92,17 @@ def check_meaning(allowed, meaning, key_id: str) -> None:
                              f"{', '.join(allowed)})")
 
 
+MIN_PASSPHRASE = 12  # characters; a new key's passphrase guards every signature made with it
+
+
+def check_new_passphrase(passphrase: str) -> None:
+    """A new key's passphrase: at least MIN_PASSPHRASE characters (``fieldcal keys new``)."""
+    if len(passphrase or "") < MIN_PASSPHRASE:
+        raise InputError(f"the passphrase has {len(passphrase or '')} characters: a new key needs at least "
+                         f"{MIN_PASSPHRASE}", hint="a few unrelated words make a long passphrase that is easy "
+                                                   "to type")
+
+
 def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None) -> KeyInfo:
     """Make an Ed25519 pair; the private key sealed with ``passphrase`` (scrypt + ChaCha20-Poly1305);
     the key file is created 0600."""
