@@ -88,7 +88,7 @@ def test_report_sign_verify_roundtrip(capsys, cfg, demo):
     assert rc == 0, out
     v = json.loads(out)
     assert v["valid"] and [s["meaning"] for s in v["signatures"]] == ["prepared", "approved"]
-    assert set(v) == {"valid", "report_sha256", "signatures", "problems"}
+    assert set(v) == {"valid", "report_sha256", "signatures", "problems", "warnings"} and v["warnings"] == []
     with open(path, "r+b") as fh:  # tamper: one byte
         fh.seek(200)
         b = fh.read(1)
@@ -125,3 +125,51 @@ def test_demo_sign(demo, tmp_path, capsys):
     rc, out, _ = run(capsys, "verify", str(rep), "--keyring", str(folder / "keyring.yaml"),
                      "--campaign", str(folder), "--json")
     assert rc == 0 and json.loads(out)["signatures"][0]["key_id"] == key_id
+
+
+def test_keys_new_without_tty_or_passphrase_is_a_one_line_error(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "FIELDCAL_PASSPHRASE"}
+    env["XDG_CONFIG_HOME"] = str(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "fieldcal", "keys", "new", "--id", "a", "--name", "A B"],
+                       env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.startswith("error: no passphrase") and "FIELDCAL_PASSPHRASE" in p.stderr
+    assert "Warning" not in p.stderr and "Traceback" not in p.stderr
+
+
+def test_keys_new_needs_12_characters(capsys, cfg, monkeypatch):
+    monkeypatch.setenv("FIELDCAL_PASSPHRASE", "short pass")
+    rc, _, err = run(capsys, "keys", "new", "--id", "a", "--name", "A B")
+    assert rc == 2 and "at least 12" in err
+
+
+def test_four_eyes_warning_and_fail_approval_needs_reason(capsys, cfg, tmp_path):
+    from campaign_helpers import make_campaign, seed_site, with_station
+
+    rc, _, _ = run(capsys, "keys", "new", "--id", "jqi", "--name", "Jane Q. Inspector")
+    assert rc == 0
+    # a campaign whose external field fails (round 2 of OUT moved 0.5 mm): verdict FAIL
+    site = with_station(seed_site(seed=6), "external-field", "OUT", bad_round=2, bad_offset_mm=0.5)
+    folder = make_campaign(tmp_path, site)
+    assert run(capsys, "run", str(folder))[0] == 1
+    rc, out, _ = run(capsys, "report", str(folder), "-o", str(tmp_path / "r.xlsx"), "--sign", "jqi",
+                     "--meaning", "prepared", "--json")
+    assert rc == 0 and json.loads(out)["verdict"] == "fail"
+    rc, _, err = run(capsys, "sign", str(tmp_path / "r.xlsx"), "--key", "jqi", "--meaning", "approved",
+                     "--campaign", str(folder))
+    assert rc == 2 and "verdict is FAIL" in err and "--reason" in err
+    rc, out, err = run(capsys, "sign", str(tmp_path / "r.xlsx"), "--key", "jqi", "--meaning", "approved",
+                       "--campaign", str(folder), "--reason", "deviation agreed with the customer", "--json")
+    assert rc == 0 and "four-eyes: Jane Q. Inspector both prepared and approved" in err
+    assert json.loads(out)["warnings"] and "four-eyes" in json.loads(out)["warnings"][0]
+    rc, out, _ = run(capsys, "keys", "export", "jqi")
+    (tmp_path / "ring.yaml").write_text(out)
+    rc, out, err = run(capsys, "verify", str(tmp_path / "r.xlsx"), "--keyring", str(tmp_path / "ring.yaml"), "--json")
+    v = json.loads(out)
+    assert rc == 0 and v["valid"] and any("four-eyes" in w for w in v["warnings"])
+    rc, out, err = run(capsys, "verify", str(tmp_path / "r.xlsx"), "--keyring", str(tmp_path / "ring.yaml"))
+    assert "warning: four-eyes" in err
+    # approving at write time follows the same rule, and leaves no file behind
+    rc, _, err = run(capsys, "report", str(folder), "-o", str(tmp_path / "r2.xlsx"), "--sign", "jqi",
+                     "--meaning", "approved")
+    assert rc == 2 and "verdict is FAIL" in err and not (tmp_path / "r2.xlsx").exists()

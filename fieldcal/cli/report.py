@@ -22,9 +22,16 @@ def register(app: typer.Typer) -> None:
 
 
 def _passphrase(what: str, confirm: bool = False) -> str:
+    import sys
+
+    from fieldcal.errors import InputError
+
     env = os.environ.get(PASSPHRASE_ENV)
     if env is not None:
         return env
+    if not sys.stdin.isatty():
+        raise InputError(f"no passphrase for {what}: no terminal to ask at and {PASSPHRASE_ENV} is not set",
+                         hint=f"run it at a terminal, or set {PASSPHRASE_ENV} for unattended use")
     return typer.prompt(f"Passphrase for {what}", hide_input=True, confirmation_prompt=confirm)
 
 
@@ -90,7 +97,8 @@ def sign_command(
     key: str = typer.Option(..., "--key", help="Your key (name or key id)."),
     meaning: str = typer.Option(..., "--meaning", help="prepared, reviewed or approved."),
     supersedes: Optional[str] = typer.Option(None, "--supersedes", help="Report id this one replaces."),
-    reason: Optional[str] = typer.Option(None, "--reason", help="Why (required with --supersedes)."),
+    reason: Optional[str] = typer.Option(None, "--reason", help="Why (required with --supersedes, and to "
+                                          "approve a report whose verdict is FAIL)."),
     campaign: Optional[str] = typer.Option(None, "--campaign", help="The campaign folder "
                                            "(default: the folder above the report with fieldcal.db)."),
     key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys."),
@@ -103,14 +111,18 @@ def sign_command(
     Example: fieldcal sign HULL-3/reports/FC-1A2B3C4D5E6F7A8B.xlsx --key qa-lee --meaning approved
     """
     from fieldcal.report.signing import sign_report
+    from fieldcal.report.verify import four_eyes_of
 
     signer = _signer(key, key_dir)
     sp, info = sign_report(report, signer, meaning, campaign, supersedes, reason)
+    warnings = four_eyes_of(sp)
+    for w in warnings:
+        _err(f"warning: {w}")
     if as_json:
         from fieldcal.cli._output import print_json
 
         return print_json({"signature": str(sp), "key_id": signer.key_id, "name": signer.name,
-                           "meaning": meaning, **info})
+                           "meaning": meaning, **info, "warnings": warnings})
     typer.echo(f"signed {report} ({meaning}) by {signer.name}, key {signer.key_id}, at "
                f"{info['signed_at']}: {sp}")
     _err("note: this is a detached signature; the report's Signature sheet shows only the "
@@ -146,6 +158,8 @@ def verify_command(
             typer.echo(f"ok  {claim}" if s.valid else f"BAD claims (unverified): {claim}")
         for p in v.problems:
             _err(f"problem: {p}")
+        for w in v.warnings:
+            _err(f"warning: {w}")
         typer.echo(f"{report}: {'VALID' if v.valid else 'NOT VALID'} (SHA-256 {v.report_sha256})")
         if not v.valid:
             typer.echo("do not rely on this report until the problems above are resolved", err=True)
@@ -166,9 +180,11 @@ def keys_new_command(
 
     Example: fieldcal keys new --id jqi --name "Jane Q. Inspector" --meanings prepared
     """
-    from fieldcal.report.keys import new_key
+    from fieldcal.report.keys import check_new_passphrase, new_key
 
-    info = new_key(id, name, _passphrase(f"the new key {id}", confirm=True), meanings, dir)
+    passphrase = _passphrase(f"the new key {id}", confirm=True)
+    check_new_passphrase(passphrase)
+    info = new_key(id, name, passphrase, meanings, dir)
     if as_json:
         from fieldcal.cli._output import print_json
 

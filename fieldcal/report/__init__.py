@@ -75,6 +75,12 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
         visible = [{"meaning": meaning, "name": signer.name, "signer": signer.id,
                     "key_id": signer.key_id, "signed_at": signed_at}]
     data, path = render_to(folder, out, template, supersedes, reason, visible)
+    if signer is not None:
+        try:
+            signing.check_approval(meaning, data.verdict, reason, str(path))
+        except Exception:
+            path.unlink(missing_ok=True)  # not left behind as if it had been written
+            raise
     sha = digest.file_sha256(path)
     content = digest.content_digest(path)
     sig_path = None

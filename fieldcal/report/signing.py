@@ -152,6 +152,13 @@ def find_campaign(report, explicit=None) -> Path:
                                                "in that campaign's audit trail)")
 
 
+def check_approval(meaning: str, verdict, reason, where: str) -> None:
+    """Approving a report whose verdict is FAIL needs a reason (it goes into the signature)."""
+    if meaning == "approved" and str(verdict or "").lower() == "fail" and not (reason or "").strip():
+        raise InputError("this report's verdict is FAIL: approving it needs a reason", context=where,
+                         hint="add --reason TEXT (why it is approved although a tolerance failed)")
+
+
 def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, reason=None):
     """``fieldcal sign``: a detached signature over an existing report, recorded in the
     campaign's audit trail. Returns (sig_path, statement predicate)."""
@@ -179,7 +186,7 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
 
     with Store.open(folder / STORE) as st:
         head = fields.get("Audit-chain head") or ""
-        written = {e.detail.get("sha256") for e in st.audit_entries() if e.action == "report_written"}
+        written = {e.detail.get("sha256"): e.detail for e in st.audit_entries() if e.action == "report_written"}
         if sha not in written:
             raise SignatureError("this file is not a report this campaign wrote: its SHA-256 is in no "
                                  "report_written entry of the audit trail (was it edited?)", context=str(report),
@@ -187,6 +194,7 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
         if not st.has_audit_hash(head):
             raise SignatureError("the report's audit-chain head is not in this campaign's store",
                                  context=str(folder), hint="pass the report's own campaign")
+        check_approval(meaning, written[sha].get("verdict"), reason, str(report))
         signed_at = utc_now(whole_seconds=True)
         sp = add_signature(report, signer, meaning, content, sha, signed_at, False,
                            supersedes, reason)

@@ -36,6 +36,7 @@ class Verification:
     report_sha256: str
     signatures: list[SigResult] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def valid(self) -> bool:
@@ -44,7 +45,7 @@ class Verification:
     def to_json(self) -> dict:
         return {"valid": self.valid, "report_sha256": self.report_sha256,
                 "signatures": [s.__dict__.copy() for s in self.signatures],
-                "problems": list(self.problems)}
+                "problems": list(self.problems), "warnings": list(self.warnings)}
 
 
 def _decode(env, n: int, problems: list[str]):
@@ -188,9 +189,47 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
         if pred.get("visible_on_signature_sheet"):
             visible.append((n, res, pred, keyid))
     _check_sheet(content, visible, out.problems)
+    out.warnings.extend(four_eyes([h[3]["predicate"] for h in heads]))
     if campaign is not None:
         _check_campaign(campaign, heads, out.problems)
     return out
+
+
+def four_eyes(predicates: list[dict]) -> list[str]:
+    """Warnings when one person both prepared a report and reviewed or approved it (the
+    four-eyes principle: the approval is meant to be a second person's). One person: the same
+    signer id, printed name or key id."""
+    def person(p):
+        s = p.get("signer") or {}
+        return {("id", str(s.get("id") or "")), ("name", " ".join(str(s.get("name") or "").lower().split())),
+                ("key", str(s.get("key_id") or ""))} - {("id", ""), ("name", ""), ("key", "")}
+    prepared = [p for p in predicates if p.get("meaning") == "prepared"]
+    out = []
+    for p in predicates:
+        if p.get("meaning") not in ("reviewed", "approved"):
+            continue
+        for q in prepared:
+            if person(p) & person(q):
+                who = (p.get("signer") or {}).get("name") or (p.get("signer") or {}).get("id")
+                w = (f"four-eyes: {who} both prepared and {p['meaning']} this report (the "
+                     f"{p['meaning']} signature is meant to be a second person's)")
+                if w not in out:
+                    out.append(w)
+    return out
+
+
+def four_eyes_of(sig_path) -> list[str]:
+    """four_eyes() over the statements in a signature file (read, not verified: sign uses it)."""
+    import base64
+    import json
+
+    preds = []
+    for env in read_sig_file(sig_path)["envelopes"]:
+        try:
+            preds.append(json.loads(base64.b64decode(env["payload"]))["predicate"])
+        except (KeyError, TypeError, ValueError):
+            continue
+    return four_eyes(preds)
 
 
 def _check_claims(n, pred, content_fn, res: SigResult, problems) -> None:
