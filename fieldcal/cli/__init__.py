@@ -136,7 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return 130
+    except BrokenPipeError:
+        return _closed_pipe()
     except Exception as exc:  # noqa: BLE001 - the last line of defence
+        if _is_broken_pipe(exc):
+            return _closed_pipe()
         if _is_usage_error(exc):
             exc.show()  # type: ignore[attr-defined]
             return 2
@@ -146,7 +150,36 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"internal error: {type(exc).__name__}: {exc}\n")
         sys.stderr.write(f"the traceback is in {path}; rerun with --debug to see it here\n")
         return 3
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return _closed_pipe()
+    except (OSError, ValueError):
+        pass
     return rc if isinstance(rc, int) else 0
+
+
+def _is_broken_pipe(exc: BaseException) -> bool:
+    """A closed pipe, possibly wrapped (rich and click re-raise OSError EPIPE)."""
+    import errno
+
+    while exc is not None:
+        if isinstance(exc, BrokenPipeError) or (isinstance(exc, OSError) and exc.errno == errno.EPIPE):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _closed_pipe() -> int:
+    """The reader of stdout went away (``fieldcal run X | head -1``): not a failed check and not
+    a crash. Exit 0 quietly; stdout is pointed at /dev/null so that the interpreter's final
+    flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return 0
 
 
 def _is_usage_error(exc: BaseException) -> bool:

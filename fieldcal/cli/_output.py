@@ -8,15 +8,35 @@ import os
 import sys
 
 
+PIPE_WIDTH = 4000  # columns when the output is not a terminal: tables at their full width
+
+
 def console(stderr: bool = False):
-    """A rich Console that respects NO_COLOR and non-tty output."""
+    """A rich Console that respects NO_COLOR and non-tty output.
+
+    When the stream is not a terminal (a pipe, a log file) nothing is cut to a screen width:
+    tables print at their natural width and long lines are not wrapped, so no identifier or
+    number is split or ellipsised (docs/operator.md, Output that survives a pipe).
+    """
     from rich.console import Console
 
-    return Console(
+    stream = sys.stderr if stderr else sys.stdout
+    try:
+        tty = stream.isatty()
+    except (AttributeError, ValueError):
+        tty = False
+    class PipeConsole(Console):
+        def on_broken_pipe(self) -> None:
+            # rich exits 1 on a closed pipe; a closed pipe is not a failed check: the CLI's
+            # main() turns this into a quiet exit 0
+            raise BrokenPipeError()
+
+    return PipeConsole(
         stderr=stderr,
         no_color=bool(os.environ.get("NO_COLOR")),
         highlight=False,
-        soft_wrap=False,
+        soft_wrap=not tty,
+        width=None if tty else PIPE_WIDTH,
     )
 
 
