@@ -85,8 +85,9 @@ class campaign_lock:
             self.fh = None
 
 
-def status(folder) -> tuple[object, list[StepOutcome], dict]:
-    """Every step of the campaign with its latest outcome (pending when never run)."""
+def status(folder) -> tuple[object, list[StepOutcome], dict, object]:
+    """Every step of the campaign with its latest outcome (pending when never run), the published
+    fields {name: {point: [x, y, z] mm}} and the overall verdict (fieldcal.procedure.verdict)."""
     from fieldcal.procedure.outcome import StepOutcome
     from fieldcal.procedure.run import plan
 
@@ -97,13 +98,19 @@ def status(folder) -> tuple[object, list[StepOutcome], dict]:
     if not campaign.store_path.exists():
         for loaded, _, steps in plans:
             rows += [StepOutcome.of(loaded.name, s) for s in steps]
-        return campaign, rows, fields
+        return campaign, rows, fields, _verdict(rows)
     with open_store(campaign, create=False) as store:
         for loaded, _, steps in plans:
             for s in steps:
                 rows.append(StepOutcome.of(loaded.name, s, store.latest_step(loaded.name, s["id"])))
-        fields = {n: len(p) for n, p in store.fields().items()}
-    return campaign, rows, fields
+        fields = store.fields()
+    return campaign, rows, fields, _verdict(rows)
+
+
+def _verdict(rows):
+    from fieldcal.procedure.verdict import verdict
+
+    return verdict((r.outcome, r.result) for r in rows)
 
 
 def verify(folder) -> tuple[object, list[str], dict]:

@@ -33,18 +33,21 @@ def status_command(
     folder: str = typer.Argument(..., help="The campaign folder."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Show every step of the campaign with its latest outcome, and the published fields.
+    """Show every step of the campaign with its latest outcome, the overall verdict and the
+    published fields with their coordinates.
 
     Example: fieldcal campaign status HULL-3
     """
     from fieldcal.campaign.service import status
 
-    campaign, rows, fields = status(folder)
+    campaign, rows, points, verdict = status(folder)
+    fields = {k: len(v) for k, v in points.items()}
     if as_json:
         from fieldcal.cli._output import print_json
 
         print_json({"campaign": campaign.manifest.campaign, "fields": fields,
-                    "steps": [r.status_json() for r in rows]})
+                    "steps": [r.status_json() for r in rows], "verdict": verdict.text, "outcome": verdict.outcome,
+                    "accepted_deviations": verdict.accepted, "coordinates": points})
         return
     from rich.table import Table
 
@@ -59,6 +62,12 @@ def status_command(
     out = console()
     out.print(t)
     out.print("fields: " + (", ".join(f"{k} ({v} points)" for k, v in fields.items()) or "none published yet"))
+    if any(points.values()):
+        from fieldcal.cli.render import render_fields
+
+        render_fields(points, out)
+    st = outcome_style(verdict.outcome)
+    out.print(f"overall: [{st}]{verdict.text}[/{st}]")
 
 
 @campaign_app.command("verify")
@@ -111,9 +120,13 @@ def run_command(
 
         print_json(report.to_json())
     else:
+        from fieldcal.cli import _closed_pipe
         from fieldcal.cli.render import render_run
 
-        render_run(report)
+        try:
+            render_run(report)
+        except BrokenPipeError:
+            _closed_pipe()  # the reader left (| head): the exit code still says how the checks went
     code = outcome_exit_code(report.outcome)
     if code:
         raise typer.Exit(code)

@@ -27,7 +27,7 @@ def render_run(report, out=None) -> None:
     if report.consistency:
         render_consistency(report.consistency, out)
     st = outcome_style(report.outcome)
-    out.print(f"overall: [{st}]{report.outcome.upper()}[/{st}]")
+    out.print(f"overall: [{st}]{report.verdict.text}[/{st}]")
 
 
 def render_fields(fields: dict, out) -> None:

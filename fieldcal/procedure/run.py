@@ -48,13 +48,25 @@ class RunReport:
     details: dict = field(default_factory=dict)  # procedure -> step id -> values
 
     @property
+    def verdict(self):
+        """The overall verdict (fieldcal.procedure.verdict): accepted deviations set aside and counted."""
+        from fieldcal.procedure.verdict import Verdict, verdict
+
+        if not self.steps:
+            return Verdict("pass")
+        return verdict((s.outcome, self.details.get(s.procedure, {}).get(s.id)) for s in self.steps)
+
+    @property
     def outcome(self) -> str:
-        return worst(*(s.outcome for s in self.steps)) if self.steps else "pass"
+        return self.verdict.outcome
 
     def to_json(self) -> dict:
+        v = self.verdict
         return {
             "campaign": self.campaign,
             "outcome": self.outcome,
+            "verdict": v.text,
+            "accepted_deviations": v.accepted,
             "steps": [{"procedure": s.procedure, "id": s.id, "kind": s.kind, "outcome": s.outcome,
                        "message": s.message, "reused": s.reused} for s in self.steps],
             "fields": self.fields,

@@ -64,6 +64,7 @@ class ReportData:
     dates: dict[str, str]
     tool_version: str = __version__
     extra: dict = field(default_factory=dict)
+    verdict_text: str = ""               # 'PASS with 1 accepted deviation' (fieldcal.procedure.verdict)
 
     def step(self, procedure: str, step_id: str) -> StepOutcome | None:
         for s in self.steps:
@@ -93,6 +94,14 @@ def _verdict(outcomes: list[str]) -> str:
         return "incomplete"
     mapped = ["incomplete" if o == "pending" else o for o in outcomes]
     return worst_verdict(*mapped)
+
+
+def _verdict_of(steps: list):
+    """The overall verdict of (outcome, values) pairs, by the one rule in fieldcal.procedure.verdict
+    (accepted deviations set aside and counted)."""
+    from fieldcal.procedure.verdict import verdict
+
+    return verdict(steps)
 
 
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
@@ -152,7 +161,8 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
         reason=reason, campaign=man.campaign, site=man.site,
         operator=(man.operator.id, man.operator.name),
         instrument=(man.instrument.model, man.instrument.serial), procedures=procs,
-        steps=steps, verdict=_verdict([s.outcome for s in steps]), fields=fields,
+        steps=steps, verdict=_verdict_of([(s.outcome, s.result) for s in steps]).outcome,
+        verdict_text=_verdict_of([(s.outcome, s.result) for s in steps]).text, fields=fields,
         provenance=provenance, observations=observations, imports=imports,
         raw_names=raw_names, audit=entries, basis_head=head,
         basis_time=entries[-1].created_at if entries else "", dates=dates,

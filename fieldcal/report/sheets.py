@@ -7,8 +7,7 @@ from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 AXES = ("x", "y", "z")
 NOT_JUDGED = "recorded, not judged"
-VERDICT_RULE = ("overall verdict: the worst outcome of all steps (pass < warn < incomplete < fail "
-                "< error); a step not yet run makes the report incomplete")
+from fieldcal.procedure.verdict import RULE as VERDICT_RULE  # noqa: E402 - the one verdict rule
 
 
 def _f(v):
@@ -50,7 +49,7 @@ def summary(sh: Sheet, data, branding) -> None:
             ("Operator", data.operator[1]), ("Instrument", data.instrument[0]),
             ("Instrument serial", data.instrument[1]),
             ("Software", f"fieldcal {data.tool_version}"),
-            ("Overall verdict", data.verdict.upper()), ("Verdict rule", VERDICT_RULE),
+            ("Overall verdict", data.verdict_text or data.verdict.upper()), ("Verdict rule", VERDICT_RULE),
             ("Audit-chain head (basis)", data.basis_head)]
     rows += [(k.capitalize() + " (UTC)", v) for k, v in data.dates.items()]
     rows += list(branding.cover_fields)
