@@ -137,6 +137,9 @@ class GuidedOperator(MeasureActions):
                     self.screen.rounds_table(state, tol)
                     for text, style in notes:
                         self.screen.say(text, style)
+                    if self._offer_round_remeasure(ctx, step, state, tol):
+                        notes = []
+                        continue
                 return rounds_from_store(self.store, ctx.procedure, station, points, rounds, where)
             self._enter(ctx, step)
             k = state.next_round()
@@ -158,6 +161,34 @@ class GuidedOperator(MeasureActions):
             except WatchEvent as ev:
                 notes = self._watched(ctx, step, ev.paths, tol)
             changed = True
+
+    def _offer_round_remeasure(self, ctx, step, state, tol) -> bool:
+        """Rounds complete but a round deviates beyond the tolerance: offer to measure that round
+        again while the tracker is still at the station. True when its import(s) were taken back."""
+        from fieldcal.guide.prompts import parse_yes_no
+
+        dev = state.deviations()
+        if tol is None or not dev:
+            return False
+        (point, k), d = max(dev.items(), key=lambda kv: kv[1])
+        if d <= tol:
+            return False
+        station = step["station"]
+        if not self._ask(f"Round {k}: {point} deviates {d:.4f} mm from its mean, over the tolerance {tol:g} mm. "
+                         f"Remeasure round {k} now, while at station {station}? (Y/n)", parse_yes_no, default="y",
+                         help="y takes back the import(s) of that round (kept in the store) and asks for the round "
+                              "again; n computes with these rounds (the check then fails and you decide)"):
+            return False
+        ids = sorted({o.import_id for o in self.store.observations(procedure=ctx.procedure, station=station)
+                      if o.round == k})
+        for iid in ids:
+            self.store.supersede_import(iid, f"remeasure round {k}: {point} {d:.4f} mm over {tol:g} mm", self.actor)
+        other = sorted({o.round for o in self.store.observations(include_superseded=True, procedure=ctx.procedure,
+                                                                 station=station) if o.import_id in ids} - {k})
+        self.screen.say(f"took back import(s) {', '.join(f'#{i}' for i in ids)} of round {k}"
+                        + (f" (they also held round(s) {', '.join(map(str, other))}: measure those again too)"
+                           if other else "") + "; their records stay in the store", "note")
+        return True
 
     def distances(self, ctx, step) -> dict:
         from fieldcal.io.distances import read_distances
@@ -201,50 +232,125 @@ class GuidedOperator(MeasureActions):
         self._enter(ctx, step)
         steps = self.steps_of.get(ctx.procedure, [])
         options = {"s": "stop", "a": "accept"}
-        if measurement_steps(steps, step):
+        behind = measurement_steps(steps, step)
+        if behind:
             options["r"] = "remeasure"
         fit_points = list(step.get(exclude_key(step) or "", []) or [])
         excl = exclusions(self.store, ctx.procedure, step["id"])
         if fit_points and len(fit_points) - len(excl) > 3:
             options["e"] = "exclude"
-        labels = {"r": "[r]emeasure (new rounds)", "e": "[e]xclude a point with a reason",
-                  "a": "[a]ccept with a reason (a deviation in the report)", "s": "[s]top"}
+        evidence = self._evidence(ctx, steps, step, behind)
+        at = self._remeasure_station(ctx, behind, evidence)
+        labels = {"r": f"[r]emeasure at station {at['station']} (new rounds there; other stations kept)"
+                       if at else "[r]emeasure (new rounds)",
+                  "e": "[e]xclude a point with a reason",
+                  "a": "[a]ccept with a reason (a recorded deviation: the verdict says PASS with N accepted "
+                       "deviation(s); steps that use this result carry it)",
+                  "s": "[s]top"}
+        lines = [f"Evidence: {e['text']}" for e in evidence[:2]]
         self.screen.failure(step, report, WHY.get(step["kind"], "the result is outside its tolerance."),
-                            [labels[k] for k in ("r", "e", "a", "s") if k in options])
+                            [labels[k] for k in ("r", "e", "a", "s") if k in options], lines)
         action = self._ask("Decision (" + "/".join(k for k in ("r", "e", "a", "s") if k in options) + ")",
                            parse_choice(options))
         if action == "stop":
             return {"action": "stop", "reason": "stopped by the operator after a failed tolerance"}
         if action == "remeasure":
-            reason = self._ask("Reason for remeasuring", lambda t: t.strip() or f"{step['id']} failed",
-                               default="")
-            return {"action": "remeasure", "reason": reason}
+            return self._ask_remeasure(ctx, steps, step, behind, at)
         if action == "exclude":
-            worst = _worst_point(ctx.values.get(step["id"], {}), [p for p in fit_points if p not in excl])
+            left = [p for p in fit_points if p not in excl]
+            worst = next((e for e in evidence if e["point"] in left), None)
+            if worst is not None:
+                self.screen.say(f"suggested: {worst['point']}, because {worst['text']}", "note")
 
             def parse_point(t):
                 if t not in fit_points or t in excl:
-                    raise InputError(f"{t!r} is not a fit point of this step; choose one of "
-                                     f"{', '.join(p for p in fit_points if p not in excl)}")
+                    raise InputError(f"{t!r} is not a fit point of this step; choose one of {', '.join(left)}")
                 return t
-            point = self._ask("Point to exclude", parse_point, default=worst)
+            point = self._ask("Point to exclude", parse_point, default=worst["point"] if worst else None)
             reason = self._ask(f"Reason for excluding {point}", parse_reason)
             return {"action": "exclude", "point": point, "reason": reason}
         reason = self._ask("Reason for accepting (recorded as a deviation)", parse_reason)
         self._accepting = (ctx.procedure, step["id"])
         return {"action": "accept", "reason": reason}
 
+    def _evidence(self, ctx, steps, step, behind) -> list[dict]:
+        """What names a point, largest first relative to its tolerance: the round deviations of
+        the stations behind the step (round tolerance) and the step's fit residuals (max
+        tolerance). [{point, station, ratio, text}]"""
+        out = []
+        for m in behind:
+            if m["kind"] != "measure":
+                continue
+            tol = entry.round_tolerance(steps, m["id"])
+            state = entry.station_state(self.store, ctx.procedure, m["station"], list(m["points"]), int(m["rounds"]))
+            for (p, k), d in state.deviations().items():
+                ratio = d / tol if tol else d
+                out.append({"point": p, "station": m["station"], "step": m["id"], "ratio": ratio, "value": d,
+                            "text": f"round {k} of {p} at station {m['station']} deviates {d:.4f} mm from its mean"
+                                    + (f" (round tolerance {tol:g} mm)" if tol else "")})
+        max_tol = step.get("max_tol")
+        values = ctx.values.get(step["id"], {})
+        fits = values.get("fits") or [f for mv in values.get("methods", {}).values() for f in mv.get("fits", [])]
+        for n, f in enumerate(fits, start=1):
+            for p, r in (f.get("residuals") or {}).items():
+                d = sum(v * v for v in r) ** 0.5
+                ratio = d / float(max_tol) if max_tol else d
+                out.append({"point": p, "station": None, "step": step["id"], "ratio": ratio, "value": d,
+                            "text": f"{p} has a residual of {d:.4f} mm in the fit of round {n}"
+                                    + (f" (max tolerance {float(max_tol):g} mm)" if max_tol else "")})
+        out.sort(key=lambda e: -e["ratio"])
+        seen, best = set(), []
+        for e in out:  # one line per point: its strongest evidence
+            if e["point"] not in seen:
+                seen.add(e["point"])
+                best.append(e)
+        return best
+
+    def _remeasure_station(self, ctx, behind, evidence):
+        """The measure step to remeasure: the station whose rounds the evidence names; else the
+        last one measured (where the tracker stands now)."""
+        measures = [m for m in behind if m["kind"] == "measure"]
+        if not measures:
+            return None
+        named = next((e for e in evidence if e["station"] is not None and e["ratio"] > 1.0), None)
+        if named is not None:
+            return next(m for m in measures if m["id"] == named["step"])
+        return measures[-1]
+
+    def _ask_remeasure(self, ctx, steps, step, behind, at):
+        from fieldcal.guide.prompts import parse_yes_no
+        from fieldcal.procedure.decisions import exclude_key, exclusions, measurement_steps
+
+        decision = {"action": "remeasure"}
+        measures = [m for m in behind if m["kind"] == "measure"]
+        if at is not None and len(measures) > 1:
+            by_station = {m["station"].lower(): m for m in measures}
+            chosen = self._ask(f"Remeasure at which station ({'/'.join(m['station'] for m in measures)})",
+                               lambda t: by_station.get(t.strip().lower()) or _no_station(t, measures),
+                               default=at["station"])
+            decision["steps"] = [chosen["id"]]
+            redo = [chosen]
+        else:
+            redo = behind
+        ids = {m["id"] for m in redo}
+        keep = []
+        for s in steps:  # exclusions the new data make moot: ask again
+            if exclude_key(s) is None or not ids & {m["id"] for m in measurement_steps(steps, s)}:
+                continue
+            for p, why in exclusions(self.store, ctx.procedure, s["id"]).items():
+                if self._ask(f"{p} is excluded from {s['id']} ({why}); keep it excluded after the remeasure? "
+                             "(y/N)", parse_yes_no, default="n"):
+                    keep.append(f"{s['id']}:{p}")
+        decision["keep_exclusions"] = keep
+        decision["reason"] = self._ask("Reason for remeasuring", lambda t: t.strip() or f"{step['id']} failed",
+                                       default="")
+        return decision
+
     def reset(self, ctx, step) -> None:
         if step["kind"] == "distances":
             self.store.meta_set(distances_key(ctx.procedure, step["station"]), None, actor=self.actor)
 
 
-def _worst_point(values: dict, candidates: list[str]) -> str | None:
-    fits = values.get("fits") or [f for m in values.get("methods", {}).values() for f in m.get("fits", [])]
-    best, worst = -1.0, None
-    for f in fits:
-        for p, r in f.get("residuals", {}).items():
-            d = sum(v * v for v in r) ** 0.5
-            if p in candidates and d > best:
-                best, worst = d, p
-    return worst
+def _no_station(text: str, measures) -> None:
+    raise InputError(f"{text!r} is not a station of this step; choose one of "
+                     f"{', '.join(m['station'] for m in measures)}")

@@ -188,10 +188,10 @@ class Screen:
         if values.get("rule"):
             self.say(f"rule: {values['rule']}", "dim")
 
-    def failure(self, step, sr, why: str, options: list[str]) -> None:
+    def failure(self, step, sr, why: str, options: list[str], evidence=()) -> None:
+        lines = [sr.message, "", f"Why it matters: {why}"] + list(evidence)
         self.panel(f"FAILED: {sr.procedure}: {step['title']}",
-                   [sr.message, "", f"Why it matters: {why}", "", "Options: " + ", ".join(options)], "fail",
-                   short=f"FAILED: {step['id']}")
+                   lines + ["", "Options: " + ", ".join(options)], "fail", short=f"FAILED: {step['id']}")
 
     def summary(self, report, deviations: list[str], exclusions: list[str]) -> None:
         counts: dict[str, int] = {}
@@ -206,7 +206,7 @@ class Screen:
             lines.append(f"Consistency: means within {mean:.3f} mm, all measurements within {allv:.3f} mm")
         lines += [f"Deviation accepted: {d}" for d in deviations]
         lines += [f"Excluded: {e}" for e in exclusions]
-        lines.append(f"Overall: {report.outcome.upper()}")
+        lines.append(f"Overall: {report.verdict.text}")
         self.panel(f"Campaign {report.campaign}: summary", lines, report.outcome, short="Summary")
 
     def status(self, rows: list[tuple[str, str, str, str]]) -> None:

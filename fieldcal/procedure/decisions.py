@@ -43,10 +43,28 @@ def _with_exclusions(store, procedure: str, step: dict) -> dict:
     return dict(step, exclude=sorted(excl)) if excl else step
 
 
+def carried_deviation(ctx, step) -> tuple[str, dict] | None:
+    """(step id, deviation) of an accepted result this step uses, or None (docs/operator.md:
+    a failure downstream of an accepted deviation carries it, with no second question)."""
+    for ref in _refs(step):
+        dev = (ctx.values.get(ref) or {}).get("deviation") if isinstance(ctx.values.get(ref), dict) else None
+        if dev:
+            return dev.get("carried_from") or ref, dev
+    return None
+
+
 def _decision(ctx, step, sr, operator):
-    """Ask the operator about a failed step (not when a deviation was already accepted)."""
+    """Ask the operator about a failed step (not when a deviation was already accepted; a step
+    that uses an accepted result carries that deviation without asking)."""
+    if sr.outcome != "fail" or "deviation" in ctx.values.get(step["id"], {}):
+        return None
+    carried = carried_deviation(ctx, step)
+    if carried is not None:
+        origin, dev = carried
+        return {"action": "accept", "carried_from": origin,
+                "reason": f"carries the deviation accepted at {origin}: {dev.get('reason', '')}"}
     hook = getattr(operator, "on_failure", None)
-    if hook is None or sr.outcome != "fail" or "deviation" in ctx.values.get(step["id"], {}):
+    if hook is None:
         return None
     return hook(ctx, step, sr)
 
@@ -90,12 +108,23 @@ def measurement_steps(steps: list[dict], step: dict) -> list[dict]:
 
 
 def _remeasure(ctx, steps, step, decision: dict, operator) -> int:
-    """Supersede the measurements behind ``step``; return the index to run again from."""
+    """Supersede the measurements behind ``step``; return the index to run again from.
+
+    ``decision["steps"]`` (measure step ids) limits the remeasure to those stations (the one
+    that failed: the other stations' data are kept). Exclusions on the steps that use the
+    remeasured data are moot and withdrawn, except those named in ``decision["keep_exclusions"]``
+    ("step:point"): the session asks again if the new data fail.
+    """
+    where = f"{ctx.procedure}: step '{step['id']}'"
     redo = measurement_steps(steps, step)
+    chosen = decision.get("steps")
+    if chosen:
+        redo = [s for s in redo if s["id"] in chosen]
     if not redo:
-        raise InputError("nothing to remeasure for this step", context=f"{ctx.procedure}: step '{step['id']}'")
+        raise InputError("nothing to remeasure for this step", context=where)
     reason = (decision.get("reason") or "").strip() or f"remeasure after {step['id']} failed"
     _audit_decision(ctx, step, decision, operator.actor, remeasure=[s["id"] for s in redo])
+    _withdraw_moot_exclusions(ctx, steps, redo, set(decision.get("keep_exclusions") or ()), operator.actor)
     for s in redo:
         if s["kind"] == "measure":
             for imp in ctx.store.imports(procedure=ctx.procedure, station=s["station"]):
@@ -107,14 +136,34 @@ def _remeasure(ctx, steps, step, decision: dict, operator) -> int:
     return next(i for i, s in enumerate(steps) if s["id"] == first)
 
 
+def _withdraw_moot_exclusions(ctx, steps, redo: list[dict], keep: set, actor: str) -> None:
+    ids = {s["id"] for s in redo}
+    for s in steps:
+        if exclude_key(s) is None or not ids & {m["id"] for m in measurement_steps(steps, s)}:
+            continue
+        excl = exclusions(ctx.store, ctx.procedure, s["id"])
+        gone = {p: r for p, r in excl.items() if f"{s['id']}:{p}" not in keep}
+        if not gone:
+            continue
+        ctx.store.audit(actor, "exclusion_withdrawn", {"procedure": ctx.procedure, "step": s["id"],
+                                                       "points": sorted(gone), "why": "remeasured: "
+                                                       + ", ".join(sorted(ids))})
+        ctx.store.meta_set(exclusion_key(ctx.procedure, s["id"]),
+                           {p: r for p, r in excl.items() if p not in gone}, actor=actor)
+
+
 def _accept(ctx, step, sr, decision: dict, upstream: dict, actor: str):
     """Keep the failed result as a deviation with its reason (a new step run, same inputs)."""
     reason = (decision.get("reason") or "").strip()
     if not reason:
         raise InputError("accepting a failed result needs a reason", context=f"{ctx.procedure}: step '{step['id']}'")
     deviation = {"reason": reason, "actor": actor, "outcome": sr.outcome, "message": sr.message}
+    if decision.get("carried_from"):
+        deviation["carried_from"] = decision["carried_from"]
+        message = f"{sr.message}; {reason} (recorded by {actor})"
+    else:
+        message = f"{sr.message}; accepted as a deviation by {actor}: {reason}"
     values = dict(ctx.values[step["id"]], deviation=deviation)
-    message = f"{sr.message}; accepted as a deviation by {actor}: {reason}"
     _audit_decision(ctx, step, decision, actor)
     ctx.store.record_step(ctx.procedure, step["id"], sr.outcome, message, ctx.digests[step["id"]], values, actor=actor)
     ctx.values[step["id"]] = values
