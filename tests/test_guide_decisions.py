@@ -128,19 +128,36 @@ def _guide(folder: Path, answers: str, tmp: Path):
 
 def test_guided_exclusion_with_reason(bumped, tmp_path):
     folder = copy(bumped, tmp_path)
-    # setup, level, 3 exports (external); setup, 3 exports (multipoint) -> locate-in fails
-    answers = "\n" * 9 + "x\ne\nERS9\n\nok\nERS1 knocked during round 2\n"
+    # setup, level, 3 exports (external); setup, 3 exports (multipoint); the rounds repeat badly:
+    # the remeasure offered at the station is declined (n) -> locate-in fails; exclude the point
+    # suggested (Enter), as the evidence names it
+    answers = "\n" * 9 + "n\ne\n\nERS1 knocked during round 2\n"
     r = _guide(folder, answers, tmp_path)
     assert r.returncode == 0, r.stderr
     out = r.stdout
+    assert "ERS1 deviates 0.3368 mm from its mean, over the tolerance 0.1 mm. Remeasure round 2 now" in out
     assert "FAILED: inner-field-multipoint: Locate the inside station" in out
     assert "Why it matters: the station cannot be placed on the field" in out
-    assert "error: 'x' is not one of" in out
-    assert "error: 'ERS9' is not a fit point of this step" in out
-    assert "error: a reason is needed" in out
+    assert "Evidence: ERS1 has a residual of 0.3710 mm in the fit of round 2 (max tolerance 0.1 mm)" in out
+    assert "suggested: ERS1, because ERS1 has a residual of 0.3710 mm" in out
     assert re.search(r"(PASS|WARN): locate-in: located on external.*excluded: ERS1", out)
     assert "Stopped at inner-field-multipoint" not in out
     assert all(s.reused for s in run(folder).steps if s.procedure == PROC)
+
+
+def test_piped_invalid_answer_stops_with_exit_2_naming_the_line(bumped, tmp_path):
+    folder = copy(bumped, tmp_path)
+    r = _guide(folder, "\n" * 9 + "n\nx\ne\n\nlater answers are not eaten\n", tmp_path)
+    assert r.returncode == 2, r.stdout[-2000:]
+    assert r.stderr.startswith("error: standard input line 11: 'x' is not an answer to 'Decision (r/e/a/s)'")
+    with Store.open(folder / "fieldcal.db") as st:
+        stop = [e for e in st.audit_entries() if e.action == "guide_stop"][-1]
+        assert "refused scripted answer" in stop.detail["reason"] and stop.detail["step"] == "locate-in"
+        assert not any("later answers" in str(e.detail.get("answer")) for e in st.audit_entries())
+    # it resumes at the failed step: the decision is asked again
+    r = _guide(folder, "e\n\nERS1 knocked during round 2\n", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"(PASS|WARN): locate-in: located on external.*excluded: ERS1", r.stdout)
 
 
 def test_guided_rename_by_order_and_typed_point(clean, tmp_path):

@@ -40,12 +40,39 @@ def env(tmp: Path) -> dict:
     return {"NO_COLOR": "1", "PATH": "/usr/bin:/bin", "XDG_CONFIG_HOME": str(tmp / "cfg"), "HOME": str(tmp)}
 
 
-def guide(folder: Path, answers: str):
+def guide(folder: Path, answers: str, tty: bool = False):
+    """Run a session on the answers. Piped (no tty), a refused answer stops the session (exit 2);
+    sessions that test refusals and the same prompt again type the answers at a terminal (a pty,
+    wide enough that nothing wraps), ending with Ctrl-D."""
+    if tty:
+        return _guide_tty(folder, answers)
     r = subprocess.run(EXE + ["guide", str(folder)], input=answers, text=True, capture_output=True,
                        env=env(folder.parent), timeout=60)
     assert r.returncode == 0, r.stderr
     assert "Traceback" not in r.stdout + r.stderr
     return r.stdout
+
+
+def _guide_tty(folder: Path, answers: str) -> str:
+    pexpect = pytest.importorskip("pexpect")
+    child = pexpect.spawn(EXE[0], EXE[1:] + ["guide", str(folder)], env=env(folder.parent), cwd=str(folder.parent),
+                          dimensions=(24, 2000), encoding="utf-8", codec_errors="replace", timeout=120)
+    out = []
+    for line in answers.splitlines():
+        # one answer per prompt: wait for the prompt's ': ' at the end of the output
+        child.expect(r": $")
+        out.append(child.before + child.after)
+        child.sendline(line)
+    child.expect([r": $", pexpect.EOF])
+    out.append(child.before + (child.after if isinstance(child.after, str) else ""))
+    if child.isalive():
+        child.sendeof()
+        child.expect(pexpect.EOF)
+        out.append(child.before)
+    child.close()
+    text = "".join(out).replace("\r\n", "\n")
+    assert "Traceback" not in text
+    return text
 
 
 def sa_file(path: Path, src: Path, keep=None, drop=(), extra_line: bool = False) -> Path:
@@ -71,7 +98,7 @@ def rounds_of(folder: Path, procedure=OUT, station="OUT") -> dict:
 
 def test_another_steps_export_is_refused_with_the_same_prompt(camp):
     ex = "exports/"
-    out = guide(camp, f"\n\n{ex}consistency-check-out.txt\n{ex}inner-field-two-station-b-r1.xyz\n")
+    out = guide(camp, f"\n\n{ex}consistency-check-out.txt\n{ex}inner-field-two-station-b-r1.xyz\n", tty=True)
     assert re.search(r"error: consistency-check-out\.txt does not fit this step: it holds ERS1, .*; this step "
                      r"measures TB1, TB2, ERS1, ERS2, ERS3, ERS4 \(P1, P2, P3, P4 not measured here, TB1, TB2 "
                      r"missing\): nothing imported", out)
@@ -88,7 +115,7 @@ def test_units_are_asked_once_per_station(camp):
                 if ln.startswith("SIM")]
         (camp / f"r{r}.csv").write_text("name,x,y,z\n" + "".join(f"{p[2].strip()},{p[3]},{p[4]},{p[5]}\n"
                                                                   for p in rows))
-    out = guide(camp, "\n\nr1.csv\nfeet\nmm\nr2.csv\n")
+    out = guide(camp, "\n\nr1.csv\nfeet\nmm\nr2.csv\n", tty=True)
     assert "Units of r1.csv: mm, m or in?" in out
     assert "error: 'feet' is not a length unit: answer mm, m or in" in out
     assert "does not state its units (state the units" not in out
@@ -116,7 +143,7 @@ def test_rounds_fill_in_order_and_the_completing_import_is_shown(camp, tmp_path)
                f"{two}\n"                      # TB1, TB2 only: refused (most points missing)
                f"{no_ers3}\n{ers3}\n"          # round 3 without ERS3, then ERS3 alone completes it
                "quit\n")
-    out = guide(camp, answers)
+    out = guide(camp, answers, tty=True)
     assert "Round 2: export file, NAME X Y Z, undo [exports/external-field-out-r2.txt]" in out  # not r1 again
     assert "typed TB1 stored in round 2" in out
     assert "Round 2 already has TB1 typed by hand (import #2): replace with external-field-out-r2.txt's values?" in out
@@ -136,7 +163,7 @@ def test_rounds_fill_in_order_and_the_completing_import_is_shown(camp, tmp_path)
 
 
 def test_undo_after_the_step_computed(camp):
-    out = guide(camp, "\n\n\n\n\n" "foo\n" "undo\n" "exports/external-field-out-r3.txt\n" "quit\n")
+    out = guide(camp, "\n\n\n\n\n" "foo\n" "undo\n" "exports/external-field-out-r3.txt\n" "quit\n", tty=True)
     assert "error: 'foo' is not an answer here: press Enter when the tracker is set up" in out
     assert ("undid import #3 (external-field-out-r3.txt) of external-field: station OUT; its record stays in the "
             "store. Back to external-field: measure-out: the steps from there on run again.") in out
@@ -147,7 +174,7 @@ def test_undo_after_the_step_computed(camp):
         imps = st.imports(include_superseded=True)
         assert imps[2].supersede_reason == "undone by the operator (after measure-out computed)"
         assert len(st.imports()) == 3
-    out = guide(camp, "undo\nquit\n")     # a new session has nothing of its own to undo
+    out = guide(camp, "undo\nquit\n", tty=True)     # a new session has nothing of its own to undo
     assert "error: nothing to undo: no import in this session yet" in out
 
 
@@ -155,8 +182,9 @@ def test_resume_after_a_failed_step_shows_it_again_and_accept_confirms(camp):
     ex = camp / "exports"
     (camp / "bad-r1.txt").write_text((ex / "external-field-out-r1.txt").read_text().replace("472.338967",
                                                                                             "472.638967"))
-    out = guide(camp, "\n\nbad-r1.txt\n\n\nquit\n")
+    out = guide(camp, "\n\nbad-r1.txt\n\n\nn\nquit\n")
     assert "repeatability so far: 0.1833 mm at ERS1 ! over the tolerance 0.05 mm" in out
+    assert "Remeasure round 1 now, while at station OUT? (Y/n) [y]: n" in out
     assert "Decision (r/a/s): quit" in out
     out = guide(camp, "")
     assert re.search(r"Resuming campaign DEMO-SEED-HALL where it stopped: 4 of 33 steps done; next: external-field: "

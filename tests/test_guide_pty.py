@@ -268,7 +268,7 @@ def test_wrong_answers_get_a_message_and_the_same_prompt(campaign, tmp_path):
     assert "Traceback" not in log and not list(tmp_path.glob("fieldcal-crash-*"))
     with Store.open(folder / "fieldcal.db") as st:
         refused = [e.detail for e in st.audit_entries() if e.action == "guide_refused"]
-        assert len(refused) == 13 and all(a["message"] for a in refused)
+        assert len(refused) == 14 and all(a["message"] for a in refused)
         lv = st.levels("external-field", "OUT")
         assert lv.source == "tilts x 0.012 y -0.004 mrad"
 

@@ -32,6 +32,10 @@ class QuitRequested(Exception):
     """The operator typed quit."""
 
 
+class ScriptedAnswerError(InputError):
+    """An answer read from a pipe (no terminal) was refused: the session stops with exit 2."""
+
+
 class WatchEvent(Exception):
     """Files appeared in the watch folder while a prompt was waiting."""
 
@@ -50,6 +54,7 @@ class LineSource:
         self.interval = interval
         self._buf = b""
         self._eof = False
+        self.line_no = 0    # answer lines read from a pipe (the line an error names)
         self._readline = None
         self._partial = ""
         if self.tty:
@@ -123,6 +128,7 @@ class LineSource:
         while True:
             if b"\n" in self._buf or (self._eof and self._buf):
                 line, _, self._buf = self._buf.partition(b"\n")
+                self.line_no += 1
                 text = line.decode("utf-8", "replace").rstrip("\r")
                 self.write(text + "\n")  # the answer in the log, after its prompt
                 return text
@@ -180,6 +186,13 @@ class Prompter:
                 msg = exc.one_line() if isinstance(exc, FieldcalError) else str(exc)
                 hint = getattr(exc, "hint", "")
                 self.audit(question, line, False, msg)
+                if not getattr(self.source, "tty", True):
+                    # answers from a script: asking again would feed it the next answer, meant
+                    # for another question; stop here (exit 2), naming the line
+                    raise ScriptedAnswerError(f"standard input line {self.source.line_no}: {line.strip()!r} "
+                                              f"is not an answer to '{question}': {msg}",
+                                              hint=hint or "fix that line of the answers (a session resumes "
+                                                           "where it stopped)") from None
                 self.say(f"{msg}" + (f" ({hint})" if hint else ""), "error")
 
     def secret(self, question: str) -> str:

@@ -92,7 +92,7 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
     from fieldcal.guide.measure import Rewind
     from fieldcal.guide.operator import GuidedOperator
     from fieldcal.guide.panels import Screen
-    from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested
+    from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested, ScriptedAnswerError
     from fieldcal.guide.watch import Watcher
     from fieldcal.procedure.run import RunStopped, plan, run_campaign
 
@@ -135,6 +135,11 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
                     break
                 except Rewind as rw:
                     screen.say(rw.message, "note")
+        except ScriptedAnswerError as exc:
+            store.audit(actor, "guide_stop", {**where, "reason": f"refused scripted answer: {exc.message}"})
+            screen.say(f"Stopped{_at(where)}: an answer from standard input was refused. Everything acknowledged "
+                       f"is in the store; fieldcal guide {folder} resumes here.", "note")
+            raise
         except (RunStopped, QuitRequested, EndOfInput) as exc:
             reason = (exc.reason if isinstance(exc, RunStopped) else
                       "quit by the operator" if isinstance(exc, QuitRequested) else "the input ended")
@@ -269,6 +274,17 @@ def ask_signer(campaign, prompter, screen):
     info = prompter.ask("Signing key", parse_key, default=default)
     meaning = prompter.ask(f"Meaning of the signature ({'/'.join(info.meanings)})",
                            parse_choice({m[0]: m for m in info.meanings}), default=info.meanings[0])
+    env = os.environ.get("FIELDCAL_PASSPHRASE")
+    if env is not None:  # as everywhere else: the environment, for unattended and piped sessions
+        try:
+            return keys.load_signer(info.id, env), meaning
+        except FieldcalError as exc:
+            screen.say(f"FIELDCAL_PASSPHRASE: {exc.one_line()}: the report is written unsigned.", "error")
+            return None, None
+    if not getattr(prompter.source, "tty", True):
+        screen.say("No terminal to ask the passphrase at and FIELDCAL_PASSPHRASE is not set: the report is "
+                   "written unsigned (sign it with fieldcal sign).", "warn")
+        return None, None
     for _ in range(3):
         passphrase = prompter.secret(f"Passphrase of key {info.id}: ")
         try:
