@@ -184,3 +184,74 @@ def test_guided_rename_by_order_and_typed_point(clean, tmp_path):
         assert "typed by operator demo" in raw and f"ERS3,{float(x)!r}" in raw
         obs = st.observations(import_id=typed[0].id)[0]
         assert obs.comment == "typed by operator" and obs.point == "ERS3"
+
+
+M3 = "inner-field-two-station"
+
+
+@pytest.fixture(scope="module")
+def m3_bumped(tmp_path_factory) -> Path:
+    # round 3 of station B of method 3 has ERS5 0.3 mm off: transfer-a-to-b and average-b fail
+    site = with_station(seed_site(seed=6), M3, "B", bad_round=3, bad_offset_mm=0.3)
+    return make_campaign(tmp_path_factory.mktemp("m3"), site, "pristine")
+
+
+@pytest.fixture(scope="module")
+def m3_clean(tmp_path_factory) -> Path:
+    return make_campaign(tmp_path_factory.mktemp("m3c"), seed_site(seed=6), "pristine")
+
+
+# 19 Enter: every setup, level and default export up to round 3 of station B (all procedures
+# before method 3, then station A and B); then the remeasure offered at B is declined (n)
+TO_M3_FAILURE = "\n" * 19 + "n\n"
+
+
+def test_method3_remeasure_at_the_failed_station_keeps_a_and_asks_again_about_the_exclusion(
+        m3_bumped, m3_clean, tmp_path):
+    folder = copy(m3_bumped, tmp_path)
+    assert not (folder / "fieldcal.db").exists()          # a fresh campaign: all from the guide
+    clean = [m3_clean / "exports" / f"inner-field-two-station-b-r{k}.xyz" for k in (1, 2, 3)]
+    answers = (TO_M3_FAILURE
+               + "e\n\nERS5 knocked in round 3\n"   # transfer fails: exclude the suggested point
+               + "r\n\nn\n\n"                        # average-b fails: remeasure at B, drop the exclusion
+               + "".join(f"{p}\n" for p in clean))  # new rounds at B
+    r = _guide(folder, answers, tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "suggested: ERS5, because round 3 of ERS5 at station B deviates 0.2004 mm from its mean" in out
+    assert "[r]emeasure at station B (new rounds there; other stations kept)" in out
+    assert "Remeasure at which station (A/B) [B]: " in out
+    assert ("ERS5 is excluded from transfer-a-to-b (ERS5 knocked in round 3); keep it excluded after the "
+            "remeasure? (y/N) [n]: n") in out
+    after = out[out.index("Reason for remeasuring"):]
+    assert "Measure the inner ERS points and TB2 from B" in after
+    assert "Measure the inner ERS points and TB1 from A" not in after     # not sent back to A
+    assert re.search(r"PASS: transfer-a-to-b: measure-a located in measure-b on ERS5, ERS6, ERS7, ERS8", after)
+    assert "excluded: ERS5" not in after
+    with Store.open(folder / "fieldcal.db") as st:
+        a = st.imports(procedure=M3, station="A", include_superseded=True)
+        assert len(a) == 1 and a[0].superseded_by is None                # station A's data kept
+        b_old = [i for i in st.imports(procedure=M3, station="B", include_superseded=True) if i.superseded_by]
+        assert len(b_old) == 3
+        assert st.meta_get(f"exclude/{M3}/transfer-a-to-b") == {}
+        assert any(e.action == "exclusion_withdrawn" for e in st.audit_entries())
+    ref = run(copy(m3_clean, tmp_path, "ref"))
+    with Store.open(folder / "fieldcal.db") as st:
+        assert st.field("inner/two-station") == ref.fields["inner/two-station"]
+
+
+def test_an_accepted_deviation_carries_and_the_verdict_says_so(m3_bumped, tmp_path):
+    folder = copy(m3_bumped, tmp_path)
+    answers = TO_M3_FAILURE + "a\nERS5 knocked in round 3, agreed with QA\n" + "\n" * 8 + "n\n"
+    r = _guide(folder, answers, tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert out.count("Decision (") == 1                                  # one decision for one cause
+    assert ("Deviation accepted: inner-field-two-station: transfer-a-to-b: ERS5 knocked in round 3, agreed "
+            "with QA (demo); carried by average-b, publish-inner, consistency") in out
+    assert "Overall: WARN with 1 accepted deviation" in out   # the seed hall's outside fits warn
+    rep = run(folder)                                        # fieldcal run states the same verdict
+    assert all(s.reused for s in rep.steps) and rep.verdict.text == "WARN with 1 accepted deviation"
+    assert rep.outcome == "warn" and rep.to_json()["accepted_deviations"] == 1
+    dev = rep.details[M3]["average-b"]["deviation"]
+    assert dev["carried_from"] == "transfer-a-to-b" and dev["accepted_reason"].startswith("ERS5 knocked")

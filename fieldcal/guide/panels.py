@@ -196,7 +196,10 @@ class Screen:
     def summary(self, report, deviations: list[str], exclusions: list[str]) -> None:
         counts: dict[str, int] = {}
         for s in report.steps:
-            counts[s.outcome] = counts.get(s.outcome, 0) + 1
+            o = s.outcome
+            if o == "fail" and "deviation" in report.details.get(s.procedure, {}).get(s.id, {}):
+                o = "fail (accepted)"
+            counts[o] = counts.get(o, 0) + 1
         lines = [f"{len(report.steps)} steps: " + ", ".join(f"{n} {o}" for o, n in sorted(counts.items())),
                  "Fields: " + (", ".join(f"{n} ({len(p)} points)" for n, p in report.fields.items()) or "none")]
         cons = report.consistency

@@ -206,11 +206,19 @@ def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
     from fieldcal.procedure.decisions import exclude_key, exclusions
 
     deviations, excluded = [], []
+    carried: dict[str, list[str]] = {}
     for loaded, _, steps in plans:
         for s in steps:
             dev = report.details.get(loaded.name, {}).get(s["id"], {}).get("deviation")
-            if dev:
-                deviations.append(f"{loaded.name}: {s['id']}: {dev['reason']} ({dev['actor']})")
+            if dev and dev.get("carried_from"):
+                carried.setdefault(dev["carried_from"], []).append(s["id"])
+    for loaded, _, steps in plans:
+        for s in steps:
+            dev = report.details.get(loaded.name, {}).get(s["id"], {}).get("deviation")
+            if dev and not dev.get("carried_from"):
+                also = carried.get(s["id"], []) + carried.get(f"{loaded.name}: {s['id']}", [])
+                deviations.append(f"{loaded.name}: {s['id']}: {dev['reason']} ({dev['actor']})"
+                                  + (f"; carried by {', '.join(also)}" if also else ""))
             if exclude_key(s) is not None:
                 for p, why in exclusions(store, loaded.name, s["id"]).items():
                     excluded.append(f"{loaded.name}: {s['id']}: {p}: {why}")
@@ -245,7 +253,8 @@ def offer_report(campaign, prompter, screen, undo=None) -> None:
         screen.say(f"the report could not be written: {exc.one_line()}" + (f" ({exc.hint})" if exc.hint else ""),
                    "error")
         return
-    screen.say(f"Report written: {res.path} (report id {res.report_id}, verdict {res.verdict})", "ok")
+    screen.say(f"Report written: {res.path} (report id {res.report_id}, verdict {res.verdict_text or res.verdict})",
+               "ok")
     if res.sig_path is not None:
         screen.say(f"Signed ({meaning}) by {signer.name}, key {res.key_id}: {res.sig_path}", "ok")
 

@@ -43,26 +43,49 @@ def _with_exclusions(store, procedure: str, step: dict) -> dict:
     return dict(step, exclude=sorted(excl)) if excl else step
 
 
-def carried_deviation(ctx, step) -> tuple[str, dict] | None:
-    """(step id, deviation) of an accepted result this step uses, or None (docs/operator.md:
-    a failure downstream of an accepted deviation carries it, with no second question)."""
-    for ref in _refs(step):
-        dev = (ctx.values.get(ref) or {}).get("deviation") if isinstance(ctx.values.get(ref), dict) else None
+def carried_deviation(ctx, step, steps=()) -> tuple[str, dict] | None:
+    """(step id, deviation) of an accepted result this step uses, directly or through the steps
+    it builds on (``steps``: the procedure's steps), or None (docs/operator.md: a failure
+    downstream of an accepted deviation carries it, with no second question)."""
+    by_id = {s["id"]: s for s in steps}
+    todo, seen = list(_refs(step)), set()
+    while todo:
+        ref = todo.pop(0)
+        if ref in seen:
+            continue
+        seen.add(ref)
+        v = ctx.values.get(ref)
+        dev = v.get("deviation") if isinstance(v, dict) else None
         if dev:
             return dev.get("carried_from") or ref, dev
+        if ref in by_id:
+            todo.extend(_refs(by_id[ref]))
+    # a published field from another procedure: the step whose values it published
+    names = [step["field"]] if step["kind"] == "locate" else \
+        ["inner/" + m for m in step.get("methods", [])] if step["kind"] == "consistency" else []
+    for name in names:
+        prov = ctx.store.field_provenance(name) or {}
+        if not (prov.get("procedure") and prov.get("source_step")):
+            continue
+        latest = ctx.store.latest_step(prov["procedure"], prov["source_step"])
+        dev = (latest.result or {}).get("deviation") if latest is not None else None
+        if isinstance(dev, dict):
+            origin = dev.get("carried_from") or prov["source_step"]
+            return (origin if ": " in origin else f"{prov['procedure']}: {origin}"), dev
     return None
 
 
-def _decision(ctx, step, sr, operator):
+def _decision(ctx, step, sr, operator, steps=()):
     """Ask the operator about a failed step (not when a deviation was already accepted; a step
     that uses an accepted result carries that deviation without asking)."""
     if sr.outcome != "fail" or "deviation" in ctx.values.get(step["id"], {}):
         return None
-    carried = carried_deviation(ctx, step)
+    carried = carried_deviation(ctx, step, steps)
     if carried is not None:
         origin, dev = carried
-        return {"action": "accept", "carried_from": origin,
-                "reason": f"carries the deviation accepted at {origin}: {dev.get('reason', '')}"}
+        first = dev.get("accepted_reason") or dev.get("reason", "")
+        return {"action": "accept", "carried_from": origin, "accepted_reason": first,
+                "reason": f"carries the deviation accepted at {origin}: {first}"}
     hook = getattr(operator, "on_failure", None)
     if hook is None:
         return None
@@ -160,6 +183,7 @@ def _accept(ctx, step, sr, decision: dict, upstream: dict, actor: str):
     deviation = {"reason": reason, "actor": actor, "outcome": sr.outcome, "message": sr.message}
     if decision.get("carried_from"):
         deviation["carried_from"] = decision["carried_from"]
+        deviation["accepted_reason"] = decision.get("accepted_reason") or reason
         message = f"{sr.message}; {reason} (recorded by {actor})"
     else:
         message = f"{sr.message}; accepted as a deviation by {actor}: {reason}"

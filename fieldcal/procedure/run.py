@@ -130,7 +130,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
                 else:
                     exc.message = f"{loaded.name}: step '{step['id']}': {exc.message}"
                 raise
-            decision = _decision(ctx, step, sr, operator)
+            decision = _decision(ctx, step, sr, operator, steps)
             if decision is not None:
                 action = decision.get("action")
                 if action == "stop":

@@ -28,6 +28,7 @@ class ReportResult:
     sig_path: Path | None = None
     key_id: str | None = None
     supersedes: str | None = None
+    verdict_text: str = ""   # 'PASS with 1 accepted deviation' (fieldcal.procedure.verdict)
 
 
 def default_path(folder, report_id: str) -> Path:
@@ -98,7 +99,8 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
         signing.record(folder, signer.id, "report_signed", signing.audit_detail(
             data.report_id, path, sha, signer, meaning, signed_at, supersedes, reason, True))
     return ReportResult(path, data.report_id, data.campaign, data.verdict, sha,
-                        content.sha256, sig_path, signer.key_id if signer else None, supersedes)
+                        content.sha256, sig_path, signer.key_id if signer else None, supersedes,
+                        data.verdict_text)
 
 
 def _os_user() -> str:
