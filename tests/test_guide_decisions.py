@@ -135,7 +135,8 @@ def test_guided_exclusion_with_reason(bumped, tmp_path):
     r = _guide(folder, answers, tmp_path)
     assert r.returncode == 0, r.stderr
     out = r.stdout
-    assert "ERS1 deviates 0.3368 mm from its mean, over the tolerance 0.1 mm. Remeasure round 2 now" in out
+    assert "round 2: ERS1 deviates 0.3368 mm from its mean, over the tolerance 0.1 mm" in out
+    assert "Remeasure round 2 now, at station IN? (Y/n) [y]: n" in out
     assert "FAILED: inner-field-multipoint: Locate the inside station" in out
     assert "Why it matters: the station cannot be placed on the field" in out
     assert "Evidence: ERS1 has a residual of 0.3710 mm in the fit of round 2 (max tolerance 0.1 mm)" in out

@@ -29,8 +29,8 @@ WHY = {
 }
 # The tilt sign convention at the level prompt (docs/operator.md, Tilt signs): two lines in
 # the step panel, the diagram under help.
-TILT_PANEL = ["tilts: right-hand rotations about the station's x and y axes, with a unit;",
-              "+tilt_x raises the +Y side (z tips to -Y), +tilt_y lowers the +X side (z tips to +X)"]
+TILT_PANEL = ["tilts with a unit, right-hand about the station's x and y axes (help: diagram)",
+              "+tilt_x: +Y side up, z tips to -Y    +tilt_y: +X side down, z tips to +X"]
 TILT_HELP = ("two tilt angles from the electronic level with their unit, e.g. '0.012 -0.004 mrad' (mrad, urad, "
              "arcsec, deg or mm/m; never assumed; beyond 3 mrad is refused: relevel), 'levelled' when the tracker "
              "levelled itself, or an up vector 'up UX UY UZ'. Signs, looking along the axis (into the page):\n"
@@ -174,8 +174,9 @@ class GuidedOperator(MeasureActions):
         if d <= tol:
             return False
         station = step["station"]
-        if not self._ask(f"Round {k}: {point} deviates {d:.4f} mm from its mean, over the tolerance {tol:g} mm. "
-                         f"Remeasure round {k} now, while at station {station}? (Y/n)", parse_yes_no, default="y",
+        self.screen.say(f"round {k}: {point} deviates {d:.4f} mm from its mean, over the tolerance {tol:g} mm; "
+                        f"the tracker is still at station {station}", "fail")
+        if not self._ask(f"Remeasure round {k} now, at station {station}? (Y/n)", parse_yes_no, default="y",
                          help="y takes back the import(s) of that round (kept in the store) and asks for the round "
                               "again; n computes with these rounds (the check then fails and you decide)"):
             return False
@@ -219,6 +220,10 @@ class GuidedOperator(MeasureActions):
 
     def after_step(self, ctx, step, report) -> None:
         """The engine's on_step hook: confirm an accepted deviation once it is recorded."""
+        dev = ctx.values.get(step["id"], {}).get("deviation") or {}
+        if dev.get("carried_from") and report.outcome == "fail" and not report.reused:
+            self.screen.say(f"CARRIED: {step['id']} fails because it uses {dev['carried_from']}, whose deviation "
+                            f"was accepted: no new decision (recorded)", "warn")
         if self._accepting == (ctx.procedure, step["id"]):
             self._accepting = None
             dev = ctx.values.get(step["id"], {}).get("deviation") or {}
@@ -244,10 +249,9 @@ class GuidedOperator(MeasureActions):
         labels = {"r": f"[r]emeasure at station {at['station']} (new rounds there; other stations kept)"
                        if at else "[r]emeasure (new rounds)",
                   "e": "[e]xclude a point with a reason",
-                  "a": "[a]ccept with a reason (a recorded deviation: the verdict says PASS with N accepted "
-                       "deviation(s); steps that use this result carry it)",
+                  "a": "[a]ccept with a reason (a recorded deviation, carried by the steps that use it)",
                   "s": "[s]top"}
-        lines = [f"Evidence: {e['text']}" for e in evidence[:2]]
+        lines = [f"Evidence: {e['text']}" for e in evidence[:1]]
         self.screen.failure(step, report, WHY.get(step["kind"], "the result is outside its tolerance."),
                             [labels[k] for k in ("r", "e", "a", "s") if k in options], lines)
         action = self._ask("Decision (" + "/".join(k for k in ("r", "e", "a", "s") if k in options) + ")",
@@ -269,7 +273,10 @@ class GuidedOperator(MeasureActions):
             point = self._ask("Point to exclude", parse_point, default=worst["point"] if worst else None)
             reason = self._ask(f"Reason for excluding {point}", parse_reason)
             return {"action": "exclude", "point": point, "reason": reason}
-        reason = self._ask("Reason for accepting (recorded as a deviation)", parse_reason)
+        reason = self._ask("Reason for accepting (recorded as a deviation)", parse_reason,
+                           help="the reason goes into the audit trail and the report; the verdict then reads "
+                                "PASS (or WARN) with N accepted deviation(s), and the later steps that fail only "
+                                "because they use this result carry the deviation without asking again")
         self._accepting = (ctx.procedure, step["id"])
         return {"action": "accept", "reason": reason}
 
