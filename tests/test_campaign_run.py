@@ -229,3 +229,13 @@ def test_redo_ambiguous_and_unknown_change_nothing(tmp_path, capsys):
     capsys.readouterr()
     rc, out = run_json(folder, capsys)
     assert all(s["reused"] for s in out["steps"])  # the rejected --redo retired nothing
+
+
+def test_units_not_stated_hint_names_the_campaign_yaml_key(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    manifest = folder / "campaign.yaml"
+    manifest.write_text(manifest.read_text().replace("      units: mm\n", "", 1))
+    assert main(["run", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "does not state its units" in err and "--units" not in err
+    assert "state them in campaign.yaml under the station: IN: {units: mm}" in err

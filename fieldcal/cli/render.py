@@ -10,9 +10,10 @@ def render_run(report, out=None) -> None:
 
     out = out or console()
     t = Table(title=f"Campaign {report.campaign}: steps", show_lines=False)
-    t.add_column("step", overflow="fold", max_width=22)
+    tty = out.is_terminal  # piped or logged: full width, nothing folded (docs/operator.md)
+    t.add_column("step", overflow="fold", max_width=22 if tty else None)
     t.add_column("outcome")
-    t.add_column("message", overflow="fold", ratio=1)
+    t.add_column("message", overflow="fold", ratio=1 if tty else None)
     current = None
     for s in report.steps:
         if s.procedure != current:

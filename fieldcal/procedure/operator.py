@@ -61,7 +61,13 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
     current = store.imports(procedure=procedure, station=station, include_superseded=not reimport)
     if dedupe and any(imp.raw_sha256 == sha for imp in current):
         return None
-    result = read_export(str(path), export_options(campaign_folder, data))
+    try:
+        result = read_export(str(path), export_options(campaign_folder, data))
+    except InputError as exc:
+        if (exc.hint or "").startswith("state the units"):  # the CLI's --units is not how a campaign says it
+            exc.hint = (f"state them in campaign.yaml under the station: {station}: {{units: mm}} (or m, in), "
+                        "or a profile: whose units: says it")
+        raise
     return store_import(store, path.name, raw, result, procedure, station, data.rename, actor)
 
 
