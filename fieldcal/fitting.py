@@ -19,6 +19,20 @@ class PointTableFit:
     fit: FitResult
     only_nominal: tuple[str, ...]
     only_measured: tuple[str, ...]
+    conditioning: object = None   # fieldcal.core.conditioning.Conditioning
+
+    @property
+    def warnings(self) -> list[str]:
+        c = self.conditioning
+        if c is not None and c.warns(self.fit.tolerance.max_mm):
+            return [c.text() + (f" (max tolerance {self.fit.tolerance.max_mm:g} mm)"
+                                if self.fit.tolerance.max_mm else "")]
+        return []
+
+    @property
+    def outcome(self) -> str:
+        """The fit's outcome, at least warn when its geometry leaves the targets ill-determined."""
+        return "warn" if self.fit.outcome == "pass" and self.warnings else self.fit.outcome
 
     def to_json(self) -> dict:
         fr = self.fit
@@ -29,7 +43,7 @@ class PointTableFit:
             "rms": fr.rms,
             "max": fr.max_abs,
             "dof": fr.dof,
-            "outcome": fr.outcome,
+            "outcome": self.outcome,
             "residuals": {
                 r["point"]: {k: r[k] for k in ("dx", "dy", "dz", "d", "used")} for r in fr.residual_table()
             },
@@ -40,6 +54,11 @@ class PointTableFit:
             "units": "mm",
             "frame": {"from": "measured (station)", "to": "nominals"},
             "unmatched": {"nominals": list(self.only_nominal), "measured": list(self.only_measured)},
+            "redundancy": fr.dof,
+            "conditioning": None if self.conditioning is None else {
+                "condition": self.conditioning.condition, "sigma_mm": self.conditioning.sigma_mm,
+                "worst_point": self.conditioning.worst_point, "predicted_mm": self.conditioning.predicted_mm},
+            "warnings": self.warnings,
         }
 
 
@@ -79,4 +98,10 @@ def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(),
         exclude=exclude,
         tolerance=Tolerance(rms_tol, max_tol),
     )
-    return PointTableFit(str(nominals_path), str(measured_path), result, tuple(only_nom), tuple(only_meas))
+    from fieldcal.core.conditioning import of_fit
+
+    # the points that use the fit: the measured ones not fitted (excluded, or without a nominal)
+    targets = [n for n in common if n in set(exclude)] + list(only_meas)
+    cond = of_fit(result, nominal.subset(common).xyz, targets,
+                  measured.subset(targets).xyz if targets else [])
+    return PointTableFit(str(nominals_path), str(measured_path), result, tuple(only_nom), tuple(only_meas), cond)

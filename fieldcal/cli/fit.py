@@ -48,7 +48,7 @@ def fit_command(
         print_json(result.to_json())
     else:
         render_fit(result)
-    if result.fit.outcome == "fail":
+    if result.outcome == "fail":
         raise typer.Exit(1)
 
 
@@ -73,14 +73,27 @@ def render_fit(result) -> None:
             style=None if row["used"] else "dim",
         )
     out.print(table)
-    style = outcome_style(fr.outcome)
+    import math
+
+    T = fr.transform
+    seq, ang = T.euler("ZYX")
+    out.print("transform (measured -> nominals): p_nominal = s R p_measured + t")
+    for i, row in enumerate(T.R):
+        out.print(("  R = " if i == 0 else "      ") + "  ".join(f"{v:+.9f}" for v in row))
+    out.print(f"  rotation as Euler {'-'.join(seq)} (intrinsic, R = Rz(a) Ry(b) Rx(c)): a {math.degrees(ang[0]):+.6f}, "
+              f"b {math.degrees(ang[1]):+.6f}, c {math.degrees(ang[2]):+.6f} deg")
+    out.print(f"  t = {T.t[0]:+.4f} {T.t[1]:+.4f} {T.t[2]:+.4f} mm   s = {T.scale:.9f}")
+    outcome = result.outcome
+    style = outcome_style(outcome)
     judged = fr.tolerance.rms_mm is not None or fr.tolerance.max_mm is not None
-    label = fr.outcome.upper() if judged else "REPORTED"
+    label = outcome.upper() if (judged or outcome == "warn") else "REPORTED"
     out.print(
         f"[{style}]{label}[/{style}]  RMS {fr.rms:.4f} mm  max {fr.max_abs:.4f} mm  "
-        f"points {fr.n_points}  dof {fr.dof}  free {','.join(fr.free)}"
+        f"points {fr.n_points}  redundancy {fr.dof} (3 x points - free parameters)  free {','.join(fr.free)}"
         + (f"  level up {tuple(round(u, 6) for u in fr.up)}" if fr.up else "")
     )
+    for w in result.warnings:
+        out.print(f"[yellow]warning: {w}[/yellow]")
     out.print(f"rule: {fr.tolerance.rule()}")
     if result.only_nominal:
         out.print(f"only in nominals (not fitted): {', '.join(result.only_nominal)}")

@@ -97,6 +97,17 @@ def fit_summary(r, round_no: int) -> dict:
     }
 
 
+def ill_conditioned(res, nominal_xyz, targets, targets_station_xyz, tol, worst_so_far):
+    """The worse of ``worst_so_far`` and this fit's conditioning when its geometry leaves the
+    targets ill-determined (fieldcal.core.conditioning, docs/operator.md), else ``worst_so_far``."""
+    from fieldcal.core.conditioning import of_fit
+
+    c = of_fit(res, nominal_xyz, targets, targets_station_xyz)
+    if not c.warns(tol.max_mm):
+        return worst_so_far
+    return c if worst_so_far is None or c.predicted_mm > worst_so_far.predicted_mm else worst_so_far
+
+
 def tol_mm(value) -> float:
     try:
         v = float(value)

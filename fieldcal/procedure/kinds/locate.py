@@ -11,8 +11,8 @@ from fieldcal.core.containment import check as containment_check
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import (
-    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, rounds_of, tol_mm, worst,
-    xyz,
+    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, ill_conditioned, rounds_of,
+    tol_mm, worst, xyz,
 )
 
 KIND = "locate"
@@ -60,7 +60,7 @@ def run(ctx, step) -> StepOutput:
         raise InputError(f"field {step['field']!r} has no {', '.join(missing)}")
     tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
     up = ctx.values[step["level"]]["up"] if step.get("level") else None
-    transforms, fits, outcomes, outside = [], [], [], {}
+    transforms, fits, outcomes, outside, ill = [], [], [], {}, None
     nominal_xyz = xyz(nominal, names)
     excl = excluded(step, names)
     hull = [i for i, n in enumerate(names) if n not in excl]
@@ -70,14 +70,17 @@ def run(ctx, step) -> StepOutput:
         fits.append(fit_summary(res, k))
         outcomes.append(res.outcome)
         targets = list(step["targets"])
+        ill = ill_conditioned(res, nominal_xyz, targets, xyz(r, targets) if targets else [], tol, ill)
         if targets:
             for c in containment_check([names[i] for i in hull], nominal_xyz[hull], targets,
                                        res.transform.apply(xyz(r, targets))):
                 if not c.inside:
                     outside[c.point] = max(outside.get(c.point, 0.0), c.outside_mm)
-    outcome = worst(*outcomes, *(["warn"] if outside else []))
+    outcome = worst(*outcomes, *(["warn"] if outside or ill else []))
     msg = f"located on {step['field']} ({', '.join(names)}): RMS max {max(f['rms'] for f in fits):.4f} mm, " \
           f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}"
+    if ill:
+        msg += f"; {ill.text()}"
     if outside:
         msg += "; containment warning (Abbe): outside the hull of the fit points: " + ", ".join(
             f"{p} by {d:.0f} mm" for p, d in outside.items())

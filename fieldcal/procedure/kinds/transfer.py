@@ -10,8 +10,8 @@ from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import (
-    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, rounds_of, tol_mm, worst,
-    xyz,
+    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, ill_conditioned, rounds_of,
+    tol_mm, worst, xyz,
 )
 
 KIND = "transfer"
@@ -54,17 +54,19 @@ def run(ctx, step) -> StepOutput:
         raise InputError(f"{step['source']} has {len(src)} rounds but {step['target']} has {len(dst)}")
     common, carry = list(step["common"]), list(step["carry"])
     tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
-    out_rounds, fits, outcomes = [], [], []
+    out_rounds, fits, outcomes, ill = [], [], [], None
     excl = excluded(step, common)
     for k, (a, b) in enumerate(zip(src, dst), start=1):
         res = fit(common, xyz(a, common), xyz(b, common), tolerance=tol, exclude=excl, free=dof_of(step))
         fits.append(fit_summary(res, k))
         outcomes.append(res.outcome)
         out_rounds.append(dict(zip(carry, res.transform.apply(xyz(a, carry)).tolist())))
+        ill = ill_conditioned(res, xyz(b, common), carry, xyz(a, carry) if carry else [], tol, ill)
     return StepOutput(
-        worst(*outcomes),
+        worst(*outcomes, *(["warn"] if ill else [])),
         f"{step['source']} located in {step['target']} on {', '.join(common)}: RMS max "
         f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}"
+        + (f"; {ill.text()}" if ill else "")
         + (f"; excluded: {', '.join(excl)}" if excl else ""),
         {"rounds": out_rounds, "fits": fits, **({"excluded": excl} if excl else {})},
     )
