@@ -139,6 +139,10 @@ def self_calibrate(records, *, sigma_d: float, propagation: str = "both", order=
     if mcres is not None and mcres.n_valid < mcres.n:
         warnings.append(f"{mcres.n - mcres.n_valid} of {mcres.n} Monte Carlo trials had no real "
                         "solution and were left out")
+    if result.dof == 0:
+        from fieldcal.core.selfcal import NO_REDUNDANCY
+
+        warnings.append(f"{NO_REDUNDANCY} (measure more distances, or a fifth station)")
     if propagation == "both" and n != 4:
         warnings.append("sequential propagation not shown: it exists only for the 4-station closed form")
     return SelfCalRun(obs, result, summaries, mcres, seed, tuple(warnings), sigma_d)

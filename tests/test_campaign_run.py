@@ -158,6 +158,24 @@ def test_station_self_calibration_recipe_runs_and_reports(tmp_path, capsys):
     assert sum(1 for t in text if t.startswith("M1-M2")) == 3  # every repeated distance has its residual
 
 
+def test_four_stations_with_single_distances_have_no_redundancy(tmp_path, capsys):
+    import itertools
+
+    P = {"M1": [0, 0, 0], "M2": [5000, 0, 0], "M3": [2500, 4330.127, 0], "M4": [2500, 1443.376, 4082.483]}
+    folder = tmp_path / "mlat"
+    (folder / "exports").mkdir(parents=True)
+    rows = ["from,to,distance,sigma"] + [f"{a},{b},{np.linalg.norm(np.subtract(P[a], P[b])) + 0.3:.5f},0.01"
+                                         for a, b in itertools.combinations(P, 2)]   # all 0.3 mm long
+    (folder / "exports" / "d.csv").write_text("\n".join(rows) + "\n")
+    (folder / "campaign.yaml").write_text(
+        "campaign: MLAT-2\nsite: lab\noperator: {id: x, name: X Y}\ninstrument: {model: LT, serial: '1'}\n"
+        "procedures:\n  - run: station-self-calibration\n    stations:\n      SYS: {distances: exports/d.csv}\n")
+    rc, out = run_json(folder, capsys)
+    assert rc == 0 and out["outcome"] == "warn"
+    step = next(s for s in out["steps"] if s["kind"] == "selfcal")
+    assert step["outcome"] == "warn" and "no redundancy: the residuals cannot test the distances" in step["message"]
+
+
 def test_corrected_round_in_campaign_yaml_is_reimported(tmp_path, capsys):
     import yaml
 

@@ -84,6 +84,9 @@ def test_selfcal_json(run, tmp_path):
     assert set(doc["residuals"]) == {"M1-M2", "M1-M3", "M2-M3", "M1-M4", "M2-M4", "M3-M4"}
     assert any("disagree" in w for w in doc["warnings"])
     assert doc["monte_carlo_info"]["seed"] == 1
+    # 4 stations, 6 distances: as many distances as unknowns, the residual test cannot fail
+    assert doc["dof"] == 0
+    assert any(w.startswith("no redundancy: the residuals cannot test the distances") for w in doc["warnings"])
 
 
 def test_selfcal_human_output_labels_propagation(run, tmp_path):

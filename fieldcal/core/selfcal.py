@@ -322,6 +322,11 @@ def _start_elsewhere(obs: DistanceObservations):
 # --------------------------------------------------------------------------- result
 
 
+# With as many distances as unknowns (4 stations, 6 distances) the residuals are zero whatever
+# the distances: the acceptance test cannot fail, and is reported as a warning.
+NO_REDUNDANCY = "no redundancy: the residuals cannot test the distances"
+
+
 @dataclass(frozen=True)
 class SelfCalResult:
     """Station coordinates in the 3-2-1 datum with their rigorous covariance.

@@ -48,11 +48,17 @@ def run(ctx, step) -> StepOutput:
     res, summaries = run.result, run.summaries
     worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
     outcome = judge_limit(worst_res, tol)
+    if res.dof == 0 and outcome == "pass":
+        outcome = "warn"  # the residual test cannot fail (core.selfcal.NO_REDUNDANCY)
     points = {n: res.coordinates[k].tolist() for k, n in enumerate(res.names)}
     sig = {m: {n: s.sigma[k].tolist() for k, n in enumerate(res.names)} for m, s in summaries.items()}
     vsum = {m: s.variance_sum for m, s in summaries.items()}
     msg = (f"{len(res.names)} stations by {res.method}, dof {res.dof}; largest |residual| {worst_res:.4f} mm "
            f"(tolerance {tol:g} mm); sigma_m^2 rigorous {vsum['rigorous']:.3g} mm^2")
+    if res.dof == 0:
+        from fieldcal.core.selfcal import NO_REDUNDANCY
+
+        msg += f"; {NO_REDUNDANCY} (measure more distances, or a fifth station)"
     if "sequential" in vsum and vsum["rigorous"] > 0:
         diff = abs(vsum["sequential"] - vsum["rigorous"]) / vsum["rigorous"]
         if diff > 0.05:
