@@ -77,10 +77,39 @@ def test_errors_exit_2_one_line(capsys):
 def test_spherical_flags_and_profile(tmp_path, capsys):
     rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--json"])
     assert rc == 2 and "--angles deg|gon|rad" in capsys.readouterr().err
+    # the header 'V' does not say zenith or elevation: it must be stated
     rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--angles", "deg",
                "--hz", "ccw", "--json"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "the vertical angle column 'V' does not say whether it holds zenith angles" in err
+    assert "--vertical zenith|elevation" in err
+    rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--angles", "deg",
+               "--hz", "ccw", "--vertical", "zenith", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["format"] == "spherical" and len(out["observations"]) == 3
+
+
+def test_spherical_vertical_only_from_unambiguous_headers(tmp_path, capsys):
+    import math
+
+    # elevations of +5..+20 deg under a 'Zenith' header: read as zenith angles (the header says
+    # so) they put every point steeply above the tracker: a warning says so
+    rows = "".join(f"P{i},{30 * i},{5 + 5 * i},{8000 + 100 * i}\n" for i in range(4))
+    for header, stated, expect in (("Zenith", None, "zenith"), ("Elevation", None, "elevation"),
+                                   ("El", None, "elevation"), ("Vertical angle", "elevation", "elevation")):
+        f = tmp_path / f"{header.replace(' ', '_')}.csv"
+        f.write_text(f"name,Hz,{header},D\n" + rows)
+        args = ["import", str(f), "--units", "mm", "--angles", "deg", "--hz", "ccw", "--json"]
+        rc = main(args + (["--vertical", stated] if stated else []))
+        out = json.loads(capsys.readouterr().out)
+        assert rc == 0 and f"vertical angle: {expect}" in out["reason"]
+        z = out["observations"][1]["z"]
+        d, v = 8100.0, math.radians(10.0)
+        assert math.isclose(z, d * (math.cos(v) if expect == "zenith" else math.sin(v)), rel_tol=1e-12)
+        assert any("within 45 deg of the vertical" in w for w in out["warnings"]) == (expect == "zenith")
+    rc = main(["import", str(tmp_path / "Zenith.csv"), "--units", "mm", "--angles", "deg", "--hz", "ccw",
+               "--vertical", "elevation"])
+    assert rc == 2 and "holds zenith angles but elevation was stated" in capsys.readouterr().err
 
 
 def test_help_does_not_import_numpy():

@@ -73,6 +73,9 @@ def _read_one(path: str, opts: ImportOptions):
     else:
         reader = _reader(fmt)
         table, units, reason = reader(tf, opts)
+    if why and fmt == "spherical":  # the convention the reader decided belongs in the summary too
+        _, cut, vert = reason.partition("; vertical angle:")
+        why += f"{cut}{vert}"
     return SourceFile(str(path), _sha(raw, tf), raw), table, units, fmt, why or reason
 
 
@@ -102,7 +105,7 @@ def read_exports(paths, options: ImportOptions | None = None, **flags) -> Import
     paths = [str(p) for p in paths]
     if not paths:
         raise InputError("no files to import", hint="name one or more export files")
-    parts, formats, units, reasons, frames = [], [], [], [], []
+    parts, formats, units, reasons, frames, reader_warnings = [], [], [], [], [], []
     for path in paths:
         f, table, used, fmt, why = _read_one(path, opts)
         parts.append((f, table, _where(f.path, table)))
@@ -110,10 +113,11 @@ def read_exports(paths, options: ImportOptions | None = None, **flags) -> Import
         units.append(used)
         reasons.append(why)
         frames.append(table.frame)
+        reader_warnings.extend(getattr(table, "warnings", ()))
     result = build_result(
         "+".join(dict.fromkeys(formats)), "+".join(dict.fromkeys(units)), "; ".join(dict.fromkeys(reasons)),
         parts, frame=frames[0] if len(set(frames)) == 1 else "")
-    return replace(result, warnings=tuple(_plausibility(result)))
+    return replace(result, warnings=tuple(reader_warnings) + tuple(_plausibility(result)))
 
 
 def _where(path: str, table: Table):

@@ -96,6 +96,7 @@ class Table:
     fields: tuple[str, ...] = FIELDS
     locate: Locator | None = None
     frame: str = ""
+    warnings: tuple[str, ...] = ()  # the reader's own (a vertical-angle convention that looks wrong ...)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,15 @@ from fieldcal.errors import InputError
 from fieldcal.io.profiles import ImportOptions, angle_factor
 
 ANGLES_HINT = "state the angle unit: --angles deg|gon|rad (or angles: in the import profile)"
+VERTICAL_HINT = ("state it: --vertical zenith|elevation (or vertical: in the import profile), or name the "
+                 "column Zenith or Elevation (El)")
+# Header names that decide the vertical convention by themselves (docs/operator.md); 'V', 'VA'
+# and 'Vertical angle' are used for both zenith angles and elevations, so they do not.
+ZENITH_HEADERS = ("zenith", "zenith angle", "zen", "za")
+ELEVATION_HEADERS = ("el", "elevation", "elev", "elevation angle")
+# Zenith angles of points a tracker measures in a hall lie near 90 deg; all within 45 deg of the
+# zenith (or, read as elevations, all steeper than 45 deg) suggests the other convention.
+PLAUSIBLE_DEG = 45.0
 HZ_HINT = "state the horizontal angle direction: --hz ccw|cw (counter-clockwise or clockwise seen from above)"
 
 
@@ -89,5 +98,70 @@ def read_spherical(tf, opts: ImportOptions):
         else:
             raise FormatError("spherical readings need Hz, V (or El) and D columns", context=tf.path,
                               hint="name them in the header or with --columns name,hz,v,d")
-    table, units = read_table(tf, layout, opts, opts.station or stem(tf.path))
-    return table, units, why
+    if (opts.angles or layout.angles) is None:
+        raise InputError("the angle unit of the spherical readings is not stated", context=tf.path,
+                         hint=ANGLES_HINT)
+    if opts.hz is None:
+        raise InputError("the horizontal angle direction is not stated", context=tf.path, hint=HZ_HINT)
+    vertical, said = vertical_convention(tf, layout, why, opts.vertical)
+    table, units = read_table(tf, layout, opts.merged(vertical=vertical), opts.station or stem(tf.path))
+    warn = implausible_vertical(table.xyz, vertical)
+    if warn:
+        from dataclasses import replace
+
+        table = replace(table, warnings=table.warnings + (f"{tf.path}: {warn}",))
+    return table, units, f"{why}; vertical angle: {vertical} ({said})"
+
+
+def vertical_convention(tf, layout, why: str, stated: str | None) -> tuple[str, str]:
+    """The vertical-angle convention (zenith | elevation) and what decided it: the header name
+    when it is unambiguous (Zenith, Elevation, El), else the profile or --vertical; a column map
+    (--columns name,hz,v,d or ...,el,...) names it by its role. Never guessed."""
+    import re
+
+    from fieldcal.io.text import split_cells
+
+    role = "v" if "v" in layout.columns else "el"
+    header = None
+    if why.startswith("header row") and layout.start > 1:
+        cells = split_cells(tf.line(layout.start - 1), layout.sep)
+        i = layout.columns.index(role)
+        if i < len(cells):
+            header = cells[i].strip().strip('"').strip()
+    decided = None
+    if header is not None:
+        name = re.sub(r"\s*[\(\[].*$", "", header).lower().replace("_", " ").strip()
+        if name in ZENITH_HEADERS:
+            decided = "zenith"
+        elif name in ELEVATION_HEADERS:
+            decided = "elevation"
+    elif why == "column map":
+        decided = "zenith" if role == "v" else "elevation"
+        header = f"--columns {role}"
+    if decided and stated and stated != decided:
+        raise InputError(f"the column {header!r} holds {decided} angles but {stated} was stated", context=tf.path,
+                         hint="drop --vertical (or vertical: in the profile): the header decides")
+    if decided:
+        return decided, f"column {header!r}"
+    if stated:
+        return stated, "as stated"
+    what = f"the vertical angle column {header!r}" if header else "the vertical angle column"
+    raise InputError(f"{what} does not say whether it holds zenith angles (0 = up) or elevations (0 = level)",
+                     context=tf.path, hint=VERTICAL_HINT)
+
+
+def implausible_vertical(xyz_mm, vertical: str) -> str | None:
+    """A warning when no reading looks like the convention used: all zenith angles within
+    PLAUSIBLE_DEG of the zenith (or nadir), i.e. all points steeply above or below the tracker."""
+    xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
+    if len(xyz) < 3:
+        return None
+    zen = np.degrees(np.arctan2(np.hypot(xyz[:, 0], xyz[:, 1]), xyz[:, 2]))
+    steep = (zen < PLAUSIBLE_DEG) | (zen > 180 - PLAUSIBLE_DEG)
+    if not steep.all():
+        return None
+    if vertical == "zenith":
+        return (f"all {len(xyz)} vertical angles read as zenith angles are within {PLAUSIBLE_DEG:g} deg of the "
+                "vertical (points steeply above or below the tracker): were they elevations? (--vertical)")
+    return (f"all {len(xyz)} vertical angles read as elevations are steeper than {PLAUSIBLE_DEG:g} deg: were "
+            "they zenith angles? (--vertical)")

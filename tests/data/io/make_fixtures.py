@@ -155,7 +155,8 @@ def sph_xyz(hz, v, d, k, cw=False, elevation=False):
 readings = [("R1", 10.0, 80.0, 5000.0), ("R2", 123.456, 95.0, 12000.5), ("R3", 300.0, 45.0, 2500.0)]
 put("spherical_deg_zenith.csv", ("name,Hz,V,D,Face,Temp\n" + "".join(
     f"{n},{h},{v},{d},1,20.0\n" for n, h, v, d in readings)).encode(),
-    {"options": {"angles": "deg", "hz": "ccw", "units": "mm"}, "format": "spherical", "units": "mm", "tolerance": 1e-9,
+    {"options": {"angles": "deg", "hz": "ccw", "units": "mm", "vertical": "zenith"}, "format": "spherical",
+     "units": "mm", "tolerance": 1e-9,
      "observations": [["spherical_deg_zenith", 1, n] + sph_xyz(h, v, d, math.pi / 180) for n, h, v, d in readings]})
 put("spherical_gon_el_cw.txt", ("name Hz El D\n" + "".join(
     f"{n} {h} {v - 60} {d / 1000}\n" for n, h, v, d in readings)).encode(),
