@@ -257,3 +257,12 @@ def test_units_not_stated_hint_names_the_campaign_yaml_key(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "does not state its units" in err and "--units" not in err
     assert "state them in campaign.yaml under the station: IN: {units: mm}" in err
+
+
+def test_a_round_lacking_points_shows_the_names_it_found(tmp_path, capsys):
+    folder = make_campaign(tmp_path, seed_site(seed=6))
+    r2 = folder / "exports" / "external-field-out-r2.txt"
+    r2.write_text(r2.read_text().replace(",  ERS3,", ",  ERS-3,"))
+    assert main(["run", str(folder)]) == 2
+    err = capsys.readouterr().err
+    assert "station OUT: round 2 lacks ERS3; the names found in round 2: ERS-3, ERS1, ERS2, ERS4, TB1, TB2" in err

@@ -120,3 +120,46 @@ def test_help_does_not_import_numpy():
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Example: fieldcal import exports/out-r1.txt --json" in proc.stdout
+
+
+CAM2_HEAD = "Enabled,Feature,ID,x,y,z,i,j,k,Dev From Fit,Device Position,Probe,Device Name\r\n"
+
+
+def test_faro_cam2_comma_separated_with_all_rounds_in_one_file(tmp_path, capsys):
+    rows = []
+    for r in range(3):   # the same Feature and ID again: the next round of the same point
+        for k, p in enumerate(("ERS5", "ERS6", "ERS7", "ERS8")):
+            rows.append(f"Checked,{p},1,{1000 * k + 0.01 * r},{200.5 + k},{300.25},  , , ,0.1,Device Position 1,"
+                        "38.1,V200\r\n")
+    f = tmp_path / "cam2.csv"
+    f.write_text(CAM2_HEAD + "".join(rows))
+    rc = main(["import", str(f), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["format"] == "faro" and "FARO CAM2" in out["reason"] and "comma-separated" in out["reason"]
+    assert out["rounds"] == 3 and out["points"] == 4
+    names = {o["point"] for o in out["observations"]}
+    assert names == {"ERS5", "ERS6", "ERS7", "ERS8"}          # not renamed ERS6:1
+    # one feature with several IDs still names its points FEATURE:ID
+    f2 = tmp_path / "cam2-multi.csv"
+    f2.write_text(CAM2_HEAD + "".join(f"Checked,M1,{i},{i}.5,2,3, , , ,0,Device Position 1,38.1,V\r\n"
+                                      for i in (1, 2, 3)))
+    rc = main(["import", str(f2), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and [o["point"] for o in out["observations"]] == ["M1:1", "M1:2", "M1:3"]
+
+
+def test_vstars_states_its_mm_assumption(tmp_path, capsys):
+    rc = main(["import", str(DATA / "vstars_bundle.csv"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and "units not stated in the file: mm assumed" in out["reason"]
+    rc = main(["import", str(DATA / "vstars_bundle.csv"), "--units", "mm", "--json"])
+    assert "assumed" not in json.loads(capsys.readouterr().out)["reason"]
+    from fieldcal.io import read_export
+    from fieldcal.io.sniff import VSTARS_STORE_UNITS
+    from fieldcal.procedure.operator import store_import
+    from fieldcal.store import Store
+
+    raw = (DATA / "vstars_bundle.csv").read_bytes()
+    with Store.open(tmp_path / "fieldcal.db", create=True) as st:
+        store_import(st, "vstars_bundle.csv", raw, read_export(str(DATA / "vstars_bundle.csv")), "p", "S", {}, "t")
+        assert st.imports()[0].units == VSTARS_STORE_UNITS

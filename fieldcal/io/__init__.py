@@ -62,6 +62,8 @@ def _read_one(path: str, opts: ImportOptions):
         raise FormatError(f"this is a zip/xlsx file, not a {fmt} text export", context=str(path),
                           hint="use --format xlsx")
     if vstars:
+        if opts.units is None:
+            why += f"; {sniff.VSTARS_ASSUMED}"
         opts = _fill(opts, PRESETS["vstars"])
     elif fmt in _PRESET_FOR:
         opts = _fill(opts, PRESETS[_PRESET_FOR[fmt]])

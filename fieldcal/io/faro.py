@@ -16,14 +16,19 @@ from fieldcal.errors import FormatError
 from fieldcal.io.columns import Layout, read_table
 from fieldcal.io.delimited import stem
 from fieldcal.io.profiles import ImportOptions
-from fieldcal.io.text import TextFile, cell_at, data_lines, load, parse_column
+from fieldcal.io.text import TextFile, cell_at, data_lines, load, parse_column, split_cells
 
 _ROLES = {"feature": "name", "x": "x", "y": "y", "z": "z", "device position": "station"}
 REASON = "FARO CAM2: header row matches"
 
 
+def separator(line: str) -> str:
+    """CAM2 writes TAB-separated exports, and comma-separated ones when asked for CSV."""
+    return "\t" if "\t" in line else ","
+
+
 def _header(line: str) -> list[str]:
-    return [c.strip().lower() for c in line.split("\t")]
+    return [c.strip().strip('"').strip().lower() for c in split_cells(line, separator(line))]
 
 
 def is_header(line: str) -> bool:
@@ -37,22 +42,33 @@ def read_faro(tf: TextFile, opts: ImportOptions):
         raise FormatError("no CAM2 header row (Enabled, Feature, ID, x, y, z, ..., Device Position)",
                           context=f"{tf.path}:{first[0] if first else 1}", hint="is this a FARO CAM2 feature export?")
     cells = _header(first[1])
+    sep = separator(first[1])
     roles = tuple(_ROLES.get(c, "skip") for c in cells)
     if opts.station:
         roles = tuple("skip" if r == "station" else r for r in roles)
-    layout = Layout("\t", roles, first[0] + 1, "thousands")
+    # TAB exports group thousands with a comma (-2,698.6984); a comma-separated one cannot
+    layout = Layout(sep, roles, first[0] + 1, "thousands" if sep == "\t" else "point")
     table, units = read_table(tf, layout, opts.merged(units=opts.units or "mm"), opts.station or stem(tf.path))
     if "id" in cells and len(set(zip(table.stations, table.names))) < len(table.names):
+        # one feature with several IDs holds several points (FEATURE:ID); the same feature and
+        # ID again is the same point measured again: a new round (rounds by repetition)
         k = cells.index("id")
-        ids = [cell_at(tf.line(n), "\t", k)[1] for n in table.lines.tolist()]
-        table.names = [f"{name}:{i}" if i else name for name, i in zip(table.names, ids)]
-    return table, units, REASON
+        ids = [split_cells(tf.line(n), sep)[k].strip().strip('"').strip() if k < len(split_cells(tf.line(n), sep))
+               else "" for n in table.lines.tolist()]
+        per_feature: dict[str, set] = {}   # over all stations, so a point keeps one name
+        for name, i in zip(table.names, ids):
+            per_feature.setdefault(name, set()).add(i)
+        table.names = [f"{name}:{i}" if i and len(per_feature[name]) > 1 else name
+                       for name, i in zip(table.names, ids)]
+    return table, units, REASON if sep == "\t" else REASON + " (comma-separated)"
 
 
 def sniff(tf: TextFile, head: list[str]) -> tuple[int, str]:
     for line in head[:5]:
         if line.strip():
-            return (3, REASON) if "\t" in line and is_header(line) else (0, "")
+            if not is_header(line):
+                return 0, ""
+            return (3, REASON) if separator(line) == "\t" else (3, REASON + " (comma-separated)")
     return 0, ""
 
 

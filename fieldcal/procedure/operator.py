@@ -94,8 +94,11 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
             "text": (f"sheet {o.source.sheet}: " if o.source.sheet else "") + _line_text(result, i),
             "time": o.time or None, "comment": o.comment or None,
         })
+    from fieldcal.io.sniff import VSTARS_ASSUMED, VSTARS_STORE_UNITS
+
+    units = VSTARS_STORE_UNITS if VSTARS_ASSUMED in result.reason and result.units == "mm" else result.units
     sha = store.add_raw_file(filename, raw, actor=actor)
-    return store.add_import(procedure, station, None, sha, result.format, result.units, obs, actor=actor)
+    return store.add_import(procedure, station, None, sha, result.format, units, obs, actor=actor)
 
 
 def _line_text(result, i: int) -> str:
@@ -124,8 +127,11 @@ def rounds_from_store(store, procedure: str, station: str, points: list[str], ro
         have = by_round[k]
         missing = [p for p in points if p not in have]
         if missing:
+            found = sorted(have)
+            shown = ", ".join(found[:12]) + (f" and {len(found) - 12} more" if len(found) > 12 else "")
             raise InputError(
-                f"station {station}: round {k} lacks {', '.join(missing)}", context=where,
+                f"station {station}: round {k} lacks {', '.join(missing)}; the names found in round {k}: "
+                f"{shown or 'none'}", context=where,
                 hint="measure the missing points, or map export names with rename: in campaign.yaml",
             )
         out.append({p: have[p] for p in points})
