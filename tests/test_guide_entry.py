@@ -238,7 +238,7 @@ def test_watcher_knows_the_files_there_at_the_start(tmp_path):
     w = tmp_path / "watch"
     w.mkdir()
     (w / "old.txt").write_text("there before")
-    watcher = Watcher(w)
+    watcher = Watcher(w, settle=0.0)
     assert watcher.poll() == []
     assert [p.name for p in watcher.poll()] == ["old.txt"] and watcher.at_start(w / "old.txt")
     (w / "new.txt").write_text("dropped")

@@ -103,7 +103,7 @@ def test_prompter_quit_and_end_of_input():
 
 
 def test_watcher_reports_stable_files_once(tmp_path):
-    w = Watcher(tmp_path)
+    w = Watcher(tmp_path, settle=0.0)
     (tmp_path / "a.txt").write_text("1")
     (tmp_path / "b.part").write_text("partial")
     (tmp_path / ".hidden").write_text("x")
@@ -115,6 +115,30 @@ def test_watcher_reports_stable_files_once(tmp_path):
     assert w.poll() == [] and [p.name for p in w.poll()] == ["a.txt"]  # changed, then stable again
     with pytest.raises(InputError, match="does not exist"):
         Watcher(tmp_path / "nope")
+
+
+def test_watcher_waits_until_a_file_has_settled(tmp_path):
+    now = [100.0]
+    w = Watcher(tmp_path, settle=2.0, clock=lambda: now[0])
+    f = tmp_path / "r1.txt"
+    f.write_text("// SA header\nhalf a li")            # the writer pauses here
+    assert w.poll() == []
+    now[0] += 1.0
+    assert w.poll() == []                              # unchanged for 1 s: not yet
+    with f.open("a") as fh:
+        fh.write("ne\nthe rest\n")                    # it goes on writing
+    os.utime(f, ns=(1, 2 * 10**9))
+    now[0] += 1.5
+    assert w.poll() == []                              # changed: the clock starts again
+    now[0] += 1.5
+    assert w.poll() == []                              # 1.5 s unchanged
+    now[0] += 1.0
+    assert [p.name for p in w.poll()] == ["r1.txt"]    # 2.5 s unchanged: complete
+    assert not w.changed_since_reported(f)
+    with f.open("a") as fh:
+        fh.write("more\n")
+    os.utime(f, ns=(1, 3 * 10**9))
+    assert w.changed_since_reported(f)
 
 
 def test_yes_no():

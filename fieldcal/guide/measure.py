@@ -267,12 +267,19 @@ class MeasureActions:
             if not done and self._raw_in_store(sha):
                 notes.append((f"watch: {p.name} is already in the store: skipped", "dim"))
                 continue
+            if self.watcher is not None and self.watcher.changed_since_reported(p):
+                notes.append((f"watch: {p.name} is still being written: read once it is complete", "dim"))
+                continue
             self.prompter.audit("watch folder", str(p), None, "file appeared")
             try:
                 notes += self._import(ctx, step, p, tol)
             except FieldcalError as exc:
                 self.prompter.audit("watch folder", str(p), False, exc.message)
-                notes.append((f"watch: {p.name}: {exc.message}", "error"))
+                if self.watcher is not None and self.watcher.changed_since_reported(p):
+                    # it grew while it was read: not an error, the watcher reports it again
+                    notes.append((f"watch: {p.name} is still being written: read once it is complete", "dim"))
+                else:
+                    notes.append((f"watch: {p.name}: {exc.message}", "error"))
         return notes
 
     def _raw_in_store(self, sha: str) -> bool:

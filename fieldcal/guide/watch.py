@@ -1,8 +1,9 @@
 """Watch folder: export files the tracker software drops there are picked up as they appear.
 
 Plain stdlib polling (``os.scandir``), no new dependency. A file is reported once its size and
-modification time have stayed the same over two polls (so a file still being written is not
-read half-way), and reported again only if it changes after that. Hidden and temporary names
+modification time have stayed the same over two polls and for at least ``settle`` seconds (so a
+file still being written, even by a writer that pauses, is not read half-way), and reported
+again only if it changes after that. Hidden and temporary names
 (``.name``, ``*.tmp``, ``*.part``, ``*~``) are ignored. Files already in the folder when the
 session starts are reported too: they may have been dropped while no session was running; the
 session skips the ones whose bytes are already imported. A file whose import was taken back
@@ -19,13 +20,19 @@ from pathlib import Path
 from fieldcal.errors import InputError
 
 IGNORED_SUFFIXES = (".tmp", ".part", ".partial", ".crdownload", "~", ".lock")
+SETTLE_S = 2.0  # a file must stay unchanged this long before it is read
 
 
 class Watcher:
     """``poll()`` returns the files that became ready since the last poll, by name."""
 
-    def __init__(self, folder) -> None:
+    def __init__(self, folder, settle: float = SETTLE_S, clock=None) -> None:
+        import time
+
         self.folder = Path(folder)
+        self.settle = float(settle)
+        self.clock = clock or time.monotonic
+        self._since: dict[str, float] = {}   # name -> when its current signature was first seen
         if not self.folder.is_dir():
             raise InputError("the watch folder does not exist", context=str(folder),
                              hint="give the folder the tracker software exports into")
@@ -63,17 +70,32 @@ class Watcher:
             return []
         ready = []
         seen = set()
+        now = self.clock()
         for path, sig in scan:
             seen.add(path.name)
             previous = self._last.get(path.name)
             self._last[path.name] = sig
+            if previous != sig:
+                self._since[path.name] = now
             if sig[0] == 0 or previous != sig or self._reported.get(path.name) == sig:
                 continue
+            if now - self._since.get(path.name, now) < self.settle:
+                continue  # unchanged, but not for long enough: the writer may only have paused
             self._reported[path.name] = sig
             ready.append(path)
         for gone in set(self._last) - seen:
             del self._last[gone]
+            self._since.pop(gone, None)
         return ready
+
+    def changed_since_reported(self, path) -> bool:
+        """Whether the file changed after poll() reported it (it is still being written)."""
+        name = Path(path).name
+        try:
+            st = Path(path).stat()
+        except OSError:
+            return True
+        return self._reported.get(name) != (st.st_size, st.st_mtime_ns)
 
 
 def sha256_of(path: Path) -> str | None:
