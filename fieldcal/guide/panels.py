@@ -26,9 +26,17 @@ class Screen:
 
         self.plain = plain
         self.wrap = wrap  # plain on a terminal (NO_COLOR): wrap at word boundaries, not mid-word
+        import sys
+
+        stream = file if file is not None else sys.stdout
+        try:
+            self.full = not stream.isatty()  # piped or logged: full width, nothing cut (docs/operator.md)
+        except (AttributeError, ValueError):
+            self.full = True
         self.console = Console(file=file, highlight=False, emoji=False, soft_wrap=False,
                                no_color=plain, force_terminal=False if plain else None,
-                               color_system=None if plain else "auto")
+                               color_system=None if plain else "auto",
+                               width=4000 if (self.full and plain and file is None) else None)
 
     # -- basics --------------------------------------------------------------------------
     def say(self, text: str, style: str = "") -> None:
@@ -136,7 +144,10 @@ class Screen:
 
         kind = kinds.kind(step["kind"])
         if sr.reused:
-            self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome} (done earlier)", "dim")
+            dev = values.get("deviation") or {}
+            accepted = (f", deviation carried from {dev['carried_from']}" if dev.get("carried_from")
+                        else ", deviation accepted" if dev else "")
+            self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome}{accepted} (done earlier)", "dim")
             if sr.outcome != "fail" or "deviation" in values:
                 return
             # a failure waiting for a decision: show its data again
@@ -220,9 +231,11 @@ class Screen:
         out = []
         for p, steps in by_proc.items():
             done = [s for s in steps if s[1] != "pending"]
-            bad = [f"{s[0]} {s[1]}" for s in steps if s[1] in ("fail", "error")]
+            bad = [f"{s[0]} {s[1]}" for s in steps if s[1] in ("fail", "error", "accepted")]
+            failed = any(s[1] in ("fail", "error") for s in steps)
             nxt = next((s[0] for s in steps if s[1] == "pending"), None)
             state = "done" if nxt is None else f"next {nxt}"
-            o = "fail" if bad else "pass" if nxt is None else "pending"
-            out.append([p[:28], f"{len(done)}/{len(steps)}", self.cell(state, o), ", ".join(bad)])
+            o = "fail" if failed else "pass" if nxt is None else "pending"
+            out.append([p if self.full else p[:28], f"{len(done)}/{len(steps)}", self.cell(state, o),
+                        ", ".join(bad)])
         self.table(["procedure", "steps", "state", "failed"], out, title="Campaign status")

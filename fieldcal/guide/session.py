@@ -80,7 +80,10 @@ def status_rows(store, plans) -> list[tuple[str, str, str, str]]:
     for loaded, _, steps in plans:
         for s in steps:
             latest = store.latest_step(loaded.name, s["id"])
-            rows.append((loaded.name, s["id"], latest.outcome if latest else "pending", latest.message if latest else ""))
+            outcome = latest.outcome if latest else "pending"
+            if outcome == "fail" and "deviation" in (latest.result or {}):
+                outcome = "accepted"  # a failure whose deviation was accepted (procedure.verdict)
+            rows.append((loaded.name, s["id"], outcome, latest.message if latest else ""))
     return rows
 
 
