@@ -82,8 +82,23 @@ def _prompter(text: str):
     return p, out, said, log
 
 
+class _Typed:
+    """Answers typed at a terminal (tty): a refused answer is asked again."""
+
+    tty = True
+
+    def __init__(self, lines, out):
+        self.lines, self.out = list(lines), out
+
+    def read(self, prompt, completer=None, poll=None):
+        line = self.lines.pop(0)
+        self.out.write(prompt + line + "\n")
+        return line
+
+
 def test_prompter_reasks_until_valid_and_audits_every_answer():
-    p, out, said, log = _prompter("maybe\n\nn\n")
+    out, log, said = io.StringIO(), [], []
+    p = Prompter(_Typed(["maybe", "", "n"], out), lambda t, s="": said.append(t), lambda *a: log.append(a))
     assert p.yes_no("Go on?") is True           # Enter takes the default
     assert said == ["answer y or n, not 'maybe'"]
     # every answer is audited before it is acted on (None), a refused one again after (False)
@@ -91,6 +106,18 @@ def test_prompter_reasks_until_valid_and_audits_every_answer():
     assert log[2][3] == "default: y" and log[1][3] == "answer y or n, not 'maybe'"
     assert p.yes_no("Again?") is False
     assert "Go on? (Y/n) [y]: maybe" in out.getvalue()
+
+
+def test_piped_refused_answer_stops_naming_its_line():
+    from fieldcal.guide.prompts import ScriptedAnswerError
+
+    p, out, said, log = _prompter("y\nmaybe\nn\n")
+    assert p.yes_no("Go on?") is True
+    with pytest.raises(ScriptedAnswerError, match=r"standard input line 2: 'maybe' is not an answer to "
+                                                  r"'Go on\? \(Y/n\)': answer y or n") as exc:
+        p.yes_no("Go on?")
+    assert exc.value.exit_code == 2
+    assert [(a[1], a[2]) for a in log][-1] == ("maybe", False)   # refused, in the audit trail
 
 
 def test_prompter_quit_and_end_of_input():
