@@ -135,8 +135,8 @@ def test_guided_exclusion_with_reason(bumped, tmp_path):
     r = _guide(folder, answers, tmp_path)
     assert r.returncode == 0, r.stderr
     out = r.stdout
-    assert "round 2: ERS1 deviates 0.3368 mm from its mean, over the tolerance 0.1 mm" in out
-    assert "Remeasure round 2 now, at station IN? (Y/n) [y]: n" in out
+    assert "repeatability so far: 0.3368 mm at ERS1 ! over the tolerance 0.1 mm" in out
+    assert "Round 2 is over the tolerance at ERS1: remeasure it now, at station IN? (Y/n) [y]: n" in out
     assert "FAILED: inner-field-multipoint: Locate the inside station" in out
     assert "Why it matters: the station cannot be placed on the field" in out
     assert "Evidence: ERS1 has a residual of 0.3710 mm in the fit of round 2 (max tolerance 0.1 mm)" in out
@@ -222,8 +222,8 @@ def test_method3_remeasure_at_the_failed_station_keeps_a_and_asks_again_about_th
     assert "suggested: ERS5, because round 3 of ERS5 at station B deviates 0.2004 mm from its mean" in out
     assert "[r]emeasure at station B (new rounds there; other stations kept)" in out
     assert "Remeasure at which station (A/B) [B]: " in out
-    assert ("ERS5 is excluded from transfer-a-to-b (ERS5 knocked in round 3); keep it excluded after the "
-            "remeasure? (y/N) [n]: n") in out
+    assert "ERS5 is excluded from transfer-a-to-b (ERS5 knocked in round 3): the new rounds may make" in out
+    assert "Keep ERS5 excluded from transfer-a-to-b? (y/N) [n]: n" in out
     after = out[out.index("Reason for remeasuring"):]
     assert "Measure the inner ERS points and TB2 from B" in after
     assert "Measure the inner ERS points and TB1 from A" not in after     # not sent back to A

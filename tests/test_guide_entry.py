@@ -184,7 +184,7 @@ def test_resume_after_a_failed_step_shows_it_again_and_accept_confirms(camp):
                                                                                             "472.638967"))
     out = guide(camp, "\n\nbad-r1.txt\n\n\nn\nquit\n")
     assert "repeatability so far: 0.1833 mm at ERS1 ! over the tolerance 0.05 mm" in out
-    assert "Remeasure round 1 now, at station OUT? (Y/n) [y]: n" in out
+    assert "Round 1 is over the tolerance at ERS1: remeasure it now, at station OUT? (Y/n) [y]: n" in out
     assert "Decision (r/a/s): quit" in out
     out = guide(camp, "")
     assert re.search(r"Resuming campaign DEMO-SEED-HALL where it stopped: 4 of 33 steps done; next: external-field: "

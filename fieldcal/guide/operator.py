@@ -174,9 +174,8 @@ class GuidedOperator(MeasureActions):
         if d <= tol:
             return False
         station = step["station"]
-        self.screen.say(f"round {k}: {point} deviates {d:.4f} mm from its mean, over the tolerance {tol:g} mm; "
-                        f"the tracker is still at station {station}", "fail")
-        if not self._ask(f"Remeasure round {k} now, at station {station}? (Y/n)", parse_yes_no, default="y",
+        if not self._ask(f"Round {k} is over the tolerance at {point}: remeasure it now, at station {station}? "
+                         "(Y/n)", parse_yes_no, default="y",
                          help="y takes back the import(s) of that round (kept in the store) and asks for the round "
                               "again; n computes with these rounds (the check then fails and you decide)"):
             return False
@@ -345,8 +344,10 @@ class GuidedOperator(MeasureActions):
             if exclude_key(s) is None or not ids & {m["id"] for m in measurement_steps(steps, s)}:
                 continue
             for p, why in exclusions(self.store, ctx.procedure, s["id"]).items():
-                if self._ask(f"{p} is excluded from {s['id']} ({why}); keep it excluded after the remeasure? "
-                             "(y/N)", parse_yes_no, default="n"):
+                self.screen.say(f"{p} is excluded from {s['id']} ({why}): the new rounds may make that moot", "note")
+                if self._ask(f"Keep {p} excluded from {s['id']}? (y/N)", parse_yes_no, default="n",
+                             help="n (the default) takes the exclusion back: the step uses the point again and, "
+                                  "if it fails with the new data, you are asked again; y keeps it excluded"):
                     keep.append(f"{s['id']}:{p}")
         decision["keep_exclusions"] = keep
         decision["reason"] = self._ask("Reason for remeasuring", lambda t: t.strip() or f"{step['id']} failed",
