@@ -74,13 +74,13 @@ def report_command(
     info = {"report": str(res.path), "report_id": res.report_id, "campaign": res.campaign,
             "verdict": res.verdict, "sha256": res.sha256, "content_sha256": res.content_sha256,
             "signature": str(res.sig_path) if res.sig_path else None, "key_id": res.key_id,
-            "supersedes": res.supersedes}
+            "supersedes": res.supersedes, "verdict_text": res.verdict_text or res.verdict.upper()}
     if as_json:
         from fieldcal.cli._output import print_json
 
         return print_json(info)
     typer.echo(f"wrote {res.path}: report {res.report_id}, campaign {res.campaign}, "
-               f"verdict {res.verdict.upper()}")
+               f"verdict {res.verdict_text or res.verdict.upper()}")
     if res.sig_path:
         typer.echo(f"signed ({meaning}) by {signer.name}, key {signer.key_id}: {res.sig_path}")
 
