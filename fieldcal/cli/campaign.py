@@ -66,7 +66,7 @@ def status_command(
         from fieldcal.cli.render import render_fields
 
         render_fields(points, out)
-    st = outcome_style(verdict.outcome)
+    st = outcome_style(verdict.outcome) or "bold"   # incomplete has no colour of its own
     out.print(f"overall: [{st}]{verdict.text}[/{st}]")
 
 

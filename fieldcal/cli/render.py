@@ -27,7 +27,7 @@ def render_run(report, out=None) -> None:
     render_fields(report.fields, out)
     if report.consistency:
         render_consistency(report.consistency, out)
-    st = outcome_style(report.outcome)
+    st = outcome_style(report.outcome) or "bold"
     out.print(f"overall: [{st}]{report.verdict.text}[/{st}]")
 
 
