@@ -256,3 +256,14 @@ def test_an_accepted_deviation_carries_and_the_verdict_says_so(m3_bumped, tmp_pa
     assert rep.outcome == "warn" and rep.to_json()["accepted_deviations"] == 1
     dev = rep.details[M3]["average-b"]["deviation"]
     assert dev["carried_from"] == "transfer-a-to-b" and dev["accepted_reason"].startswith("ERS5 knocked")
+    # the report states the same verdict, under the same rule
+    from openpyxl import load_workbook
+
+    from fieldcal.procedure.verdict import RULE
+    from fieldcal.report import write_report
+
+    res = write_report(folder, tmp_path / "r.xlsx")
+    assert res.verdict == "warn" and res.verdict_text == "WARN with 1 accepted deviation"
+    cells = {r[0]: r[1] for r in load_workbook(tmp_path / "r.xlsx")["Summary"].iter_rows(values_only=True)
+             if r and len(r) > 1}
+    assert cells["Overall verdict"] == "WARN with 1 accepted deviation" and cells["Verdict rule"] == RULE
