@@ -80,8 +80,8 @@ def render_fit(result) -> None:
     out.print("transform (measured -> nominals): p_nominal = s R p_measured + t")
     for i, row in enumerate(T.R):
         out.print(("  R = " if i == 0 else "      ") + "  ".join(f"{v:+.9f}" for v in row))
-    out.print(f"  rotation as Euler {'-'.join(seq)} (intrinsic, R = Rz(a) Ry(b) Rx(c)): a {math.degrees(ang[0]):+.6f}, "
-              f"b {math.degrees(ang[1]):+.6f}, c {math.degrees(ang[2]):+.6f} deg")
+    out.print(f"  rotation as Euler {'-'.join(seq)} (intrinsic, R = Rz(a) Ry(b) Rx(c)):")
+    out.print(f"      a {math.degrees(ang[0]):+.6f}  b {math.degrees(ang[1]):+.6f}  c {math.degrees(ang[2]):+.6f} deg")
     out.print(f"  t = {T.t[0]:+.4f} {T.t[1]:+.4f} {T.t[2]:+.4f} mm   s = {T.scale:.9f}")
     outcome = result.outcome
     style = outcome_style(outcome)
@@ -89,7 +89,7 @@ def render_fit(result) -> None:
     label = outcome.upper() if (judged or outcome == "warn") else "REPORTED"
     out.print(
         f"[{style}]{label}[/{style}]  RMS {fr.rms:.4f} mm  max {fr.max_abs:.4f} mm  "
-        f"points {fr.n_points}  redundancy {fr.dof} (3 x points - free parameters)  free {','.join(fr.free)}"
+        f"points {fr.n_points}  redundancy {fr.dof}  free {','.join(fr.free)}"
         + (f"  level up {tuple(round(u, 6) for u in fr.up)}" if fr.up else "")
     )
     for w in result.warnings:
