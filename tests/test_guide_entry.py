@@ -283,3 +283,26 @@ def test_undo_at_the_report_offer_goes_back_to_the_last_measure_step(camp):
     assert re.search(r"undid import #15 \(consistency-check-in-r3\.csv\) of consistency-check: station IN; .* Back "
                      r"to consistency-check: measure-in: the steps from there on run again\.", out)
     assert re.search(r"Round 3: export file, NAME X Y Z, undo: \nStopped at consistency-check: measure-in", out)
+
+
+def test_piped_session_signs_with_the_passphrase_from_the_environment(pristine, tmp_path):
+    from fieldcal.report import keys
+    from fieldcal.report.verify import verify_report
+
+    folder = tmp_path / "done"
+    shutil.copytree(pristine, folder)
+    assert subprocess.run(EXE + ["run", str(folder)], capture_output=True, env=env(tmp_path), timeout=300).returncode == 0
+    keys.new_key("demo", "Demo Operator", "correct horse battery", key_dir=tmp_path / "cfg" / "fieldcal" / "keys")
+    e = {**env(tmp_path), "FIELDCAL_PASSPHRASE": "correct horse battery"}
+    # all steps done: write the report (y), sign it (y), key and meaning by default; no passphrase line
+    r = subprocess.run(EXE + ["guide", str(folder)], input="y\ny\n\n\n", text=True, capture_output=True, env=e,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "Passphrase of key" not in r.stdout and re.search(r"Signed \(prepared\) by Demo Operator", r.stdout)
+    report = next((folder / "reports").glob("*.xlsx"))
+    assert verify_report(report).signatures[0].name == "Demo Operator"
+    # without it, piped: unsigned, and no answer line is read as a passphrase
+    e.pop("FIELDCAL_PASSPHRASE")
+    r = subprocess.run(EXE + ["guide", str(folder)], input="y\ny\n\n\n", text=True, capture_output=True, env=e,
+                       timeout=300)
+    assert "FIELDCAL_PASSPHRASE is not set: the report is written unsigned" in r.stdout

@@ -105,8 +105,10 @@ class GuidedOperator(MeasureActions):
         given = self.store.meta_get(key)
         if given:  # exactly the reading given before (so a resumed run reuses the step)
             return given
-        self._enter(ctx, step)
         known = level_up(self._data(ctx, station))
+        if known and self._done(ctx, step):  # computed by fieldcal run from campaign.yaml: not asked again
+            return {"up": known[0], "source": known[1]}
+        self._enter(ctx, step)
         extra = [f"campaign.yaml gives: {known[1]} (Enter to use it)"] if known else []
         extra += TILT_PANEL
         self.screen.step_panel(self._pos(ctx, step), ctx, step, extra)
