@@ -77,10 +77,39 @@ def test_errors_exit_2_one_line(capsys):
 def test_spherical_flags_and_profile(tmp_path, capsys):
     rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--json"])
     assert rc == 2 and "--angles deg|gon|rad" in capsys.readouterr().err
+    # the header 'V' does not say zenith or elevation: it must be stated
     rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--angles", "deg",
                "--hz", "ccw", "--json"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "the vertical angle column 'V' does not say whether it holds zenith angles" in err
+    assert "--vertical zenith|elevation" in err
+    rc = main(["import", str(DATA / "spherical_deg_zenith.csv"), "--units", "mm", "--angles", "deg",
+               "--hz", "ccw", "--vertical", "zenith", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0 and out["format"] == "spherical" and len(out["observations"]) == 3
+
+
+def test_spherical_vertical_only_from_unambiguous_headers(tmp_path, capsys):
+    import math
+
+    # elevations of +5..+20 deg under a 'Zenith' header: read as zenith angles (the header says
+    # so) they put every point steeply above the tracker: a warning says so
+    rows = "".join(f"P{i},{30 * i},{5 + 5 * i},{8000 + 100 * i}\n" for i in range(4))
+    for header, stated, expect in (("Zenith", None, "zenith"), ("Elevation", None, "elevation"),
+                                   ("El", None, "elevation"), ("Vertical angle", "elevation", "elevation")):
+        f = tmp_path / f"{header.replace(' ', '_')}.csv"
+        f.write_text(f"name,Hz,{header},D\n" + rows)
+        args = ["import", str(f), "--units", "mm", "--angles", "deg", "--hz", "ccw", "--json"]
+        rc = main(args + (["--vertical", stated] if stated else []))
+        out = json.loads(capsys.readouterr().out)
+        assert rc == 0 and f"vertical angle: {expect}" in out["reason"]
+        z = out["observations"][1]["z"]
+        d, v = 8100.0, math.radians(10.0)
+        assert math.isclose(z, d * (math.cos(v) if expect == "zenith" else math.sin(v)), rel_tol=1e-12)
+        assert any("within 45 deg of the vertical" in w for w in out["warnings"]) == (expect == "zenith")
+    rc = main(["import", str(tmp_path / "Zenith.csv"), "--units", "mm", "--angles", "deg", "--hz", "ccw",
+               "--vertical", "elevation"])
+    assert rc == 2 and "holds zenith angles but elevation was stated" in capsys.readouterr().err
 
 
 def test_help_does_not_import_numpy():
@@ -91,3 +120,46 @@ def test_help_does_not_import_numpy():
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Example: fieldcal import exports/out-r1.txt --json" in proc.stdout
+
+
+CAM2_HEAD = "Enabled,Feature,ID,x,y,z,i,j,k,Dev From Fit,Device Position,Probe,Device Name\r\n"
+
+
+def test_faro_cam2_comma_separated_with_all_rounds_in_one_file(tmp_path, capsys):
+    rows = []
+    for r in range(3):   # the same Feature and ID again: the next round of the same point
+        for k, p in enumerate(("ERS5", "ERS6", "ERS7", "ERS8")):
+            rows.append(f"Checked,{p},1,{1000 * k + 0.01 * r},{200.5 + k},{300.25},  , , ,0.1,Device Position 1,"
+                        "38.1,V200\r\n")
+    f = tmp_path / "cam2.csv"
+    f.write_text(CAM2_HEAD + "".join(rows))
+    rc = main(["import", str(f), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["format"] == "faro" and "FARO CAM2" in out["reason"] and "comma-separated" in out["reason"]
+    assert out["rounds"] == 3 and out["points"] == 4
+    names = {o["point"] for o in out["observations"]}
+    assert names == {"ERS5", "ERS6", "ERS7", "ERS8"}          # not renamed ERS6:1
+    # one feature with several IDs still names its points FEATURE:ID
+    f2 = tmp_path / "cam2-multi.csv"
+    f2.write_text(CAM2_HEAD + "".join(f"Checked,M1,{i},{i}.5,2,3, , , ,0,Device Position 1,38.1,V\r\n"
+                                      for i in (1, 2, 3)))
+    rc = main(["import", str(f2), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and [o["point"] for o in out["observations"]] == ["M1:1", "M1:2", "M1:3"]
+
+
+def test_vstars_states_its_mm_assumption(tmp_path, capsys):
+    rc = main(["import", str(DATA / "vstars_bundle.csv"), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and "units not stated in the file: mm assumed" in out["reason"]
+    rc = main(["import", str(DATA / "vstars_bundle.csv"), "--units", "mm", "--json"])
+    assert "assumed" not in json.loads(capsys.readouterr().out)["reason"]
+    from fieldcal.io import read_export
+    from fieldcal.io.sniff import VSTARS_STORE_UNITS
+    from fieldcal.procedure.operator import store_import
+    from fieldcal.store import Store
+
+    raw = (DATA / "vstars_bundle.csv").read_bytes()
+    with Store.open(tmp_path / "fieldcal.db", create=True) as st:
+        store_import(st, "vstars_bundle.csv", raw, read_export(str(DATA / "vstars_bundle.csv")), "p", "S", {}, "t")
+        assert st.imports()[0].units == VSTARS_STORE_UNITS

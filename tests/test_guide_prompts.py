@@ -21,7 +21,7 @@ def test_level_forms_match_campaign_yaml_wording():
     assert parse_level("2 3 arcsec")[1] == "tilts x 2 y 3 arcsec"
     assert parse_level("up 0 0 2")[1] == "up vector"
     for bad, msg in [("1", "two tilt angles"), ("a b", "not a number"), ("1 2 parsec", "unknown angle unit"),
-                     ("2 0 deg", "exceed 1 degree"), ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
+                     ("2 0 deg", "compensator range"), ("1 2", "no unit"), ("4.03 0 mrad", "compensator range"), ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
         with pytest.raises(InputError, match=msg):
             parse_level(bad)
 
@@ -82,8 +82,23 @@ def _prompter(text: str):
     return p, out, said, log
 
 
+class _Typed:
+    """Answers typed at a terminal (tty): a refused answer is asked again."""
+
+    tty = True
+
+    def __init__(self, lines, out):
+        self.lines, self.out = list(lines), out
+
+    def read(self, prompt, completer=None, poll=None):
+        line = self.lines.pop(0)
+        self.out.write(prompt + line + "\n")
+        return line
+
+
 def test_prompter_reasks_until_valid_and_audits_every_answer():
-    p, out, said, log = _prompter("maybe\n\nn\n")
+    out, log, said = io.StringIO(), [], []
+    p = Prompter(_Typed(["maybe", "", "n"], out), lambda t, s="": said.append(t), lambda *a: log.append(a))
     assert p.yes_no("Go on?") is True           # Enter takes the default
     assert said == ["answer y or n, not 'maybe'"]
     # every answer is audited before it is acted on (None), a refused one again after (False)
@@ -91,6 +106,18 @@ def test_prompter_reasks_until_valid_and_audits_every_answer():
     assert log[2][3] == "default: y" and log[1][3] == "answer y or n, not 'maybe'"
     assert p.yes_no("Again?") is False
     assert "Go on? (Y/n) [y]: maybe" in out.getvalue()
+
+
+def test_piped_refused_answer_stops_naming_its_line():
+    from fieldcal.guide.prompts import ScriptedAnswerError
+
+    p, out, said, log = _prompter("y\nmaybe\nn\n")
+    assert p.yes_no("Go on?") is True
+    with pytest.raises(ScriptedAnswerError, match=r"standard input line 2: 'maybe' is not an answer to "
+                                                  r"'Go on\? \(Y/n\)': answer y or n") as exc:
+        p.yes_no("Go on?")
+    assert exc.value.exit_code == 2
+    assert [(a[1], a[2]) for a in log][-1] == ("maybe", False)   # refused, in the audit trail
 
 
 def test_prompter_quit_and_end_of_input():
@@ -103,7 +130,7 @@ def test_prompter_quit_and_end_of_input():
 
 
 def test_watcher_reports_stable_files_once(tmp_path):
-    w = Watcher(tmp_path)
+    w = Watcher(tmp_path, settle=0.0)
     (tmp_path / "a.txt").write_text("1")
     (tmp_path / "b.part").write_text("partial")
     (tmp_path / ".hidden").write_text("x")
@@ -117,7 +144,56 @@ def test_watcher_reports_stable_files_once(tmp_path):
         Watcher(tmp_path / "nope")
 
 
+def test_watcher_waits_until_a_file_has_settled(tmp_path):
+    now = [100.0]
+    w = Watcher(tmp_path, settle=2.0, clock=lambda: now[0])
+    f = tmp_path / "r1.txt"
+    f.write_text("// SA header\nhalf a li")            # the writer pauses here
+    assert w.poll() == []
+    now[0] += 1.0
+    assert w.poll() == []                              # unchanged for 1 s: not yet
+    with f.open("a") as fh:
+        fh.write("ne\nthe rest\n")                    # it goes on writing
+    os.utime(f, ns=(1, 2 * 10**9))
+    now[0] += 1.5
+    assert w.poll() == []                              # changed: the clock starts again
+    now[0] += 1.5
+    assert w.poll() == []                              # 1.5 s unchanged
+    now[0] += 1.0
+    assert [p.name for p in w.poll()] == ["r1.txt"]    # 2.5 s unchanged: complete
+    assert not w.changed_since_reported(f)
+    with f.open("a") as fh:
+        fh.write("more\n")
+    os.utime(f, ns=(1, 3 * 10**9))
+    assert w.changed_since_reported(f)
+
+
 def test_yes_no():
     assert parse_yes_no("Y") and not parse_yes_no("no")
     with pytest.raises(InputError):
         parse_yes_no("perhaps")
+
+
+def test_tilt_units_never_assumed_and_range_checked():
+    from fieldcal.campaign.manifest import COMPENSATOR_RANGE_RAD, Level, tilt_rad
+
+    # mm/m is a slope: angle = atan(slope); 0.5 mm/m = atan(5e-4) rad
+    up, src = parse_level("0.5 -0.25 mm/m")
+    assert src == "tilts x 0.5 y -0.25 mm/m"
+    assert math.isclose(tilt_rad(0.5, "mm/m"), math.atan(5e-4), rel_tol=1e-15)
+    # 831 arcsec = 4.03 mrad: beyond the range, refused; 600 arcsec = 2.9 mrad is accepted
+    with pytest.raises(ValueError, match="compensator range"):
+        tilt_rad(831, "arcsec")
+    assert tilt_rad(600, "arcsec") < COMPENSATOR_RANGE_RAD
+    with pytest.raises(ValueError, match="no unit"):
+        Level(tilt_x=0.01, tilt_y=0.0)
+    assert Level(tilt_x=0.01, tilt_y=0.0, unit="mm/m").unit == "mm/m"
+
+
+def test_tilt_signs_match_the_documented_diagram():
+    # +tilt_y: the station's z tips to +X, so gravity-up seen in the station frame leans to -X;
+    # +tilt_x: z tips to -Y, so up leans to +Y (README and docs/operator.md, Tilt signs)
+    up_tx = parse_level("1 0 mrad")[0]  # tilt_x = 1 mrad
+    up_ty = parse_level("0 1 mrad")[0]  # tilt_y = 1 mrad
+    assert math.isclose(up_tx[0], 0.0, abs_tol=1e-15) and math.isclose(up_tx[1], math.sin(1e-3), rel_tol=1e-12)
+    assert math.isclose(up_ty[0], -math.sin(1e-3), rel_tol=1e-12) and math.isclose(up_ty[1], 0.0, abs_tol=1e-15)

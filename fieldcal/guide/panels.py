@@ -26,9 +26,17 @@ class Screen:
 
         self.plain = plain
         self.wrap = wrap  # plain on a terminal (NO_COLOR): wrap at word boundaries, not mid-word
+        import sys
+
+        stream = file if file is not None else sys.stdout
+        try:
+            self.full = not stream.isatty()  # piped or logged: full width, nothing cut (docs/operator.md)
+        except (AttributeError, ValueError):
+            self.full = True
         self.console = Console(file=file, highlight=False, emoji=False, soft_wrap=False,
                                no_color=plain, force_terminal=False if plain else None,
-                               color_system=None if plain else "auto")
+                               color_system=None if plain else "auto",
+                               width=4000 if (self.full and plain and file is None) else None)
 
     # -- basics --------------------------------------------------------------------------
     def say(self, text: str, style: str = "") -> None:
@@ -136,7 +144,10 @@ class Screen:
 
         kind = kinds.kind(step["kind"])
         if sr.reused:
-            self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome} (done earlier)", "dim")
+            dev = values.get("deviation") or {}
+            accepted = (f", deviation carried from {dev['carried_from']}" if dev.get("carried_from")
+                        else ", deviation accepted" if dev else "")
+            self.say(f"{pos} {sr.procedure}: {sr.id}: {sr.outcome}{accepted} (done earlier)", "dim")
             if sr.outcome != "fail" or "deviation" in values:
                 return
             # a failure waiting for a decision: show its data again
@@ -188,15 +199,18 @@ class Screen:
         if values.get("rule"):
             self.say(f"rule: {values['rule']}", "dim")
 
-    def failure(self, step, sr, why: str, options: list[str]) -> None:
+    def failure(self, step, sr, why: str, options: list[str], evidence=()) -> None:
+        lines = [sr.message, "", f"Why it matters: {why}"] + list(evidence)
         self.panel(f"FAILED: {sr.procedure}: {step['title']}",
-                   [sr.message, "", f"Why it matters: {why}", "", "Options: " + ", ".join(options)], "fail",
-                   short=f"FAILED: {step['id']}")
+                   lines + ["", "Options: " + ", ".join(options)], "fail", short=f"FAILED: {step['id']}")
 
     def summary(self, report, deviations: list[str], exclusions: list[str]) -> None:
         counts: dict[str, int] = {}
         for s in report.steps:
-            counts[s.outcome] = counts.get(s.outcome, 0) + 1
+            o = s.outcome
+            if o == "fail" and "deviation" in report.details.get(s.procedure, {}).get(s.id, {}):
+                o = "fail (accepted)"
+            counts[o] = counts.get(o, 0) + 1
         lines = [f"{len(report.steps)} steps: " + ", ".join(f"{n} {o}" for o, n in sorted(counts.items())),
                  "Fields: " + (", ".join(f"{n} ({len(p)} points)" for n, p in report.fields.items()) or "none")]
         cons = report.consistency
@@ -206,7 +220,7 @@ class Screen:
             lines.append(f"Consistency: means within {mean:.3f} mm, all measurements within {allv:.3f} mm")
         lines += [f"Deviation accepted: {d}" for d in deviations]
         lines += [f"Excluded: {e}" for e in exclusions]
-        lines.append(f"Overall: {report.outcome.upper()}")
+        lines.append(f"Overall: {report.verdict.text}")
         self.panel(f"Campaign {report.campaign}: summary", lines, report.outcome, short="Summary")
 
     def status(self, rows: list[tuple[str, str, str, str]]) -> None:
@@ -217,9 +231,11 @@ class Screen:
         out = []
         for p, steps in by_proc.items():
             done = [s for s in steps if s[1] != "pending"]
-            bad = [f"{s[0]} {s[1]}" for s in steps if s[1] in ("fail", "error")]
+            bad = [f"{s[0]} {s[1]}" for s in steps if s[1] in ("fail", "error", "accepted")]
+            failed = any(s[1] in ("fail", "error") for s in steps)
             nxt = next((s[0] for s in steps if s[1] == "pending"), None)
             state = "done" if nxt is None else f"next {nxt}"
-            o = "fail" if bad else "pass" if nxt is None else "pending"
-            out.append([p[:28], f"{len(done)}/{len(steps)}", self.cell(state, o), ", ".join(bad)])
+            o = "fail" if failed else "pass" if nxt is None else "pending"
+            out.append([p if self.full else p[:28], f"{len(done)}/{len(steps)}", self.cell(state, o),
+                        ", ".join(bad)])
         self.table(["procedure", "steps", "state", "failed"], out, title="Campaign status")
