@@ -128,19 +128,37 @@ def _guide(folder: Path, answers: str, tmp: Path):
 
 def test_guided_exclusion_with_reason(bumped, tmp_path):
     folder = copy(bumped, tmp_path)
-    # setup, level, 3 exports (external); setup, 3 exports (multipoint) -> locate-in fails
-    answers = "\n" * 9 + "x\ne\nERS9\n\nok\nERS1 knocked during round 2\n"
+    # setup, level, 3 exports (external); setup, 3 exports (multipoint); the rounds repeat badly:
+    # the remeasure offered at the station is declined (n) -> locate-in fails; exclude the point
+    # suggested (Enter), as the evidence names it
+    answers = "\n" * 9 + "n\ne\n\nERS1 knocked during round 2\n"
     r = _guide(folder, answers, tmp_path)
     assert r.returncode == 0, r.stderr
     out = r.stdout
+    assert "repeatability so far: 0.3368 mm at ERS1 ! over the tolerance 0.1 mm" in out
+    assert "Round 2 is over the tolerance at ERS1: remeasure it now, at station IN? (Y/n) [y]: n" in out
     assert "FAILED: inner-field-multipoint: Locate the inside station" in out
     assert "Why it matters: the station cannot be placed on the field" in out
-    assert "error: 'x' is not one of" in out
-    assert "error: 'ERS9' is not a fit point of this step" in out
-    assert "error: a reason is needed" in out
+    assert "Evidence: ERS1 has a residual of 0.3710 mm in the fit of round 2 (max tolerance 0.1 mm)" in out
+    assert "suggested: ERS1, because ERS1 has a residual of 0.3710 mm" in out
     assert re.search(r"(PASS|WARN): locate-in: located on external.*excluded: ERS1", out)
     assert "Stopped at inner-field-multipoint" not in out
     assert all(s.reused for s in run(folder).steps if s.procedure == PROC)
+
+
+def test_piped_invalid_answer_stops_with_exit_2_naming_the_line(bumped, tmp_path):
+    folder = copy(bumped, tmp_path)
+    r = _guide(folder, "\n" * 9 + "n\nx\ne\n\nlater answers are not eaten\n", tmp_path)
+    assert r.returncode == 2, r.stdout[-2000:]
+    assert r.stderr.startswith("error: standard input line 11: 'x' is not an answer to 'Decision (r/e/a/s)'")
+    with Store.open(folder / "fieldcal.db") as st:
+        stop = [e for e in st.audit_entries() if e.action == "guide_stop"][-1]
+        assert "refused scripted answer" in stop.detail["reason"] and stop.detail["step"] == "locate-in"
+        assert not any("later answers" in str(e.detail.get("answer")) for e in st.audit_entries())
+    # it resumes at the failed step: the decision is asked again
+    r = _guide(folder, "e\n\nERS1 knocked during round 2\n", tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert re.search(r"(PASS|WARN): locate-in: located on external.*excluded: ERS1", r.stdout)
 
 
 def test_guided_rename_by_order_and_typed_point(clean, tmp_path):
@@ -167,3 +185,85 @@ def test_guided_rename_by_order_and_typed_point(clean, tmp_path):
         assert "typed by operator demo" in raw and f"ERS3,{float(x)!r}" in raw
         obs = st.observations(import_id=typed[0].id)[0]
         assert obs.comment == "typed by operator" and obs.point == "ERS3"
+
+
+M3 = "inner-field-two-station"
+
+
+@pytest.fixture(scope="module")
+def m3_bumped(tmp_path_factory) -> Path:
+    # round 3 of station B of method 3 has ERS5 0.3 mm off: transfer-a-to-b and average-b fail
+    site = with_station(seed_site(seed=6), M3, "B", bad_round=3, bad_offset_mm=0.3)
+    return make_campaign(tmp_path_factory.mktemp("m3"), site, "pristine")
+
+
+@pytest.fixture(scope="module")
+def m3_clean(tmp_path_factory) -> Path:
+    return make_campaign(tmp_path_factory.mktemp("m3c"), seed_site(seed=6), "pristine")
+
+
+# 19 Enter: every setup, level and default export up to round 3 of station B (all procedures
+# before method 3, then station A and B); then the remeasure offered at B is declined (n)
+TO_M3_FAILURE = "\n" * 19 + "n\n"
+
+
+def test_method3_remeasure_at_the_failed_station_keeps_a_and_asks_again_about_the_exclusion(
+        m3_bumped, m3_clean, tmp_path):
+    folder = copy(m3_bumped, tmp_path)
+    assert not (folder / "fieldcal.db").exists()          # a fresh campaign: all from the guide
+    clean = [m3_clean / "exports" / f"inner-field-two-station-b-r{k}.xyz" for k in (1, 2, 3)]
+    answers = (TO_M3_FAILURE
+               + "e\n\nERS5 knocked in round 3\n"   # transfer fails: exclude the suggested point
+               + "r\n\nn\n\n"                        # average-b fails: remeasure at B, drop the exclusion
+               + "".join(f"{p}\n" for p in clean))  # new rounds at B
+    r = _guide(folder, answers, tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "suggested: ERS5, because round 3 of ERS5 at station B deviates 0.2004 mm from its mean" in out
+    assert "[r]emeasure at station B (new rounds there; other stations kept)" in out
+    assert "Remeasure at which station (A/B) [B]: " in out
+    assert "ERS5 is excluded from transfer-a-to-b (ERS5 knocked in round 3): the new rounds may make" in out
+    assert "Keep ERS5 excluded from transfer-a-to-b? (y/N) [n]: n" in out
+    after = out[out.index("Reason for remeasuring"):]
+    assert "Measure the inner ERS points and TB2 from B" in after
+    assert "Measure the inner ERS points and TB1 from A" not in after     # not sent back to A
+    assert re.search(r"PASS: transfer-a-to-b: measure-a located in measure-b on ERS5, ERS6, ERS7, ERS8", after)
+    assert "excluded: ERS5" not in after
+    with Store.open(folder / "fieldcal.db") as st:
+        a = st.imports(procedure=M3, station="A", include_superseded=True)
+        assert len(a) == 1 and a[0].superseded_by is None                # station A's data kept
+        b_old = [i for i in st.imports(procedure=M3, station="B", include_superseded=True) if i.superseded_by]
+        assert len(b_old) == 3
+        assert st.meta_get(f"exclude/{M3}/transfer-a-to-b") == {}
+        assert any(e.action == "exclusion_withdrawn" for e in st.audit_entries())
+    ref = run(copy(m3_clean, tmp_path, "ref"))
+    with Store.open(folder / "fieldcal.db") as st:
+        assert st.field("inner/two-station") == ref.fields["inner/two-station"]
+
+
+def test_an_accepted_deviation_carries_and_the_verdict_says_so(m3_bumped, tmp_path):
+    folder = copy(m3_bumped, tmp_path)
+    answers = TO_M3_FAILURE + "a\nERS5 knocked in round 3, agreed with QA\n" + "\n" * 8 + "n\n"
+    r = _guide(folder, answers, tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert out.count("Decision (") == 1                                  # one decision for one cause
+    assert ("Deviation accepted: inner-field-two-station: transfer-a-to-b: ERS5 knocked in round 3, agreed "
+            "with QA (demo); carried by average-b, publish-inner, consistency") in out
+    assert "Overall: WARN with 1 accepted deviation" in out   # the seed hall's outside fits warn
+    rep = run(folder)                                        # fieldcal run states the same verdict
+    assert all(s.reused for s in rep.steps) and rep.verdict.text == "WARN with 1 accepted deviation"
+    assert rep.outcome == "warn" and rep.to_json()["accepted_deviations"] == 1
+    dev = rep.details[M3]["average-b"]["deviation"]
+    assert dev["carried_from"] == "transfer-a-to-b" and dev["accepted_reason"].startswith("ERS5 knocked")
+    # the report states the same verdict, under the same rule
+    from openpyxl import load_workbook
+
+    from fieldcal.procedure.verdict import RULE
+    from fieldcal.report import write_report
+
+    res = write_report(folder, tmp_path / "r.xlsx")
+    assert res.verdict == "warn" and res.verdict_text == "WARN with 1 accepted deviation"
+    cells = {r[0]: r[1] for r in load_workbook(tmp_path / "r.xlsx")["Summary"].iter_rows(values_only=True)
+             if r and len(r) > 1}
+    assert cells["Overall verdict"] == "WARN with 1 accepted deviation" and cells["Verdict rule"] == RULE

@@ -46,10 +46,11 @@ class _Decider(BatchOperator):
 
 @pytest.fixture(scope="module")
 def qa(tmp_path_factory) -> Path:
-    """A campaign with failures, an exclusion and an accepted deviation (simulated blunders)."""
+    """A campaign with a failure, an exclusion and an accepted deviation (simulated blunders);
+    the steps after the accepted one that fail through it carry its deviation."""
     site = with_station(seed_site(), "inner-field-multipoint", "IN", bad_round=2)
     site = with_station(site, "inner-field-two-station", "B", bad_round=2, bad_offset_mm=0.3)
-    site = with_station(site, "consistency-check", "IN", bad_round=3, bad_offset_mm=0.4)
+    site = with_station(site, "inner-field-two-point-level", "IN", bad_round=2, bad_offset_mm=0.3)
     folder = make_campaign(tmp_path_factory.mktemp("qa"), site, "qa")
     run(folder, operator_factory=_Decider)
     return folder
@@ -92,7 +93,7 @@ def test_summary_opens_with_the_verdict_and_the_deviations(qa, tmp_path):
     s = read_cells(path)["Summary"]
     assert s[2][0] == "FAIL" == data.verdict.upper()  # row 3: the verdict band
     assert s[3][0].startswith("Overall verdict FAIL: ") and "1 failed result(s) accepted" in s[3][0]
-    assert "1 point(s) excluded" in s[3][0]
+    assert "1 point(s) excluded" in s[3][0] and "later step(s) carrying them" in s[3][0]
     head = next(i for i, r in enumerate(s) if r[:6] == ["Procedure / step", "Point", "What", None,
                                                         "Who", "When (UTC)"])
     rows = s[head + 1:head + 3]
@@ -100,13 +101,21 @@ def test_summary_opens_with_the_verdict_and_the_deviations(qa, tmp_path):
     assert rows[0][6] == EXCLUDE_REASON and rows[0][4] == "batch" and rows[0][5]
     assert rows[1][0] == "inner-field-two-station / transfer-a-to-b"
     assert rows[1][6] == ACCEPT_REASON and "accepted as a deviation" in rows[1][2]
-    # failed steps are named in capitals (for black-and-white printers) and shaded
-    assert any(r[:4] == ["inner-field-two-station", "average-b", "average", "FAIL"] for r in s)
+    # failed steps are named in capitals (for black-and-white printers) and shaded red; an
+    # accepted one (and those carrying it) says so, shaded amber
+    assert any(r[:4] == ["inner-field-two-point-level", "average-in", "average", "FAIL"] for r in s)
+    assert any(r[:4] == ["inner-field-two-station", "transfer-a-to-b", "transfer",
+                         "FAIL (accepted deviation)"] for r in s)
+    assert any(r[:2] == ["inner-field-two-station", "average-b"] and "carries the accepted" in r[3]
+               for r in s)
     wb = load_workbook(path)
     ws = wb["Summary"]
     assert ws["A3"].fill.fgColor.rgb.endswith("C62828")
-    row = next(c.row for c in ws["B"] if c.value == "average-b")
-    assert ws.cell(row=row, column=1).fill.fgColor.rgb.endswith("F4B6B6")
+    rows = {(ws.cell(row=c.row, column=1).value, c.value): c.row for c in ws["B"] if c.value}
+    red = rows[("inner-field-two-point-level", "average-in")]
+    amber = rows[("inner-field-two-station", "transfer-a-to-b")]
+    assert ws.cell(row=red, column=1).fill.fgColor.rgb.endswith("F4B6B6")
+    assert ws.cell(row=amber, column=1).fill.fgColor.rgb.endswith("FBE3A6")
 
 
 def test_each_method_sheet_lists_its_decisions(qa, tmp_path):
@@ -275,6 +284,7 @@ def test_printed_report_is_legible_verdict_first_reasons_shown(which, demo, qa, 
     for d in data.decisions:
         assert any(printed(d.reason, [w for _, w in p]) for p in pages), d.reason
     if which == "qa":
-        assert len(data.decisions) == 2
+        assert [d.kind for d in data.decisions].count("exclusion") == 1
+        assert any(d.reason == ACCEPT_REASON for d in data.decisions)
         assert printed(EXCLUDE_REASON, first)
         assert not printed("a reason nobody wrote down", first)

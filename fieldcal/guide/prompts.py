@@ -32,6 +32,10 @@ class QuitRequested(Exception):
     """The operator typed quit."""
 
 
+class ScriptedAnswerError(InputError):
+    """An answer read from a pipe (no terminal) was refused: the session stops with exit 2."""
+
+
 class WatchEvent(Exception):
     """Files appeared in the watch folder while a prompt was waiting."""
 
@@ -50,6 +54,7 @@ class LineSource:
         self.interval = interval
         self._buf = b""
         self._eof = False
+        self.line_no = 0    # answer lines read from a pipe (the line an error names)
         self._readline = None
         self._partial = ""
         if self.tty:
@@ -123,6 +128,7 @@ class LineSource:
         while True:
             if b"\n" in self._buf or (self._eof and self._buf):
                 line, _, self._buf = self._buf.partition(b"\n")
+                self.line_no += 1
                 text = line.decode("utf-8", "replace").rstrip("\r")
                 self.write(text + "\n")  # the answer in the log, after its prompt
                 return text
@@ -180,6 +186,13 @@ class Prompter:
                 msg = exc.one_line() if isinstance(exc, FieldcalError) else str(exc)
                 hint = getattr(exc, "hint", "")
                 self.audit(question, line, False, msg)
+                if not getattr(self.source, "tty", True):
+                    # answers from a script: asking again would feed it the next answer, meant
+                    # for another question; stop here (exit 2), naming the line
+                    raise ScriptedAnswerError(f"standard input line {self.source.line_no}: {line.strip()!r} "
+                                              f"is not an answer to '{question}': {msg}",
+                                              hint=hint or "fix that line of the answers (a session resumes "
+                                                           "where it stopped)") from None
                 self.say(f"{msg}" + (f" ({hint})" if hint else ""), "error")
 
     def secret(self, question: str) -> str:
@@ -230,11 +243,11 @@ def parse_number(text: str, what: str = "a number") -> float:
 
 
 def parse_level(text: str):
-    """A level reading: 'levelled', two tilt angles 'TX TY [unit]' (default mrad) or 'up UX UY UZ'.
+    """A level reading: 'levelled', two tilt angles with their unit 'TX TY UNIT' or 'up UX UY UZ'.
 
     Returns (up, source) with the same wording as campaign.yaml's level entries.
     """
-    from fieldcal.campaign.manifest import ANGLE_UNITS
+    from fieldcal.campaign.manifest import TILT_UNITS, tilt_rad
     from fieldcal.core.frames import up_from_tilts
 
     t = text.strip().lower().split()
@@ -250,18 +263,21 @@ def parse_level(text: str):
         if up[2] / n < math.cos(math.radians(5)):
             raise InputError("the up vector is more than 5 degrees from the tracker's z axis: is it the level reading?")
         return up, "up vector"
-    unit = "mrad"
-    if len(t) == 3:
-        unit = t[2]
-        if unit not in ANGLE_UNITS:
-            raise InputError(f"unknown angle unit {t[2]!r}", hint=f"use {', '.join(ANGLE_UNITS)}")
-    elif len(t) != 2:
-        raise InputError("give two tilt angles 'TX TY [unit]' (default mrad), 'levelled', or 'up UX UY UZ'")
+    if len(t) == 2:
+        parse_number(t[0], "a tilt angle"), parse_number(t[1], "a tilt angle")
+        raise InputError(f"the tilts {t[0]} {t[1]} have no unit: type it after them, e.g. '{t[0]} {t[1]} mrad' "
+                         f"({', '.join(TILT_UNITS)}); a tilt's unit is never assumed")
+    if len(t) != 3:
+        raise InputError("give two tilt angles and their unit 'TX TY UNIT', 'levelled', or 'up UX UY UZ'")
+    unit = t[2]
+    if unit not in TILT_UNITS:
+        raise InputError(f"unknown angle unit {t[2]!r}", hint=f"use {', '.join(TILT_UNITS)}")
     tx, ty = (parse_number(v, "a tilt angle") for v in t[:2])
-    k = ANGLE_UNITS[unit]
-    if max(abs(tx), abs(ty)) * k > math.radians(1):
-        raise InputError(f"tilts of {tx:g} / {ty:g} {unit} exceed 1 degree: check the unit or level the tracker")
-    up = up_from_tilts(tx * k, ty * k)
+    try:
+        rx, ry = tilt_rad(tx, unit, "tilt_x"), tilt_rad(ty, unit, "tilt_y")
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    up = up_from_tilts(rx, ry)
     return up.tolist(), f"tilts x {tx:g} y {ty:g} {unit}"
 
 

@@ -80,7 +80,10 @@ def status_rows(store, plans) -> list[tuple[str, str, str, str]]:
     for loaded, _, steps in plans:
         for s in steps:
             latest = store.latest_step(loaded.name, s["id"])
-            rows.append((loaded.name, s["id"], latest.outcome if latest else "pending", latest.message if latest else ""))
+            outcome = latest.outcome if latest else "pending"
+            if outcome == "fail" and "deviation" in (latest.result or {}):
+                outcome = "accepted"  # a failure whose deviation was accepted (procedure.verdict)
+            rows.append((loaded.name, s["id"], outcome, latest.message if latest else ""))
     return rows
 
 
@@ -92,7 +95,7 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
     from fieldcal.guide.measure import Rewind
     from fieldcal.guide.operator import GuidedOperator
     from fieldcal.guide.panels import Screen
-    from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested
+    from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested, ScriptedAnswerError
     from fieldcal.guide.watch import Watcher
     from fieldcal.procedure.run import RunStopped, plan, run_campaign
 
@@ -135,6 +138,11 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
                     break
                 except Rewind as rw:
                     screen.say(rw.message, "note")
+        except ScriptedAnswerError as exc:
+            store.audit(actor, "guide_stop", {**where, "reason": f"refused scripted answer: {exc.message}"})
+            screen.say(f"Stopped{_at(where)}: an answer from standard input was refused. Everything acknowledged "
+                       f"is in the store; fieldcal guide {folder} resumes here.", "note")
+            raise
         except (RunStopped, QuitRequested, EndOfInput) as exc:
             reason = (exc.reason if isinstance(exc, RunStopped) else
                       "quit by the operator" if isinstance(exc, QuitRequested) else "the input ended")
@@ -201,11 +209,19 @@ def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
     from fieldcal.procedure.decisions import exclude_key, exclusions
 
     deviations, excluded = [], []
+    carried: dict[str, list[str]] = {}
     for loaded, _, steps in plans:
         for s in steps:
             dev = report.details.get(loaded.name, {}).get(s["id"], {}).get("deviation")
-            if dev:
-                deviations.append(f"{loaded.name}: {s['id']}: {dev['reason']} ({dev['actor']})")
+            if dev and dev.get("carried_from"):
+                carried.setdefault(dev["carried_from"], []).append(s["id"])
+    for loaded, _, steps in plans:
+        for s in steps:
+            dev = report.details.get(loaded.name, {}).get(s["id"], {}).get("deviation")
+            if dev and not dev.get("carried_from"):
+                also = carried.get(s["id"], []) + carried.get(f"{loaded.name}: {s['id']}", [])
+                deviations.append(f"{loaded.name}: {s['id']}: {dev['reason']} ({dev['actor']})"
+                                  + (f"; carried by {', '.join(also)}" if also else ""))
             if exclude_key(s) is not None:
                 for p, why in exclusions(store, loaded.name, s["id"]).items():
                     excluded.append(f"{loaded.name}: {s['id']}: {p}: {why}")
@@ -240,7 +256,8 @@ def offer_report(campaign, prompter, screen, undo=None) -> None:
         screen.say(f"the report could not be written: {exc.one_line()}" + (f" ({exc.hint})" if exc.hint else ""),
                    "error")
         return
-    screen.say(f"Report written: {res.path} (report id {res.report_id}, verdict {res.verdict})", "ok")
+    screen.say(f"Report written: {res.path} (report id {res.report_id}, verdict {res.verdict_text or res.verdict})",
+               "ok")
     if res.sig_path is not None:
         screen.say(f"Signed ({meaning}) by {signer.name}, key {res.key_id}: {res.sig_path}", "ok")
 
@@ -269,6 +286,17 @@ def ask_signer(campaign, prompter, screen):
     info = prompter.ask("Signing key", parse_key, default=default)
     meaning = prompter.ask(f"Meaning of the signature ({'/'.join(info.meanings)})",
                            parse_choice({m[0]: m for m in info.meanings}), default=info.meanings[0])
+    env = os.environ.get("FIELDCAL_PASSPHRASE")
+    if env is not None:  # as everywhere else: the environment, for unattended and piped sessions
+        try:
+            return keys.load_signer(info.id, env), meaning
+        except FieldcalError as exc:
+            screen.say(f"FIELDCAL_PASSPHRASE: {exc.one_line()}: the report is written unsigned.", "error")
+            return None, None
+    if not getattr(prompter.source, "tty", True):
+        screen.say("No terminal to ask the passphrase at and FIELDCAL_PASSPHRASE is not set: the report is "
+                   "written unsigned (sign it with fieldcal sign).", "warn")
+        return None, None
     for _ in range(3):
         passphrase = prompter.secret(f"Passphrase of key {info.id}: ")
         try:

@@ -28,6 +28,7 @@ class ReportResult:
     sig_path: Path | None = None
     key_id: str | None = None
     supersedes: str | None = None
+    verdict_text: str = ""   # 'PASS with 1 accepted deviation' (fieldcal.procedure.verdict)
 
 
 def default_path(folder, report_id: str) -> Path:
@@ -105,6 +106,12 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
                     "key_id": signer.key_id, "signed_at": signed_at}]
     data, path, content = render_to(folder, out, template, supersedes, reason, visible,
                                     with_content=True)
+    if signer is not None:
+        try:
+            signing.check_approval(meaning, data.verdict, reason, str(path))
+        except Exception:
+            path.unlink(missing_ok=True)  # not left behind as if it had been written
+            raise
     sha = digest.file_sha256(path)
     sig_path = None
     if signer is not None:
@@ -121,7 +128,8 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
         signing.record(folder, signer.id, "report_signed", signing.audit_detail(
             data.report_id, path, sha, signer, meaning, signed_at, supersedes, reason, True))
     return ReportResult(path, data.report_id, data.campaign, data.verdict, sha,
-                        content.sha256, sig_path, signer.key_id if signer else None, supersedes)
+                        content.sha256, sig_path, signer.key_id if signer else None, supersedes,
+                        data.verdict_text)
 
 
 def _os_user() -> str:

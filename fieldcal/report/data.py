@@ -117,6 +117,7 @@ class ReportData:
     @property
     def n_observations(self) -> int:
         return len(self.observations)
+    verdict_text: str = ""               # 'PASS with 1 accepted deviation' (fieldcal.procedure.verdict)
 
     def step(self, procedure: str, step_id: str) -> StepOutcome | None:
         for s in self.steps:
@@ -152,6 +153,14 @@ def _verdict(outcomes: list[str]) -> str:
         return "incomplete"
     mapped = ["incomplete" if o == "pending" else o for o in outcomes]
     return worst_verdict(*mapped)
+
+
+def _verdict_of(steps: list):
+    """The overall verdict of (outcome, values) pairs, by the one rule in fieldcal.procedure.verdict
+    (accepted deviations set aside and counted)."""
+    from fieldcal.procedure.verdict import verdict
+
+    return verdict(steps)
 
 
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
@@ -217,7 +226,8 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
         reason=reason, campaign=man.campaign, site=man.site,
         operator=(man.operator.id, man.operator.name),
         instrument=(man.instrument.model, man.instrument.serial), procedures=procs,
-        steps=steps, verdict=_verdict([s.outcome for s in steps]), fields=fields,
+        steps=steps, verdict=_verdict_of([(s.outcome, s.result) for s in steps]).outcome,
+        verdict_text=_verdict_of([(s.outcome, s.result) for s in steps]).text, fields=fields,
         provenance=provenance, observations=observations, imports=imports,
         raw_names=raw_names, audit=entries, basis_head=head,
         basis_time=entries[-1].created_at if entries else "", dates=dates,
@@ -255,10 +265,13 @@ def _decisions(st, steps: list[StepOutcome], entries: list) -> list[Decision]:
                                     str(reason), "exclusion"))
         dev = s.result.get("deviation") if isinstance(s.result, dict) else None
         if isinstance(dev, dict):
-            out.append(Decision(s.procedure, s.id, "", f"{dev.get('outcome', 'fail')} result "
-                                "accepted as a deviation: " + str(dev.get("message", "")),
-                                str(dev.get("actor", "")), s.created_at,
-                                str(dev.get("reason", "")), "deviation"))
+            what = (f"{dev.get('outcome', 'fail')} result accepted as a deviation: "
+                    + str(dev.get("message", "")))
+            if dev.get("carried_from"):
+                what = (f"{dev.get('outcome', 'fail')} only through the accepted deviation of "
+                        f"{dev['carried_from']}: " + str(dev.get("message", s.message)))
+            out.append(Decision(s.procedure, s.id, "", what, str(dev.get("actor", "")),
+                                s.created_at, str(dev.get("reason", "")), "deviation"))
     for imp in st.imports(include_superseded=True):
         if imp.superseded_by is None:
             continue

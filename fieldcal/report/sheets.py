@@ -8,10 +8,11 @@ from fieldcal.core.tolerance import WARN_FRACTION, judge_limit
 from fieldcal.report.layout import VERDICT_FILLS, Style
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
+from fieldcal.procedure.verdict import RULE as VERDICT_RULE  # the one verdict rule
+from fieldcal.procedure.verdict import accepted, deviation_of
+
 AXES = ("x", "y", "z")
 NOT_JUDGED = "recorded, not judged"
-VERDICT_RULE = ("overall verdict: the worst outcome of all steps (pass < warn < incomplete < fail "
-                "< error); a step not yet run makes the report incomplete")
 
 
 def _f(v):
@@ -47,15 +48,24 @@ DECISION_HEAD = ("Procedure / step", "Point", "What", "Who", "When (UTC)", "Reas
 
 
 def counts(data) -> dict[str, int]:
-    """Steps per outcome, accepted deviations and exclusions, for the verdict line."""
-    out = {"pass": 0, "warn": 0, "fail": 0, "error": 0, "pending": 0}
+    """Steps per outcome (a failed step whose deviation was accepted counted as accepted,
+    one carrying an accepted deviation as carried), exclusions and superseded imports."""
+    out = {"pass": 0, "warn": 0, "fail": 0, "error": 0, "pending": 0, "accepted": 0,
+           "carried": 0}
     for s in data.steps:
-        out[s.outcome if s.outcome in out else "error"] += 1
+        if accepted(s.outcome, s.result):
+            out["carried" if deviation_of(s.result).get("carried_from") else "accepted"] += 1
+        else:
+            out[s.outcome if s.outcome in out else "error"] += 1
     kinds = [d.kind for d in data.decisions]
-    out["deviations"] = kinds.count("deviation")
     out["exclusions"] = kinds.count("exclusion")
     out["superseded"] = kinds.count("superseded")
     return out
+
+
+def verdict_text(data) -> str:
+    """'FAIL', 'PASS with 1 accepted deviation' ... (the one rule of fieldcal.procedure.verdict)."""
+    return data.verdict_text or data.verdict.upper()
 
 
 def verdict_line(data) -> str:
@@ -64,9 +74,11 @@ def verdict_line(data) -> str:
     if n["error"]:
         parts.append(f"{n['error']} in error")
     parts.append(f"{n['pending']} not run")
-    tail = (f"; {n['deviations']} failed result(s) accepted as deviations, {n['exclusions']} "
-            f"point(s) excluded from fits, {n['superseded']} import(s) superseded")
-    return f"Overall verdict {data.verdict.upper()}: " + ", ".join(parts) + tail
+    tail = (f"; {n['accepted']} failed result(s) accepted as deviations"
+            + (f" ({n['carried']} later step(s) carrying them)" if n["carried"] else "")
+            + f", {n['exclusions']} point(s) excluded from fits, {n['superseded']} import(s) "
+            "superseded")
+    return f"Overall verdict {verdict_text(data)}: " + ", ".join(parts) + tail
 
 
 def signed_text(sigs: list[dict]) -> str:
@@ -91,15 +103,15 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
     v = data.verdict
     big = Style(bold=True, size=26, colour="FFFFFF", fill="v-" + (v if v in VERDICT_FILLS else "fail"),
                 align="center", valign="center")
-    sh.para_at(sh.row, 1, v.upper(), big, line_pt=34)
+    sh.para_at(sh.row, 1, verdict_text(data), big, line_pt=34)
     sh.row += 1
     sh.para_at(sh.row, 1, verdict_line(data), Style(bold=True, size=12), line_pt=17)
     sh.row += 1
-    sh.note("How the verdict is reached: " + VERDICT_RULE + ". A failed result accepted as a "
-            "deviation stays failed; its reason is listed below.")
+    sh.note("How the verdict is reached: " + VERDICT_RULE + ". Every accepted deviation and "
+            "exclusion is listed below with its reason.")
     sh.skip()
     dates = [(k[:1].upper() + k[1:] + " (UTC)", val) for k, val in data.dates.items()]
-    pairs = [(("Overall verdict", v.upper()), ("Report id", data.report_id)),
+    pairs = [(("Overall verdict", verdict_text(data)), ("Report id", data.report_id)),
              (("Campaign", data.campaign), ("Site", data.site)),
              (("Operator", data.operator[1]), ("Operator id", data.operator[0])),
              (("Instrument", data.instrument[0]), ("Instrument serial", data.instrument[1])),
@@ -136,8 +148,8 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
     spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 6), (7, 8))
     sh.theader(["Procedure", "Step", "Kind", "Outcome", "Run at (UTC)", "Message"], spans)
     for s in data.steps:
-        sh.tline([s.procedure, s.id, s.kind, mark(s.outcome), s.created_at, s.message], spans,
-                 outcome=s.outcome)
+        text, fill = step_mark(s)
+        sh.tline([s.procedure, s.id, s.kind, text, s.created_at, s.message], spans, outcome=fill)
     sh.skip()
     sh.caption("Decision rule of every judged step (tolerances in mm: round_tol, or rms_tol / "
                "max_tol of a best fit, or mean_tol / all_tol of the consistency check)")
@@ -148,7 +160,7 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
         what, t1, t2, rule = rule_of(s)
         if rule == NOT_JUDGED:
             continue
-        sh.tline([s.procedure, s.id, t1, t2, what, rule], spans, outcome=s.outcome)
+        sh.tline([s.procedure, s.id, t1, t2, what, rule], spans, outcome=step_mark(s)[1])
     if branding.footer:
         sh.skip()
         sh.note(branding.footer)
@@ -158,6 +170,17 @@ def mark(outcome: str) -> str:
     """The outcome in words, in capitals when it needs attention (black-and-white prints)."""
     o = str(outcome or "")
     return o.upper() if o in ("fail", "warn", "error", "pending") else o
+
+
+def step_mark(s) -> tuple[str, str]:
+    """(outcome in words, outcome to shade by) of a step: an accepted deviation (or a step
+    carrying one) is not counted as failed, so it is shaded amber and says so."""
+    text = mark(s.outcome)
+    if not accepted(s.outcome, s.result):
+        return text, s.outcome
+    carried = deviation_of(s.result).get("carried_from")
+    return (f"{text} (carries the accepted deviation of {carried})" if carried
+            else f"{text} (accepted deviation)"), "warn"
 
 
 def decisions_table(sh: Sheet, decisions, caption: str, spans) -> None:
