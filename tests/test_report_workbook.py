@@ -83,9 +83,9 @@ def test_summary_names_everything(report, demo):
     assert len(procs) == 2 and all(len(r[5]) == 64 for r in procs)
     # every pass/fail row names its tolerance and decision rule (the decision-rule table)
     avg = [r for r in s if len(r) > 6 and r[1] == "average-out" and r[0] == "external-field"]
-    assert avg[-1][2] == 0.05 and "<= 0.05 mm passes" in avg[-1][6]
+    assert avg[-1][2] == 0.05 and "<= 0.05 mm passes" in avg[-1][5]
     cons = [r for r in s if len(r) > 6 and r[1] == "consistency" and r[0] == "consistency-check"]
-    assert (cons[-1][2], cons[-1][3]) == (0.1, 0.15) and "mean inside - mean outside" in cons[-1][6]
+    assert (cons[-1][2], cons[-1][3]) == (0.1, 0.15) and "mean inside - mean outside" in cons[-1][5]
 
 
 def test_numbers_are_numeric_with_mm_formats(report, demo):

@@ -117,7 +117,7 @@ def lines_needed(text: str, width_units: float, size: float | None = None) -> in
     n = 0
     for part in str(text).split("\n"):
         # an unbroken token (a time stamp, a hash, JSON) breaks at odd places: fewer a line
-        p = per if (" " in part.strip() or "-" in part) else per * 0.8
+        p = per if " " in part.strip() else per * 0.8
         n += max(1, math.ceil(len(part) / p))
     return n
 

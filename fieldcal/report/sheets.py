@@ -41,7 +41,7 @@ def rule_of(step) -> tuple[str, float | None, float | None, str]:
     return "", None, None, NOT_JUDGED
 
 
-SUMMARY_WIDTHS = (24, 16, 16, 12, 20, 16, 17, 16)   # landscape: 137 units
+SUMMARY_WIDTHS = (24, 12, 20, 16, 18, 17, 15, 15)   # landscape: 137 units
 SUMMARY_SPLIT = 5                                    # the right-hand label/value pairs start at E
 DECISION_SPANS = ((1, 1), (2, 2), (3, 4), (5, 5), (6, 6), (7, 8))
 DECISION_HEAD = ("Procedure / step", "Point", "What", "Who", "When (UTC)", "Reason")
@@ -145,15 +145,16 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
         sh.tline([p.name, p.version, p.title + note, p.sha256], spans, [None, INT])
     sh.skip()
     sh.caption("Steps and their outcome (failed and warned steps shaded and named in capitals)")
-    spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 6), (7, 8))
+    spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 5), (6, 8))
     sh.theader(["Procedure", "Step", "Kind", "Outcome", "Run at (UTC)", "Message"], spans)
     for s in data.steps:
         text, fill = step_mark(s)
-        sh.tline([s.procedure, s.id, s.kind, text, s.created_at, s.message], spans, outcome=fill)
+        sh.tline([s.procedure, s.id, s.kind, text, s.created_at.replace("T", " ", 1), s.message],
+                 spans, outcome=fill)
     sh.skip()
     sh.caption("Decision rule of every judged step (tolerances in mm: round_tol, or rms_tol / "
                "max_tol of a best fit, or mean_tol / all_tol of the consistency check)")
-    spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 6), (7, 8))
+    spans = ((1, 1), (2, 2), (3, 3), (4, 4), (5, 5), (6, 8))
     sh.theader(["Procedure", "Step", "Tolerance 1", "Tolerance 2", "Compared", "Decision rule"],
                spans)
     for s in data.steps:
@@ -195,10 +196,11 @@ def decisions_table(sh: Sheet, decisions, caption: str, spans) -> None:
         return
     for d in decisions:
         where = f"{d.procedure} / {d.step}" if d.step else d.procedure
-        values = [where, d.point, d.what, d.who, d.when, d.reason]
+        when = d.when.replace("T", " ", 1)  # ISO 8601 with a space: breaks between date and time
+        values = [where, d.point, d.what, d.who, when, d.reason]
         if compact:
             values = [where + (f" / {d.point}" if d.point else ""),
-                      f"{d.what}; by {d.who or '?'} at {d.when or '?'}", d.reason]
+                      f"{d.what}; by {d.who or '?'} at {when or '?'}", d.reason]
         sh.tline(values, spans, outcome="warn" if d.kind != "superseded" else None)
 
 

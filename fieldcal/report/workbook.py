@@ -209,9 +209,9 @@ class Sheet:
         self.para_at(self.row, 1, text, TITLE, line_pt=20)
         self.row += 2
 
-    def caption(self, text: str, keep: int = 4) -> None:
+    def caption(self, text: str, keep: int = 6) -> None:
         """A table's heading: says what the numbers are (and the table number). Starts a
-        new page when the heading and ``keep`` rows after it would not fit on this one."""
+        new page when the heading and ``keep`` lines after it would not fit on this one."""
         need = (lines_needed(text, self.span_width(1), 12) * 17 + 3) + keep * LINE_PT
         if self.used_pt() + need > PAGE_HEIGHT_PT[self.print.orientation]:
             self.page_break()
