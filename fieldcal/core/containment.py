@@ -5,22 +5,21 @@ For each target: inside the convex hull of the ERS points, or outside by how muc
 Euclidean distance to the hull). For a planar (or 3-point) ERS set the hull is the polygon in
 its best-fit plane and the distance outside is measured in that plane.
 
-Exact and numpy-only: a target is inside a 3-D hull iff it lies in one of the tetrahedra of
-the points; its distance to the hull is the smallest distance to a triangle of the points
-(every hull facet is such a triangle and every triangle lies in the hull).
+The hull comes from qhull (scipy.spatial.ConvexHull, O(n log n)): a target is inside when
+it is within ``tol_mm`` of the inner side of every facet plane; the distance of an outside
+target is the smallest distance to a hull facet (triangles in 3-D, edges in the plane). This
+gives the same answers as testing every tetrahedron and triangle of the points, without the
+C(n, 4) cost (docs/performance.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations
-
 import numpy as np
 
 from fieldcal.errors import GeometryError
 
 PLANAR_RATIO = 1e-3  # third principal spread / first below this: treat the ERS set as planar
-MAX_POINTS = 24  # brute force over C(n, 4) tetrahedra stays small up to here
 
 
 @dataclass(frozen=True)
@@ -81,20 +80,64 @@ def _point_triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
     return np.linalg.norm(P - closest, axis=-1)
 
 
-def _inside_simplices(P: np.ndarray, H: np.ndarray, tol: float) -> np.ndarray:
-    """(K,) True where points P (K, d) lie in some simplex (d + 1 points) of the points H (M, d):
-    tetrahedra in 3-D, triangles in the plane of a planar ERS set."""
-    d = H.shape[1]
+def _point_segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distances (K, E) from points P (K, d) to segments A -> B (E, d each); A == B is a point."""
+    ab = B - A
+    ap = P[:, None, :] - A
+    den = np.sum(ab * ab, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(den > 0, np.sum(ap * ab, -1) / den, 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+
+
+def _facet_distance(P: np.ndarray, H: np.ndarray, facets: np.ndarray) -> np.ndarray:
+    """(K,) distance from P to the nearest hull facet: triangles in 3-D, edges in the plane.
+
+    Chunked over the targets so that K x facets stays a few million numbers.
+    """
+    out = np.empty(len(P))
+    step = max(1, 2_000_000 // max(1, len(facets)))
+    for a in range(0, len(P), step):
+        Q = P[a:a + step]
+        if H.shape[1] == 3:
+            d = _point_triangle_distance(Q, H[facets[:, 0]], H[facets[:, 1]], H[facets[:, 2]])
+        else:
+            d = _point_segment_distance(Q, H[facets[:, 0]], H[facets[:, 1]])
+        out[a:a + step] = d.min(axis=1)
+    return out
+
+
+def _hull_test(P: np.ndarray, H: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(inside, distance) of the points P (K, d) against the convex hull of H (M, d), d = 2 or 3.
+
+    Qhull (scipy.spatial.ConvexHull) gives the hull's facets with outward unit normals: a
+    point is inside when it is at most ``tol`` outside every facet plane, and the distance of
+    an outside point is the distance to its nearest facet (docs/performance.md). O(M log M)
+    for the hull, O(K x facets) for the tests. A hull of no area in the plane (collinear
+    points) is a segment: nothing is inside it, the distance is to the segment.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(H)
+    except QhullError:
+        if H.shape[1] == 3:
+            raise GeometryError("the fit points span no volume and no plane (qhull failed)") from None
+        axis = np.linalg.svd(H - H.mean(axis=0))[2][0]
+        s = H @ axis
+        ends = H[[int(np.argmin(s)), int(np.argmax(s))]]
+        return np.zeros(len(P), dtype=bool), _point_segment_distance(P, ends[:1], ends[1:]).min(axis=1)
+    eq = hull.equations
     inside = np.zeros(len(P), dtype=bool)
-    for simplex in combinations(range(len(H)), d + 1):
-        V = H[list(simplex)]
-        M = (V[1:] - V[0]).T
-        if abs(np.linalg.det(M)) < 1e-9 * max(1.0, np.abs(M).max()) ** d:
-            continue  # a degenerate simplex
-        lam = np.linalg.solve(M, (P - V[0]).T).T  # barycentric coordinates of vertices 1..d
-        rel = tol / max(1.0, np.abs(M).max())
-        inside |= np.all(lam >= -rel, axis=1) & (lam.sum(axis=1) <= 1 + rel)
-    return inside
+    step = max(1, 2_000_000 // max(1, len(eq)))
+    for a in range(0, len(P), step):
+        inside[a:a + step] = (P[a:a + step] @ eq[:, :-1].T + eq[:, -1]).max(axis=1) <= tol
+    d = np.zeros(len(P))
+    out = ~inside
+    if out.any():
+        d[out] = _facet_distance(P[out], H, hull.simplices)
+    return inside, d
 
 
 def check(hull_names, hull_xyz, target_names, target_xyz, tol_mm: float = 1e-6) -> list[Containment]:
@@ -107,26 +150,17 @@ def check(hull_names, hull_xyz, target_names, target_xyz, tol_mm: float = 1e-6) 
     P = np.asarray(target_xyz, dtype=float).reshape(-1, 3)
     if len(H) < 3:
         raise GeometryError(f"containment needs at least 3 fit points, got {', '.join(hull_names) or 'none'}")
-    if len(H) > MAX_POINTS:
-        raise GeometryError(f"containment is checked for at most {MAX_POINTS} fit points, got {len(H)}")
     c = H.mean(axis=0)
     _, sv, Vt = np.linalg.svd(H - c)
     planar = len(H) < 4 or sv[2] < PLANAR_RATIO * sv[0]
-    tris = np.array(list(combinations(range(len(H)), 3)))
     if planar:
         basis, normal = Vt[:2], Vt[2]
         Q = P - c
         off = np.abs(Q @ normal)
-        q2 = Q @ basis.T
-        H2 = (H - c) @ basis.T
-        inside = _inside_simplices(q2, H2, tol_mm)
-        H3 = np.hstack([H2, np.zeros((len(H2), 1))])
-        d = _point_triangle_distance(np.hstack([q2, np.zeros((len(q2), 1))]), H3[tris[:, 0]], H3[tris[:, 1]],
-                                     H3[tris[:, 2]]).min(axis=1)
+        inside, d = _hull_test(Q @ basis.T, (H - c) @ basis.T, tol_mm)
     else:
         off = np.zeros(len(P))
-        inside = _inside_simplices(P, H, tol_mm)
-        d = _point_triangle_distance(P, H[tris[:, 0]], H[tris[:, 1]], H[tris[:, 2]]).min(axis=1)
+        inside, d = _hull_test(P, H, tol_mm)
     return [
         Containment(str(n), bool(ins), 0.0 if ins else float(dist), float(o))
         for n, ins, dist, o in zip(target_names, inside, d, off)
