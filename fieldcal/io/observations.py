@@ -9,6 +9,7 @@ numpy arrays until someone asks for them.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
@@ -205,9 +206,11 @@ class ImportResult:
                            table.comment[local] if table.comment else "",
                            Source(f.path, f.sha256, int(self.lines[i]), sheet), provs)
 
-    @property
-    def observations(self) -> list[Observation]:
-        return list(self.iter_observations())
+    @cached_property
+    def observations(self) -> tuple[Observation, ...]:
+        """Every row as an :class:`Observation`, built once on first access (the result is
+        frozen, so the rows never change); ``iter_observations`` streams them instead."""
+        return tuple(self.iter_observations())
 
     def iter_observations(self, values: bool = True):
         for i in range(len(self)):

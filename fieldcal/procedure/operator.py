@@ -82,7 +82,7 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
     if offset is None:
         offset = max((o.round for o in store.observations(procedure=procedure, station=station)), default=0)
     obs = []
-    for i, o in enumerate(result.observations):
+    for o in result.iter_observations():
         name = rename.get(o.point, o.point)
         try:
             col = o.provenance("x").column
@@ -91,7 +91,7 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
         obs.append({
             "point": name, "round": offset + int(o.round), "x": o.x, "y": o.y, "z": o.z,
             "sigma": list(o.sigma) if o.sigma else None, "line": int(o.source.line), "column": col,
-            "text": (f"sheet {o.source.sheet}: " if o.source.sheet else "") + _line_text(result, i),
+            "text": (f"sheet {o.source.sheet}: " if o.source.sheet else "") + _line_text(o),
             "time": o.time or None, "comment": o.comment or None,
         })
     from fieldcal.io.sniff import VSTARS_ASSUMED, VSTARS_STORE_UNITS
@@ -101,9 +101,8 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
     return store.add_import(procedure, station, None, sha, result.format, units, obs, actor=actor)
 
 
-def _line_text(result, i: int) -> str:
+def _line_text(o) -> str:
     try:
-        o = result.observations[i]
         return " | ".join(f"{k}={p.text}" for k, p in o.values)
     except Exception:  # noqa: BLE001 - provenance text is best effort, never blocks an import
         return ""
