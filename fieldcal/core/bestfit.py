@@ -62,6 +62,17 @@ class FitResult:
         ]
 
 
+def _repeated(names) -> list[str]:
+    """The names that occur more than once, sorted (one pass: linear in the names)."""
+    seen: set = set()
+    dups: set = set()
+    for n in names:
+        if n in seen:
+            dups.add(n)
+        seen.add(n)
+    return sorted(dups)
+
+
 def _check_inputs(names, measured, nominal, weights):
     a = np.asarray(measured, dtype=float)
     b = np.asarray(nominal, dtype=float)
@@ -70,7 +81,7 @@ def _check_inputs(names, measured, nominal, weights):
         raise InputError(f"measured {a.shape} and nominal {b.shape} must both be (N, 3)")
     if len(names) != len(a):
         raise InputError(f"{len(names)} names for {len(a)} points")
-    dups = sorted({n for n in names if names.count(n) > 1})
+    dups = _repeated(names)
     if dups:
         raise InputError(f"duplicate point names: {', '.join(dups)}")
     bad = [n for n, p, q in zip(names, a, b) if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)))]

@@ -6,6 +6,7 @@ Every error names ``file:line: step 'id': key: what is wrong``.
 from __future__ import annotations
 
 import hashlib
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -153,7 +154,7 @@ def check_parameter(name: str, spec, value, where: str, what: str):
     if t == "points":
         if not isinstance(value, list) or not value or not all(isinstance(x, str) and x.strip() for x in value):
             raise bad("a list of point names such as [ERS1, ERS2]")
-        dups = sorted({x for x in value if value.count(x) > 1})
+        dups = sorted(x for x, c in Counter(value).items() if c > 1)
         if dups:
             raise bad(f"distinct point names (repeated: {', '.join(dups)})")
         return list(value)
@@ -199,6 +200,7 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
     params = parameter_values(loaded) if params is None else params
     steps = resolved_steps(loaded, params)
     seen: dict[str, int] = {}
+    all_ids = {s["id"] for s in steps}
     produced: dict[str, set] = {}
     for i, step in enumerate(steps):
         sid = step["id"]
@@ -217,7 +219,7 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
             if refs is None:
                 continue
             for ref in refs if isinstance(refs, list) else [refs]:
-                if ref == sid or (ref in [s["id"] for s in steps] and ref not in seen):
+                if ref == sid or (ref in all_ids and ref not in seen):
                     raise RecipeError(
                         f"step '{sid}': {key}: '{ref}' comes later in the recipe (a forward reference or cycle)",
                         context=loaded.where(i, key),

@@ -26,7 +26,7 @@ def points_out(step: dict) -> set:
 
 
 def check(step: dict, c) -> None:
-    sees = c.sees(step["station"])
+    sees = set(c.sees(step["station"]))  # a set: linear in the points
     unseen = [p for p in step["points"] if sees and p not in sees]
     if unseen:
         c.fail("points", f"station {step['station']} is not said to see {', '.join(unseen)} (its sees: list)")
