@@ -39,11 +39,15 @@ class Containment:
 
 
 def _point_triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
-    """Distances (K, T) from points P (K, 3) to triangles with vertices A, B, C (T, 3 each).
+    """Distances (K, T) from points P (K, 3) to triangles with vertices A, B, C (T, 3 each)."""
+    return _triangle_distance(P[:, None, :], A, B, C)
+
+
+def _triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
+    """Distance from P to the triangle A, B, C, element-wise over broadcast (..., 3) arrays.
 
     Ericson, Real-Time Collision Detection, 5.1.5 (closest point on a triangle), vectorised.
     """
-    P = P[:, None, :]
     ab, ac = B - A, C - A
     ap = P - A
     d1, d2 = np.sum(ab * ap, -1), np.sum(ac * ap, -1)
@@ -80,10 +84,11 @@ def _point_triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
     return np.linalg.norm(P - closest, axis=-1)
 
 
-def _point_segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Distances (K, E) from points P (K, d) to segments A -> B (E, d each); A == B is a point."""
+def _segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distance from P to the segment A -> B element-wise over broadcast (..., d) arrays; A == B
+    is a point."""
     ab = B - A
-    ap = P[:, None, :] - A
+    ap = P - A
     den = np.sum(ab * ab, -1)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(den > 0, np.sum(ap * ab, -1) / den, 0.0)
@@ -91,20 +96,22 @@ def _point_segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.n
     return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
 
 
-def _facet_distance(P: np.ndarray, H: np.ndarray, facets: np.ndarray) -> np.ndarray:
-    """(K,) distance from P to the nearest hull facet: triangles in 3-D, edges in the plane.
+def _visible_facet_distance(P: np.ndarray, H: np.ndarray, facets: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """(K,) distance from the outside points P (K, d) to the hull, given their signed distances
+    S (K, F) to the facet planes.
 
-    Chunked over the targets so that K x facets stays a few million numbers.
+    The nearest point of a convex hull to an outside point lies on a facet that the point sees
+    (a positive plane distance), so only those (point, facet) pairs are measured: triangles in
+    3-D, edges in the plane (docs/performance.md).
     """
-    out = np.empty(len(P))
-    step = max(1, 2_000_000 // max(1, len(facets)))
-    for a in range(0, len(P), step):
-        Q = P[a:a + step]
-        if H.shape[1] == 3:
-            d = _point_triangle_distance(Q, H[facets[:, 0]], H[facets[:, 1]], H[facets[:, 2]])
-        else:
-            d = _point_segment_distance(Q, H[facets[:, 0]], H[facets[:, 1]])
-        out[a:a + step] = d.min(axis=1)
+    k, f = np.nonzero(S > 0)
+    V = H[facets[f]]  # (pairs, d, d): the facet's vertices
+    if H.shape[1] == 3:
+        d = _triangle_distance(P[k], V[:, 0], V[:, 1], V[:, 2])
+    else:
+        d = _segment_distance(P[k], V[:, 0], V[:, 1])
+    out = np.full(len(P), np.inf)
+    np.minimum.at(out, k, d)
     return out
 
 
@@ -113,8 +120,8 @@ def _hull_test(P: np.ndarray, H: np.ndarray, tol: float) -> tuple[np.ndarray, np
 
     Qhull (scipy.spatial.ConvexHull) gives the hull's facets with outward unit normals: a
     point is inside when it is at most ``tol`` outside every facet plane, and the distance of
-    an outside point is the distance to its nearest facet (docs/performance.md). O(M log M)
-    for the hull, O(K x facets) for the tests. A hull of no area in the plane (collinear
+    an outside point is the distance to its nearest visible facet (docs/performance.md).
+    O(M log M) for the hull, O(K x facets) for the plane tests. A hull of no area in the plane (collinear
     points) is a segment: nothing is inside it, the distance is to the segment.
     """
     from scipy.spatial import ConvexHull, QhullError
@@ -124,19 +131,20 @@ def _hull_test(P: np.ndarray, H: np.ndarray, tol: float) -> tuple[np.ndarray, np
     except QhullError:
         if H.shape[1] == 3:
             raise GeometryError("the fit points span no volume and no plane (qhull failed)") from None
-        axis = np.linalg.svd(H - H.mean(axis=0))[2][0]
+        axis = np.linalg.svd(H - H.mean(axis=0), full_matrices=False)[2][0]
         s = H @ axis
-        ends = H[[int(np.argmin(s)), int(np.argmax(s))]]
-        return np.zeros(len(P), dtype=bool), _point_segment_distance(P, ends[:1], ends[1:]).min(axis=1)
+        A, B = H[int(np.argmin(s))], H[int(np.argmax(s))]
+        return np.zeros(len(P), dtype=bool), _segment_distance(P, A, B)
     eq = hull.equations
     inside = np.zeros(len(P), dtype=bool)
-    step = max(1, 2_000_000 // max(1, len(eq)))
-    for a in range(0, len(P), step):
-        inside[a:a + step] = (P[a:a + step] @ eq[:, :-1].T + eq[:, -1]).max(axis=1) <= tol
     d = np.zeros(len(P))
-    out = ~inside
-    if out.any():
-        d[out] = _facet_distance(P[out], H, hull.simplices)
+    step = max(1, 2_000_000 // max(1, len(eq)))  # K x facets in chunks of a few million numbers
+    for a in range(0, len(P), step):
+        S = P[a:a + step] @ eq[:, :-1].T + eq[:, -1]
+        ins = S.max(axis=1) <= tol
+        inside[a:a + step] = ins
+        if not ins.all():
+            d[a:a + step][~ins] = _visible_facet_distance(P[a:a + step][~ins], H, hull.simplices, S[~ins])
     return inside, d
 
 
@@ -151,7 +159,7 @@ def check(hull_names, hull_xyz, target_names, target_xyz, tol_mm: float = 1e-6) 
     if len(H) < 3:
         raise GeometryError(f"containment needs at least 3 fit points, got {', '.join(hull_names) or 'none'}")
     c = H.mean(axis=0)
-    _, sv, Vt = np.linalg.svd(H - c)
+    _, sv, Vt = np.linalg.svd(H - c, full_matrices=False)
     planar = len(H) < 4 or sv[2] < PLANAR_RATIO * sv[0]
     if planar:
         basis, normal = Vt[:2], Vt[2]
