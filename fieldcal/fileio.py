@@ -31,6 +31,7 @@ def atomic_write(path, data: Union[bytes, Callable], mode: int | None = None) ->
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=str(folder))
     except OSError as exc:
         raise InputError(f"cannot write to the folder: {exc.strerror}", context=str(path)) from None
+    _lock(fd)  # held until the temp is renamed or the writer dies (see clean_stale_temps)
     try:
         os.fchmod(fd, mode if mode is not None else 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as fh:
@@ -51,6 +52,55 @@ def atomic_write(path, data: Union[bytes, Callable], mode: int | None = None) ->
         raise
     fsync_dir(folder)
     return path
+
+
+TEMP_PREFIX, TEMP_SUFFIX = ".", ".tmp"  # atomic_write's temp names: .NAME.XXXXXXXX.tmp
+
+
+def _lock(fd: int, wait: bool = True) -> bool:
+    """An exclusive flock on ``fd`` (POSIX; elsewhere always True)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - non-POSIX
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        return True
+    except OSError:
+        return False
+
+
+def clean_stale_temps(folder) -> list[Path]:
+    """Remove the temp files of atomic writes that were killed in ``folder``; returns them.
+
+    A writer holds an flock on its temp file until the rename, and the kernel drops the
+    lock when the writer dies; so a temp file whose lock can be taken has no live writer
+    (docs/performance.md). Only atomic_write's names (.NAME.XXXXXXXX.tmp) are considered.
+    """
+    import re
+
+    pattern = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        if not pattern.match(e.name) or not e.is_file(follow_symlinks=False):
+            continue
+        try:
+            fd = os.open(e.path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+        except OSError:
+            continue
+        try:
+            if _lock(fd, wait=False):
+                os.unlink(e.path)
+                removed.append(Path(e.path))
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    return removed
 
 
 def fsync_dir(folder) -> None:
