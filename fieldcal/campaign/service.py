@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from fieldcal.campaign.manifest import MANIFEST, load_campaign
@@ -41,8 +41,18 @@ def run(folder, redo=(), operator_factory=None, on_step=None):
 
     campaign = load_campaign(folder)
     with campaign_lock(campaign.folder), open_store(campaign, create=True) as store:
+        clean_temps(campaign.folder)
         operator = (operator_factory or BatchOperator)(campaign, store)
         return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
+
+
+def clean_temps(folder) -> list:
+    """Temp files that killed writers left in the campaign folder and its reports/ (fileio)."""
+    from fieldcal.fileio import clean_stale_temps
+    from fieldcal.report import REPORT_DIR
+
+    folder = Path(folder)
+    return clean_stale_temps(folder) + clean_stale_temps(folder / REPORT_DIR)
 
 
 class campaign_lock:
@@ -133,44 +143,90 @@ class BatchResult:
     outcome: str  # pass | warn | fail | error
     message: str
     seconds: float
+    report: str | None = None      # with --report: the .xlsx written (DIR/reports/REPORT-ID.xlsx)
+    report_id: str | None = None
+    signature: str | None = None   # with --sign: REPORT.xlsx.sig.json
 
 
-def run_one_for_batch(folder: str) -> BatchResult:
-    """Run one campaign in a worker; never raises (a failure is a result)."""
+@dataclass(frozen=True)
+class BatchReport:
+    """``batch --report``: write each campaign's report after its run, signed when ``sign``
+    names a key (``meaning`` prepared/reviewed/approved); the passphrase unlocks it once per
+    worker, never per campaign."""
+
+    sign: str | None = None
+    meaning: str | None = None
+    key_dir: str | None = None
+    passphrase: str | None = field(default=None, repr=False)
+
+
+def batch_worker_state(report: BatchReport | None):
+    """Once per worker: (report options, the unlocked signer or None)."""
+    if report is None or report.sign is None:
+        return report, None
+    from fieldcal.report.keys import load_signer
+
+    return report, load_signer(report.sign, report.passphrase or "", report.key_dir)
+
+
+def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
+    """Run one campaign (and write its report) in a worker; never raises (a failure is a result)."""
     import time
 
+    report, signer = state
     t0 = time.perf_counter()
+    name = ""
     try:
         rep = run(folder)
+        name = rep.campaign
         n_bad = sum(1 for s in rep.steps if s.outcome in ("fail", "error"))
         msg = f"{len(rep.steps)} steps, {n_bad} failed" if n_bad else f"{len(rep.steps)} steps"
-        return BatchResult(folder, rep.campaign, rep.outcome, msg, time.perf_counter() - t0)
+        extra = {}
+        if report is not None:
+            from fieldcal.report import write_report
+
+            res = write_report(folder, None, None, signer, report.meaning if signer else None)
+            extra = {"report": str(res.path), "report_id": res.report_id,
+                     "signature": str(res.sig_path) if res.sig_path else None}
+            msg += f"; report {res.report_id}" + (f" signed ({report.meaning})" if res.sig_path else "")
+        return BatchResult(folder, rep.campaign, rep.outcome, msg, time.perf_counter() - t0, **extra)
     except FieldcalError as exc:
-        return BatchResult(folder, "", "error", exc.one_line(), time.perf_counter() - t0)
+        return BatchResult(folder, name, "error", exc.one_line(), time.perf_counter() - t0)
     except Exception as exc:  # noqa: BLE001 - one campaign's crash never stops the others
-        return BatchResult(folder, "", "error", f"internal error: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
+        return BatchResult(folder, name, "error", f"internal error: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
 
 
-def batch(folders, jobs: int = 1, on_done=None) -> list[BatchResult]:
-    """Reprocess many campaigns, ``jobs`` at a time (processes); results in input order."""
+def _worker_died(folder: str, exitcode: int | None) -> BatchResult:
+    import signal
+
+    how = f"exit code {exitcode}"
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = signal.Signals(-exitcode).name
+        except ValueError:
+            how = f"signal {-exitcode}"
+    return BatchResult(folder, "", "error", f"the worker running this campaign died ({how}); what the store "
+                       f"acknowledged is kept: rerun it with fieldcal run {folder}", 0.0)
+
+
+def batch(folders, jobs: int = 1, on_done=None, report: BatchReport | None = None) -> list[BatchResult]:
+    """Reprocess many campaigns, ``jobs`` at a time (processes); results in input order.
+
+    With ``report`` each campaign's report is written (and signed) by the worker that ran it.
+    A worker that dies (a signal) costs only its campaign, reported as an error; workers end
+    when this process ends (fieldcal.campaign.pool).
+    """
     folders = [str(f) for f in folders]
-    results: dict[str, BatchResult] = {}
-    if jobs <= 1:
+    if jobs <= 1 or len(folders) <= 1:
+        state = batch_worker_state(report)
+        out = []
         for f in folders:
-            r = run_one_for_batch(f)
-            results[f] = r
+            r = run_one_for_batch(f, state)
+            out.append(r)
             if on_done:
                 on_done(r)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        return out
+    from fieldcal.campaign.pool import run_pool
 
-        ctx = mp.get_context("fork") if hasattr(mp, "get_context") else None
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-            futs = {pool.submit(run_one_for_batch, f): f for f in folders}
-            for fut in as_completed(futs):
-                r = fut.result()
-                results[futs[fut]] = r
-                if on_done:
-                    on_done(r)
-    return [results[f] for f in folders]
+    return run_pool(folders, jobs, run_one_for_batch, _worker_died, init=batch_worker_state,
+                    init_args=(report,), on_done=on_done)

@@ -135,28 +135,58 @@ def run_command(
 def batch_command(
     folders: List[str] = typer.Argument(..., help="Campaign folders to reprocess."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, max=64, help="Campaigns processed at once."),
+    report: bool = typer.Option(False, "--report", help="Also write each campaign's report, in the "
+                                "worker that ran it, to DIR/reports/REPORT-ID.xlsx (as fieldcal report)."),
+    sign: Optional[str] = typer.Option(None, "--sign", help="Sign every report with this key (name or "
+                                       "key id); needs --report and --meaning. The passphrase comes from "
+                                       "FIELDCAL_PASSPHRASE or is asked once."),
+    meaning: Optional[str] = typer.Option(None, "--meaning", help="prepared, reviewed or approved (with --sign)."),
+    key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys (default: the user's config folder)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Reprocess many campaigns; one campaign's failure never stops the others.
 
-    Exit 1 if any campaign failed or could not be run.
+    With --report each campaign's report goes to its own folder, DIR/reports/REPORT-ID.xlsx
+    (REPORT.xlsx.sig.json beside it with --sign), written and signed by the worker that ran the
+    campaign; each worker unlocks the key once. A worker that dies costs only its campaign
+    (reported as an error); workers end when batch ends. One summary at the end, a progress
+    bar on a terminal. Exit 1 if any campaign failed or could not be run.
 
-    Example: fieldcal batch campaigns/* --jobs 2
+    Example: fieldcal batch campaigns/* --jobs 2 --report --sign jqi --meaning prepared
     """
     import sys
 
-    from fieldcal.campaign.service import batch
+    from fieldcal.campaign.service import BatchReport, batch
+    from fieldcal.errors import InputError
 
-    if as_json or not sys.stderr.isatty():
-        results = batch(folders, jobs=jobs)
+    opts = None
+    if sign is not None or meaning is not None:
+        if not report:
+            raise InputError("--sign and --meaning are used with --report", hint="add --report")
+        if sign is None or meaning is None:
+            raise InputError("--sign needs --meaning prepared|reviewed|approved, and --meaning needs --sign KEY")
+    if report:
+        passphrase = None
+        if sign is not None:
+            from fieldcal.cli.report import _passphrase
+            from fieldcal.report.keys import check_meaning, find_key
+
+            info, _ = find_key(sign, key_dir)
+            check_meaning(info.meanings, meaning, info.key_id)
+            passphrase = _passphrase(f"key {info.id} ({info.name}, {info.key_id})")
+        opts = BatchReport(sign, meaning, key_dir, passphrase)
+    if not sys.stderr.isatty():
+        results = batch(folders, jobs=jobs, report=opts)
     else:
         from rich.progress import Progress
 
         from fieldcal.cli._output import console
 
-        with Progress(console=console(stderr=True), transient=True) as prog:
+        with Progress(console=console(stderr=True), transient=True, auto_refresh=False) as prog:
             task = prog.add_task("campaigns", total=len(folders))
-            results = batch(folders, jobs=jobs, on_done=lambda r: prog.advance(task))
+            prog.refresh()
+            results = batch(folders, jobs=jobs, report=opts,
+                            on_done=lambda r: (prog.advance(task), prog.refresh()))
     bad = [r for r in results if r.outcome in ("fail", "error")]
     if as_json:
         from fieldcal.cli._output import print_json
@@ -168,11 +198,13 @@ def batch_command(
         from fieldcal.cli._output import console, outcome_style
 
         t = Table(title=f"Batch: {len(results)} campaigns, {len(bad)} failed")
-        for c in ("folder", "campaign", "outcome", "seconds", "message"):
+        cols = ("folder", "campaign", "outcome", "seconds", "message") + (("report",) if report else ())
+        for c in cols:
             t.add_column(c, overflow="fold")
         for r in results:
             st = outcome_style(r.outcome)
-            t.add_row(r.folder, r.campaign, f"[{st}]{r.outcome}[/{st}]", f"{r.seconds:.2f}", r.message)
+            t.add_row(r.folder, r.campaign, f"[{st}]{r.outcome}[/{st}]", f"{r.seconds:.2f}", r.message,
+                      *((r.report or "-",) if report else ()))
         console().print(t)
     if bad:
         raise typer.Exit(1)
