@@ -71,6 +71,7 @@ class SelfCalRun:
     seed: int | None
     warnings: tuple[str, ...]
     sigma_d: float               # mm, for distances without their own sigma
+    mc_workers: int = 1          # processes the 4-station Monte Carlo was split across
 
     @property
     def residuals(self) -> dict:
@@ -100,7 +101,7 @@ class SelfCalRun:
         }
         if mcres is not None:
             out["monte_carlo_info"] = {"trials": mcres.n, "valid": mcres.n_valid, "seed": self.seed,
-                                       "generator": mcres.generator}
+                                       "generator": mcres.generator, "workers": self.mc_workers}
             out["inner_constraint_trace_monte_carlo"] = summaries["monte_carlo"].inner_trace
         if free_network:
             fs = np.sqrt(np.clip(np.diag(result.free_covariance), 0, None)).reshape(-1, 3)
@@ -111,11 +112,13 @@ class SelfCalRun:
 
 
 def self_calibrate(records, *, sigma_d: float, propagation: str = "both", order=None, mc: int = 0,
-                   seed: int | None = None, context: str | None = None) -> SelfCalRun:
+                   seed: int | None = None, context: str | None = None, mc_workers: int = 1) -> SelfCalRun:
     """Self-calibrate the stations of ``records`` (from, to, distance mm[, sigma mm]); datum 3-2-1.
 
     ``propagation``: sequential (paper eq. 5, 4 stations only), rigorous or both; ``mc`` Monte
-    Carlo trials (GUM S1) seeded by ``seed``. A geometry error names ``context`` when given.
+    Carlo trials (GUM S1) seeded by ``seed``; ``mc_workers`` > 1 splits a 4-station Monte Carlo
+    across processes (reproducible for a given seed and worker count, docs/performance.md).
+    A geometry error names ``context`` when given.
     """
     _check_propagation(propagation)
     obs = sc.observations(records, sigma_default=sigma_d, order=order)
@@ -132,7 +135,8 @@ def self_calibrate(records, *, sigma_d: float, propagation: str = "both", order=
                          hint="use --propagation rigorous")
     methods = ("sequential", "rigorous") if propagation == "both" else (propagation,)
     rng, seed = rng_of(seed) if mc else (None, seed)
-    summaries, mcres = pr.propagate(result, methods, mc_n=mc, rng=rng, seed=seed)
+    workers = mc_workers if n == 4 else 1  # a network Monte Carlo runs in one process
+    summaries, mcres = pr.propagate(result, methods, mc_n=mc, rng=rng, seed=seed, workers=workers)
     warnings = []
     if "sequential" in summaries and "rigorous" in summaries:
         warnings = pr.disagreements(summaries["sequential"], summaries["rigorous"], obs.names)
@@ -145,11 +149,11 @@ def self_calibrate(records, *, sigma_d: float, propagation: str = "both", order=
         warnings.append(f"{NO_REDUNDANCY} (measure more distances, or a fifth station)")
     if propagation == "both" and n != 4:
         warnings.append("sequential propagation not shown: it exists only for the 4-station closed form")
-    return SelfCalRun(obs, result, summaries, mcres, seed, tuple(warnings), sigma_d)
+    return SelfCalRun(obs, result, summaries, mcres, seed, tuple(warnings), sigma_d, workers)
 
 
 def selfcal_file(path, *, sigma_d: float, propagation: str = "both", mc: int = 0,
-                 seed: int | None = None) -> SelfCalRun:
+                 seed: int | None = None, mc_workers: int = 1) -> SelfCalRun:
     """``fieldcal selfcal``: the distance table at ``path`` self-calibrated."""
     from fieldcal.io.distances import read_distances
 
@@ -158,7 +162,8 @@ def selfcal_file(path, *, sigma_d: float, propagation: str = "both", mc: int = 0
     if mc < 0:
         raise InputError("--mc must be >= 0", context="--mc")
     records = read_distances(str(path))
-    return self_calibrate(records, sigma_d=sigma_d, propagation=propagation, mc=mc, seed=seed, context=str(path))
+    return self_calibrate(records, sigma_d=sigma_d, propagation=propagation, mc=mc, seed=seed, context=str(path),
+                          mc_workers=mc_workers)
 
 
 def parse_side(text: str) -> list[float]:

@@ -181,3 +181,44 @@ def test_sequential_skipped_for_more_stations():
            for b in range(5) for a in range(b + 1, 5)]
     out, _ = pr.propagate(sc.calibrate(sc.observations(rec)))
     assert set(out) == {"rigorous"}
+
+
+def test_split_monte_carlo_is_reproducible_per_seed_and_worker_count():
+    # docs/performance.md: worker k draws from SeedSequence(seed).spawn(workers)[k]
+    d = pair_d(GENERAL)
+    a = pr.mc_closed_form(d, SD, 40_001, None, seed=11, workers=2)
+    b = pr.mc_closed_form(d, SD, 40_001, None, seed=11, workers=2)
+    c = pr.mc_closed_form(d, SD, 40_001, None, seed=11, workers=3)
+    assert np.array_equal(a.mean, b.mean) and np.array_equal(a.cov, b.cov)
+    assert not np.array_equal(a.cov, c.cov)  # another split is another sample ...
+    assert a.n == 40_001 and a.n_valid == 40_001
+    cov = pr.rigorous_closed_form(d, SD)     # ... of the same distribution
+    for mc in (a, c):
+        _chi2_check(mc, cov, np.array(GENERAL), mc.n_valid)
+
+
+def _linear_model(z):  # module level: the split Monte Carlo pickles its model
+    return z[:2] * np.array([[1.0], [3.0]]) + z[2:3]
+
+
+def test_split_monte_carlo_pools_the_parts_exactly():
+    # the pairwise combination of the parts equals the moments of all samples kept together
+    model = _linear_model
+    mc = pr.monte_carlo(model, np.array([1.0, 2.0, 3.0]), np.array([0.5, 1.0, 2.0]), 9_999, None,
+                        seed=5, workers=3, chunk=1_000, coverage=0.9)
+    parts = [pr._mc_part(model, np.array([1.0, 2.0, 3.0]), np.array([0.5, 1.0, 2.0]), c, q, 1_000, True)[3]
+             for c, q in zip(pr.split_counts(9_999, 3), np.random.SeedSequence(5).spawn(3))]
+    allv = np.concatenate(parts, axis=1)
+    assert np.allclose(mc.mean, allv.mean(axis=1), rtol=0, atol=1e-12)
+    assert np.allclose(mc.cov, np.cov(allv), rtol=1e-10, atol=0)
+    assert np.allclose(mc.interval, np.quantile(allv, [0.05, 0.95], axis=1).T)
+
+
+def test_split_monte_carlo_counts_failed_trials_and_needs_a_seed():
+    from fieldcal.errors import InputError
+
+    d = pair_d((5000, 2500, 3700, 3200, 550, 0.02))
+    mc = pr.mc_closed_form(d, SD, 10_000, None, seed=0, workers=2)
+    assert 0 < mc.n_valid < mc.n
+    with pytest.raises(InputError):
+        pr.mc_closed_form(d, SD, 10_000, None, workers=2)

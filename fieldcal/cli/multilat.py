@@ -28,6 +28,9 @@ def selfcal(
     propagation: str = typer.Option("both", "--propagation", help="sequential, rigorous or both."),
     mc: int = typer.Option(0, "--mc", help="Monte Carlo trials (GUM S1); 0 = none."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the Monte Carlo (recorded)."),
+    mc_workers: int = typer.Option(1, "--mc-workers", min=1, max=64, help="Processes for a 4-station "
+                                   "Monte Carlo, each with its own stream from the seed (SeedSequence.spawn): "
+                                   "a seed reproduces its result for the same number of workers."),
     free_network: bool = typer.Option(False, "--free-network", help="Also give the free-network (minimum-trace) solution."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
@@ -36,7 +39,8 @@ def selfcal(
     Datum 3-2-1: M1 at the origin, M2 on +x, M3 in the xy plane (y > 0), M4 with z > 0,
     stations taken in natural name order. n = 4: closed form (domain.md §8); more stations or
     repeated distances: weighted least squares. Uncertainty by the sequential propagation of
-    the paper (eq. 5, n = 4 only), the rigorous one, and optionally Monte Carlo.
+    the paper (eq. 5, n = 4 only), the rigorous one, and optionally Monte Carlo (--mc; with
+    --mc-workers N split across N processes: reproducible for a given --seed and N).
 
     Example: fieldcal selfcal distances.csv --mc 100000 --json
     """
@@ -44,7 +48,8 @@ def selfcal(
     from fieldcal.cli.multilat_render import render_selfcal
     from fieldcal.multilat import selfcal_file
 
-    run = selfcal_file(distances, sigma_d=sigma_d, propagation=propagation, mc=mc, seed=seed)
+    run = selfcal_file(distances, sigma_d=sigma_d, propagation=propagation, mc=mc, seed=seed,
+                       mc_workers=mc_workers)
     if as_json:
         print_json(run.to_json(free_network))
         return

@@ -24,6 +24,7 @@ from fieldcal.errors import InputError
 METHODS = ("sequential", "rigorous", "monte_carlo")
 DISAGREE_REL = 0.05
 MC_CHUNK = 1_000_000
+MC_CHUNK_CLOSED_FORM = 16_384  # trials per chunk of the closed-form Monte Carlo (cache-sized arrays)
 
 
 # --------------------------------------------------------------------------- sequential
@@ -106,20 +107,9 @@ class MonteCarloResult:
     interval: np.ndarray | None
 
 
-def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.Generator, *,
-                chunk: int = MC_CHUNK, coverage: float | None = None,
-                seed: int | None = None) -> MonteCarloResult:
-    """Propagate independent normal inputs N(x, sigma^2) through ``model`` (GUM S1, sec. 7).
-
-    model : vectorised function (q, N) -> (k, N); NaN marks a failed trial
-    x, sigma : (q,)
-    coverage : e.g. 0.95 to keep the samples and return the symmetric coverage interval
-    Mean and covariance are accumulated in chunks around the first chunk's mean.
-    """
-    if n < 2:
-        raise InputError(f"Monte Carlo needs at least 2 trials, got {n}")
-    x = np.asarray(x, dtype=float)
-    s = np.broadcast_to(np.asarray(sigma, dtype=float), x.shape)
+def _accumulate(model, x: np.ndarray, s: np.ndarray, n: int, rng: np.random.Generator, chunk: int,
+                keep: bool):
+    """n trials in chunks: (valid, shift, sum of y - shift, sum of outer products, kept samples)."""
     shift = None
     s1 = s2 = None
     valid = 0
@@ -142,9 +132,48 @@ def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.
         s1 += yc.sum(axis=1)
         s2 += yc @ yc.T
         valid += y.shape[1]
-        if coverage is not None:
+        if keep:
             kept.append(y)
         done += m
+    return valid, shift, s1, s2, kept
+
+
+def _mc_part(model, x, s, n, seed_seq, chunk, keep):
+    """One worker's share of a split Monte Carlo: its own generator from a spawned seed."""
+    valid, shift, s1, s2, kept = _accumulate(model, x, s, n, np.random.default_rng(seed_seq), chunk, keep)
+    mean = shift + s1 / valid if valid else shift
+    m2 = s2 - np.outer(s1, s1) / valid if valid else s2  # sum of (y - mean)(y - mean)^T
+    return valid, mean, m2, (np.concatenate(kept, axis=1) if kept else None)
+
+
+def split_counts(n: int, workers: int) -> list[int]:
+    """How ``n`` trials are shared among ``workers`` (the first ones take the remainder)."""
+    return [n // workers + (1 if k < n % workers else 0) for k in range(workers)]
+
+
+def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.Generator | None, *,
+                chunk: int = MC_CHUNK, coverage: float | None = None,
+                seed: int | None = None, workers: int = 1) -> MonteCarloResult:
+    """Propagate independent normal inputs N(x, sigma^2) through ``model`` (GUM S1, sec. 7).
+
+    model : vectorised function (q, N) -> (k, N); NaN marks a failed trial
+    x, sigma : (q,)
+    coverage : e.g. 0.95 to keep the samples and return the symmetric coverage interval
+    Mean and covariance are accumulated in chunks around the first chunk's mean.
+
+    ``workers > 1`` splits the trials across that many processes (``model`` must pickle:
+    a module-level function). Worker k draws from SeedSequence(seed).spawn(workers)[k] and
+    the parts are combined in worker order (Chan et al.'s pairwise update), so a result is
+    reproducible for a given seed *and* number of workers; other worker counts give another,
+    equally valid, sample (docs/performance.md). ``rng`` is not used then; ``seed`` is required.
+    """
+    if n < 2:
+        raise InputError(f"Monte Carlo needs at least 2 trials, got {n}")
+    x = np.asarray(x, dtype=float)
+    s = np.broadcast_to(np.asarray(sigma, dtype=float), x.shape)
+    if workers > 1:
+        return _monte_carlo_split(model, x, s, n, chunk, coverage, seed, workers)
+    valid, shift, s1, s2, kept = _accumulate(model, x, s, n, rng, chunk, coverage is not None)
     mean_c = s1 / valid
     cov = (s2 - valid * np.outer(mean_c, mean_c)) / (valid - 1)
     interval = None
@@ -156,8 +185,47 @@ def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.
     return MonteCarloResult(mean_c + shift, cov, n, valid, seed, gen, interval)
 
 
-def mc_closed_form(d: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.Generator, **kw):
-    """Monte Carlo of the 4-station closed form; output (6,) x2..z4."""
+def _monte_carlo_split(model, x, s, n, chunk, coverage, seed, workers) -> MonteCarloResult:
+    import multiprocessing as mp
+
+    if seed is None:
+        raise InputError("a Monte Carlo split across processes needs a seed")
+    counts = split_counts(n, workers)
+    seqs = np.random.SeedSequence(seed).spawn(workers)
+    keep = coverage is not None
+    args = [(model, x, s, c, q, chunk, keep) for c, q in zip(counts, seqs) if c > 0]
+    with mp.get_context("fork").Pool(len(args)) as pool:
+        parts = pool.starmap(_mc_part, args)
+    total, mean, m2 = 0, None, None
+    for valid, mean_k, m2_k, _ in parts:
+        if not valid:
+            continue
+        if mean is None:
+            total, mean, m2 = valid, mean_k, m2_k
+            continue
+        both = total + valid
+        delta = mean_k - mean
+        mean = mean + delta * (valid / both)
+        m2 = m2 + m2_k + np.outer(delta, delta) * (total * valid / both)
+        total = both
+    interval = None
+    if keep:
+        allv = np.concatenate([p[3] for p in parts if p[3] is not None], axis=1)
+        p = (1 - coverage) / 2
+        interval = np.quantile(allv, [p, 1 - p], axis=1).T
+    return MonteCarloResult(mean, m2 / (total - 1), n, total, seed, f"PCG64 x {len(args)} (SeedSequence.spawn)",
+                            interval)
+
+
+def mc_closed_form(d: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.Generator | None, **kw):
+    """Monte Carlo of the 4-station closed form; output (6,) x2..z4.
+
+    ``workers`` > 1 splits the trials across processes, in chunks of MC_CHUNK_CLOSED_FORM
+    (cache-sized arrays: several times faster than one big chunk). One worker keeps the
+    chunking it always had, so a seed gives the numbers it gave before.
+    """
+    if kw.get("workers", 1) > 1:
+        kw.setdefault("chunk", MC_CHUNK_CLOSED_FORM)
     return monte_carlo(sc.closed_form_4, d, sigma, n, rng, **kw)
 
 
@@ -224,9 +292,11 @@ def four_station_distances(obs: sc.DistanceObservations) -> tuple[np.ndarray, np
 
 
 def propagate(result: sc.SelfCalResult, methods=("sequential", "rigorous"), *, mc_n: int = 0,
-              rng: np.random.Generator | None = None, seed: int | None = None):
+              rng: np.random.Generator | None = None, seed: int | None = None, workers: int = 1):
     """Run the requested propagations for a calibration.
 
+    ``workers`` > 1 splits a 4-station (closed-form) Monte Carlo across processes, seeded by
+    SeedSequence(seed).spawn(workers) (see monte_carlo); a network Monte Carlo runs in one.
     Returns (summaries: dict method -> Summary, mc: MonteCarloResult | None).
     'sequential' is only defined for n = 4 (the closed form); it is skipped otherwise.
     """
@@ -247,7 +317,7 @@ def propagate(result: sc.SelfCalResult, methods=("sequential", "rigorous"), *, m
             raise InputError("Monte Carlo needs a random generator (rng)")
         if n == 4:
             d, s = four_station_distances(result.observations)
-            mc = mc_closed_form(d, s, mc_n, rng, seed=seed)
+            mc = mc_closed_form(d, s, mc_n, rng, seed=seed, workers=workers)
             cov = np.zeros((12, 12))
             idx = list(sc.UNKNOWN_INDEX_4)
             cov[np.ix_(idx, idx)] = mc.cov
