@@ -11,8 +11,9 @@ from itertools import combinations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
+from fieldcal.core import containment
 from fieldcal.core.containment import PLANAR_RATIO, _point_triangle_distance, check
 
 
@@ -95,9 +96,17 @@ def hulls(draw):
     return H, np.vstack([far, on])
 
 
-@given(hulls())
-@settings(max_examples=300, deadline=None)
-def test_hull_test_agrees_with_the_enumeration(case):
+@pytest.fixture(params=["numpy", "qhull"])
+def facet_finder(request, monkeypatch):
+    # up to SMALL_HULL points the facets are found in numpy; force qhull to test it on the same sets
+    if request.param == "qhull":
+        monkeypatch.setattr(containment, "SMALL_HULL", 0)
+    return request.param
+
+
+@given(case=hulls())
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_hull_test_agrees_with_the_enumeration(facet_finder, case):
     H, P = case
     scale = max(1.0, float(np.abs(H).max()))
     ref_inside, ref_d, ref_off = enumerated(H, P)

@@ -5,7 +5,8 @@ For each target: inside the convex hull of the ERS points, or outside by how muc
 Euclidean distance to the hull). For a planar (or 3-point) ERS set the hull is the polygon in
 its best-fit plane and the distance outside is measured in that plane.
 
-The hull comes from qhull (scipy.spatial.ConvexHull, O(n log n)): a target is inside when
+The hull comes from qhull (scipy.spatial.ConvexHull, O(n log n); a few points are done in
+numpy, which spares the scipy.spatial import): a target is inside when
 it is within ``tol_mm`` of the inner side of every facet plane; the distance of an outside
 target is the smallest distance to a hull facet (triangles in 3-D, edges in the plane). This
 gives the same answers as testing every tetrahedron and triangle of the points, without the
@@ -115,15 +116,46 @@ def _visible_facet_distance(P: np.ndarray, H: np.ndarray, facets: np.ndarray, S:
     return out
 
 
-def _hull_test(P: np.ndarray, H: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """(inside, distance) of the points P (K, d) against the convex hull of H (M, d), d = 2 or 3.
+SMALL_HULL = 24  # up to here the facets are found in numpy (no scipy.spatial import, ~0.3 s)
 
-    Qhull (scipy.spatial.ConvexHull) gives the hull's facets with outward unit normals: a
-    point is inside when it is at most ``tol`` outside every facet plane, and the distance of
-    an outside point is the distance to its nearest visible facet (docs/performance.md).
-    O(M log M) for the hull, O(K x facets) for the plane tests. A hull of no area in the plane (collinear
-    points) is a segment: nothing is inside it, the distance is to the segment.
+
+def _facets_small(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hull facets of a few points (M, d), d = 2 or 3, without qhull: every triangle (edge in
+    the plane) of the points that has all the points on one side of its plane.
+
+    Returns (simplices (F, d) point indices, equations (F, d + 1): outward unit normal and
+    offset, n . x + b <= 0 inside), like scipy.spatial.ConvexHull. Coplanar points on a hull
+    face give several overlapping triangles of that face, which changes neither test. No
+    facets: the points are collinear (in the plane).
     """
+    from itertools import combinations
+
+    m, dim = H.shape
+    simp = np.array(list(combinations(range(m), dim)))
+    V = H[simp]
+    if dim == 3:
+        nrm = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0])
+    else:
+        e = V[:, 1] - V[:, 0]
+        nrm = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    length = np.linalg.norm(nrm, axis=1)
+    scale = max(1.0, float(np.ptp(H, axis=0).max()))
+    ok = length > 1e-12 * scale ** (dim - 1)  # not a degenerate triangle (or a repeated point)
+    simp, V, u = simp[ok], V[ok], nrm[ok] / length[ok, None]
+    b = -np.sum(u * V[:, 0], axis=1)
+    S = H @ u.T + b  # (M, F) signed distances of all points to each candidate plane
+    eps = 1e-9 * scale
+    below, above = np.all(S <= eps, axis=0), np.all(S >= -eps, axis=0)
+    keep = (below | above) & ~(below & above)
+    u = np.where(above[:, None], -u, u)  # outward: the points on the negative side
+    b = np.where(above, -b, b)
+    return simp[keep], np.hstack([u, b[:, None]])[keep]
+
+
+def _facets(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(simplices, equations) of the hull of H: numpy for a few points, qhull beyond."""
+    if len(H) <= SMALL_HULL:
+        return _facets_small(H)
     from scipy.spatial import ConvexHull, QhullError
 
     try:
@@ -131,11 +163,26 @@ def _hull_test(P: np.ndarray, H: np.ndarray, tol: float) -> tuple[np.ndarray, np
     except QhullError:
         if H.shape[1] == 3:
             raise GeometryError("the fit points span no volume and no plane (qhull failed)") from None
+        return np.zeros((0, 2), dtype=int), np.zeros((0, 3))
+    return hull.simplices, hull.equations
+
+
+def _hull_test(P: np.ndarray, H: np.ndarray, tol: float, facets=_facets) -> tuple[np.ndarray, np.ndarray]:
+    """(inside, distance) of the points P (K, d) against the convex hull of H (M, d), d = 2 or 3.
+
+    The hull's facets with outward unit normals (qhull, scipy.spatial.ConvexHull, for more
+    than SMALL_HULL points): a point is inside when it is at most ``tol`` outside every facet
+    plane, and the distance of an outside point is the distance to its nearest visible facet
+    (docs/performance.md). O(M log M) for the hull, O(K x facets) for the plane tests. A hull
+    of no area in the plane (collinear points) is a segment: nothing is inside it, the
+    distance is to the segment.
+    """
+    simplices, eq = facets(H)
+    if not len(eq):
         axis = np.linalg.svd(H - H.mean(axis=0), full_matrices=False)[2][0]
         s = H @ axis
         A, B = H[int(np.argmin(s))], H[int(np.argmax(s))]
         return np.zeros(len(P), dtype=bool), _segment_distance(P, A, B)
-    eq = hull.equations
     inside = np.zeros(len(P), dtype=bool)
     d = np.zeros(len(P))
     step = max(1, 2_000_000 // max(1, len(eq)))  # K x facets in chunks of a few million numbers
@@ -144,7 +191,7 @@ def _hull_test(P: np.ndarray, H: np.ndarray, tol: float) -> tuple[np.ndarray, np
         ins = S.max(axis=1) <= tol
         inside[a:a + step] = ins
         if not ins.all():
-            d[a:a + step][~ins] = _visible_facet_distance(P[a:a + step][~ins], H, hull.simplices, S[~ins])
+            d[a:a + step][~ins] = _visible_facet_distance(P[a:a + step][~ins], H, simplices, S[~ins])
     return inside, d
 
 
