@@ -1,0 +1,135 @@
+"""`fieldcal batch --report --sign` of many demo-size campaigns against a minimal script.
+
+Both sides do the same work on their own copies of the same simulated campaigns: fieldcal
+as one `fieldcal batch DIR... --jobs J --report --sign KEY --meaning prepared` process; the
+baseline (bench/minimal_campaign.py) as J processes at once, each taking its share of the
+folders (one run per worker). Targets (docs/performance.md): >= 12 campaigns/s on 2 cores
+and at most 1.5x the baseline's time. The baseline's fields and consistency figures are
+checked against fieldcal's store (mm), its verdicts against fieldcal's outcomes, and a
+sample of fieldcal's reports with `fieldcal verify --keyring --campaign`.
+
+Prints one JSON object; on a loaded machine the wall times are inflated (see load_average).
+
+    python bench/bench_batch.py [--campaigns 50] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def fieldcal_cmd() -> list[str]:
+    exe = shutil.which("fieldcal", path=os.path.dirname(sys.executable))
+    return [exe] if exe else [sys.executable, "-m", "fieldcal"]
+
+
+def agreement(minimal: list[dict], fc_campaigns: dict) -> dict:
+    """Largest |baseline - fieldcal| over the fields and consistency figures, in mm."""
+    import numpy as np
+
+    from fieldcal.store import Store
+
+    worst_field = worst_cons = 0.0
+    verdicts_agree = 0
+    for m in minimal:
+        fc_folder = fc_campaigns[Path(m["folder"]).name]
+        with Store.open(Path(fc_folder["folder"]) / "fieldcal.db", create=False) as st:
+            fields = st.fields()
+            cons = st.latest_step("consistency-check", "consistency").result
+        for f, pts in m["fields"].items():
+            for n, v in pts.items():
+                worst_field = max(worst_field, float(np.abs(np.subtract(v, fields[f][n])).max()))
+        for meth, pts in m["consistency"].items():
+            for n, v in pts.items():
+                ref = cons["methods"][meth]["points"][n]
+                worst_cons = max(worst_cons, float(np.abs(np.subtract(v["mean_diff"], ref["mean_diff"])).max()),
+                                 float(np.abs(np.subtract(v["max_diff"], ref["max_diff"])).max()))
+        verdicts_agree += m["verdict"] == fc_folder["outcome"]
+    return {"fields_max_abs_diff_mm": worst_field, "consistency_max_abs_diff_mm": worst_cons,
+            "verdicts_agree": verdicts_agree, "campaigns": len(minimal)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--campaigns", type=int, default=50)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--verify-sample", type=int, default=3)
+    args = ap.parse_args()
+    from fieldcal.resources import shipped
+    from fieldcal.sim.site import load_site, simulate
+
+    tmp = Path(tempfile.mkdtemp(prefix="fieldcal-bench-batch-"))
+    fc = fieldcal_cmd()
+    env = dict(os.environ, FIELDCAL_PASSPHRASE="bench-batch-passphrase")
+    try:
+        site = load_site(shipped("templates", "site-seed-hall.yaml"))
+        fc_dirs, min_dirs = [], []
+        for k in range(args.campaigns):
+            s = site.model_copy(update={"seed": 1000 + k})
+            fc_dirs.append(str(simulate(s, tmp / "fieldcal" / f"c{k:03d}")))
+            min_dirs.append(str(simulate(s, tmp / "minimal" / f"c{k:03d}")))
+        keys = tmp / "keys"
+        subprocess.run(fc + ["keys", "new", "--id", "bench", "--name", "Bench Signer", "--dir", str(keys)],
+                       env=env, check=True, capture_output=True)
+        ring = tmp / "ring.yaml"
+        ring.write_bytes(subprocess.run(fc + ["keys", "export", "bench", "--dir", str(keys)], check=True,
+                                        capture_output=True).stdout)
+        load_before = os.getloadavg()
+
+        t0 = time.perf_counter()
+        proc = subprocess.run(fc + ["batch", *fc_dirs, "--jobs", str(args.jobs), "--report", "--sign", "bench",
+                                    "--meaning", "prepared", "--key-dir", str(keys), "--json"],
+                              capture_output=True, text=True, env=env)
+        t_fc = time.perf_counter() - t0
+        doc = json.loads(proc.stdout)
+        outcomes: dict[str, int] = {}
+        for c in doc["campaigns"]:
+            outcomes[c["outcome"]] = outcomes.get(c["outcome"], 0) + 1
+
+        shares = [min_dirs[j::args.jobs] for j in range(args.jobs)]
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, str(HERE / "minimal_campaign.py"), *share],
+                                  stdout=subprocess.PIPE, text=True) for share in shares if share]
+        outs = [p.communicate()[0] for p in procs]
+        t_min = time.perf_counter() - t0
+        minimal = [c for o in outs for c in json.loads(o)["campaigns"]]
+
+        by_name = {Path(c["folder"]).name: c for c in doc["campaigns"]}
+        verified = []
+        for c in doc["campaigns"][:args.verify_sample]:
+            v = subprocess.run(fc + ["verify", c["report"], "--keyring", str(ring), "--campaign", c["folder"],
+                                     "--json"], capture_output=True, text=True)
+            verified.append(v.returncode == 0 and json.loads(v.stdout)["valid"])
+        result = {
+            "benchmark": "batch_report_sign", "cpus": os.cpu_count(), "load_average_before": load_before,
+            "load_average_after": os.getloadavg(), "campaigns": args.campaigns, "jobs": args.jobs,
+            "fieldcal": {"command": f"fieldcal batch DIR... --jobs {args.jobs} --report --sign KEY --meaning prepared",
+                         "seconds": t_fc, "campaigns_per_second": args.campaigns / t_fc,
+                         "exit_code": proc.returncode, "outcomes": outcomes,
+                         "reports_signed": sum(1 for c in doc["campaigns"] if c.get("signature")),
+                         "sample_verified": verified},
+            "minimal_script": {"command": f"python bench/minimal_campaign.py DIR... (x{len(procs)} at once)",
+                               "seconds": t_min, "campaigns_per_second": args.campaigns / t_min},
+            "ratio_fieldcal_to_minimal": t_fc / t_min,
+            "agreement": agreement(minimal, by_name),
+            "targets": {"campaigns_per_second": 12.0, "ratio_max": 1.5},
+        }
+        result["meets_target"] = (result["fieldcal"]["campaigns_per_second"] >= 12.0
+                                  and result["ratio_fieldcal_to_minimal"] <= 1.5)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
