@@ -188,7 +188,7 @@ def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
             res = write_report(folder, None, None, signer, report.meaning if signer else None)
             extra = {"report": str(res.path), "report_id": res.report_id,
                      "signature": str(res.sig_path) if res.sig_path else None}
-            msg += f"; report {res.report_id}" + (f" signed ({report.meaning})" if res.sig_path else "")
+            msg += f"; report signed ({report.meaning})" if res.sig_path else "; report written"
         return BatchResult(folder, rep.campaign, rep.outcome, msg, time.perf_counter() - t0, **extra)
     except FieldcalError as exc:
         return BatchResult(folder, name, "error", exc.one_line(), time.perf_counter() - t0)
