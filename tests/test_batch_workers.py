@@ -53,6 +53,20 @@ def _keyring(keys, capsys) -> str:
     return capsys.readouterr().out
 
 
+def test_a_wrong_passphrase_stops_the_batch_before_any_campaign(campaigns, monkeypatch, capsys):
+    tmp, folders = campaigns
+    keys = tmp / "keys2"
+    monkeypatch.setenv("FIELDCAL_PASSPHRASE", "the-right-one")
+    assert main(["keys", "new", "--id", "bt2", "--name", "Batch Tester", "--dir", str(keys)]) == 0
+    monkeypatch.setenv("FIELDCAL_PASSPHRASE", "a-wrong-one")
+    before = [sorted((f / "reports").glob("*.xlsx")) for f in folders]
+    capsys.readouterr()
+    rc = main(["batch", *map(str, folders[:2]), "--jobs", "2", "--report", "--sign", "bt2", "--meaning",
+               "prepared", "--key-dir", str(keys)])
+    assert rc == 2 and "wrong passphrase" in capsys.readouterr().err
+    assert [sorted((f / "reports").glob("*.xlsx")) for f in folders] == before
+
+
 def test_batch_sign_needs_report_and_meaning(campaigns, capsys):
     _, folders = campaigns
     assert main(["batch", str(folders[0]), "--sign", "bt", "--meaning", "prepared"]) == 2

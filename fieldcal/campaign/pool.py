@@ -123,6 +123,7 @@ def run_pool(items: list, jobs: int, work: Callable[[Any, Any], Any], died: Call
         if on_done:
             on_done(value)
 
+    completed = False
     try:
         for _ in range(min(jobs, len(items))):
             spawn()
@@ -150,6 +151,7 @@ def run_pool(items: list, jobs: int, work: Callable[[Any, Any], Any], died: Call
                 if kind == "done":
                     finish(held, value)
                 give(conn)
+        completed = True
     finally:
         for conn, (proc, _) in list(live.items()):
             try:
@@ -158,6 +160,8 @@ def run_pool(items: list, jobs: int, work: Callable[[Any, Any], Any], died: Call
                 pass
             conn.close()
         for proc in [p for p, _ in live.values()] + retired:
+            if not completed:  # stopped (Ctrl-C, an error): busy workers are not waited for;
+                proc.kill()    # the store keeps what it acknowledged, temps are cleaned later
             proc.join(timeout=5)
             if proc.is_alive():
                 proc.kill()
