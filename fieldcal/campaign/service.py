@@ -185,7 +185,11 @@ def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
         if report is not None:
             from fieldcal.report import write_report
 
-            res = write_report(folder, None, None, signer, report.meaning if signer else None)
+            try:
+                res = write_report(folder, None, None, signer, report.meaning if signer else None)
+            except FieldcalError as exc:  # the run stands; the report is what failed
+                return BatchResult(folder, name, "error", f"{msg}; report not written: {exc.one_line()}",
+                                   time.perf_counter() - t0)
             extra = {"report": str(res.path), "report_id": res.report_id,
                      "signature": str(res.sig_path) if res.sig_path else None}
             msg += f"; report signed ({report.meaning})" if res.sig_path else "; report written"
