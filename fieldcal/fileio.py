@@ -79,6 +79,10 @@ def clean_stale_temps(folder) -> list[Path]:
     """
     import re
 
+    try:
+        import fcntl  # noqa: F401
+    except ImportError:  # pragma: no cover - no flock: a live writer cannot be told from a dead one
+        return []
     pattern = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")
     removed = []
     try:
