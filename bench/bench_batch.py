@@ -86,11 +86,14 @@ def main() -> None:
                                         capture_output=True).stdout)
         load_before = os.getloadavg()
 
+        c0 = os.times()
         t0 = time.perf_counter()
         proc = subprocess.run(fc + ["batch", *fc_dirs, "--jobs", str(args.jobs), "--report", "--sign", "bench",
                                     "--meaning", "prepared", "--key-dir", str(keys), "--json"],
                               capture_output=True, text=True, env=env)
         t_fc = time.perf_counter() - t0
+        c1 = os.times()
+        cpu_fc = c1.children_user + c1.children_system - c0.children_user - c0.children_system
         doc = json.loads(proc.stdout)
         outcomes: dict[str, int] = {}
         for c in doc["campaigns"]:
@@ -102,6 +105,8 @@ def main() -> None:
                                   stdout=subprocess.PIPE, text=True) for share in shares if share]
         outs = [p.communicate()[0] for p in procs]
         t_min = time.perf_counter() - t0
+        c2 = os.times()
+        cpu_min = c2.children_user + c2.children_system - c1.children_user - c1.children_system
         minimal = [c for o in outs for c in json.loads(o)["campaigns"]]
 
         by_name = {Path(c["folder"]).name: c for c in doc["campaigns"]}
@@ -115,12 +120,15 @@ def main() -> None:
             "load_average_after": os.getloadavg(), "campaigns": args.campaigns, "jobs": args.jobs,
             "fieldcal": {"command": f"fieldcal batch DIR... --jobs {args.jobs} --report --sign KEY --meaning prepared",
                          "seconds": t_fc, "campaigns_per_second": args.campaigns / t_fc,
+                         "cpu_s": cpu_fc, "cpu_ms_per_campaign": 1000 * cpu_fc / args.campaigns,
                          "exit_code": proc.returncode, "outcomes": outcomes,
                          "reports_signed": sum(1 for c in doc["campaigns"] if c.get("signature")),
                          "sample_verified": verified},
             "minimal_script": {"command": f"python bench/minimal_campaign.py DIR... (x{len(procs)} at once)",
-                               "seconds": t_min, "campaigns_per_second": args.campaigns / t_min},
+                               "seconds": t_min, "campaigns_per_second": args.campaigns / t_min,
+                               "cpu_s": cpu_min, "cpu_ms_per_campaign": 1000 * cpu_min / args.campaigns},
             "ratio_fieldcal_to_minimal": t_fc / t_min,
+            "cpu_ratio_fieldcal_to_minimal": cpu_fc / cpu_min,
             "agreement": agreement(minimal, by_name),
             "targets": {"campaigns_per_second": 12.0, "ratio_max": 1.5},
         }
