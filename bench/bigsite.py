@@ -17,8 +17,9 @@ import numpy as np
 
 ROLES = {"outer_ers": ["ERS1", "ERS2", "ERS3", "ERS4"], "inner_ers": ["ERS5", "ERS6", "ERS7", "ERS8"],
          "check_points": ["P1", "P2", "P3", "P4"]}
-# the most points a demo station sees is two roles: k per role keeps the average near the target
-STATION_ROLE_WEIGHT = 9 / 7
+# the seven demo stations see 10 role-sets between them (three see two roles, four one, plus
+# TB1/TB2): k = 0.7 N per role gives about N points per station on average (7 N per round)
+STATION_ROLE_WEIGHT = 10 / 7
 
 
 def big_site(points_per_station: int, rounds: int = 3, seed: int = 6):
