@@ -6,7 +6,6 @@ Every error names ``file:line: step 'id': key: what is wrong``.
 from __future__ import annotations
 
 import hashlib
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -154,6 +153,8 @@ def check_parameter(name: str, spec, value, where: str, what: str):
     if t == "points":
         if not isinstance(value, list) or not value or not all(isinstance(x, str) and x.strip() for x in value):
             raise bad("a list of point names such as [ERS1, ERS2]")
+        from collections import Counter
+
         dups = sorted(x for x, c in Counter(value).items() if c > 1)
         if dups:
             raise bad(f"distinct point names (repeated: {', '.join(dups)})")
