@@ -5,22 +5,22 @@ For each target: inside the convex hull of the ERS points, or outside by how muc
 Euclidean distance to the hull). For a planar (or 3-point) ERS set the hull is the polygon in
 its best-fit plane and the distance outside is measured in that plane.
 
-Exact and numpy-only: a target is inside a 3-D hull iff it lies in one of the tetrahedra of
-the points; its distance to the hull is the smallest distance to a triangle of the points
-(every hull facet is such a triangle and every triangle lies in the hull).
+The hull comes from qhull (scipy.spatial.ConvexHull, O(n log n); a few points are done in
+numpy, which spares the scipy.spatial import): a target is inside when
+it is within ``tol_mm`` of the inner side of every facet plane; the distance of an outside
+target is the smallest distance to a hull facet (triangles in 3-D, edges in the plane). This
+gives the same answers as testing every tetrahedron and triangle of the points, without the
+C(n, 4) cost (docs/performance.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import combinations
-
 import numpy as np
 
 from fieldcal.errors import GeometryError
 
 PLANAR_RATIO = 1e-3  # third principal spread / first below this: treat the ERS set as planar
-MAX_POINTS = 24  # brute force over C(n, 4) tetrahedra stays small up to here
 
 
 @dataclass(frozen=True)
@@ -40,11 +40,15 @@ class Containment:
 
 
 def _point_triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
-    """Distances (K, T) from points P (K, 3) to triangles with vertices A, B, C (T, 3 each).
+    """Distances (K, T) from points P (K, 3) to triangles with vertices A, B, C (T, 3 each)."""
+    return _triangle_distance(P[:, None, :], A, B, C)
+
+
+def _triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
+    """Distance from P to the triangle A, B, C, element-wise over broadcast (..., 3) arrays.
 
     Ericson, Real-Time Collision Detection, 5.1.5 (closest point on a triangle), vectorised.
     """
-    P = P[:, None, :]
     ab, ac = B - A, C - A
     ap = P - A
     d1, d2 = np.sum(ab * ap, -1), np.sum(ac * ap, -1)
@@ -81,20 +85,114 @@ def _point_triangle_distance(P: np.ndarray, A, B, C) -> np.ndarray:
     return np.linalg.norm(P - closest, axis=-1)
 
 
-def _inside_simplices(P: np.ndarray, H: np.ndarray, tol: float) -> np.ndarray:
-    """(K,) True where points P (K, d) lie in some simplex (d + 1 points) of the points H (M, d):
-    tetrahedra in 3-D, triangles in the plane of a planar ERS set."""
-    d = H.shape[1]
+def _segment_distance(P: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Distance from P to the segment A -> B element-wise over broadcast (..., d) arrays; A == B
+    is a point."""
+    ab = B - A
+    ap = P - A
+    den = np.sum(ab * ab, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(den > 0, np.sum(ap * ab, -1) / den, 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+
+
+def _visible_facet_distance(P: np.ndarray, H: np.ndarray, facets: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """(K,) distance from the outside points P (K, d) to the hull, given their signed distances
+    S (K, F) to the facet planes.
+
+    The nearest point of a convex hull to an outside point lies on a facet that the point sees
+    (a positive plane distance), so only those (point, facet) pairs are measured: triangles in
+    3-D, edges in the plane (docs/performance.md).
+    """
+    k, f = np.nonzero(S > 0)
+    V = H[facets[f]]  # (pairs, d, d): the facet's vertices
+    if H.shape[1] == 3:
+        d = _triangle_distance(P[k], V[:, 0], V[:, 1], V[:, 2])
+    else:
+        d = _segment_distance(P[k], V[:, 0], V[:, 1])
+    out = np.full(len(P), np.inf)
+    np.minimum.at(out, k, d)
+    return out
+
+
+SMALL_HULL = 24  # up to here the facets are found in numpy (no scipy.spatial import, ~0.3 s)
+
+
+def _facets_small(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hull facets of a few points (M, d), d = 2 or 3, without qhull: every triangle (edge in
+    the plane) of the points that has all the points on one side of its plane.
+
+    Returns (simplices (F, d) point indices, equations (F, d + 1): outward unit normal and
+    offset, n . x + b <= 0 inside), like scipy.spatial.ConvexHull. Coplanar points on a hull
+    face give several overlapping triangles of that face, which changes neither test. No
+    facets: the points are collinear (in the plane).
+    """
+    from itertools import combinations
+
+    m, dim = H.shape
+    simp = np.array(list(combinations(range(m), dim)))
+    V = H[simp]
+    if dim == 3:
+        nrm = np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0])
+    else:
+        e = V[:, 1] - V[:, 0]
+        nrm = np.stack([-e[:, 1], e[:, 0]], axis=1)
+    length = np.linalg.norm(nrm, axis=1)
+    scale = max(1.0, float(np.ptp(H, axis=0).max()))
+    ok = length > 1e-12 * scale ** (dim - 1)  # not a degenerate triangle (or a repeated point)
+    simp, V, u = simp[ok], V[ok], nrm[ok] / length[ok, None]
+    b = -np.sum(u * V[:, 0], axis=1)
+    S = H @ u.T + b  # (M, F) signed distances of all points to each candidate plane
+    eps = 1e-9 * scale
+    below, above = np.all(S <= eps, axis=0), np.all(S >= -eps, axis=0)
+    keep = (below | above) & ~(below & above)
+    u = np.where(above[:, None], -u, u)  # outward: the points on the negative side
+    b = np.where(above, -b, b)
+    return simp[keep], np.hstack([u, b[:, None]])[keep]
+
+
+def _facets(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(simplices, equations) of the hull of H: numpy for a few points, qhull beyond."""
+    if len(H) <= SMALL_HULL:
+        return _facets_small(H)
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(H)
+    except QhullError:
+        if H.shape[1] == 3:
+            raise GeometryError("the fit points span no volume and no plane (qhull failed)") from None
+        return np.zeros((0, 2), dtype=int), np.zeros((0, 3))
+    return hull.simplices, hull.equations
+
+
+def _hull_test(P: np.ndarray, H: np.ndarray, tol: float, facets=_facets) -> tuple[np.ndarray, np.ndarray]:
+    """(inside, distance) of the points P (K, d) against the convex hull of H (M, d), d = 2 or 3.
+
+    The hull's facets with outward unit normals (qhull, scipy.spatial.ConvexHull, for more
+    than SMALL_HULL points): a point is inside when it is at most ``tol`` outside every facet
+    plane, and the distance of an outside point is the distance to its nearest visible facet
+    (docs/performance.md). O(M log M) for the hull, O(K x facets) for the plane tests. A hull
+    of no area in the plane (collinear points) is a segment: nothing is inside it, the
+    distance is to the segment.
+    """
+    simplices, eq = facets(H)
+    if not len(eq):
+        axis = np.linalg.svd(H - H.mean(axis=0), full_matrices=False)[2][0]
+        s = H @ axis
+        A, B = H[int(np.argmin(s))], H[int(np.argmax(s))]
+        return np.zeros(len(P), dtype=bool), _segment_distance(P, A, B)
     inside = np.zeros(len(P), dtype=bool)
-    for simplex in combinations(range(len(H)), d + 1):
-        V = H[list(simplex)]
-        M = (V[1:] - V[0]).T
-        if abs(np.linalg.det(M)) < 1e-9 * max(1.0, np.abs(M).max()) ** d:
-            continue  # a degenerate simplex
-        lam = np.linalg.solve(M, (P - V[0]).T).T  # barycentric coordinates of vertices 1..d
-        rel = tol / max(1.0, np.abs(M).max())
-        inside |= np.all(lam >= -rel, axis=1) & (lam.sum(axis=1) <= 1 + rel)
-    return inside
+    d = np.zeros(len(P))
+    step = max(1, 2_000_000 // max(1, len(eq)))  # K x facets in chunks of a few million numbers
+    for a in range(0, len(P), step):
+        S = P[a:a + step] @ eq[:, :-1].T + eq[:, -1]
+        ins = S.max(axis=1) <= tol
+        inside[a:a + step] = ins
+        if not ins.all():
+            d[a:a + step][~ins] = _visible_facet_distance(P[a:a + step][~ins], H, simplices, S[~ins])
+    return inside, d
 
 
 def check(hull_names, hull_xyz, target_names, target_xyz, tol_mm: float = 1e-6) -> list[Containment]:
@@ -107,26 +205,17 @@ def check(hull_names, hull_xyz, target_names, target_xyz, tol_mm: float = 1e-6) 
     P = np.asarray(target_xyz, dtype=float).reshape(-1, 3)
     if len(H) < 3:
         raise GeometryError(f"containment needs at least 3 fit points, got {', '.join(hull_names) or 'none'}")
-    if len(H) > MAX_POINTS:
-        raise GeometryError(f"containment is checked for at most {MAX_POINTS} fit points, got {len(H)}")
     c = H.mean(axis=0)
-    _, sv, Vt = np.linalg.svd(H - c)
+    _, sv, Vt = np.linalg.svd(H - c, full_matrices=False)
     planar = len(H) < 4 or sv[2] < PLANAR_RATIO * sv[0]
-    tris = np.array(list(combinations(range(len(H)), 3)))
     if planar:
         basis, normal = Vt[:2], Vt[2]
         Q = P - c
         off = np.abs(Q @ normal)
-        q2 = Q @ basis.T
-        H2 = (H - c) @ basis.T
-        inside = _inside_simplices(q2, H2, tol_mm)
-        H3 = np.hstack([H2, np.zeros((len(H2), 1))])
-        d = _point_triangle_distance(np.hstack([q2, np.zeros((len(q2), 1))]), H3[tris[:, 0]], H3[tris[:, 1]],
-                                     H3[tris[:, 2]]).min(axis=1)
+        inside, d = _hull_test(Q @ basis.T, (H - c) @ basis.T, tol_mm)
     else:
         off = np.zeros(len(P))
-        inside = _inside_simplices(P, H, tol_mm)
-        d = _point_triangle_distance(P, H[tris[:, 0]], H[tris[:, 1]], H[tris[:, 2]]).min(axis=1)
+        inside, d = _hull_test(P, H, tol_mm)
     return [
         Containment(str(n), bool(ins), 0.0 if ins else float(dist), float(o))
         for n, ins, dist, o in zip(target_names, inside, d, off)
