@@ -107,8 +107,7 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
     sh.row += 1
     sh.para_at(sh.row, 1, verdict_line(data), Style(bold=True, size=12), line_pt=17)
     sh.row += 1
-    sh.note("How the verdict is reached: " + VERDICT_RULE + ". Every accepted deviation and "
-            "exclusion is listed below with its reason.")
+    sh.kv("Verdict rule", VERDICT_RULE)
     sh.skip()
     dates = [(k[:1].upper() + k[1:] + " (UTC)", val) for k, val in data.dates.items()]
     pairs = [(("Overall verdict", verdict_text(data)), ("Report id", data.report_id)),
