@@ -208,9 +208,9 @@ def consistency_summary(sh: Sheet, data) -> None:
     if not runs:
         return
     sh.caption("Consistency inside vs outside per inner-field method (details: tables 5-7 on "
-               "the Consistency sheet; mm)")
+               "the Consistency sheet; mm)", keep=3)
     spans = ((1, 1), (2, 2), (3, 3), (4, 5), (6, 6), (7, 7), (8, 8))
-    sh.theader(["Method", "Outcome (check points and inside fits)", "Check points",
+    sh.theader(["Method", "Outcome", "Check points",
                 "Largest |mean inside - mean outside|", "mean_tol", "Largest mutual difference",
                 "all_tol"], spans)
     for s in runs:
