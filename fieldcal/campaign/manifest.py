@@ -25,7 +25,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from fieldcal.errors import RecipeError
-from fieldcal.procedure import yamlsrc
+from fieldcal import yamlfile
 
 MANIFEST = "campaign.yaml"
 STORE = "fieldcal.db"
@@ -167,7 +167,7 @@ class Campaign:
         return self.folder / STORE
 
     def where(self, *loc: Union[str, int]) -> str:
-        line = yamlsrc.line_of(self.lines, loc)
+        line = yamlfile.line_of(self.lines, loc)
         return f"{self.manifest_path}:{line}" if line else str(self.manifest_path)
 
 
@@ -179,14 +179,14 @@ def load_campaign(folder) -> Campaign:
     if not path.is_file():
         raise RecipeError(f"no {MANIFEST} in the campaign folder", context=str(folder),
                           hint="fieldcal campaign new DIR writes a commented template")
-    data, lines = yamlsrc.load(path)
+    data, lines = yamlfile.load(path)
     if not isinstance(data, dict):
         raise RecipeError("campaign.yaml must be a mapping (campaign, site, operator, instrument, procedures)",
                           context=f"{path}:1")
     try:
         manifest = Manifest.model_validate(data)
     except ValidationError as exc:
-        raise yamlsrc.pydantic_error(exc, str(path), lines) from None
+        raise yamlfile.pydantic_error(exc, str(path), lines) from None
     return Campaign(folder, manifest, lines)
 
 

@@ -288,15 +288,15 @@ def _xyz(value, where: str, scale: float) -> list:
 
 
 def _stations_yaml(path: str) -> StationFile:
-    import yaml
+    from fieldcal import yamlfile
+    from fieldcal.errors import RecipeError
+    from fieldcal.io.text import read_bytes
 
-    tf = load(path)
     try:
-        doc = yaml.safe_load(tf.text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        ctx = f"{path}:{mark.line + 1}:{mark.column + 1}" if mark else path
-        raise FormatError(f"invalid YAML: {getattr(exc, 'problem', exc)}", context=ctx) from None
+        doc, _, _ = yamlfile.load_bytes(read_bytes(path), path)
+    except RecipeError as exc:
+        raise FormatError(f"invalid YAML: {exc.message.removeprefix('not valid YAML: ')}",
+                          context=exc.context) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("stations"), dict) or not doc["stations"]:
         raise FormatError("a layout file needs a 'stations' mapping of name: [x, y, z]", context=path)
     unit = str(doc.get("unit", "mm")).lower()

@@ -121,24 +121,20 @@ def load_profile(name_or_path: str) -> ImportOptions:
     """A preset by name (sa, faro, metrolog, csv, xlsx, spherical, vstars) or a YAML profile."""
     if name_or_path in PRESETS:
         return PRESETS[name_or_path]
-    import yaml
-
+    from fieldcal import yamlfile
+    from fieldcal.errors import RecipeError
     from fieldcal.io.text import read_bytes
 
     raw = read_bytes(name_or_path)
     try:
-        text = raw.decode("utf-8-sig")
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
-    except (UnicodeDecodeError, yaml.YAMLError) as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"{name_or_path}:{mark.line + 1}" if mark else name_or_path
-        raise InputError("the import profile is not valid YAML", context=where,
-                         hint=str(getattr(exc, "problem", "")) or "check the syntax") from None
+        data, key_lines, _ = yamlfile.load_bytes(raw, name_or_path)
+    except RecipeError as exc:
+        raise InputError("the import profile is not valid YAML", context=exc.context,
+                         hint=exc.message.removeprefix("not valid YAML: ")) from None
     if not isinstance(data, dict):
         raise InputError("the import profile must be a mapping of keys to values", context=name_or_path,
                          hint="copy templates/import-profile.yaml and edit it")
-    lines = {k.value: k.start_mark.line + 1 for k, _ in node.value} if node is not None else {}
+    lines = {path[0]: line for path, line in key_lines.items() if len(path) == 1}
     known = {f.name for f in fields(ImportOptions)} - {"default_units"}
     values = {}
     for key, value in data.items():

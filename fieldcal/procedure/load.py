@@ -5,7 +5,6 @@ Every error names ``file:line: step 'id': key: what is wrong``.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,14 +54,14 @@ def resolve_path(name_or_path: str, base_dir: Path | None = None) -> Path:
 
 def load_recipe(path) -> LoadedRecipe:
     path = Path(path)
-    data, lines = yamlsrc.load(path)
+    data, lines, sha256 = yamlsrc.load_with_sha(path)
     if not isinstance(data, dict):
         raise RecipeError("a recipe is a YAML mapping (name, version, title, stations, steps)", context=f"{path}:1")
     try:
         recipe = recipe_model().model_validate(data)
     except ValidationError as exc:
         raise _step_error(exc, str(path), lines, data) from None
-    loaded = LoadedRecipe(recipe, str(path), hashlib.sha256(path.read_bytes()).hexdigest(), lines)
+    loaded = LoadedRecipe(recipe, str(path), sha256, lines)
     check_semantics(loaded)
     return loaded
 

@@ -31,16 +31,16 @@ class Keyring:
 
 def load_keyring(path) -> Keyring:
     from fieldcal.errors import InputError
-    from fieldcal.procedure import yamlsrc
+    from fieldcal import yamlfile
 
     p = Path(path)
     try:
-        data, lines = yamlsrc.load(p)
+        data, lines = yamlfile.load(p)
     except RecipeError as exc:
         raise SignatureError(f"keyring: {exc.message}", context=exc.context) from None
 
     def where(*loc) -> str:
-        line = yamlsrc.line_of(lines, loc)
+        line = yamlfile.line_of(lines, loc)
         return f"{p}:{line}" if line else str(p)
 
     if not isinstance(data, dict) or data.get("keyring") != 1 or not isinstance(data.get("keys"), list):

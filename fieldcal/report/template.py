@@ -40,12 +40,12 @@ def _text(v, where: str, key: str) -> str:
 
 def load_branding(path=None) -> Branding:
     """The branding of ``path``, or of the shipped template when ``path`` is None."""
-    from fieldcal.procedure import yamlsrc
+    from fieldcal import yamlfile
     from fieldcal.resources import shipped
 
     p = Path(path) if path is not None else shipped("templates", "report-template.yaml")
     try:
-        data, lines = yamlsrc.load(p)
+        data, lines = yamlfile.load(p)
     except RecipeError as exc:
         raise InputError(exc.message, context=exc.context, hint="a report template is YAML") from None
     if data is None:
@@ -55,7 +55,7 @@ def load_branding(path=None) -> Branding:
                          "cover_fields, footer)", context=f"{p}:1")
 
     def where(*key) -> str:
-        line = yamlsrc.line_of(lines, key)
+        line = yamlfile.line_of(lines, key)
         return f"{p}:{line}" if line else str(p)
 
     for k in data:

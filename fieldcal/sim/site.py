@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from fieldcal.core.transforms import Transform
 from fieldcal.core.uncertainty import AT901, PERFECT, TrackerNoise, simulate_readings
 from fieldcal.errors import InputError, RecipeError
-from fieldcal.procedure import yamlsrc
+from fieldcal import yamlfile
 from fieldcal.fileio import atomic_write
 from fieldcal.sim import exports
 
@@ -67,13 +67,13 @@ class Site(_Strict):
 
 
 def load_site(path) -> Site:
-    data, lines = yamlsrc.load(path)
+    data, lines = yamlfile.load(path)
     if not isinstance(data, dict):
         raise RecipeError("a site description is a YAML mapping", context=f"{path}:1")
     try:
         return Site.model_validate(data)
     except ValidationError as exc:
-        raise yamlsrc.pydantic_error(exc, str(path), lines) from None
+        raise yamlfile.pydantic_error(exc, str(path), lines) from None
 
 
 def _noise(spec: NoiseSpec) -> TrackerNoise:
