@@ -126,7 +126,7 @@ def test_selfcal_bad_cell_names_file_line_col(run, tmp_path):
     p, _ = tetra_csv(tmp_path, extra="M1,M3,abc,0.01\n")
     rc, out, err = run("selfcal", p, "--json")
     assert rc == 2 and out == ""
-    assert f"{p}:10:7" in err and "expected a number" in err
+    assert f"{p}:10:3" in err and "expected a number" in err  # line 10, cell 3
 
 
 def test_selfcal_coplanar_names_stations(run, tmp_path):

@@ -14,7 +14,7 @@ import re
 from fieldcal.errors import FormatError, InputError
 from fieldcal.io.columns import Layout, read_table
 from fieldcal.io.observations import Table
-from fieldcal.io.profiles import SEPARATORS, ImportOptions
+from fieldcal.io.profiles import SEPARATORS, ImportOptions, split_unit
 from fieldcal.io.text import TextFile, data_lines, split_cells
 
 ROLES = {
@@ -33,21 +33,12 @@ ROLES = {
     "comment": ("comment", "comments", "note", "notes", "remark", "description"),
 }
 _LOOKUP = {alias: role for role, aliases in ROLES.items() for alias in aliases}
-_UNIT_RE = re.compile(r"^(.*?)\s*[\(\[]\s*([A-Za-z]+)\s*[\)\]]\s*$")
 LENGTH_ROLES = ("x", "y", "z", "sx", "sy", "sz", "d")
 
 
 def role_of(header_cell: str) -> tuple[str | None, str | None]:
     """(role, unit) for one header cell: ``'X (mm)'`` -> ``('x', 'mm')``."""
-    text = header_cell.strip().strip('"').strip()
-    unit = None
-    m = _UNIT_RE.match(text)
-    if m:
-        text, unit = m.group(1), m.group(2)
-    else:
-        m = re.match(r"^([A-Za-z]+)_(mm|m|in|deg|gon|rad)$", text)
-        if m:
-            text, unit = m.group(1), m.group(2)
+    text, unit = split_unit(header_cell.strip().strip('"'))
     return _LOOKUP.get(text.lower().replace("_", " ").strip()), unit
 
 

@@ -20,10 +20,10 @@ import re
 from dataclasses import dataclass
 
 from fieldcal.errors import FormatError, InputError
-from fieldcal.io.text import load
+from fieldcal.io.delimited import choose_decimal
+from fieldcal.io.profiles import split_unit, unit_factor
+from fieldcal.io.text import is_comment, is_number, load, parse_number, split_cells
 
-UNIT_MM = {"mm": 1.0, "m": 1000.0, "cm": 10.0, "um": 1e-3, "µm": 1e-3, "in": 25.4, "inch": 25.4}
-_HEAD = re.compile(r"^(.*?)[\s_]*[\[(]?\s*(mm|m|cm|um|µm|inch|in)\s*[\])]?$")
 _NUM = re.compile(r"^[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?$")
 
 ALIASES = {
@@ -37,9 +37,6 @@ ALIASES = {
     "x": ("x",), "y": ("y",), "z": ("z",),
     "sx": ("sx", "sigma_x", "ux"), "sy": ("sy", "sigma_y", "uy"), "sz": ("sz", "sigma_z", "uz"),
 }
-
-
-_DECIMAL_COMMA = re.compile(r"^[+-]?\d+,\d+(?:[eE][+-]?\d+)?$")
 
 
 def _text_lines(path: str) -> list[str]:
@@ -75,11 +72,6 @@ def _text_lines(path: str) -> list[str]:
         wb.close()
 
 
-def _is_comment(line: str) -> bool:
-    s = line.strip()
-    return not s or s.startswith(("#", "//", ";", "%"))
-
-
 def _sep(line: str) -> str | None:
     for s in (",", ";", "\t"):
         if s in line:
@@ -87,17 +79,12 @@ def _sep(line: str) -> str | None:
     return None
 
 
-def _cells(line: str, sep: str | None) -> list[tuple[int, str]]:
-    """(1-based column, stripped text) of each cell."""
-    if sep is None:
-        return [(m.start() + 1, m.group()) for m in re.finditer(r"\S+", line)]
-    out, pos = [], 0
-    for part in line.split(sep):
-        lead = len(part) - len(part.lstrip())
-        out.append((pos + lead + 1, part.strip()))
-        pos += len(part) + len(sep)
-    while out and not out[-1][1]:
-        out.pop()          # trailing empty cells
+def _cells(line: str, sep: str | None) -> list[str]:
+    """The stripped cells of a line by the importers' rules (text.split_cells: a quoted cell
+    loses its quotes), trailing empty cells dropped; cell k is column k + 1 in errors."""
+    out = [c.strip() for c in split_cells(line, sep)]
+    while out and not out[-1]:
+        out.pop()
     return out
 
 
@@ -116,19 +103,22 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
     layouts  : accepted column orders without a header, longest first
     required : fields that must be present; numeric: fields converted to float (mm)
     """
-    lines = [(n, ln) for n, ln in enumerate(_text_lines(str(path)), 1) if not _is_comment(ln)]
+    lines = [(n, ln) for n, ln in enumerate(_text_lines(str(path)), 1) if not is_comment(ln)]
     if not lines:
         raise FormatError("no data rows (only blank or comment lines)", context=str(path))
     sep = _sep(lines[0][1])
-    first = _cells(lines[0][1], sep)
-    header = [c for _, c in first]
+    header = _cells(lines[0][1], sep)
     fields: list[str | None]
     scale: dict[str, float] = {}
-    if any(_NUM.match(c) for c in header):
+
+    def numeric_cell(c: str) -> bool:
+        return is_number(c) or (sep != "," and is_number(c, "comma"))
+
+    if any(numeric_cell(c) for c in header):
         n0 = len(header)
 
         def numbers_fit(lay):
-            return all(_NUM.match(c) for f, c in zip(lay, header) if f in numeric)
+            return all(numeric_cell(c) for f, c in zip(lay, header) if f in numeric)
 
         fit = ([l for l in layouts if len(l) == n0 and numbers_fit(l)]
                or [l for l in layouts if len(l) <= n0 and numbers_fit(l)])
@@ -139,49 +129,46 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
         data = lines
     else:
         fields = []
-        for col, cell in first:
+        for col, cell in enumerate(header, 1):
+            where = f"{path}:{lines[0][0]}:{col}"
             name, unit = _header_field(cell, {f for l in layouts for f in l})
             if name is None and cell:
-                raise FormatError(f"unknown column '{cell}'", context=f"{path}:{lines[0][0]}:{col}",
+                raise FormatError(f"unknown column '{cell}'", context=where,
                                   hint="columns: " + ", ".join(sorted({f for l in layouts for f in l})))
             fields.append(name)
             if unit:
-                scale[name] = UNIT_MM[unit]
+                scale[name] = unit_factor(unit, where)
         missing = required - set(fields)
         if missing:
             raise FormatError("header lacks column(s) " + ", ".join(sorted(missing)),
                               context=f"{path}:{lines[0][0]}")
         data = lines[1:]
+    split = [(n, _cells(ln, sep)) for n, ln in data]
+    number_cols = [k for k, f in enumerate(fields) if f in numeric]
+    decimal = choose_decimal([c[k] for _, c in split[:200] for k in number_cols if k < len(c)],
+                             sep, "auto", str(path))
     rows = []
-    for n, ln in data:
-        cells = _cells(ln, sep)
+    for n, cells in split:
         vals: dict = {}
         for k, field in enumerate(fields):
             if field is None:
                 continue
-            col, text = cells[k] if k < len(cells) else (len(ln) + 1, "")
-            where = f"{path}:{n}:{col}"
+            text = cells[k] if k < len(cells) else ""
+            where = f"{path}:{n}:{k + 1}"
             if field in numeric:
                 if not text:
                     if field in required:
                         raise FormatError(f"missing '{field}'", context=where)
                     vals[field] = None
                     continue
-                if sep in (";", "\t") and _DECIMAL_COMMA.match(text):
-                    text = text.replace(",", ".")  # a decimal comma, allowed only where ',' is no separator
-                if not _NUM.match(text):
-                    raise FormatError(f"expected a number for '{field}', found {text!r}", context=where)
-                v = float(text) * scale.get(field, 1.0)
-                if not math.isfinite(v):
-                    raise FormatError(f"'{field}' is not finite", context=where)
-                vals[field] = v
+                vals[field] = parse_number(text, field, where, decimal) * scale.get(field, 1.0)
             else:
                 if not text and field in required:
                     raise FormatError(f"missing '{field}'", context=where)
                 vals[field] = text
         if len(cells) > len(fields):
             raise FormatError(f"{len(cells)} cells, expected at most {len(fields)}",
-                              context=f"{path}:{n}:{cells[len(fields)][0]}")
+                              context=f"{path}:{n}:{len(fields) + 1}")
         rows.append(Row(vals, f"{path}:{n}"))
     if not rows:
         raise FormatError("a header but no data rows", context=str(path))
@@ -189,14 +176,15 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
 
 
 def _header_field(cell: str, allowed=None):
-    """(field, unit) of a header cell such as ``distance``, ``distance_m``, ``sigma [um]``."""
+    """(field, unit) of a header cell such as ``distance``, ``distance_m``, ``sigma [um]``
+    (units: profiles.split_unit and the one unit table, profiles.UNITS_MM)."""
     base = cell.strip().lower().replace(" ", "_")
     unit = None
     if not any(base in names for names in ALIASES.values()):
-        m = _HEAD.match(cell.strip().lower())
-        if not m:
+        base, unit = split_unit(cell.strip().lower())
+        if unit is None:
             return None, None
-        base, unit = m.group(1).strip("_ ").replace(" ", "_"), m.group(2)
+        base = base.strip("_ ").replace(" ", "_")
     for field, names in ALIASES.items():
         if base in names and (allowed is None or field in allowed):
             return field, unit
@@ -299,12 +287,10 @@ def _stations_yaml(path: str) -> StationFile:
                           context=exc.context) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("stations"), dict) or not doc["stations"]:
         raise FormatError("a layout file needs a 'stations' mapping of name: [x, y, z]", context=path)
-    unit = str(doc.get("unit", "mm")).lower()
-    if unit not in UNIT_MM:
-        raise FormatError(f"unknown unit '{unit}'", context=f"{path}: unit", hint="use mm or m")
+    factor = unit_factor(str(doc.get("unit", "mm")), f"{path}: unit")
     st = doc["stations"]
     names = tuple(str(k) for k in st)
-    coords = [_xyz(st[k], f"{path}: stations.{k}", UNIT_MM[unit]) for k in st]
+    coords = [_xyz(st[k], f"{path}: stations.{k}", factor) for k in st]
     return StationFile(names, coords, None, str(doc.get("name", path)),
                        tuple(f"{path}: stations.{k}" for k in st))
 

@@ -8,17 +8,25 @@ Command-line flags override the profile; nothing here is guessed.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, fields, replace
 
 from fieldcal.errors import InputError
 
 FORMATS = ("auto", "sa", "faro", "xyz", "csv", "xlsx", "spherical")
+# The one table of length units every reader accepts (exports, profiles, --units, distance and
+# station tables, layout YAML): mm per unit. See docs/formats.md, "Units".
 UNITS_MM = {"mm": 1.0, "millimeter": 1.0, "millimeters": 1.0, "millimetre": 1.0, "millimetres": 1.0,
             "m": 1000.0, "meter": 1000.0, "meters": 1000.0, "metre": 1000.0, "metres": 1000.0,
-            "cm": 10.0, "in": 25.4, "inch": 25.4, "inches": 25.4, "ft": 304.8, "feet": 304.8}
-CANONICAL_UNITS = {1.0: "mm", 1000.0: "m", 10.0: "cm", 25.4: "in", 304.8: "ft"}
+            "cm": 10.0, "um": 1e-3, "\u00b5m": 1e-3, "\u03bcm": 1e-3, "micron": 1e-3, "microns": 1e-3,
+            "in": 25.4, "inch": 25.4, "inches": 25.4, "ft": 304.8, "feet": 304.8}
+CANONICAL_UNITS = {1.0: "mm", 1000.0: "m", 10.0: "cm", 1e-3: "um", 25.4: "in", 304.8: "ft"}
 ANGLES_RAD = {"deg": math.pi / 180, "degrees": math.pi / 180, "gon": math.pi / 200,
               "grad": math.pi / 200, "rad": 1.0, "radians": 1.0}
+# a unit in a header cell: "X (mm)", "x [mm]" (any word), or "x_mm" / "distance m" (a known unit)
+_UNIT_BRACKETS = re.compile(r"^(.*?)\s*[\(\[]\s*([^\W\d_]+)\s*[\)\]]\s*$")
+_UNIT_SUFFIX = re.compile(r"^(.*?\S)[_\s]+(" + "|".join(
+    re.escape(u) for u in sorted({*UNITS_MM, *ANGLES_RAD}, key=len, reverse=True)) + r")$", re.I)
 COLUMN_NAMES = ("name", "x", "y", "z", "sx", "sy", "sz", "hz", "v", "el", "d",
                 "station", "round", "time", "comment", "skip")
 SEPARATORS = {",": ",", "comma": ",", ";": ";", "semicolon": ";", "tab": "\t", "\t": "\t",
@@ -68,6 +76,15 @@ def unit_factor(units: str, context: str = "") -> float:
     if key not in UNITS_MM:
         raise InputError(f"unknown length unit {units!r}", context=context, hint=UNITS_HINT)
     return UNITS_MM[key]
+
+
+def split_unit(header_cell: str) -> tuple[str, str | None]:
+    """``(name, unit)`` of a header cell: ``'X (mm)'``, ``'sigma [um]'``, ``'distance_m'`` ->
+    ``('X', 'mm')`` ...; ``(cell, None)`` when it states no unit. The unit is not checked here
+    (:func:`unit_factor` does, so an unknown one is named in the error)."""
+    text = header_cell.strip()
+    m = _UNIT_BRACKETS.match(text) or _UNIT_SUFFIX.match(text)
+    return (m.group(1).strip(), m.group(2)) if m else (text, None)
 
 
 def angle_factor(angles: str, context: str = "") -> float:

@@ -9,6 +9,7 @@ exact ``file:line:col`` and the text found there.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -155,27 +156,36 @@ def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
     return _parse_slow(cells, what, where, decimal, optional)
 
 
+def is_number(cell: str, decimal: str = "point") -> bool:
+    """Whether ``cell`` reads as a number under the ``decimal`` rule of :func:`parse_column`."""
+    return _CELL[decimal].fullmatch(cell) is not None
+
+
+def parse_number(cell: str, what: str, where: str, decimal: str = "point") -> float:
+    """One number cell (the rules of :func:`parse_column`); errors name ``where``."""
+    s = cell.strip()
+    if not _CELL[decimal].fullmatch(cell):
+        found = repr(s) if s else "an empty cell"
+        raise FormatError(f"expected a number for '{what}', found {found}", context=where,
+                          hint=_number_hint(s, decimal))
+    if decimal == "comma":
+        s = s.replace(",", ".")
+    elif decimal == "thousands":
+        s = s.replace(",", "")
+    v = float(s)
+    if not math.isfinite(v):
+        raise FormatError(f"expected a finite number for '{what}', found {s!r}", context=where,
+                          hint="the value overflows a double; check the cell")
+    return v
+
+
 def _parse_slow(cells, what, where, decimal, optional) -> np.ndarray:
-    pattern = _CELL[decimal]
     out = np.empty(len(cells))
     for i, cell in enumerate(cells):
-        s = cell.strip()
-        if not s and optional:
+        if optional and not cell.strip():
             out[i] = np.nan
             continue
-        if not pattern.fullmatch(cell):
-            found = repr(s) if s else "an empty cell"
-            raise FormatError(f"expected a number for '{what}', found {found}", context=where(i),
-                              hint=_number_hint(s, decimal))
-        if decimal == "comma":
-            s = s.replace(",", ".")
-        elif decimal == "thousands":
-            s = s.replace(",", "")
-        v = float(s)
-        if not np.isfinite(v):
-            raise FormatError(f"expected a finite number for '{what}', found {s!r}", context=where(i),
-                              hint="the value overflows a double; check the cell")
-        out[i] = v
+        out[i] = parse_number(cell, what, where(i), decimal)
     return out
 
 
