@@ -50,7 +50,7 @@ def _read_one(path: str, opts: ImportOptions):
     from fieldcal.io import sniff, text
 
     raw = text.read_bytes(path)
-    if not raw.strip():
+    if not raw or raw.isspace():  # (not raw.strip(): that copies the whole file)
         raise FormatError("no points in the file: it is empty", context=str(path), hint="export the points again")
     fmt, why, vstars = opts.format, "", False
     tf = None
@@ -129,8 +129,13 @@ def _where(path: str, table: Table):
 def _plausibility(result: ImportResult) -> list[str]:
     """Warnings for spans that look like a unit mistake (values in m read as mm, or the reverse)."""
     out = []
-    for station in result.station_names():
-        idx = [i for i, s in enumerate(result.stations) if s == station]
+    stations = result.station_names()
+    if len(stations) == 1:  # the usual case: no per-row work
+        groups = {stations[0]: np.arange(len(result))}
+    else:
+        labels = np.array(result.stations)
+        groups = {st: np.flatnonzero(labels == st) for st in stations}
+    for station, idx in groups.items():
         if len(idx) < 3:
             continue
         span = float(np.ptp(result.xyz[idx], axis=0).max())

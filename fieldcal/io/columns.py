@@ -10,6 +10,7 @@ split in one go and its columns sliced out; number columns are converted in bulk
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import repeat
 from typing import Callable
 
 import numpy as np
@@ -21,6 +22,8 @@ from fieldcal.io.profiles import ImportOptions, unit_factor
 from fieldcal.io.text import TextFile, is_comment, parse_column, split_cells
 
 CHUNK_CHARS = 1 << 20
+_FIRST = slice(0, 1)
+_COMMENT_STARTS = frozenset(("", " ", "\t", "/", "#", ";", "%"))
 NUMBER_ROLES = ("x", "y", "z", "sx", "sy", "sz", "hz", "v", "el", "d", "round")
 TEXT_ROLES = ("name", "station", "time", "comment")
 UNPREFIX = ("=", "+", "-", "@", "\t", "\r")
@@ -59,23 +62,35 @@ def chunks(tf: TextFile, layout: Layout):
     while pos < len(text):
         end = text.find("\n", min(pos + CHUNK_CHARS, len(text)))
         end = len(text) if end < 0 else end
-        lines = text[pos:end].split("\n")
-        numbers = range(number, number + len(lines))
-        if any(not ln or ln[0] in " \t/#;%" for ln in lines):
-            keep = [(n, ln) for n, ln in zip(numbers, lines) if not is_comment(ln)]
-            numbers = [n for n, _ in keep]
-            lines = [ln for _, ln in keep]
+        block = text[pos:end]
+        if block.endswith("\n"):  # the file's last line end: no further line
+            block = block[:-1]
+        lines = block.split("\n")
+        count = len(lines)
+        numbers = np.arange(number, number + count, dtype=np.int64)
+        # a blank or comment line starts with one of these (a set of first characters is
+        # cheaper than testing every line)
+        if not _COMMENT_STARTS.isdisjoint(map(str.__getitem__, lines, repeat(_FIRST))):
+            keep = [i for i, ln in enumerate(lines) if not is_comment(ln)]
+            numbers = numbers[keep]
+            lines = [lines[i] for i in keep]
         if lines:
-            yield np.asarray(numbers, dtype=np.int64), lines
-        number += text.count("\n", pos, end) + 1
+            yield numbers, lines, block
+        number += count
         pos = end + 1
 
 
-def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: str, numbers):
-    """``get(role) -> list[str]`` for one chunk, checking every row has ``width`` cells."""
+def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: str, numbers, block=None):
+    """``get(role) -> list[str]`` for one chunk, checking every row has ``width`` cells.
+
+    The fast path (no quotes, every line the same number of cells) splits the whole chunk at
+    once and slices the columns out; ``block`` is the chunk's text, used for whole-chunk tests.
+    """
     sep = layout.sep
-    if layout.split is None and sep is not None and not any('"' in ln for ln in lines):
-        counts = [ln.count(sep) for ln in lines]
+    if block is None:
+        block = "\n".join(lines)
+    if layout.split is None and sep is not None and '"' not in block:
+        counts = list(map(str.count, lines, repeat(sep)))
         k = counts[0] + 1
         if k > max(index.values()) and min(counts) == max(counts):
             flat = sep.join(lines).split(sep)
@@ -106,15 +121,15 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     texts: dict[str, list[str]] = {r: [] for r in TEXT_ROLES if r in index}
     nums: dict[str, list[np.ndarray]] = {r: [] for r in NUMBER_ROLES if r in index}
     line_parts = []
-    for numbers, lines in chunks(tf, layout):
-        get = _cells(lines, layout, width, needed, index, tf.path, numbers)
+    for numbers, lines, block in chunks(tf, layout):
+        get = _cells(lines, layout, width, needed, index, tf.path, numbers, block)
         if decimal == "auto":
             from fieldcal.io.delimited import choose_decimal
 
             sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
             decimal = choose_decimal(sample, layout.sep, opts.decimal, tf.path)
         for role, out in texts.items():
-            out.extend(c.strip() for c in get(role))
+            out.extend(map(str.strip, get(role)))
         for role, out in nums.items():
             col = index[role] + 1
             where = (lambda i, nb=numbers, col=col: f"{tf.path}:{nb[i]}:{col}")
@@ -127,7 +142,9 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     lines_all = np.concatenate(line_parts)
     # fieldcal's own CSV exports prefix formula-like names with ' (OWASP); reading them back
     # gives the original name, so a name round-trips exactly
-    names = [t[1:] if t[:1] == "'" and t[1:2] in UNPREFIX else t for t in texts["name"]]
+    names = texts["name"]
+    if "'" in "".join(map(str.__getitem__, names, repeat(_FIRST))):
+        names = [t[1:] if t[:1] == "'" and t[1:2] in UNPREFIX else t for t in names]
     texts["name"] = names
     if "" in names:
         i = names.index("")

@@ -49,7 +49,9 @@ def read_faro(tf: TextFile, opts: ImportOptions):
     # TAB exports group thousands with a comma (-2,698.6984); a comma-separated one cannot
     layout = Layout(sep, roles, first[0] + 1, "thousands" if sep == "\t" else "point")
     table, units = read_table(tf, layout, opts.merged(units=opts.units or "mm"), opts.station or stem(tf.path))
-    if "id" in cells and len(set(zip(table.stations, table.names))) < len(table.names):
+    one_station = len(set(table.stations)) == 1  # (a set of names, not of pairs: 200,000 rows)
+    if "id" in cells and len(set(table.names) if one_station else set(zip(table.stations, table.names))) \
+            < len(table.names):
         # one feature with several IDs holds several points (FEATURE:ID); the same feature and
         # ID again is the same point measured again: a new round (rounds by repetition)
         k = cells.index("id")

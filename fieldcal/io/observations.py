@@ -144,7 +144,7 @@ class ImportResult:
         return self.files[0].raw
 
     def round_numbers(self) -> list[int]:
-        return sorted({int(r) for r in self.rounds})
+        return [int(r) for r in np.unique(self.rounds)]
 
     def station_names(self) -> list[str]:
         return list(dict.fromkeys(self.stations))

@@ -82,7 +82,9 @@ def decode(path: str, raw: bytes) -> TextFile:
     except UnicodeDecodeError:
         text, enc = raw.decode("latin-1"), "latin-1"
     if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
+        text = text.replace("\r\n", "\n")
+        if "\r" in text:
+            text = text.replace("\r", "\n")
     if "\x00" in text:
         raise FormatError("binary data (NUL bytes) in a text export", context=str(path),
                           hint="is this the right file? use --format xlsx for workbooks")
@@ -144,16 +146,35 @@ def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
     if decimal == "comma":
         fast = fast and "." not in joined
         joined = joined.replace(",", ".")
-    elif decimal == "thousands":
-        fast = fast and "," not in joined
+    elif decimal == "thousands" and fast and "," in joined:
+        fast = _thousands_ok(joined)
+        joined = joined.replace(",", "") if fast else joined
     if fast:
         try:
-            values = np.array(joined.split("\n"), dtype=float)
+            values = np.array(joined.split("\n") if decimal != "point" else cells, dtype=float)
             if np.isfinite(values).all():
                 return values
         except ValueError:
             pass
     return _parse_slow(cells, what, where, decimal, optional)
+
+
+def _thousands_ok(joined: str) -> bool:
+    """Whether every comma in the (ASCII) column text is a thousands separator: 1-3 digits
+    before it with no '.' or exponent in front, exactly 3 digits after. Vectorised so a FARO
+    column costs one pass, not a regex per cell; a False sends the column to the cell-by-cell
+    check, which names the bad cell."""
+    b = np.frombuffer(b"\n\n\n\n" + joined.encode("ascii") + b"\n\n\n\n\n", dtype=np.uint8)
+    digit = (b >= 48) & (b <= 57)
+    c = np.flatnonzero(b == 44)
+    after = digit[c + 1] & digit[c + 2] & digit[c + 3] & ~digit[c + 4]
+    d1, d2, d3 = digit[c - 1], digit[c - 1] & digit[c - 2], digit[c - 1] & digit[c - 2] & digit[c - 3]
+    if not (after.all() and d1.all() and not (d3 & digit[c - 4]).any()):
+        return False
+    before = b[c - 1 - d1.astype(np.int64) - d2 - d3]  # the character in front of the digit group
+    pre = b[c - 2 - d1.astype(np.int64) - d2 - d3]
+    exp = np.isin(pre, (101, 69)) & np.isin(before, (43, 45))  # e+ e- E+ E-
+    return not (np.isin(before, (46, 101, 69)) | exp).any()  # '.', 'e', 'E'
 
 
 def is_number(cell: str, decimal: str = "point") -> bool:
