@@ -88,8 +88,17 @@ def test_zip_bomb_and_member_limits(tmp_path, monkeypatch):
 def test_refuses_without_defusedxml(tmp_path, monkeypatch):
     import openpyxl.xml
 
+    from fieldcal.io import xlsxsheet
+
     good = workbook(tmp_path / "w.xlsx", {"S": ROUND1})
+    # a workbook the direct sheet reader does not take goes to openpyxl, which must use defusedxml
+    monkeypatch.setattr(xlsxsheet, "open_book", lambda raw: (_ for _ in ()).throw(xlsxsheet.Unsupported("x")))
     monkeypatch.setattr(openpyxl.xml, "DEFUSEDXML", False)
+    with pytest.raises(InputError, match="defusedxml"):
+        read_export(good)
+    # the direct reader parses the workbook's small XML parts with defusedxml only
+    monkeypatch.undo()
+    monkeypatch.setitem(__import__("sys").modules, "defusedxml", None)
     with pytest.raises(InputError, match="defusedxml"):
         read_export(good)
 

@@ -49,10 +49,27 @@ def _text_lines(path: str) -> list[str]:
         return load(path).text.split("\n")
     import io
 
+    from fieldcal.io import xlsxsheet
     from fieldcal.io.xlsx import check_zip, require_defusedxml
 
-    require_defusedxml()
     check_zip(raw, path)
+
+    def joined(rows) -> list[str]:
+        out = []
+        for row in rows:
+            cells = ["" if v is None else (repr(v) if isinstance(v, float) else str(v)) for v in row]
+            while cells and cells[-1] == "":
+                cells.pop()
+            out.append(";".join(c.replace(";", ",") for c in cells))
+        return out
+
+    try:  # the importers' direct sheet reader; openpyxl for anything it does not take
+        book = xlsxsheet.open_book(raw)
+        if book.sheetnames:
+            return joined(book.rows(book.sheetnames[0]))
+    except xlsxsheet.Unsupported:
+        pass
+    require_defusedxml()
     from openpyxl import load_workbook
 
     try:
@@ -60,14 +77,7 @@ def _text_lines(path: str) -> list[str]:
     except Exception as exc:  # noqa: BLE001 - a broken workbook is bad input, not a crash
         raise FormatError(f"not a readable .xlsx workbook ({type(exc).__name__})", context=path) from None
     try:
-        ws = wb.worksheets[0]
-        out = []
-        for row in ws.iter_rows(values_only=True):
-            cells = ["" if v is None else (repr(v) if isinstance(v, float) else str(v)) for v in row]
-            while cells and cells[-1] == "":
-                cells.pop()
-            out.append(";".join(c.replace(";", ",") for c in cells))
-        return out
+        return joined(wb.worksheets[0].iter_rows(values_only=True))
     finally:
         wb.close()
 

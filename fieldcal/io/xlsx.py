@@ -73,9 +73,10 @@ def _ref(row: int, col: int) -> str:
     return f"{letters}{row}"
 
 
-def read_sheet(ws, sheet: str, path: str, opts: ImportOptions):
-    """One sheet: (roles, unit, rows as [(row_number, [values])]) or None without a header."""
-    rows = ws.iter_rows(min_row=1, values_only=True)
+def read_sheet(rows, sheet: str, path: str, opts: ImportOptions):
+    """One sheet's rows (from row 1, as ``iter_rows(values_only=True)`` gives them):
+    (roles, unit, rows as [(row_number, [values])]) or None without a header."""
+    rows = iter(rows)
     for number, values in enumerate(rows, 1):
         if number > HEADER_SEARCH_ROWS:
             return None
@@ -85,14 +86,30 @@ def read_sheet(ws, sheet: str, path: str, opts: ImportOptions):
             roles = opts.columns or head[0]
             start = number + 1 if head or opts.header == "yes" else number
             data = [] if start > number else [(number, list(values))]
-            data += [(n, list(v)) for n, v in enumerate(rows, number + 1) if any(c is not None for c in v)]
+            data += [(n, v if type(v) is list else list(v)) for n, v in enumerate(rows, number + 1)
+                     if v.count(None) != len(v)]
             return roles, head[1] if head else None, data
     return None
 
 
-def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
+def _sheets(raw: bytes, path: str, opts: ImportOptions):
+    """[(sheet, read_sheet(...))] of the chosen sheets with a header.
+
+    The sheet XML is read directly (fieldcal.io.xlsxsheet) when it has the simple form every
+    common writer produces; any other workbook is read by openpyxl (docs/startup-and-import.md).
+    """
+    from fieldcal.io import xlsxsheet
+
+    try:
+        book = xlsxsheet.open_book(raw)
+        names = book.sheetnames
+        if opts.sheet is not None and opts.sheet not in names:
+            raise InputError(f"no sheet {opts.sheet!r}", context=path, hint=f"sheets: {', '.join(names)}")
+        chosen = [opts.sheet] if opts.sheet else names
+        return [(s, r) for s in chosen if (r := read_sheet(book.rows(s), s, path, opts)) is not None]
+    except xlsxsheet.Unsupported:
+        pass
     require_defusedxml()
-    check_zip(raw, path)
     import openpyxl
 
     try:
@@ -104,9 +121,15 @@ def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
         if opts.sheet is not None and opts.sheet not in names:
             raise InputError(f"no sheet {opts.sheet!r}", context=path, hint=f"sheets: {', '.join(names)}")
         chosen = [opts.sheet] if opts.sheet else names
-        found = [(s, r) for s in chosen if (r := read_sheet(wb[s], s, path, opts)) is not None]
+        return [(s, r) for s in chosen
+                if (r := read_sheet(wb[s].iter_rows(min_row=1, values_only=True), s, path, opts)) is not None]
     finally:
         wb.close()
+
+
+def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
+    check_zip(raw, path)
+    found = _sheets(raw, path, opts)
     if not found:
         raise FormatError("no sheet has a header row with name, x, y, z columns", context=path,
                           hint="check --sheet, or give --columns name,x,y,z")
@@ -123,45 +146,105 @@ def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
         f"Excel workbook: header row on {len(found)} sheet{'s' if len(found) > 1 else ''}"
 
 
+_NUMBER_TYPES = frozenset((int, float))
+_SIGMA_EMPTY = frozenset((int, float, type(None)))
+
+
+def _fast_columns(data, index):
+    """(names, numbers (n, 6) with NaN for absent sigmas) of a clean sheet in one pass per
+    column, or None when some cell needs the row-by-row check (which names it)."""
+    get = {r: [values[i] if i < len(values) else None for _, values in data] for r, i in index.items()}
+    names = get["name"]
+    if not all(type(v) is str for v in names):
+        return None
+    names = [v.strip() for v in names]
+    if "" in names:
+        return None
+    nums = np.full((len(data), 6), np.nan)
+    for k, role in enumerate(("x", "y", "z", "sx", "sy", "sz")):
+        col = get.get(role)
+        if col is None:
+            continue
+        kinds = set(map(type, col))
+        if k < 3 and not kinds <= _NUMBER_TYPES:
+            return None
+        if k >= 3 and not kinds <= _SIGMA_EMPTY:
+            return None
+        try:
+            vals = np.array([np.nan if v is None else v for v in col] if type(None) in kinds else col, dtype=float)
+        except OverflowError:  # an integer too large for a double: the row check reports it
+            return None
+        vals[~np.isfinite(vals)] = np.nan
+        nums[:, k] = vals
+    return names, nums, get
+
+
 def _table(found, path: str, opts: ImportOptions, factor: float) -> Table:
-    names, xyz, sig, lines, stations, rounds, sheets, cells = [], [], [], [], [], [], [], []
+    names, xyz, sig, lines, stations, rounds, sheets = [], [], [], [], [], [], []
+    raw: list[tuple[dict, dict, int]] = []  # per sheet: cell values by role, role -> column, first row
     any_sigma = False
     for k, (sheet, (roles, _, data)) in enumerate(found, 1):
         index = {r: i for i, r in enumerate(roles) if r != "skip"}
         if not {"name", "x", "y", "z"} <= set(index):
             raise FormatError("the sheet needs name, x, y, z columns", context=f"{path}[{sheet}]")
         any_sigma |= any(r in index for r in ("sx", "sy", "sz"))
-        for row, values in data:
-            def where(role, row=row):
-                return f"{path}[{sheet}]!{_ref(row, index[role] + 1)}"
-            get = {r: (values[i] if i < len(values) else None) for r, i in index.items()}
-            name = _text(get["name"]).strip()
-            if not name:
-                raise FormatError("empty point name", context=where("name"))
-            nums = []
-            for role in ("x", "y", "z", "sx", "sy", "sz"):
-                v = get.get(role)
-                if isinstance(v, (int, float)) and not isinstance(v, bool):
-                    nums.append(float(v) if np.isfinite(v) else np.nan)
-                elif role in ("sx", "sy", "sz") and (v is None or _text(v).strip() == ""):
-                    nums.append(np.nan)
-                else:
-                    nums.append(parse_column([_text(v)], role, lambda _i, r=role: where(r),
-                                             decimal="comma" if opts.decimal == "comma" else "point")[0])
-            names.append(name)
-            xyz.append(nums[:3])
-            sig.append(nums[3:])
-            lines.append(row)
-            sheets.append(sheet)
-            cells.append({r: (row, index[r] + 1, _text(get[r])) for r in ("x", "y", "z", "sx", "sy", "sz") if r in index})
-            stations.append(opts.station or (sheet if opts.sheets_as == "station" else _stem(path)))
-            rounds.append(k if opts.sheets_as == "round" and len(found) > 1 else 1)
+        fast = _fast_columns(data, index)
+        if fast is None:
+            sheet_names, nums, get = _row_by_row(data, index, sheet, path, opts)
+        else:
+            sheet_names, nums, get = fast
+        n = len(data)
+        names.extend(sheet_names)
+        xyz.append(nums[:, :3])
+        sig.append(nums[:, 3:])
+        lines.extend(row for row, _ in data)
+        sheets.extend([sheet] * n)
+        stations.extend([opts.station or (sheet if opts.sheets_as == "station" else _stem(path))] * n)
+        rounds.extend([k if opts.sheets_as == "round" and len(found) > 1 else 1] * n)
+        raw.append((get, index, n))
     explicit = np.asarray(rounds) if len(found) > 1 and opts.sheets_as == "round" else None
     fields = ("x", "y", "z") + (("sx", "sy", "sz") if any_sigma else ())
-    table = Table(names, np.asarray(xyz, dtype=float).reshape(-1, 3) * factor, np.asarray(lines), stations,
-                  np.asarray(sig).reshape(-1, 3) * factor if any_sigma else None, explicit, sheets=sheets,
-                  fields=fields, locate=lambda i, f: cells[i].get(f, (lines[i], 0, "")))
+    starts = np.cumsum([0] + [n for _, _, n in raw])
+
+    def locate(i: int, f: str):
+        part = int(np.searchsorted(starts, i, side="right")) - 1
+        get, index, _ = raw[part]
+        if f not in index:
+            return (lines[i], 0, "")
+        return (lines[i], index[f] + 1, _text(get[f][i - int(starts[part])]))
+
+    table = Table(names, np.concatenate(xyz).reshape(-1, 3) * factor if xyz else np.zeros((0, 3)),
+                  np.asarray(lines), stations,
+                  np.concatenate(sig).reshape(-1, 3) * factor if any_sigma else None, explicit,
+                  sheets=sheets, fields=fields, locate=locate)
     return table
+
+
+def _row_by_row(data, index, sheet: str, path: str, opts: ImportOptions):
+    """The cell-by-cell reading: the first bad cell (row order, then name, x, y, z, sigmas)
+    stops the import naming ``file[sheet]!cell``."""
+    names, nums = [], []
+    for row, values in data:
+        def where(role, row=row):
+            return f"{path}[{sheet}]!{_ref(row, index[role] + 1)}"
+        get = {r: (values[i] if i < len(values) else None) for r, i in index.items()}
+        name = _text(get["name"]).strip()
+        if not name:
+            raise FormatError("empty point name", context=where("name"))
+        out = []
+        for role in ("x", "y", "z", "sx", "sy", "sz"):
+            v = get.get(role)
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                out.append(float(v) if np.isfinite(v) else np.nan)
+            elif role in ("sx", "sy", "sz") and (v is None or _text(v).strip() == ""):
+                out.append(np.nan)
+            else:
+                out.append(parse_column([_text(v)], role, lambda _i, r=role: where(r),
+                                        decimal="comma" if opts.decimal == "comma" else "point")[0])
+        names.append(name)
+        nums.append(out)
+    get = {r: [values[i] if i < len(values) else None for _, values in data] for r, i in index.items()}
+    return names, np.asarray(nums, dtype=float).reshape(-1, 6), get
 
 
 def _stem(path: str) -> str:

@@ -1,0 +1,219 @@
+"""Worksheet cell values read straight from an .xlsx zip, without openpyxl.
+
+Why (docs/startup-and-import.md): importing openpyxl costs more than reading a small export,
+and its read-only reader manages about 13,000 rows/s. Tracker exports written by Excel,
+LibreOffice, openpyxl or a tracker's own software have simple sheet XML, ``<row r="2"><c
+r="A2" t="s"><v>0</v></c>...</row>``; this module reads exactly that, a whole sheet per regular
+expression pass, and gives the values openpyxl's read-only ``iter_rows(values_only=True)``
+gives (numbers as int or float by the same rule, shared and inline strings, booleans, error
+texts, formulas' cached values). Number formats are not applied: a date-formatted number
+stays a number.
+
+Anything else (another namespace prefix, a DTD, rich inline text, ``t="d"`` cells, a cell
+without its reference, a bad shared-string index, a number Python cannot read) raises
+:class:`Unsupported`, and the caller reads the workbook with openpyxl instead, so an odd file
+is never misread here: it is read the slow way. The small XML parts (workbook, relationships,
+shared strings with phonetic runs) are parsed with defusedxml.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import zipfile
+from dataclasses import dataclass
+
+from fieldcal.errors import InputError
+
+_NS_MAIN = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"
+_NS_REL = "http://schemas.openxmlformats.org/officeDocument/2006/relationships"
+_NS_PKG = "http://schemas.openxmlformats.org/package/2006/relationships"
+
+def _cell_pattern(capture: bool) -> str:
+    """One ``<c>`` element of the simple form: reference, optional style and type, an optional
+    formula, then a value or a one-run inline string. ``capture``: groups for the reference
+    letters and row, the type, the value and the inline text."""
+    g = "(" if capture else "(?:"
+    return (rf'<c r="{g}[A-Z]{{1,3}}){g}\d+)"(?: s="\d*")?(?: t="{g}\w*)")?(?: s="\d*")?'
+            r'(?: (?:cm|vm|ph)="[^"]*")*\s*+(?:/>|>'
+            r'(?:<f(?: [^>]*)?/>|<f(?: [^>]*)?>[^<]*</f>)?'
+            rf'(?:<v>{g}[^<]*)</v>|<v ?/>|{g}<is><t(?: [^>]*)?>[^<]*</t></is>))?</c>)')
+
+
+CELL_RE = re.compile(_cell_pattern(True))
+# a whole sheetData body made only of rows of such cells (checked before anything is read;
+# possessive whitespace so a crafted file cannot make the check backtrack)
+_BODY_RE = re.compile(r'(?:\s*+(?:<row [^>]*/>|<row r="\d+"[^>]*>(?:\s*+' + _cell_pattern(False)
+                      + r')*+\s*+</row>))*+\s*+')
+ROW_RE = re.compile(r'<row r="(\d+)"[^>]*?(?:/>|>(.*?)</row>)', re.S)
+_ENTITY = re.compile(r"&(?:(amp|lt|gt|quot|apos)|#(\d+)|#x([0-9a-fA-F]+));")
+_NAMED = {"amp": "&", "lt": "<", "gt": ">", "quot": '"', "apos": "'"}
+MAX_ROWS = 1_048_576
+MAX_COLUMN = 16_384
+
+
+class Unsupported(Exception):
+    """This workbook needs the general reader (openpyxl)."""
+
+
+def _unescape(text: str) -> str:
+    """XML character references and the five predefined entities (no DTD is read, so any
+    other ``&`` means a file this reader does not handle)."""
+    if "&" not in text:
+        return text
+    if "&" in _ENTITY.sub("", text):
+        raise Unsupported("entity")
+
+    def one(m):
+        if m.group(1):
+            return _NAMED[m.group(1)]
+        code = int(m.group(2)) if m.group(2) else int(m.group(3), 16)
+        if not 0 < code <= 0x10FFFF:
+            raise Unsupported("bad character reference")
+        return chr(code)
+
+    return _ENTITY.sub(one, text)
+
+
+def column_index(letters: str) -> int:
+    """1-based column of ``A``..``XFD``."""
+    n = 0
+    for ch in letters:
+        n = n * 26 + ord(ch) - 64
+    return n
+
+
+_COLUMNS = {a + b: column_index(a + b) for a in ("", *map(chr, range(65, 91))) for b in map(chr, range(65, 91))}
+
+
+def _xml(zf: zipfile.ZipFile, name: str):
+    from defusedxml import ElementTree
+
+    try:
+        return ElementTree.fromstring(zf.read(name))
+    except KeyError:
+        raise Unsupported(f"no {name}") from None
+    except Exception:  # noqa: BLE001 - any parse problem: let the general reader report it
+        raise Unsupported(f"bad {name}") from None
+
+
+def _text_of(si) -> str:
+    """The text of a shared string: its ``t`` runs, not its phonetic (``rPh``) runs."""
+    t = si.find(f"{{{_NS_MAIN}}}t")
+    if t is not None:
+        return t.text or ""
+    return "".join(r.findtext(f"{{{_NS_MAIN}}}t") or "" for r in si.findall(f"{{{_NS_MAIN}}}r"))
+
+
+@dataclass
+class Book:
+    zf: zipfile.ZipFile
+    sheetnames: list[str]
+    parts: dict[str, str]
+    strings: list[str]
+
+    def rows(self, sheet: str):
+        """The sheet's rows from row 1 on, each a list of values (None where empty); a row
+        that is missing in the file comes as an empty list, as openpyxl gives it."""
+        try:
+            data = self.zf.read(self.parts[sheet])
+        except KeyError:
+            raise Unsupported("no sheet part") from None
+        if b"<!" in data[:4096] and (b"<!DOCTYPE" in data or b"<!ENTITY" in data):
+            raise Unsupported("DTD")
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            raise Unsupported("encoding") from None
+        head = text[:200]
+        if head.startswith("<?xml") and "encoding" in head.split("?>", 1)[0] and \
+                not re.search(r'encoding="utf-8"', head.split("?>", 1)[0], re.I):
+            raise Unsupported("encoding")
+        start = text.find("<sheetData")
+        if start < 0:
+            raise Unsupported("no sheetData")
+        open_end = text.find(">", start)
+        if text[open_end - 1] == "/":
+            return iter(())
+        end = text.find("</sheetData>", open_end)
+        if end < 0:
+            raise Unsupported("unterminated sheetData")
+        body = text[open_end + 1:end]
+        if _BODY_RE.fullmatch(body) is None:
+            raise Unsupported("sheet XML outside the simple form")
+        return self._rows(body)
+
+    def _rows(self, body: str):
+        strings = self.strings
+        columns = _COLUMNS
+        expected = 1
+        for m in ROW_RE.finditer(body):
+            number_text = m.group(1)
+            number = int(number_text)
+            if number < expected or number > MAX_ROWS:
+                raise Unsupported("rows out of order")
+            while expected < number:
+                yield []
+                expected += 1
+            values: list = []
+            append = values.append
+            try:
+                for letters, row, kind, v, inline in CELL_RE.findall(m.group(2) or ""):
+                    if row != number_text:
+                        raise Unsupported("cell reference")
+                    col = columns.get(letters) or column_index(letters)
+                    have = len(values)
+                    if col != have + 1:  # a gap (empty cells are not written) or disorder
+                        if col <= have or col > MAX_COLUMN:
+                            raise Unsupported("cell reference")
+                        values.extend([None] * (col - 1 - have))
+                    if not kind or kind == "n":
+                        # openpyxl's rule: a '.', 'e' or 'E' makes a float, anything else an int
+                        append((float(v) if "." in v or "e" in v or "E" in v else int(v)) if v else None)
+                    elif kind == "s":
+                        append(strings[int(v)] if v else None)
+                    elif kind == "inlineStr":  # '<is><t ...>text</t></is>'; none without <is>
+                        append(_unescape(inline[inline.index(">", 4) + 1:-9]) if inline else None)
+                    elif kind in ("str", "e"):
+                        append(_unescape(v) if v else None)
+                    elif kind == "b":
+                        append(bool(int(v)) if v else None)
+                    else:
+                        raise Unsupported(f"cell type {kind}")
+            except (ValueError, IndexError):  # a bad number or shared-string index
+                raise Unsupported("cell value") from None
+            yield values
+            expected = number + 1
+
+
+def open_book(raw: bytes) -> Book:
+    """The workbook's sheets (in workbook order) and shared strings; the zip must already
+    have passed :func:`fieldcal.io.xlsx.check_zip`."""
+    try:
+        import defusedxml.ElementTree  # noqa: F401
+    except ImportError:
+        raise InputError("Excel import needs the defusedxml package", hint="pip install defusedxml") from None
+    try:
+        zf = zipfile.ZipFile(io.BytesIO(raw))
+    except (zipfile.BadZipFile, ValueError, OSError):
+        raise Unsupported("zip") from None
+    wb = _xml(zf, "xl/workbook.xml")
+    rels = _xml(zf, "xl/_rels/workbook.xml.rels")
+    targets = {r.get("Id"): r.get("Target", "") for r in rels.iter(f"{{{_NS_PKG}}}Relationship")}
+    names, parts = [], {}
+    sheets = wb.find(f"{{{_NS_MAIN}}}sheets")
+    if sheets is None:
+        raise Unsupported("no sheets")
+    for s in sheets.iter(f"{{{_NS_MAIN}}}sheet"):
+        name, rid = s.get("name"), s.get(f"{{{_NS_REL}}}id")
+        target = targets.get(rid)
+        if not name or not target:
+            raise Unsupported("sheet without a part")
+        target = target.lstrip("/") if target.startswith("/") else "xl/" + target
+        names.append(name)
+        parts[name] = re.sub(r"[^/]+/\.\./", "", target)
+    strings: list[str] = []
+    if "xl/sharedStrings.xml" in zf.namelist():
+        sst = _xml(zf, "xl/sharedStrings.xml")
+        strings = [_text_of(si) for si in sst.iter(f"{{{_NS_MAIN}}}si")]
+    return Book(zf, names, parts, strings)

@@ -1,0 +1,150 @@
+"""The direct sheet reader gives exactly openpyxl's read-only values, or hands the workbook
+to openpyxl (Unsupported); it never misreads."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fieldcal.io import ImportOptions, read_export, xlsxsheet
+
+openpyxl = pytest.importorskip("openpyxl")
+
+
+def openpyxl_rows(raw: bytes, sheet: str) -> list[list]:
+    wb = openpyxl.load_workbook(io.BytesIO(raw), read_only=True, data_only=True)
+    try:
+        return [trim(list(r)) for r in wb[sheet].iter_rows(min_row=1, values_only=True)]
+    finally:
+        wb.close()
+
+
+def trim(row: list) -> list:
+    while row and row[-1] is None:
+        row.pop()
+    return row
+
+
+def direct_rows(raw: bytes, sheet: str) -> list[list]:
+    return [trim(list(r)) for r in xlsxsheet.open_book(raw).rows(sheet)]
+
+
+def same(raw: bytes, sheet: str) -> None:
+    a, b = direct_rows(raw, sheet), openpyxl_rows(raw, sheet)
+    while a and not a[-1]:
+        a.pop()
+    while b and not b[-1]:
+        b.pop()
+    assert a == b
+
+
+VALUES = st.one_of(
+    st.none(), st.booleans(), st.integers(-10**15, 10**15),
+    st.floats(allow_nan=False, allow_infinity=False, width=64),
+    st.text(alphabet=st.characters(blacklist_categories=("Cs", "Cc")), max_size=8),
+    st.sampled_from(["a&b", "<x>", "'q'", '"d"', " pad ", "=1+2", "ERS1", "é"]))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rows=st.lists(st.lists(VALUES, max_size=6), max_size=8))
+def test_matches_openpyxl_on_openpyxl_workbooks(rows):
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    ws.title = "S & T"
+    for r in rows:
+        ws.append(r)
+    buf = io.BytesIO()
+    wb.save(buf)
+    same(buf.getvalue(), "S & T")
+
+
+def handmade(sheet_xml: str, shared: str | None = None) -> bytes:
+    """A workbook as Excel writes it: shared strings, styles on cells, rows with spans."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        z.writestr("[Content_Types].xml",
+                   '<?xml version="1.0" encoding="UTF-8"?><Types xmlns="http://schemas.openxmlformats.org/'
+                   'package/2006/content-types"><Default Extension="rels" ContentType="application/'
+                   'vnd.openxmlformats-package.relationships+xml"/><Default Extension="xml" ContentType='
+                   '"application/xml"/><Override PartName="/xl/workbook.xml" ContentType="application/'
+                   'vnd.openxmlformats-officedocument.spreadsheetml.sheet.main+xml"/><Override PartName='
+                   '"/xl/worksheets/sheet1.xml" ContentType="application/vnd.openxmlformats-'
+                   'officedocument.spreadsheetml.worksheet+xml"/>'
+                   + ('<Override PartName="/xl/sharedStrings.xml" ContentType="application/vnd.'
+                      'openxmlformats-officedocument.spreadsheetml.sharedStrings+xml"/>' if shared else "")
+                   + "</Types>")
+        z.writestr("_rels/.rels",
+                   '<?xml version="1.0" encoding="UTF-8"?><Relationships xmlns="http://schemas.openxmlformats.'
+                   'org/package/2006/relationships"><Relationship Id="rId1" Type="http://schemas.'
+                   'openxmlformats.org/officeDocument/2006/relationships/officeDocument" Target='
+                   '"xl/workbook.xml"/></Relationships>')
+        z.writestr("xl/workbook.xml",
+                   '<?xml version="1.0" encoding="UTF-8" standalone="yes"?><workbook xmlns="http://schemas.'
+                   'openxmlformats.org/spreadsheetml/2006/main" xmlns:r="http://schemas.openxmlformats.org/'
+                   'officeDocument/2006/relationships"><sheets><sheet name="Points" sheetId="1" r:id="rId1"/>'
+                   '</sheets></workbook>')
+        z.writestr("xl/_rels/workbook.xml.rels",
+                   '<?xml version="1.0" encoding="UTF-8"?><Relationships xmlns="http://schemas.openxmlformats.'
+                   'org/package/2006/relationships"><Relationship Id="rId1" Type="http://schemas.'
+                   'openxmlformats.org/officeDocument/2006/relationships/worksheet" Target="worksheets/'
+                   'sheet1.xml"/><Relationship Id="rId2" Type="http://schemas.openxmlformats.org/'
+                   'officeDocument/2006/relationships/sharedStrings" Target="sharedStrings.xml"/>'
+                   '</Relationships>')
+        z.writestr("xl/worksheets/sheet1.xml",
+                   '<?xml version="1.0" encoding="UTF-8" standalone="yes"?><worksheet xmlns="http://schemas.'
+                   'openxmlformats.org/spreadsheetml/2006/main" xmlns:x="http://schemas.openxmlformats.org/'
+                   'spreadsheetml/2006/main" xmlns:x14ac="http://schemas.microsoft.com/office/'
+                   'spreadsheetml/2009/9/ac"><sheetData>' + sheet_xml
+                   + "</sheetData></worksheet>")
+        if shared:
+            z.writestr("xl/sharedStrings.xml",
+                       '<?xml version="1.0" encoding="UTF-8"?><sst xmlns="http://schemas.openxmlformats.org/'
+                       'spreadsheetml/2006/main">' + shared + "</sst>")
+    return buf.getvalue()
+
+
+SHARED = ('<si><t>Point</t></si><si><t>X (mm)</t></si><si><t>Y (mm)</t></si><si><t>Z (mm)</t></si>'
+          '<si><r><t>ER</t></r><r><rPr><b/></rPr><t>S1</t></r></si>'
+          '<si><t xml:space="preserve"> P&amp;2 </t><rPh sb="0" eb="1"><t>ignored</t></rPh></si>')
+
+
+def test_excel_style_sheet_with_shared_strings_and_gaps(tmp_path):
+    sheet = ('<row r="1" spans="1:4"><c r="A1" s="1" t="s"><v>0</v></c><c r="B1" s="1" t="s"><v>1</v></c>'
+             '<c r="C1" t="s"><v>2</v></c><c r="D1" t="s"><v>3</v></c></row>'
+             '<row r="3" spans="1:4" x14ac:dyDescent="0.25"><c r="A3" t="s"><v>4</v></c><c r="B3" s="2"><v>1.5'
+             '</v></c><c r="C3"><f>B3*2</f><v>3</v></c><c r="D3" s="2"><v>-2.5E-3</v></c></row>'
+             '<row r="4"><c r="A4" t="s"><v>5</v></c><c r="B4"><v>10</v></c><c r="D4"><v>7</v></c>'
+             '<c r="C4" t="str"><v>oops</v></c></row>')
+    raw = handmade(sheet, SHARED)
+    with pytest.raises(xlsxsheet.Unsupported):  # C4 after D4: not the simple form, openpyxl reads it
+        list(xlsxsheet.open_book(raw).rows("Points"))
+    sheet = sheet.replace('<c r="D4"><v>7</v></c><c r="C4" t="str"><v>oops</v></c>',
+                          '<c r="C4" t="str"><v>8</v></c><c r="D4"><v>7</v></c>')
+    raw = handmade(sheet, SHARED)
+    same(raw, "Points")
+    assert direct_rows(raw, "Points")[2] == ["ERS1", 1.5, 3, -0.0025]
+    path = tmp_path / "w.xlsx"
+    path.write_bytes(raw)
+    r = read_export(str(path), ImportOptions())
+    assert r.names == ("ERS1", "P&2") and r.xyz.tolist() == [[1.5, 3.0, -0.0025], [10.0, 8.0, 7.0]]
+    prov = r.observation(0).provenance("z")
+    assert (prov.sheet, prov.line, prov.column, prov.text) == ("Points", 3, 4, "-0.0025")
+
+
+@pytest.mark.parametrize("sheet", [
+    '<x:row r="1"><x:c r="A1"><x:v>1</x:v></x:c></x:row>',          # a namespace prefix
+    '<row r="1"><c r="A1" t="d"><v>2024-01-01T00:00:00</v></c></row>',  # ISO date cell
+    '<row r="1"><c r="A1" t="inlineStr"><is><r><t>a</t></r></is></c></row>',  # rich inline text
+    '<row r="1"><c t="s"><v>0</v></c></row>',                        # no cell reference
+    '<row r="1"><c r="A1" t="s"><v>99</v></c></row>',                # bad shared string index
+    '<row r="2"><c r="A2"><v>1</v></c></row><row r="1"><c r="A1"><v>1</v></c></row>',  # disorder
+    '<row r="1"><c r="A1"><v>' + "9" * 5000 + '</v></c></row>',       # an int Python will not read
+    '<row r="1"><c r="A1" t="inlineStr"><is><t>&nbsp;</t></is></c></row>',  # an undefined entity
+])
+def test_anything_else_goes_to_openpyxl(sheet):
+    with pytest.raises(xlsxsheet.Unsupported):
+        list(xlsxsheet.open_book(handmade(sheet, SHARED)).rows("Points"))
