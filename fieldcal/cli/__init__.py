@@ -14,10 +14,16 @@ import tempfile
 import time
 import traceback
 
-import typer
+# Start-up (docs/startup-and-import.md): fieldcal's linear algebra is small (3x3 frames, a few
+# hundred unknowns at most), where BLAS worker threads spin for more CPU than they save. Cap
+# them at one before numpy is first imported, unless the user set them.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from fieldcal import __version__
-from fieldcal.errors import FieldcalError
+import typer  # noqa: E402
+
+from fieldcal import __version__  # noqa: E402
+from fieldcal.errors import FieldcalError  # noqa: E402
 
 # Command modules, each exposing ``register(app)``. Order is the order in --help.
 COMMAND_MODULES = (
@@ -119,12 +125,37 @@ def report_error(exc: FieldcalError) -> int:
     return exc.exit_code
 
 
+_click_command = None
+
+
+def _command():
+    """The click command tree of ``app``, built once per process.
+
+    Start-up (docs/startup-and-import.md): every ``--help`` flag that was not given would
+    otherwise reach the command with the value None, and typer builds a pydantic validator
+    for it (importing pydantic, about 60 ms) just to coerce that None; with a default of False
+    a ``--help`` of any subcommand needs no pydantic at all.
+    """
+    global _click_command
+    if _click_command is None:
+        cmd = typer.main.get_command(app)
+        stack = [cmd]
+        while stack:
+            c = stack.pop()
+            opt = c.get_help_option(c.context_class(c))
+            if opt is not None and opt.default is None:
+                opt.default = False
+            stack.extend(getattr(c, "commands", {}).values())
+        _click_command = cmd
+    return _click_command
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point. Exit codes: 0 ok, 1 failed check, 2 bad input, 3 internal error."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     try:
-        rc = app(args=args, prog_name="fieldcal", standalone_mode=False)
+        rc = _command().main(args=args, prog_name="fieldcal", standalone_mode=False)
     except FieldcalError as exc:
         if debug:
             traceback.print_exc()

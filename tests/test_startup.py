@@ -1,0 +1,66 @@
+"""Start-up: what a command imports (no timings here; bench/bench_cli_startup.py times them)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("numpy", "scipy", "openpyxl", "pydantic")
+
+
+def loaded_after(argv: list[str], env_extra: dict | None = None, cwd=None) -> dict:
+    code = ("import json, os, sys\nfrom fieldcal.cli import main\n"
+            f"rc = main({argv!r})\n"
+            "print(json.dumps({'rc': rc, 'loaded': [m for m in sys.modules if m.split('.')[0] in "
+            f"{HEAVY!r}], 'blas': os.environ.get('OPENBLAS_NUM_THREADS')}}))\n")
+    env = dict(os.environ)
+    env.pop("OPENBLAS_NUM_THREADS", None)
+    env.update(env_extra or {})
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=120, cwd=cwd)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def command_paths() -> list[list[str]]:
+    import typer
+
+    from fieldcal.cli import app
+
+    out = []
+
+    def walk(c, path):
+        for name, sub in sorted(getattr(c, "commands", {}).items()):
+            out.append(path + [name])
+            walk(sub, path + [name])
+
+    walk(typer.main.get_command(app), [])
+    return out
+
+
+@pytest.mark.parametrize("path", command_paths(), ids=" ".join)
+def test_help_of_every_command_imports_no_heavy_module(path):
+    out = loaded_after(path + ["--help"])
+    assert out["rc"] == 0 and out["loaded"] == []
+
+
+def test_blas_threads_capped_unless_the_user_chose():
+    assert loaded_after(["--version"])["blas"] == "1"
+    assert loaded_after(["--version"], {"OPENBLAS_NUM_THREADS": "4"})["blas"] == "4"
+
+
+def test_small_xlsx_export_is_read_without_openpyxl(tmp_path):
+    import openpyxl
+
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    ws.append(["Point", "X (mm)", "Y (mm)", "Z (mm)"])
+    for i in range(4):
+        ws.append([f"P{i}", i * 100.0, i * 50.0 + 1, 3.0 * i])
+    wb.save(tmp_path / "e.xlsx")
+    out = loaded_after(["import", str(tmp_path / "e.xlsx"), "--json"])
+    assert out["rc"] == 0 and "openpyxl" not in out["loaded"] and "scipy" not in out["loaded"]
