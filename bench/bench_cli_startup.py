@@ -1,7 +1,18 @@
-"""Start-up time of `fieldcal --help` and `fieldcal --version` (issue 2 target: median <= 0.15 s).
+"""Start-up and single-command times as a user waits for them; prints one JSON object.
 
-Prints one JSON object. The reference is `python -c "import typer"` in the same run.
-Usage: python bench/bench_cli_startup.py [--repeat 21]
+Measured as processes (wall clock median and CPU seconds, user + system, of the child):
+- ``fieldcal --help``, ``--version`` and ``--help`` of every command and sub-command
+  (target: each median <= 0.15 s), and which heavy modules ``--help`` loads (none);
+- ``fieldcal verify`` of the demo's signed report with its keyring (target <= 0.15 s);
+- a fresh ``fieldcal run`` of the demo campaign (exports and campaign.yaml copied into an empty
+  folder each time; target <= 0.35 s);
+- beside them, in the same run, ``python -c "import typer"`` and ``python -c pass``.
+
+Python's bytecode cache is used as an installed package uses it: ``PYTHONDONTWRITEBYTECODE`` is
+removed from the children's environment and every command runs once before it is timed. On a
+shared machine figures are inflated; compare with the references of the same run.
+
+Usage: python bench/bench_cli_startup.py [--repeat 11] [--quick]
 """
 
 from __future__ import annotations
@@ -13,39 +24,97 @@ import shutil
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
+HEAVY = ("numpy", "scipy", "openpyxl", "pydantic")
 
-def median_wall(cmd: list[str], repeat: int) -> dict:
-    times = []
-    for _ in range(repeat):
+
+def env() -> dict:
+    e = dict(os.environ)
+    e.pop("PYTHONDONTWRITEBYTECODE", None)
+    return e
+
+
+def measure(cmd: list[str], repeat: int, prepare=None, ok=(0,)) -> dict:
+    walls, cpus = [], []
+    for i in range(repeat + 1):  # the first run warms the bytecode and file caches
+        if prepare:
+            prepare()
         t0 = time.perf_counter()
-        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
-        times.append(time.perf_counter() - t0)
-    return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times), "n": repeat}
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env())
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        err = proc.stderr.read().decode(errors="replace")
+        proc.stderr.close()
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        if proc.returncode not in ok:
+            raise SystemExit(f"{' '.join(cmd)} exited {proc.returncode}: {err.strip()[-500:]}")
+        if i:
+            walls.append(wall)
+            cpus.append(usage.ru_utime + usage.ru_stime)
+    return {"median_s": round(statistics.median(walls), 4), "min_s": round(min(walls), 4),
+            "cpu_median_s": round(statistics.median(cpus), 4), "n": repeat}
+
+
+def command_paths(fc_py: list[str]) -> list[list[str]]:
+    code = ("import typer\nfrom fieldcal.cli import app\ncmd = typer.main.get_command(app)\n"
+            "out = []\ndef walk(c, path):\n    for name, sub in sorted(getattr(c, 'commands', {}).items()):\n"
+            "        out.append(path + [name]); walk(sub, path + [name])\nwalk(cmd, [])\n"
+            "import json; print(json.dumps(out))")
+    return json.loads(subprocess.run(fc_py + ["-c", code], capture_output=True, text=True, env=env(),
+                                     check=True).stdout)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=21)
+    ap.add_argument("--repeat", type=int, default=11)
+    ap.add_argument("--quick", action="store_true", help="time only a few --help pages")
     args = ap.parse_args()
-    exe = shutil.which("fieldcal", path=os.path.dirname(sys.executable)) or shutil.which("fieldcal")
+    exe = shutil.which("fieldcal", path=os.path.dirname(sys.executable))
     fc = [exe] if exe else [sys.executable, "-m", "fieldcal"]
     heavy = subprocess.run(
-        [sys.executable, "-c", "import sys; from fieldcal.cli import main; main(['--help']);"
-         "print('\\n'.join(m for m in ('numpy','scipy','openpyxl') if m in sys.modules))"],
-        capture_output=True, text=True,
-    ).stdout
-    result = {
-        "benchmark": "cli_startup",
-        "target_median_s": 0.15,
-        "python": sys.version.split()[0],
-        "fieldcal_help": median_wall(fc + ["--help"], args.repeat),
-        "fieldcal_version": median_wall(fc + ["--version"], args.repeat),
-        "reference_import_typer": median_wall([sys.executable, "-c", "import typer"], args.repeat),
-        "heavy_modules_loaded_by_help": [m for m in heavy.split("\n")[-5:] if m in ("numpy", "scipy", "openpyxl")],
+        [sys.executable, "-c", "import sys; from fieldcal.cli import main; main(['run', '--help']);"
+         "print('\\n'.join(m for m in %r if m in sys.modules))" % (HEAVY,)],
+        capture_output=True, text=True, env=env()).stdout.split("\n")
+    paths = command_paths([sys.executable])
+    if args.quick:
+        paths = [p for p in paths if p[0] in ("run", "verify", "import", "campaign")]
+    result: dict = {
+        "benchmark": "cli_startup", "python": sys.version.split()[0],
+        "caveat": "wall clock on a shared machine: compare with the references of the same run",
+        "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
+        "reference_python_pass": measure([sys.executable, "-c", "pass"], args.repeat),
+        "reference_import_typer": measure([sys.executable, "-c", "import typer"], args.repeat),
+        "fieldcal_help": measure(fc + ["--help"], args.repeat),
+        "fieldcal_version": measure(fc + ["--version"], args.repeat),
+        "heavy_modules_loaded_by_run_help": [m for m in heavy if m in HEAVY],
+        "help": {},
     }
-    result["pass"] = max(result["fieldcal_help"]["median_s"], result["fieldcal_version"]["median_s"]) <= 0.15
+    for p in paths:
+        result["help"][" ".join(p)] = measure(fc + p + ["--help"], args.repeat)
+    worst = max(result["help"].values(), key=lambda r: r["median_s"])
+    result["help_worst"] = {"command": next(k for k, v in result["help"].items() if v is worst), **worst}
+    with tempfile.TemporaryDirectory() as tmp:
+        demo = os.path.join(tmp, "demo")
+        subprocess.run(fc + ["demo", "--out", demo], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       check=True, env=env())
+        report = os.path.join(demo, "report.xlsx")
+        result["verify"] = measure(fc + ["verify", report, "--keyring", os.path.join(demo, "keyring.yaml")],
+                                   args.repeat)
+        fresh = os.path.join(tmp, "fresh")
+
+        def prepare():
+            shutil.rmtree(fresh, ignore_errors=True)
+            os.makedirs(fresh)
+            shutil.copytree(os.path.join(demo, "exports"), os.path.join(fresh, "exports"))
+            shutil.copy(os.path.join(demo, "campaign.yaml"), fresh)
+
+        result["run_fresh_demo"] = measure(fc + ["run", fresh], args.repeat, prepare, ok=(0, 1))
+    result["targets_s"] = {"help": 0.15, "verify": 0.15, "run_fresh_demo": 0.35}
+    result["pass"] = {"help": result["help_worst"]["median_s"] <= 0.15,
+                      "verify": result["verify"]["median_s"] <= 0.15,
+                      "run_fresh_demo": result["run_fresh_demo"]["median_s"] <= 0.35}
     print(json.dumps(result, indent=1))
 
 
