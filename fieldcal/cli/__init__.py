@@ -10,7 +10,6 @@ from __future__ import annotations
 import importlib
 import os
 import sys
-import tempfile
 import time
 import traceback
 
@@ -109,6 +108,8 @@ if app.registered_callback is not None:
 
 
 def _crash_log(exc: BaseException) -> str:
+    import tempfile  # only when crashing: not on every command's start-up path
+
     folder = os.environ.get("FIELDCAL_CRASH_DIR") or tempfile.gettempdir()
     path = os.path.join(folder, f"fieldcal-crash-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}.log")
     with open(path, "w", encoding="utf-8") as fh:
