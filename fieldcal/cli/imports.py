@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from typing import List, Optional
 
 import typer
@@ -114,14 +115,20 @@ def render(result) -> None:
 
 
 def _summary(result, stderr: bool = False) -> None:
+    lines = [f"points {len(set(result.names))}  rounds {len(result.round_numbers())}  "
+             f"stations {len(result.station_names())}  units {result.units} (shown in mm)  "
+             f"format {result.format}: {result.reason}"]
+    if result.frame:
+        lines.append(f"frame {result.frame}")
+    warnings = [f"warning: {w}" for w in result.warnings]
+    if stderr:  # plain lines: --csv needs no rich console (start-up, docs/startup-and-import.md)
+        sys.stderr.write("".join(line + "\n" for line in lines + warnings))
+        return
     from fieldcal.cli._output import console
 
-    out = console(stderr=stderr)
-    out.print(f"points {len(set(result.names))}  rounds {len(result.round_numbers())}  "
-              f"stations {len(result.station_names())}  units {result.units} (shown in mm)  "
-              f"format {result.format}: {result.reason}", markup=False)
-    if result.frame:
-        out.print(f"frame {result.frame}", markup=False)
+    out = console()
+    for line in lines:
+        out.print(line, markup=False)
     err = console(stderr=True)
-    for w in result.warnings:
-        err.print(f"warning: {w}", markup=False)
+    for w in warnings:
+        err.print(w, markup=False)

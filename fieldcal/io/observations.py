@@ -144,7 +144,7 @@ class ImportResult:
         return self.files[0].raw
 
     def round_numbers(self) -> list[int]:
-        return [int(r) for r in np.unique(self.rounds)]
+        return sorted(set(self.rounds.tolist()))  # (np.unique would import numpy.ma: start-up)
 
     def station_names(self) -> list[str]:
         return list(dict.fromkeys(self.stations))
