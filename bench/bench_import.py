@@ -102,16 +102,27 @@ def make_xlsx(path: str, rows: int) -> None:
     wb.save(path)
 
 
+def _env() -> dict:
+    e = dict(os.environ)
+    e.pop("PYTHONDONTWRITEBYTECODE", None)  # as an installed package runs: bytecode cached
+    return e
+
+
 def wall(cmd: list[str], repeat: int) -> dict:
-    times = []
+    """Wall seconds and CPU seconds (user + system of the child) of ``repeat`` runs."""
+    times, cpus = [], []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+        _, status, usage = os.wait4(proc.pid, 0)
         times.append(time.perf_counter() - t0)
-        if proc.returncode != 0:
-            raise SystemExit(f"{' '.join(cmd)} failed: {proc.stderr.strip()}")
+        cpus.append(usage.ru_utime + usage.ru_stime)
+        err = proc.stderr.read().decode(errors="replace")
+        proc.stderr.close()
+        if os.waitstatus_to_exitcode(status) != 0:
+            raise SystemExit(f"{' '.join(cmd)} failed: {err.strip()}")
     return {"min_s": round(min(times), 4), "median_s": round(statistics.median(times), 4),
-            "all_s": [round(t, 4) for t in times]}
+            "all_s": [round(t, 4) for t in times], "cpu_min_s": round(min(cpus), 4)}
 
 
 def library_part(tmp: str, rows: int) -> dict:
@@ -182,12 +193,15 @@ def main() -> None:
             if name == "xlsx":
                 net = r["min_s"] - commands["fieldcal_3_rows"]["min_s"]
                 r["rows_per_s_without_startup"] = round(rows / net) if net > 0 else None
+                cpu = r["cpu_min_s"] - commands["fieldcal_3_rows"]["cpu_min_s"]
+                r["cpu_rows_per_s_without_startup"] = round(rows / cpu) if cpu > 0 else None
                 r["target_rows_per_s"] = 100_000
                 r["ok"] = (r["rows_per_s_without_startup"] or 0) >= 100_000
             else:
                 r["target_s"] = 0.6
                 r["ok"] = r["min_s"] <= 0.6
                 r["ratio_to_baseline"] = round(r["min_s"] / commands["baseline_stdlib_csv"]["min_s"], 2)
+                r["cpu_ratio_to_baseline"] = round(r["cpu_min_s"] / commands["baseline_stdlib_csv"]["cpu_min_s"], 2)
             commands[name] = r
         out["commands"] = commands
     print(json.dumps(out, indent=1))
