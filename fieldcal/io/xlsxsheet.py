@@ -21,6 +21,7 @@ from __future__ import annotations
 import io
 import re
 import zipfile
+import zlib
 from dataclasses import dataclass
 
 from fieldcal.errors import InputError
@@ -54,6 +55,11 @@ MAX_COLUMN = 16_384
 
 class Unsupported(Exception):
     """This workbook needs the general reader (openpyxl)."""
+
+
+# a member that cannot be read: the general reader reports the damage
+_ZIP_ERRORS = (KeyError, zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError,
+               NotImplementedError, RuntimeError)
 
 
 def _unescape(text: str) -> str:
@@ -90,9 +96,11 @@ def _xml(zf: zipfile.ZipFile, name: str):
     from defusedxml import ElementTree
 
     try:
-        return ElementTree.fromstring(zf.read(name))
-    except KeyError:
-        raise Unsupported(f"no {name}") from None
+        data = zf.read(name)
+    except _ZIP_ERRORS:
+        raise Unsupported(f"no readable {name}") from None
+    try:
+        return ElementTree.fromstring(data)
     except Exception:  # noqa: BLE001 - any parse problem: let the general reader report it
         raise Unsupported(f"bad {name}") from None
 
@@ -117,8 +125,8 @@ class Book:
         that is missing in the file comes as an empty list, as openpyxl gives it."""
         try:
             data = self.zf.read(self.parts[sheet])
-        except KeyError:
-            raise Unsupported("no sheet part") from None
+        except _ZIP_ERRORS:
+            raise Unsupported("sheet part") from None
         if b"<!" in data[:4096] and (b"<!DOCTYPE" in data or b"<!ENTITY" in data):
             raise Unsupported("DTD")
         try:
