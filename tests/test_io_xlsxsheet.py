@@ -148,3 +148,38 @@ def test_excel_style_sheet_with_shared_strings_and_gaps(tmp_path):
 def test_anything_else_goes_to_openpyxl(sheet):
     with pytest.raises(xlsxsheet.Unsupported):
         list(xlsxsheet.open_book(handmade(sheet, SHARED)).rows("Points"))
+
+
+CELL_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                        st.floats(allow_nan=True, allow_infinity=True, width=64),
+                        st.sampled_from(["", " ", "P1", "1.5", "1,5", "abc", "  7 "]))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                HealthCheck.function_scoped_fixture])
+@given(rows=st.lists(st.tuples(st.one_of(st.sampled_from(["A", "B", 7, 8.0, None, ""]), st.text(alphabet="ab1 ,.", max_size=3)),
+                               CELL_VALUES, CELL_VALUES, CELL_VALUES, CELL_VALUES), min_size=1, max_size=5))
+def test_bulk_columns_equal_the_row_by_row_reading(tmp_path, monkeypatch, rows):
+    from fieldcal.errors import FieldcalError
+    from fieldcal.io import xlsx
+
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    ws.append(["Point", "X (mm)", "Y (mm)", "Z (mm)", "sx (mm)"])
+    for r in rows:
+        ws.append(list(r))
+    path = tmp_path / "b.xlsx"
+    wb.save(path)
+
+    def outcome():
+        try:
+            res = read_export(str(path), ImportOptions())
+        except FieldcalError as exc:
+            return ("error", exc.one_line())
+        obs = [res.observation(i) for i in range(len(res))]
+        return ("ok", res.names, res.xyz.tobytes(), None if res.sigma is None else res.sigma.tobytes(),
+                [(o.provenance("x"), o.provenance("sx")) for o in obs])
+
+    fast = outcome()
+    monkeypatch.setattr(xlsx, "_fast_columns", lambda data, index: None)
+    assert outcome() == fast

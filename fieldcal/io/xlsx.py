@@ -148,6 +148,7 @@ def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
 
 _NUMBER_TYPES = frozenset((int, float))
 _SIGMA_EMPTY = frozenset((int, float, type(None)))
+_NAME_TYPES = frozenset((str, int, float, bool))
 
 
 def _fast_columns(data, index):
@@ -155,9 +156,13 @@ def _fast_columns(data, index):
     column, or None when some cell needs the row-by-row check (which names it)."""
     get = {r: [values[i] if i < len(values) else None for _, values in data] for r, i in index.items()}
     names = get["name"]
-    if not all(type(v) is str for v in names):
+    kinds = set(map(type, names))
+    if kinds == {str}:
+        names = [v.strip() for v in names]
+    elif kinds <= _NAME_TYPES:  # numbered points (101, 102 ...): as the row-by-row reading names them
+        names = [_text(v).strip() for v in names]
+    else:
         return None
-    names = [v.strip() for v in names]
     if "" in names:
         return None
     nums = np.full((len(data), 6), np.nan)
