@@ -223,6 +223,19 @@ def load(path) -> tuple[object, dict]:
     return data, lines
 
 
+class _PlainDumper(yaml.SafeDumper):
+    """Writes a value shared by two places twice, never as an anchor and alias (which
+    :func:`load` refuses)."""
+
+    def ignore_aliases(self, data) -> bool:
+        return True
+
+
+def dump(data, **options) -> str:
+    """YAML text of ``data`` that :func:`load` reads back: safe types only, no aliases."""
+    return yaml.dump(data, Dumper=_PlainDumper, **options)
+
+
 def line_of(lines: dict, loc) -> int | None:
     """The line of the deepest known prefix of loc (pydantic error locations included)."""
     loc = tuple(loc)

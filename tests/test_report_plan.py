@@ -2,6 +2,8 @@
 steps carry the parameters the run used (campaign-wide ones shared) and it refuses what the
 run refuses."""
 
+import copy
+
 import pytest
 import yaml
 
@@ -22,7 +24,8 @@ def test_report_steps_carry_the_shared_origin_and_refuse_a_contradiction(tmp_pat
     origins = {(s.procedure, s.id): s.spec["origin"] for s in gather(folder).steps if "origin" in s.spec}
     assert len({p for p, _ in origins}) >= 2  # several procedures build a frame from the origin
     assert all(o == [4000.0, 0.0, 5000.0] for o in origins.values()), origins
-    data["procedures"].append(data["procedures"][1])  # a procedure listed twice
+    data["procedures"].append(copy.deepcopy(data["procedures"][1]))  # a procedure listed twice
+    # (a copy: the same object twice would be written as a YAML alias, which fieldcal refuses)
     manifest.write_text(yaml.safe_dump(data, sort_keys=False))
     with pytest.raises(RecipeError) as exc:
         gather(folder)

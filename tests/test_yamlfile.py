@@ -137,3 +137,10 @@ def test_every_yaml_file_refuses_an_alias_with_exit_2(tmp_path, capsys, what):
     err = capsys.readouterr().err
     assert rc == 2, err
     assert "aliases" in err and ":2:" in err and "Traceback" not in err
+
+
+def test_dump_writes_shared_values_out_so_load_reads_them():
+    shared = {"points": ["ERS1", "ERS2"]}
+    text = yamlfile.dump({"a": shared, "b": shared, "c": [shared["points"]] * 2}, sort_keys=False)
+    assert "&" not in text and "*" not in text
+    assert yamlfile.load_text(text, "d.yaml")[0] == {"a": shared, "b": shared, "c": [shared["points"]] * 2}

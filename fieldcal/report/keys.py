@@ -241,7 +241,7 @@ def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
 
 def export_keyring(infos, comment: str = "") -> str:
     """A keyring (YAML text) trusting ``infos`` from their creation on."""
-    import yaml
+    from fieldcal import yamlfile
 
     keys = [{"id": k.id, "name": k.name, "key_id": k.key_id,
              "public_key": base64.b64encode(k.public_key).decode(), "meanings": list(k.meanings),
@@ -251,7 +251,7 @@ def export_keyring(infos, comment: str = "") -> str:
             "# Times are UTC ISO-8601. Revoke with revoked_at + revoked_reason; never delete.\n")
     if comment:
         head += f"# {comment}\n"
-    return head + yaml.safe_dump({"keyring": 1, "keys": keys}, sort_keys=False,
+    return head + yamlfile.dump({"keyring": 1, "keys": keys}, sort_keys=False,
                                  allow_unicode=True)
 
 

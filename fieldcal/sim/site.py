@@ -87,7 +87,6 @@ def _noise(spec: NoiseSpec) -> TrackerNoise:
 
 def simulate(site: Site, out_dir) -> Path:
     """Write exports and campaign.yaml for ``site`` into ``out_dir`` (created; must be empty)."""
-    import yaml
 
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()):
@@ -131,7 +130,7 @@ def simulate(site: Site, out_dir) -> Path:
         "procedures": manifest_procs,
     }
     text = (f"# Simulated campaign written by fieldcal simulate (seed {site.seed}, noise: {noise.name}).\n"
-            + yaml.safe_dump(manifest, sort_keys=False, allow_unicode=True))
+            + yamlfile.dump(manifest, sort_keys=False, allow_unicode=True))
     atomic_write(out / "campaign.yaml", text.encode("utf-8"))
     return out
 
