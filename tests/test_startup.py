@@ -62,5 +62,19 @@ def test_small_xlsx_export_is_read_without_openpyxl(tmp_path):
     for i in range(4):
         ws.append([f"P{i}", i * 100.0, i * 50.0 + 1, 3.0 * i])
     wb.save(tmp_path / "e.xlsx")
-    out = loaded_after(["import", str(tmp_path / "e.xlsx"), "--json"])
-    assert out["rc"] == 0 and "openpyxl" not in out["loaded"] and "scipy" not in out["loaded"]
+    out = loaded_after(["import", str(tmp_path / "e.xlsx"), "--json", "--profile", "xlsx"])
+    # text options need no pydantic either (typer would import it to pass strings through)
+    assert out["rc"] == 0 and {m.split(".")[0] for m in out["loaded"]} == {"numpy"}
+
+
+def test_text_arguments_and_lists_arrive_unchanged(tmp_path, capsys):
+    from fieldcal.cli import main
+
+    a, b = tmp_path / "a b.csv", tmp_path / "é.csv"
+    a.write_text("name,x,y,z\nP1,1,2,3\nP2,4,5,6\nP3,7,8,10\n")
+    b.write_text("name,x,y,z\nP1,1,2,3\nP2,4,5,6\nP3,7,8,10\n")
+    assert main(["import", str(a), str(b), "--units", "mm", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [f["file"] for f in out["files"]] == [str(a), str(b)] and out["stations"] == ["a b", "é"]
+    assert main(["import", str(a), "--units", "furlong"]) == 2
+    assert "unknown length unit 'furlong'" in capsys.readouterr().err

@@ -140,15 +140,57 @@ def _command():
     global _click_command
     if _click_command is None:
         cmd = typer.main.get_command(app)
+        plain = _plain_text_coercion()
         stack = [cmd]
         while stack:
             c = stack.pop()
             opt = c.get_help_option(c.context_class(c))
             if opt is not None and opt.default is None:
                 opt.default = False
+            if plain is not None:
+                plain(c.params)
             stack.extend(getattr(c, "commands", {}).values())
         _click_command = cmd
     return _click_command
+
+
+def _plain_text_coercion():
+    """A setter giving text parameters (``str``, ``List[str]``) a coercion without pydantic,
+    or None when the installed typer has no such hook.
+
+    Start-up (docs/startup-and-import.md): typer (0.2x) builds a pydantic validator for every
+    parameter it coerces, so ``fieldcal verify REPORT`` or ``fieldcal import FILE`` would import
+    pydantic (about 60 ms) to pass strings through unchanged. Text needs no validation: the
+    value is returned as typer's validator would return it (a list for ``List[str]``); anything
+    else still goes through typer's own coercion. This uses typer's internal RuntimeParam: with
+    a typer that lacks it nothing is changed, only slower.
+    """
+    try:
+        from typing import List
+
+        from typer._coercion import RuntimeParam, build_runtime_param
+    except ImportError:
+        return None
+    text_types = (str, List[str], list[str])
+
+    class _Text(RuntimeParam):
+        def _coerce_value(self, value, param, ctx):
+            if isinstance(value, str):
+                return value
+            if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+                return list(value)
+            return build_runtime_param(param.type_descriptor).coerce(value, param=param, ctx=ctx)
+
+    def set_plain(params) -> None:
+        for p in params:
+            desc = getattr(p, "type_descriptor", None)
+            if (desc is None or getattr(p, "_runtime_param", False) is not None
+                    or desc.annotation not in text_types or desc.file_annotation is not None
+                    or getattr(desc.parameter_info, "parser", None) is not None):
+                continue
+            p._runtime_param = _Text(parameter_info=desc.parameter_info, annotation=desc.annotation)
+
+    return set_plain
 
 
 def main(argv: list[str] | None = None) -> int:
