@@ -50,6 +50,7 @@ ROW_RE = re.compile(r'<row r="(\d+)"[^>]*?(?:/>|>(.*?)</row>)', re.S)
 _ENTITY = re.compile(r"&(?:(amp|lt|gt|quot|apos)|#(\d+)|#x([0-9a-fA-F]+));")
 _NAMED = {"amp": "&", "lt": "<", "gt": ">", "quot": '"', "apos": "'"}
 MAX_ROWS = 1_048_576
+MAX_SHEET_BYTES = 128 * 1024 * 1024  # sheet XML read whole here (about a million rows of points)
 MAX_COLUMN = 16_384
 
 
@@ -124,6 +125,8 @@ class Book:
         """The sheet's rows from row 1 on, each a list of values (None where empty); a row
         that is missing in the file comes as an empty list, as openpyxl gives it."""
         try:
+            if self.zf.getinfo(self.parts[sheet]).file_size > MAX_SHEET_BYTES:
+                raise Unsupported("large sheet: openpyxl streams it in less memory")
             data = self.zf.read(self.parts[sheet])
         except _ZIP_ERRORS:
             raise Unsupported("sheet part") from None
