@@ -123,6 +123,7 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     line_parts = []
     for numbers, lines, block in chunks(tf, layout):
         get = _cells(lines, layout, width, needed, index, tf.path, numbers, block)
+        plain = block.isascii() and "_" not in block  # (numbers: one test per chunk, not per column)
         if decimal == "auto":
             from fieldcal.io.delimited import choose_decimal
 
@@ -134,7 +135,7 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
             col = index[role] + 1
             where = (lambda i, nb=numbers, col=col: f"{tf.path}:{nb[i]}:{col}")
             out.append(parse_column(get(role), role, where, decimal="point" if role == "round" else decimal,
-                                    optional=role in SIGMA_ROLES))
+                                    optional=role in SIGMA_ROLES, plain=plain))
         line_parts.append(numbers)
     if not line_parts:
         raise FormatError("no points in the file: no data rows", context=tf.path,

@@ -129,7 +129,7 @@ def cell_at(line: str, sep: str | None, index: int) -> tuple[int, str]:
 
 
 def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
-                 optional: bool = False) -> np.ndarray:
+                 optional: bool = False, plain: bool = False) -> np.ndarray:
     """Convert one column of number cells to float, all or nothing.
 
     cells   : the raw cell texts, one per row
@@ -137,10 +137,20 @@ def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
     where   : callable ``row_index -> context string`` (``file:line:col``) for errors
     decimal : ``point``, ``comma`` (decimal comma) or ``thousands`` (``2,698.6984``)
     optional: blank cells become NaN instead of an error
+    plain   : the caller checked that the cells' text is ASCII without '_' (the chunk they
+              came from), so a point-decimal column needs no joined copy for that test
     Returns (N,) float.
     """
     if not cells:
         return np.zeros(0)
+    if plain and decimal == "point":
+        try:
+            values = np.array(cells, dtype=float)
+            if np.isfinite(values).all():
+                return values
+        except ValueError:
+            pass
+        return _parse_slow(cells, what, where, decimal, optional)
     joined = "\n".join(cells)
     fast = joined.isascii() and "_" not in joined
     if decimal == "comma":
