@@ -3,6 +3,7 @@ to openpyxl (Unsupported); it never misreads."""
 
 from __future__ import annotations
 
+import datetime
 import io
 import zipfile
 
@@ -33,8 +34,13 @@ def direct_rows(raw: bytes, sheet: str) -> list[list]:
     return [trim(list(r)) for r in xlsxsheet.open_book(raw).rows(sheet)]
 
 
-def same(raw: bytes, sheet: str) -> None:
-    a, b = direct_rows(raw, sheet), openpyxl_rows(raw, sheet)
+def same(raw: bytes, sheet: str, may_step_aside: bool = False) -> None:
+    try:
+        a = direct_rows(raw, sheet)
+    except xlsxsheet.Unsupported:
+        assert may_step_aside
+        return
+    b = openpyxl_rows(raw, sheet)
     while a and not a[-1]:
         a.pop()
     while b and not b[-1]:
@@ -46,7 +52,8 @@ VALUES = st.one_of(
     st.none(), st.booleans(), st.integers(-10**15, 10**15),
     st.floats(allow_nan=False, allow_infinity=False, width=64),
     st.text(alphabet=st.characters(blacklist_categories=("Cs", "Cc")), max_size=8),
-    st.sampled_from(["a&b", "<x>", "'q'", '"d"', " pad ", "=1+2", "ERS1", "é"]))
+    st.sampled_from(["a&b", "<x>", "'q'", '"d"', " pad ", "=1+2", "ERS1", "é"]),
+    st.datetimes(min_value=datetime.datetime(1901, 1, 1), max_value=datetime.datetime(2099, 1, 1)))
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -59,7 +66,8 @@ def test_matches_openpyxl_on_openpyxl_workbooks(rows):
         ws.append(r)
     buf = io.BytesIO()
     wb.save(buf)
-    same(buf.getvalue(), "S & T")
+    dated = any(isinstance(v, datetime.datetime) for r in rows for v in r)
+    same(buf.getvalue(), "S & T", may_step_aside=dated)  # date cells: openpyxl makes dates
 
 
 def handmade(sheet_xml: str, shared: str | None = None) -> bytes:
@@ -183,3 +191,16 @@ def test_bulk_columns_equal_the_row_by_row_reading(tmp_path, monkeypatch, rows):
     fast = outcome()
     monkeypatch.setattr(xlsx, "_fast_columns", lambda data, index: None)
     assert outcome() == fast
+
+
+def test_date_formatted_cells_are_left_to_openpyxl(tmp_path):
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    ws.append(["Point", "X (mm)", "Y (mm)", "Z (mm)"])
+    ws.append(["P1", 1.0, 2.0, datetime.datetime(2024, 5, 1)])
+    buf = io.BytesIO()
+    wb.save(buf)
+    with pytest.raises(xlsxsheet.Unsupported, match="date"):
+        list(xlsxsheet.open_book(buf.getvalue()).rows("Sheet"))
+    assert xlsxsheet._is_date_format("yyyy-mm-dd") and xlsxsheet._is_date_format("[h]:mm")
+    assert not xlsxsheet._is_date_format("0.000") and not xlsxsheet._is_date_format('0.0" mm"')

@@ -6,11 +6,11 @@ LibreOffice, openpyxl or a tracker's own software have simple sheet XML, ``<row 
 r="A2" t="s"><v>0</v></c>...</row>``; this module reads exactly that, a whole sheet per regular
 expression pass, and gives the values openpyxl's read-only ``iter_rows(values_only=True)``
 gives (numbers as int or float by the same rule, shared and inline strings, booleans, error
-texts, formulas' cached values). Number formats are not applied: a date-formatted number
-stays a number.
+texts, formulas' cached values). A sheet with date- or time-formatted cells is left to
+openpyxl, which turns them into dates.
 
-Anything else (another namespace prefix, a DTD, rich inline text, ``t="d"`` cells, a cell
-without its reference, a bad shared-string index, a number Python cannot read) raises
+Anything else (another namespace prefix, a DTD, rich inline text, ``t="d"`` or date-formatted
+cells, a cell without its reference, a bad shared-string index, a number Python cannot read) raises
 :class:`Unsupported`, and the caller reads the workbook with openpyxl instead, so an odd file
 is never misread here: it is read the slow way. The small XML parts (workbook, relationships,
 shared strings with phonetic runs) are parsed with defusedxml.
@@ -114,12 +114,46 @@ def _text_of(si) -> str:
     return "".join(r.findtext(f"{{{_NS_MAIN}}}t") or "" for r in si.findall(f"{{{_NS_MAIN}}}r"))
 
 
+# number formats openpyxl reads as dates or times: the built-in ones, and any custom code with
+# a date or time letter outside quotes and brackets (erring towards "date" only costs speed)
+_DATE_FORMAT_IDS = frozenset((*range(14, 23), *range(27, 37), *range(45, 48), *range(50, 59)))
+_QUOTED = re.compile(r'"[^"]*"|\[[^\]]*\]|\\.')
+
+
+def _is_date_format(code: str) -> bool:
+    return bool(re.search(r"[dmyhs]", _QUOTED.sub("", code), re.I)) and code.lower() != "general"
+
+
+def _date_styles(zf: zipfile.ZipFile) -> frozenset[int]:
+    """Indices of the cell styles whose number format is a date or time."""
+    if "xl/styles.xml" not in zf.namelist():
+        return frozenset()
+    styles = _xml(zf, "xl/styles.xml")
+    custom = {}
+    for f in styles.iter(f"{{{_NS_MAIN}}}numFmt"):
+        try:
+            custom[int(f.get("numFmtId", ""))] = f.get("formatCode", "")
+        except ValueError:
+            raise Unsupported("numFmt") from None
+    xfs = styles.find(f"{{{_NS_MAIN}}}cellXfs")
+    out = set()
+    for i, xf in enumerate(xfs.findall(f"{{{_NS_MAIN}}}xf") if xfs is not None else ()):
+        try:
+            fid = int(xf.get("numFmtId", "0"))
+        except ValueError:
+            raise Unsupported("numFmtId") from None
+        if fid in custom and _is_date_format(custom[fid]) or fid not in custom and fid in _DATE_FORMAT_IDS:
+            out.add(i)
+    return frozenset(out)
+
+
 @dataclass
 class Book:
     zf: zipfile.ZipFile
     sheetnames: list[str]
     parts: dict[str, str]
     strings: list[str]
+    date_styles: frozenset = frozenset()
 
     def rows(self, sheet: str):
         """The sheet's rows from row 1 on, each a list of values (None where empty); a row
@@ -152,6 +186,9 @@ class Book:
         body = text[open_end + 1:end]
         if _BODY_RE.fullmatch(body) is None:
             raise Unsupported("sheet XML outside the simple form")
+        if self.date_styles and re.search(
+                r' s="(?:%s)"' % "|".join(map(str, sorted(self.date_styles))), body):
+            raise Unsupported("date-formatted cells: openpyxl turns them into dates")
         return self._rows(body)
 
     def _rows(self, body: str):
@@ -227,4 +264,4 @@ def open_book(raw: bytes) -> Book:
     if "xl/sharedStrings.xml" in zf.namelist():
         sst = _xml(zf, "xl/sharedStrings.xml")
         strings = [_text_of(si) for si in sst.iter(f"{{{_NS_MAIN}}}si")]
-    return Book(zf, names, parts, strings)
+    return Book(zf, names, parts, strings, _date_styles(zf))
