@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from fieldcal.campaign.manifest import StationData
 from fieldcal.errors import RecipeError
-from fieldcal.procedure import yamlsrc
+from fieldcal import yamlfile
 
 
 class _Strict(BaseModel):
@@ -78,7 +78,7 @@ class NetworkFile(_Strict):
 
 
 def load_network_file(path: str) -> tuple[NetworkFile, dict]:
-    data, lines = yamlsrc.load(path)
+    data, lines = yamlfile.load(path)
     if not isinstance(data, dict):
         raise RecipeError("network.yaml must be a mapping (network, instrument, stations, datum)",
                           context=f"{path}:1")
@@ -87,9 +87,9 @@ def load_network_file(path: str) -> tuple[NetworkFile, dict]:
     try:
         return NetworkFile.model_validate(data), lines
     except ValidationError as exc:
-        raise yamlsrc.pydantic_error(exc, str(path), lines) from None
+        raise yamlfile.pydantic_error(exc, str(path), lines) from None
 
 
 def where(path: str, lines: dict, *loc) -> str:
-    line = yamlsrc.line_of(lines, loc)
+    line = yamlfile.line_of(lines, loc)
     return f"{path}:{line}" if line else str(path)
