@@ -348,7 +348,7 @@ def test_two_writers_keep_one_chain(db):
         t.join()
     assert errors == []
     with Store.open(db) as s:
-        assert s.verify() == [] and len(s.audit_entries()) == 31
+        assert s.verify() == [] and len(s.audit_entries()) == 32  # 2 schema versions + 30
 
 
 def test_writer_waits_for_lock(db):

@@ -97,25 +97,44 @@ def check_chain(entries: list[AuditEntry]) -> list[str]:
     return problems
 
 
-def cross_check(kind: str, records: dict[Any, dict], entries: list[AuditEntry],
-                action: str, id_key: str) -> list[str]:
-    """Every record must match the detail of the audit entry that created it.
+def cross_check(kind: str, records: dict[Any, tuple[dict, str | None]],
+                entries: list[AuditEntry], action: str, id_key: str,
+                legacy: tuple[str, ...] = ()) -> list[str]:
+    """Every record must match the audit entry that created it, every column of it.
 
-    records : id -> the detail recomputed from the tables now
+    records : id -> (the detail recomputed from the row now, the row's actor or None).
+              The actor is compared with the entry's own (hash-chained) actor.
+    legacy  : time keys older versions of fieldcal left out of the detail; for such an
+              entry the row's time must lie between the previous entry and this one (the
+              row was written in the same transaction, just before its entry).
     """
-    logged: dict[Any, dict] = {}
+    logged: dict[Any, AuditEntry] = {}
+    by_seq = {e.seq: e for e in entries}
     problems = []
     for e in entries:
         if e.action == action and e.detail.get(id_key) is not None:
             if e.detail[id_key] in logged:
                 problems.append(f"{kind} {e.detail[id_key]}: recorded twice in the audit trail")
-            logged[e.detail[id_key]] = e.detail
-    for rid, detail in records.items():
-        if rid not in logged:
+            logged[e.detail[id_key]] = e
+    for rid, (detail, actor) in records.items():
+        e = logged.get(rid)
+        if e is None:
             problems.append(f"{kind} {rid}: no audit entry records it")
-        elif canonical_json(logged[rid]) != canonical_json(detail):  # NaN-safe comparison
+            continue
+        want = detail
+        for k in legacy:
+            if k in detail and k not in e.detail:
+                want = {x: v for x, v in want.items() if x != k}
+                prev = by_seq.get(e.seq - 1)
+                t = str(detail[k])
+                if t > e.created_at or (prev is not None and t < prev.created_at):
+                    problems.append(f"{kind} {rid}: {k} {t} lies outside the time of its "
+                                    "audit entry (altered)")
+        if canonical_json(e.detail) != canonical_json(want):  # NaN-safe comparison
             problems.append(f"{kind} {rid}: content differs from its audit entry (altered)")
+        if actor is not None and actor != e.actor:
+            problems.append(f"{kind} {rid}: actor {actor!r} differs from its audit entry's "
+                            f"{e.actor!r} (altered)")
     for rid in logged.keys() - records.keys():
         problems.append(f"{kind} {rid}: in the audit trail but missing from the store")
     return problems
-

@@ -15,7 +15,7 @@ import json
 from typing import Any
 
 from fieldcal import __version__
-from fieldcal.errors import StoreError
+from fieldcal.errors import IntegrityError, StoreError
 from fieldcal.store import audit as au
 from fieldcal.store import records as rec
 from fieldcal.store.connection import Connection
@@ -103,10 +103,12 @@ class Store(Connection):
             if c.execute(f"SELECT 1 FROM supersessions WHERE {col} = ?", (target,)).fetchone():
                 raise StoreError(f"{table[:-1].replace('_', ' ')} {target} is already "
                                  "superseded")
+            now = au.utc_now()
             cur = c.execute(f"INSERT INTO supersessions ({col}, reason, actor, created_at) "
-                            "VALUES (?, ?, ?, ?)", (target, reason, actor, au.utc_now()))
+                            "VALUES (?, ?, ?, ?)", (target, reason, actor, now))
             self._audit_tx(c, actor, "supersede", {"supersession_id": cur.lastrowid,
-                                                   col: target, "reason": reason})
+                                                   col: target, "reason": reason,
+                                                   "created_at": now})
 
     # -- levels, step runs, fields, meta ---------------------------------------------
     def add_level(self, procedure: str, station: str, up: list[float], source: str,
@@ -217,55 +219,80 @@ class Store(Connection):
         """Set a campaign property (JSON-able value); a new row, the latest wins."""
         text = au.canonical_json(value)
         with self._write() as c:
+            now = au.utc_now()
             mid = c.execute("INSERT INTO meta (key, value, actor, created_at) VALUES "
-                            "(?, ?, ?, ?)", (key, text, actor, au.utc_now())).lastrowid
-            self._audit_tx(c, actor, "meta_set",
-                           {"meta_id": mid, "key": key, "value": json.loads(text)})
+                            "(?, ?, ?, ?)", (key, text, actor, now)).lastrowid
+            self._audit_tx(c, actor, "meta_set", {"meta_id": mid, "key": key,
+                                                  "value": json.loads(text), "created_at": now})
 
     def meta_get(self, key: str, default: Any = None) -> Any:
-        row = self._q1("SELECT value FROM meta WHERE key = ? ORDER BY id DESC LIMIT 1", (key,))
-        return default if row is None else json.loads(row[0])
+        row = self._q1("SELECT id, value FROM meta WHERE key = ? ORDER BY id DESC LIMIT 1",
+                       (key,))
+        return default if row is None else rec.json_value(row[1], f"meta {row[0]} ({key})",
+                                                           "value")
 
     def verify(self) -> list[str]:
-        """Every problem found, [] when sound: integrity_check, foreign keys, triggers, raw
-        blobs re-hashed, the audit chain, and every record against its audit entry."""
+        """Every problem found, [] when sound: integrity_check, foreign keys, the schema
+        (tables, indexes and triggers, by their SQL), raw blobs re-hashed, the audit chain and
+        its anchors (head file, checkpoints), and every record, every column, against its
+        audit entry. Damage that cannot even be read is one problem, never an exception."""
         try:
             with self._read() as c:
                 entries = self._audit_entries(c)
                 return self._base_checks(c, entries) + self._record_checks(c, entries)
         except StoreError as exc:
             return [str(exc)]
+        except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError,
+                RecursionError) as exc:  # bit flips that pass quick_check
+            return [f"the store cannot be read: {type(exc).__name__}: {exc} (it is damaged; "
+                    "restore it from a backup)"]
+
+    def require_intact(self) -> None:
+        """Raise IntegrityError (exit 1) naming what is altered unless verify() is clean:
+        run, report, sign and verify --campaign call it before relying on the store."""
+        problems = self.verify()
+        if problems:
+            more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+            raise IntegrityError("the store was altered or damaged: " + "; ".join(problems[:3])
+                                 + more, context=str(self.path),
+                                 hint="fieldcal campaign verify lists every problem; restore "
+                                      "fieldcal.db from a backup")
 
     @staticmethod
     def _record_checks(c: Any, entries: list[au.AuditEntry]) -> list[str]:
         obs: dict[int, list[ObservationRow]] = {}
         for o in rec.read_observations(c, "", ()):
             obs.setdefault(o.import_id, []).append(o)
-        raw = {r[0]: {"sha256": r[0], "filename": r[1], "size": r[2], "created_at": r[3]}
+        raw = {r[0]: ({"sha256": r[0], "filename": r[1], "size": r[2], "created_at": r[3]},
+                      None)
                for r in c.execute("SELECT sha256, filename, size, created_at FROM raw_files")}
         sup = {}
-        for sid, iid, rid, reason in c.execute("SELECT id, import_id, step_run_id, reason "
-                                               "FROM supersessions"):
+        for sid, iid, rid, reason, actor, at in c.execute(
+                "SELECT id, import_id, step_run_id, reason, actor, created_at FROM supersessions"):
             key = "import_id" if iid is not None else "step_run_id"
-            sup[sid] = {"supersession_id": sid, key: iid if iid is not None else rid,
-                        "reason": reason}
-        meta = {m: {"meta_id": m, "key": k, "value": json.loads(v)}
-                for m, k, v in c.execute("SELECT id, key, value FROM meta")}
-        versions = {v: {"version": v, "tool_version": t}
-                    for v, t in c.execute("SELECT version, tool_version FROM schema_version")}
+            sup[sid] = ({"supersession_id": sid, key: iid if iid is not None else rid,
+                         "reason": reason, "created_at": at}, actor)
+        meta = {m: ({"meta_id": m, "key": k, "value": rec.json_value(v, f"meta {m} ({k})",
+                                                                      "value"),
+                     "created_at": at}, actor)
+                for m, k, v, actor, at in c.execute(
+                    "SELECT id, key, value, actor, created_at FROM meta")}
+        versions = {v: ({"version": v, "tool_version": t, "applied_at": at}, None)
+                    for v, t, at in c.execute(
+                        "SELECT version, tool_version, applied_at FROM schema_version")}
         checks = [
-            ("schema version", versions, "schema_migrated", "version"),
-            ("raw file", raw, "raw_file", "sha256"),
-            ("import", {i.id: rec.import_detail(i, obs.get(i.id, []))
-                        for i in rec.read_imports(c, "", ())}, "import", "import_id"),
-            ("supersession", sup, "supersede", "supersession_id"),
-            ("level", {lv.id: rec.level_detail(lv) for lv in rec.read_levels(c, "", ())},
-             "level", "level_id"),
-            ("step run", {r.id: rec.step_detail(r) for r in rec.read_steps(c, "", ())},
-             "step_run", "step_run_id"),
-            ("field", {f.id: rec.field_detail(f) for f in rec.read_fields(c, "", ())},
-             "publish_field", "field_id"),
-            ("meta", meta, "meta_set", "meta_id"),
+            ("schema version", versions, "schema_migrated", "version", ("applied_at",)),
+            ("raw file", raw, "raw_file", "sha256", ()),
+            ("import", {i.id: (rec.import_detail(i, obs.get(i.id, [])), i.actor)
+                        for i in rec.read_imports(c, "", ())}, "import", "import_id", ()),
+            ("supersession", sup, "supersede", "supersession_id", ("created_at",)),
+            ("level", {lv.id: (rec.level_detail(lv), lv.actor)
+                       for lv in rec.read_levels(c, "", ())}, "level", "level_id", ()),
+            ("step run", {r.id: (rec.step_detail(r), r.actor)
+                          for r in rec.read_steps(c, "", ())}, "step_run", "step_run_id", ()),
+            ("field", {f.id: (rec.field_detail(f), None) for f in rec.read_fields(c, "", ())},
+             "publish_field", "field_id", ()),
+            ("meta", meta, "meta_set", "meta_id", ("created_at",)),
         ]
-        return [p for kind, records, action, key in checks
-                for p in au.cross_check(kind, records, entries, action, key)]
+        return [p for kind, records, action, key, legacy in checks
+                for p in au.cross_check(kind, records, entries, action, key, legacy)]

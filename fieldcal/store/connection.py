@@ -2,9 +2,10 @@
 
 ``Connection`` owns one sqlite3 connection (autocommit mode, explicit transactions), used
 from one thread. Opening runs ``PRAGMA quick_check``, switches to WAL with
-synchronous=FULL and foreign keys on, and migrates the schema. Each write is one
-BEGIN IMMEDIATE transaction that appends its own audit entry and is committed before the
-call returns. ``Store`` (campaign.py) builds the domain API on top.
+synchronous=FULL and foreign keys on, and migrates the schema (read-only opening does none
+of that). Each write is one BEGIN IMMEDIATE transaction that appends its own audit entry and
+is committed before the call returns; the head file beside the store then moves forward
+(anchors.py). ``Store`` (campaign.py) builds the domain API on top. docs/records.md.
 """
 
 from __future__ import annotations
@@ -13,14 +14,17 @@ import hashlib
 import json
 import os
 import sqlite3
+import urllib.parse
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Self
 
 from fieldcal import __version__
 from fieldcal.errors import IntegrityError, StoreError
+from fieldcal.store import anchors
 from fieldcal.store import audit as au
 from fieldcal.store import migrations
+from fieldcal.store import records as rec
 from fieldcal.store.audit import AuditEntry
 
 DB_FILENAME = "fieldcal.db"
@@ -36,30 +40,100 @@ class Connection:
     def __init__(self, conn: sqlite3.Connection, path: Path) -> None:
         self._conn: sqlite3.Connection | None = conn
         self.path = path
+        self.readonly = False
+        self._head_of: Path | None = path  # the store whose head file commits update
+        self._new_head: tuple[int, str] | None = None
 
     @classmethod
-    def open(cls, path: str | os.PathLike, create: bool = False) -> Self:
-        """Open (or with ``create=True`` create) the store; quick_check, then migrate."""
+    def open(cls, path: str | os.PathLike, create: bool = False,
+             readonly: bool = False) -> Self:
+        """Open (or with ``create=True`` create) the store; quick_check, then migrate.
+
+        ``readonly=True`` opens without writing anything (no WAL set-up, no migration, no
+        head file), so checks work on a full disk or a read-only copy."""
         p = Path(path)
         if p.is_dir():
             raise StoreError("expected the store file, got a folder", context=str(p),
                              hint=f"pass {p / DB_FILENAME}")
-        if not p.exists() and not create:
+        lost = anchors.lost_history(p)
+        if lost:
+            raise IntegrityError(lost, context=str(p),
+                                 hint="restore fieldcal.db from a backup (never start over "
+                                      "in this folder: its records are referenced)")
+        if not p.exists() and (not create or readonly):
             raise StoreError("no campaign store here", context=str(p),
                              hint="check the path, or create the campaign first")
         if not p.parent.is_dir():
             raise StoreError("the folder of the store does not exist", context=str(p))
+        if not p.exists():
+            cls._create(p)
         try:
-            conn = sqlite3.connect(str(p), isolation_level=None, timeout=BUSY_TIMEOUT_S)
+            conn = cls._connect(p, readonly)
         except sqlite3.Error as exc:
             raise StoreError(f"cannot open the store: {exc}", context=str(p)) from exc
         st = cls(conn, p)
+        st.readonly = readonly
         try:
             st._setup()
         except BaseException:
             conn.close()
             raise
         return st
+
+    @staticmethod
+    def _connect(p: Path, readonly: bool) -> sqlite3.Connection:
+        if not readonly:
+            return sqlite3.connect(str(p), isolation_level=None, timeout=BUSY_TIMEOUT_S)
+        uri = "file:" + urllib.parse.quote(str(p.resolve()))
+        try:
+            conn = sqlite3.connect(uri + "?mode=ro", uri=True, isolation_level=None,
+                                   timeout=BUSY_TIMEOUT_S)
+            conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            return conn
+        except sqlite3.OperationalError:
+            if Path(f"{p}-wal").exists():
+                raise
+        # no -wal file: every commit is in the main file, which can be read as immutable
+        # (a WAL database needs its -shm file, which a full disk may not let SQLite make)
+        return sqlite3.connect(uri + "?mode=ro&immutable=1", uri=True, isolation_level=None)
+
+    @classmethod
+    def _create(cls, p: Path) -> None:
+        """A new store, complete with its schema, renamed into place: so a ``fieldcal.db``
+        that is empty or has no schema was never left by fieldcal (anchors.lost_history)."""
+        tmp = p.with_name(f".{p.name}.{os.getpid()}.new")
+        try:
+            conn = sqlite3.connect(str(tmp), isolation_level=None)
+            st = cls(conn, tmp)
+            st.readonly = False
+            st._head_of = None  # the temp file has no head file; open() writes it
+            try:
+                with st._write() as c:
+                    st._migrate(c)
+            finally:
+                conn.close()
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            try:
+                os.link(tmp, p)  # never replaces a store another process just created
+            except FileExistsError:
+                pass
+            dfd = os.open(p.parent, os.O_RDONLY)
+            try:
+                os.fsync(dfd)
+            finally:
+                os.close(dfd)
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot create the store: {exc}", context=str(p)) from exc
+        except OSError as exc:
+            raise StoreError(f"cannot create the store: {exc}", context=str(p)) from exc
+        finally:
+            for q in (tmp, *(Path(f"{tmp}-{x}") for x in ("journal", "wal", "shm"))):
+                if q.exists():
+                    q.unlink()
 
     def _setup(self) -> None:
         c = self._c()
@@ -69,18 +143,37 @@ class Connection:
             if bad != ["ok"]:
                 raise IntegrityError("the store is corrupt (quick_check): " + "; ".join(bad[:5]),
                                      context=str(self.path), hint="restore it from a backup")
+            version = migrations.check_header(c)
+            if version == 0:
+                raise IntegrityError("the store has no fieldcal schema: the campaign's "
+                                     "history is lost (fieldcal never leaves a store without "
+                                     "one)", context=str(self.path),
+                                     hint="restore fieldcal.db from a backup")
+            if self.readonly:
+                c.execute("PRAGMA query_only = 1")
+                return
             mode = c.execute("PRAGMA journal_mode = WAL").fetchone()[0]
             if mode != "wal":
                 raise StoreError(f"cannot use WAL journal mode (got {mode})",
                                  context=str(self.path), hint="keep the store on a local disk")
             c.execute("PRAGMA synchronous = FULL")
             c.execute("PRAGMA foreign_keys = ON")
+        except StoreError as exc:
+            if not exc.context:
+                exc.context = str(self.path)
+            raise
         except sqlite3.Error as exc:
             raise self._err(exc) from exc
-        with self._write() as c:
-            for v in migrations.migrate(c, au.utc_now(), __version__):
-                self._audit_tx(c, "fieldcal", "schema_migrated",
-                               {"version": v, "tool_version": __version__})
+        if version < migrations.LATEST:
+            with self._write() as c:
+                self._migrate(c)
+        self._update_head()
+
+    def _migrate(self, c: sqlite3.Connection) -> None:
+        now = au.utc_now()
+        for v in migrations.migrate(c, now, __version__):
+            self._audit_tx(c, "fieldcal", "schema_migrated",
+                           {"version": v, "tool_version": __version__, "applied_at": now})
 
     def close(self) -> None:
         if self._conn is not None:
@@ -103,7 +196,7 @@ class Connection:
         if isinstance(exc, (UnicodeEncodeError, OverflowError)):  # lone surrogate, huge int
             return StoreError(f"value cannot be stored: {text}", context=str(self.path))
         if isinstance(exc, sqlite3.DatabaseError) and (
-                "malformed" in text or "not a database" in text):
+                "malformed" in text or "not a database" in text or "decode" in text):
             return IntegrityError(f"the store is corrupt: {text}", context=str(self.path),
                                   hint="restore it from a backup")
         return StoreError(f"store refused the operation: {text}", context=str(self.path))
@@ -112,24 +205,67 @@ class Connection:
     def _write(self) -> Iterator[sqlite3.Connection]:
         """One BEGIN IMMEDIATE transaction; committed on success, rolled back otherwise."""
         c = self._c()
+        if self.readonly:
+            raise StoreError("the store was opened read-only", context=str(self.path))
         try:
             c.execute("BEGIN IMMEDIATE")
         except sqlite3.Error as exc:
             raise self._err(exc) from exc
+        self._new_head = None
         try:
             yield c
             c.execute("COMMIT")
         except BaseException as exc:
+            self._new_head = None
             if c.in_transaction:
                 c.execute("ROLLBACK")
             if isinstance(exc, _DB_ERRORS):
                 raise self._err(exc) from exc
             raise
+        if self._new_head is not None:
+            self._update_head()
+
+    def _update_head(self) -> None:
+        """Move the head file forward to the chain's head, after a commit (anchors.py).
+
+        Never backwards, and never away from a head the store no longer holds: that is the
+        evidence ``verify`` reports. A failure to write it loses nothing committed, so it
+        is a warning, not an error."""
+        self._new_head = None
+        if self._head_of is None:
+            return
+        try:
+            with anchors.locked(self._head_of):
+                row = self._c().execute("SELECT seq, hash, created_at FROM audit ORDER BY seq "
+                                        "DESC LIMIT 1").fetchone()
+                if row is None:
+                    return
+                try:
+                    cur = anchors.read_head(self._head_of)
+                except ValueError:
+                    return  # unreadable: left for verify to report
+                if cur is not None and (cur.seq >= row[0] or
+                                        not self._has_entry(cur.seq, cur.hash)):
+                    return
+                anchors.write_head(self._head_of, anchors.Head(row[0], row[1], row[2]))
+        except (OSError, sqlite3.Error) as exc:
+            import sys
+
+            sys.stderr.write(f"warning: {self._head_of}: cannot update the head file ({exc}); "
+                             "the records are committed\n")
+
+    def _has_entry(self, seq: int, h: str) -> bool:
+        return self._c().execute("SELECT 1 FROM audit WHERE seq = ? AND hash = ?",
+                                 (seq, h)).fetchone() is not None
 
     @contextmanager
     def _read(self) -> Iterator[sqlite3.Connection]:
-        """A read snapshot (deferred transaction) so several queries agree."""
+        """A read snapshot (deferred transaction) so several queries agree; inside an open
+        snapshot (``snapshot()``) it reads in that one."""
         c = self._c()
+        if c.in_transaction:
+            yield c
+            return
         try:
             c.execute("BEGIN")
             try:
@@ -138,6 +274,11 @@ class Connection:
                 c.execute("COMMIT")
         except _DB_ERRORS as exc:
             raise self._err(exc) from exc
+
+    def snapshot(self):
+        """One read transaction for several calls: ``with st.snapshot(): ...`` (a report
+        reads the whole store as of one moment, whatever a concurrent run commits)."""
+        return self._read()
 
     def _q1(self, sql: str, args: tuple = ()) -> tuple | None:
         try:
@@ -155,6 +296,7 @@ class Connection:
         h = au.entry_hash(prev, seq, now, actor, action, json.loads(text))
         c.execute("INSERT INTO audit VALUES (?, ?, ?, ?, ?, ?, ?)",
                   (seq, prev, now, actor, action, text, h))
+        self._new_head = (seq, h)
         return h
 
     def audit(self, actor: str, action: str, detail: dict) -> str:
@@ -165,9 +307,10 @@ class Connection:
             return self._audit_tx(c, actor, action, detail)
 
     def _audit_entries(self, c: sqlite3.Connection) -> list[AuditEntry]:
-        return [AuditEntry(r[0], r[1], r[2], r[3], r[4], json.loads(r[5]), r[6]) for r in
-                c.execute("SELECT seq, prev_hash, created_at, actor, action, detail, hash "
-                          "FROM audit ORDER BY seq")]
+        return [AuditEntry(r[0], r[1], r[2], r[3], r[4],
+                           rec.json_value(r[5], f"audit entry {r[0]}", "detail"), r[6])
+                for r in c.execute("SELECT seq, prev_hash, created_at, actor, action, detail, "
+                                   "hash FROM audit ORDER BY seq")]
 
     def audit_entries(self) -> list[AuditEntry]:
         with self._read() as c:
@@ -186,16 +329,18 @@ class Connection:
                if r[0] != "ok"]
         out += [f"foreign key: {t} row {rowid} refers to a missing {parent} row"
                 for t, rowid, parent, _ in c.execute("PRAGMA foreign_key_check")]
-        have = {r[0] for r in c.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'")}
-        out += [f"append-only trigger {t} is missing (the store was tampered with)"
-                for t in sorted(migrations.expected_triggers() - have)]
         version = migrations.current_version(c)
-        if version != migrations.LATEST:
+        out += migrations.schema_problems(c, version)
+        if version != migrations.LATEST and not self.readonly:
             out.append(f"schema version {version}, expected {migrations.LATEST}")
         for sha, size, data in c.execute("SELECT sha256, size, data FROM raw_files"):
             if hashlib.sha256(data).hexdigest() != sha or len(data) != size:
                 out.append(f"raw file {sha}: its bytes do not match their SHA-256 (altered)")
-        return out + au.check_chain(entries)
+        out += au.check_chain(entries)
+        if self._head_of is not None:
+            by_seq = {e.seq: e.hash for e in entries}
+            out += anchors.problems(self._head_of, lambda seq, h: by_seq.get(seq) == h)
+        return out
 
     def backup(self, dest_path: str | os.PathLike) -> None:
         """Copy with the sqlite backup API, integrity_check the copy, then rename it in."""

@@ -1,6 +1,8 @@
 """Schema of the campaign store and its migrations.
 
-Every table is STRICT and append-only: BEFORE UPDATE / BEFORE DELETE triggers abort. A
+Every table is STRICT and append-only: BEFORE UPDATE / BEFORE DELETE triggers abort, and
+(from version 2) a BEFORE INSERT trigger refuses a row whose key exists, so no REPLACE
+conflict resolution can delete one (docs/records.md). A
 correction is a new row (``supersessions``, a newer ``fields`` or ``meta`` row). Floats sit
 in ``ANY`` columns constrained to ``typeof() = 'real'``: they are stored as 8-byte REAL,
 but without REAL affinity, which would write -0.0 as the integer 0 and lose its sign.
@@ -88,14 +90,74 @@ V1 = [
     f"PRAGMA application_id = {APPLICATION_ID}",
 ] + [stmt for table in APPEND_ONLY for stmt in _append_only(table)]
 
+# The unique keys of each table. ``INSERT OR REPLACE`` (or a REPLACE conflict clause) on
+# one of them would delete the existing row without firing its BEFORE DELETE trigger, so a
+# BEFORE INSERT trigger refuses any new row whose key is already taken: it fires before
+# the conflict is resolved, whatever the statement's conflict clause (docs/records.md).
+UNIQUE_KEYS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "schema_version": (("version",),), "meta": (("id",),), "raw_files": (("sha256",),),
+    "imports": (("id",),), "observations": (("id",),), "levels": (("id",),),
+    "step_runs": (("id",),), "fields": (("id",),), "field_points": (("field_id", "pos", "k"),),
+    "supersessions": (("id",), ("import_id",), ("step_run_id",)),
+    "audit": (("seq",), ("hash",)),
+}
+
+
+def _no_replace(table: str) -> str:
+    cond = " OR ".join("(" + " AND ".join(f"{c} = NEW.{c}" for c in key) + ")"
+                       for key in UNIQUE_KEYS[table])
+    return (f"CREATE TRIGGER {table}_no_replace BEFORE INSERT ON {table} "
+            f"WHEN EXISTS (SELECT 1 FROM {table} WHERE {cond}) BEGIN "
+            f"SELECT RAISE(ABORT, 'fieldcal store is append-only: a {table} row with this key "
+            "exists and is never replaced'); END")
+
+
+V2 = [_no_replace(t) for t in APPEND_ONLY]
+
 # version -> statements. Add a new version at the end; never edit an applied one.
-MIGRATIONS: dict[int, list[str]] = {1: V1}
+MIGRATIONS: dict[int, list[str]] = {1: V1, 2: V2}
 LATEST = max(MIGRATIONS)
+_SCHEMAS: dict[int, dict[tuple[str, str], str | None]] = {}
 
 
-def expected_triggers() -> set[str]:
-    """Names of the append-only triggers a healthy store has."""
-    return {f"{t}_no_{v}" for t in APPEND_ONLY for v in ("update", "delete")}
+def expected_schema(version: int) -> dict[tuple[str, str], str | None]:
+    """(type, name) -> SQL of every table, index and trigger a store of ``version`` has,
+    as SQLite keeps them in sqlite_master (built once on an in-memory database)."""
+    if version not in _SCHEMAS:
+        mem = sqlite3.connect(":memory:", isolation_level=None)
+        try:
+            for v in range(1, version + 1):
+                for stmt in MIGRATIONS[v]:
+                    mem.execute(stmt)
+            _SCHEMAS[version] = schema_of(mem)
+        finally:
+            mem.close()
+    return _SCHEMAS[version]
+
+
+def schema_of(conn: sqlite3.Connection) -> dict[tuple[str, str], str | None]:
+    return {(t, n): sql for t, n, sql in conn.execute(
+        "SELECT type, name, sql FROM sqlite_master WHERE name NOT LIKE 'sqlite_%'")}
+
+
+def schema_problems(conn: sqlite3.Connection, version: int) -> list[str]:
+    """Every table, index or trigger that is missing, altered (its SQL, so a trigger replaced
+    by a same-named no-op shows) or added, against the schema of ``version``."""
+    if version not in MIGRATIONS:
+        return []
+    want, have = expected_schema(version), schema_of(conn)
+    out = []
+    for (typ, name), sql in sorted(want.items()):
+        if (typ, name) not in have:
+            out.append(f"schema: {typ} {name} is missing (the store was tampered with)")
+        elif have[(typ, name)] != sql:
+            out.append(f"schema: {typ} {name} differs from the expected SQL (the store was "
+                       "tampered with)")
+    for typ, name in sorted(have.keys() - want.keys()):
+        out.append(f"schema: unexpected {typ} {name} (not created by fieldcal)")
+    if conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
+        out.append("schema: the application id is not fieldcal's")
+    return out
 
 
 def current_version(conn: sqlite3.Connection) -> int:
@@ -107,8 +169,9 @@ def current_version(conn: sqlite3.Connection) -> int:
     return conn.execute("SELECT coalesce(max(version), 0) FROM schema_version").fetchone()[0]
 
 
-def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
-    """Apply the missing versions inside the caller's transaction; return them."""
+def check_header(conn: sqlite3.Connection) -> int:
+    """The schema version of an existing database (0: no tables at all); StoreError when it
+    is another program's database or newer than this fieldcal."""
     version = current_version(conn)
     if version == 0:
         if conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]:
@@ -119,6 +182,12 @@ def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
     if version > LATEST:
         raise StoreError(f"the store has schema version {version}, this fieldcal knows up "
                          f"to {LATEST}", hint="upgrade fieldcal to open this campaign")
+    return version
+
+
+def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
+    """Apply the missing versions inside the caller's transaction; return them."""
+    version = check_header(conn)
     applied = []
     for v in range(version + 1, LATEST + 1):
         for stmt in MIGRATIONS[v]:

@@ -14,7 +14,7 @@ import sqlite3
 from dataclasses import dataclass
 from typing import Any
 
-from fieldcal.errors import StoreError
+from fieldcal.errors import IntegrityError, StoreError
 from fieldcal.store.audit import digest, float_key
 
 
@@ -137,7 +137,8 @@ def read_steps(c: sqlite3.Connection, where: str, args: tuple) -> list[StepRun]:
            "r.result, r.actor, r.created_at, r.tool_version, s.id, s.reason "
            "FROM step_runs r LEFT JOIN supersessions s ON s.step_run_id = r.id "
            f"{where} ORDER BY r.id")
-    return [StepRun(*r[:6], json.loads(r[6]), *r[7:]) for r in c.execute(sql, args)]
+    return [StepRun(*r[:6], json_value(r[6], f"step run {r[0]}", "result"), *r[7:])
+            for r in c.execute(sql, args)]
 
 
 def read_fields(c: sqlite3.Connection, where: str, args: tuple) -> list[FieldRow]:
@@ -148,8 +149,19 @@ def read_fields(c: sqlite3.Connection, where: str, args: tuple) -> list[FieldRow
         for p, v in c.execute("SELECT point, value FROM field_points WHERE field_id = ? "
                               "ORDER BY pos, k", (r[0],)):
             pts.setdefault(p, []).append(v)
-        out.append(FieldRow(r[0], r[1], r[2], json.loads(r[3]), pts, r[4], r[5]))
+        out.append(FieldRow(r[0], r[1], r[2], json_value(r[3], f"field {r[0]}", "provenance"),
+                            pts, r[4], r[5]))
     return out
+
+
+def json_value(text: Any, what: str, column: str) -> Any:
+    """A JSON column decoded; a damaged value is an IntegrityError naming its row."""
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError, RecursionError) as exc:
+        raise IntegrityError(f"{what}: its {column} is not valid JSON: the store is damaged "
+                             f"or was altered ({type(exc).__name__})",
+                             hint="restore fieldcal.db from a backup") from None
 
 
 # The current publish of each field name: the latest whose step run is not superseded.
