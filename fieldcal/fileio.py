@@ -1,9 +1,12 @@
 """Files fieldcal writes (reports, signatures, keyrings, exports, CSV tables): a temp file in
-the same folder, fsync, rename, then fsync the folder (quality.md, Durability). One place."""
+the same folder, fsync, rename, then fsync the folder (quality.md, Durability). One place.
+And the one way input files are read (``read_input``): regular files only, size checked
+before reading, read in bounded chunks (docs/records.md, hostile input)."""
 
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Callable, Union
@@ -117,5 +120,65 @@ def fsync_dir(folder) -> None:
         os.fsync(fd)
     except OSError:
         pass
+    finally:
+        os.close(fd)
+
+
+MAX_INPUT_BYTES = 2_000_000_000
+_CHUNK = 1 << 20
+
+
+def _kind(mode: int) -> str:
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def read_input(path, max_bytes: int = MAX_INPUT_BYTES, where: str | None = None) -> bytes:
+    """The bytes of the regular file ``path``; InputError (exit 2) for anything else.
+
+    Never blocks on a FIFO (opened non-blocking, refused by its type), never reads a device,
+    checks the size before reading and reads at most ``max_bytes``. ``where`` (e.g. the
+    campaign.yaml line naming the file) becomes the context, the path then leads the message.
+    """
+    p = os.fspath(path)
+    ctx, lead = (str(p), "") if where is None else (where, f"{p}: ")
+    if "\0" in p:
+        raise InputError(f"{lead}the file name contains a NUL byte", context=ctx or repr(p))
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        fd = os.open(p, flags)
+    except FileNotFoundError:
+        raise InputError(f"{lead}file not found", context=ctx, hint="check the path") from None
+    except IsADirectoryError:
+        raise InputError(f"{lead}is a directory, not a file", context=ctx) from None
+    except OSError as exc:
+        raise InputError(f"{lead}cannot read the file: {exc.strerror}", context=ctx) from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise InputError(f"{lead}is {_kind(info.st_mode)}, not a regular file", context=ctx)
+        if info.st_size > max_bytes:
+            raise InputError(f"{lead}file is too large ({info.st_size} bytes, limit {max_bytes})",
+                             context=ctx)
+        chunks, total = [], 0
+        while True:
+            try:
+                b = os.read(fd, _CHUNK)
+            except BlockingIOError:  # pragma: no cover - regular files do not block
+                continue
+            if not b:
+                break
+            total += len(b)
+            if total > max_bytes:
+                raise InputError(f"{lead}file is too large (over {max_bytes} bytes, and growing)",
+                                 context=ctx)
+            chunks.append(b)
+        return b"".join(chunks)
+    except OSError as exc:
+        raise InputError(f"{lead}cannot read the file: {exc.strerror}", context=ctx) from None
     finally:
         os.close(fd)

@@ -88,7 +88,8 @@ def test_report_sign_verify_roundtrip(capsys, cfg, demo):
     assert rc == 0, out
     v = json.loads(out)
     assert v["valid"] and [s["meaning"] for s in v["signatures"]] == ["prepared", "approved"]
-    assert set(v) == {"valid", "report_sha256", "signatures", "problems", "warnings"} and v["warnings"] == []
+    assert set(v) == {"valid", "report_sha256", "signatures", "problems", "warnings", "notes"}
+    assert v["warnings"] == []
     with open(path, "r+b") as fh:  # tamper: one byte
         fh.seek(200)
         b = fh.read(1)

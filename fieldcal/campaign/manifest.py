@@ -14,6 +14,7 @@
             exports: [exports/out-r1.txt, exports/out-r2.txt, exports/out-r3.txt]
             format: sa
             rename: {"Point 1": ERS1}
+    allow_outside: false              # true: exports may lie outside the campaign folder
 """
 
 from __future__ import annotations
@@ -150,6 +151,8 @@ class Manifest(_Strict):
     instrument: Instrument
     procedures: list[ProcedureEntry] = Field(min_length=1)
     report: dict[str, Any] = Field(default_factory=dict)
+    # files listed outside the campaign folder are refused unless this says true
+    allow_outside: bool = False
 
 
 @dataclass(frozen=True)

@@ -24,14 +24,17 @@ def new_campaign(folder) -> Path:
     return target
 
 
-def open_store(campaign, create: bool):
+def open_store(campaign, create: bool, readonly: bool = False):
     from fieldcal.store import Store
 
-    return Store.open(campaign.store_path, create=create)
+    return Store.open(campaign.store_path, create=create, readonly=readonly)
 
 
-def run(folder, redo=(), operator_factory=None, on_step=None):
+def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=None):
     """Run a campaign end to end (resumable). Returns the RunReport.
+
+    With ``checkpoint_signer`` (a keys.Signer) the audit head is signed into the checkpoints
+    beside the store at the end, also when the run stops on an error (docs/records.md).
 
     One run per campaign at a time: a second run of the same folder waits for the first
     (an advisory lock on ``.fieldcal.lock``) and then finds its steps done.
@@ -42,8 +45,25 @@ def run(folder, redo=(), operator_factory=None, on_step=None):
     campaign = load_campaign(folder)
     with campaign_lock(campaign.folder), open_store(campaign, create=True) as store:
         clean_temps(campaign.folder)
+        store.require_intact()  # never recompute from an altered store (docs/records.md)
         operator = (operator_factory or BatchOperator)(campaign, store)
-        return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
+        try:
+            return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
+        finally:
+            if checkpoint_signer is not None:
+                from fieldcal.report.checkpoints import write_checkpoint
+
+                write_checkpoint(store, checkpoint_signer)
+
+
+def checkpoint(folder, signer) -> dict:
+    """Sign the campaign's current audit head into its checkpoints (the store checked first)."""
+    from fieldcal.report.checkpoints import write_checkpoint
+
+    campaign = load_campaign(folder)
+    with open_store(campaign, create=False) as store:
+        store.require_intact()
+        return write_checkpoint(store, signer)
 
 
 def clean_temps(folder) -> list:
@@ -109,7 +129,7 @@ def status(folder) -> tuple[object, list[StepOutcome], dict, object]:
         for loaded, _, steps in plans:
             rows += [StepOutcome.of(loaded.name, s) for s in steps]
         return campaign, rows, fields, _verdict(rows)
-    with open_store(campaign, create=False) as store:
+    with open_store(campaign, create=False, readonly=True) as store, store.snapshot():
         for loaded, _, steps in plans:
             for s in steps:
                 rows.append(StepOutcome.of(loaded.name, s, store.latest_step(loaded.name, s["id"])))
@@ -123,17 +143,29 @@ def _verdict(rows):
     return verdict((r.outcome, r.result) for r in rows)
 
 
-def verify(folder) -> tuple[object, list[str], dict]:
-    """integrity_check, foreign keys, the audit chain and the raw blobs. ([] when fine)"""
+def verify(folder, keyring=None) -> tuple[object, list[str], dict]:
+    """integrity_check, foreign keys, the schema, the audit chain and its anchors (head file,
+    signed checkpoints, checked against ``keyring`` when given), the raw blobs and every
+    record. ([] when fine.) Opens the store read-only."""
+    from fieldcal.report.checkpoints import check_checkpoints
+    from fieldcal.store import anchors
+
     campaign = load_campaign(folder)
-    if not campaign.store_path.exists():
+    if not campaign.store_path.exists() and not anchors.lost_history(campaign.store_path):
         raise StoreError("no campaign store yet", context=str(campaign.store_path), hint="fieldcal run DIR creates it")
-    with open_store(campaign, create=False) as store:
+    with open_store(campaign, create=False, readonly=True) as store, store.snapshot():
         problems = store.verify()
         info = {"audit_entries": len(store.audit_entries()), "audit_head": store.audit_head(),
                 "imports": len(store.imports(include_superseded=True)),
                 "observations": len(store.observations(include_superseded=True))}
-    return campaign, problems, info
+    cp_problems, cps = check_checkpoints(campaign.store_path, keyring)
+    try:
+        head = anchors.read_head(campaign.store_path)
+    except ValueError:
+        head = None  # reported by store.verify
+    info["head_file"] = None if head is None else {"seq": head.seq, "hash": head.hash, "at": head.at}
+    info["checkpoints"] = cps
+    return campaign, problems + cp_problems, info
 
 
 @dataclass(frozen=True)

@@ -73,17 +73,22 @@ def status_command(
 @campaign_app.command("verify")
 def verify_command(
     folder: str = typer.Argument(..., help="The campaign folder."),
+    keyring: Optional[str] = typer.Option(None, "--keyring", help="The QA keyring: signed "
+                                          "checkpoints must be signed by keys in it."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
-    """Check the store: SQLite integrity_check, foreign keys, raw blobs and the audit chain.
+    """Check the store: SQLite integrity_check, foreign keys, the schema and its triggers,
+    raw blobs, every record against the audit chain, and the chain against its anchors (the
+    head file and the signed checkpoints beside the store). Opens the store read-only.
 
     Exit 1 when anything is wrong.
 
-    Example: fieldcal campaign verify HULL-3
+    Example: fieldcal campaign verify HULL-3 --keyring qa-keyring.yaml
     """
     from fieldcal.campaign.service import verify
+    from fieldcal.report.keyring import load_keyring
 
-    campaign, problems, info = verify(folder)
+    campaign, problems, info = verify(folder, load_keyring(keyring) if keyring else None)
     if as_json:
         from fieldcal.cli._output import print_json
 
@@ -96,25 +101,69 @@ def verify_command(
             typer.echo(f"ok: {campaign.manifest.campaign}: integrity_check ok, {info['audit_entries']} audit entries "
                        f"chain ok (head {info['audit_head'][:16]}), {info['imports']} imports, "
                        f"{info['observations']} observations")
+        cps = info["checkpoints"]
+        if cps:
+            last = cps[-1]
+            typer.echo(f"{len(cps)} signed checkpoint(s); the last: entry {last['seq']} by key "
+                       f"{last['key_id']} ({last['signer']}) at {last['at']}"
+                       + ("" if keyring else " (keys not checked: pass --keyring)"))
+        if info["head_file"] is None and not cps:
+            typer.echo("note: no head file and no signed checkpoint beside the store: removal of "
+                       "the newest records cannot be detected", err=True)
     if problems:
         raise typer.Exit(1)
+
+
+@campaign_app.command("checkpoint")
+def checkpoint_command(
+    folder: str = typer.Argument(..., help="The campaign folder."),
+    key: str = typer.Option(..., "--key", help="Your key (name or key id)."),
+    key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Sign the campaign's audit head into fieldcal.db.checkpoints, so that removing records
+    or rewriting the chain afterwards shows in fieldcal campaign verify (keep a copy of the
+    checkpoints elsewhere too). fieldcal report --sign and fieldcal sign do this themselves.
+
+    Example: fieldcal campaign checkpoint HULL-3 --key jqi
+    """
+    from fieldcal.campaign.service import checkpoint
+    from fieldcal.cli.report import _signer
+
+    stmt = checkpoint(folder, _signer(key, key_dir))
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        return print_json(stmt)
+    typer.echo(f"checkpoint: audit entry {stmt['seq']} ({stmt['head'][:16]}) signed by key "
+               f"{stmt['key_id']} at {stmt['at']}")
 
 
 def run_command(
     folder: str = typer.Argument(..., help="The campaign folder (campaign.yaml inside)."),
     redo: Optional[List[str]] = typer.Option(None, "--redo", help="Redo this step (id or PROCEDURE:STEP); repeatable."),
+    checkpoint_key: Optional[str] = typer.Option(None, "--checkpoint-key", help="At the end, sign "
+                                                 "the audit head with this key (the operator's) into "
+                                                 "fieldcal.db.checkpoints."),
+    key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Run the campaign's procedures end to end without prompts; resumable.
 
-    Finished steps are not redone unless asked with --redo. Exit 1 if any acceptance fails.
+    Finished steps are not redone unless asked with --redo. Exit 1 if any acceptance fails,
+    or if the store was altered (nothing is recomputed from an altered store).
 
     Example: fieldcal run HULL-3 --json
     """
     from fieldcal.campaign.service import run
     from fieldcal.procedure.run import outcome_exit_code
 
-    report = run(folder, redo=tuple(redo or ()))
+    signer = None
+    if checkpoint_key is not None:
+        from fieldcal.cli.report import _signer
+
+        signer = _signer(checkpoint_key, key_dir)
+    report = run(folder, redo=tuple(redo or ()), checkpoint_signer=signer)
     if as_json:
         from fieldcal.cli._output import print_json
 

@@ -18,6 +18,7 @@ def register(app: typer.Typer) -> None:
     app.command("report")(report_command)
     app.command("sign")(sign_command)
     app.command("verify")(verify_command)
+    app.command("drop-unrecorded")(drop_unrecorded_command)
     app.add_typer(keys_app, name="keys")
 
 
@@ -160,11 +161,41 @@ def verify_command(
             _err(f"problem: {p}")
         for w in v.warnings:
             _err(f"warning: {w}")
+        for n in v.notes:
+            _err(f"note: {n}")
         typer.echo(f"{report}: {'VALID' if v.valid else 'NOT VALID'} (SHA-256 {v.report_sha256})")
         if not v.valid:
             typer.echo("do not rely on this report until the problems above are resolved", err=True)
     if not v.valid:
         raise typer.Exit(1)
+
+
+def drop_unrecorded_command(
+    report: str = typer.Argument(..., help="The report .xlsx (its signatures: REPORT.sig.json)."),
+    campaign: Optional[str] = typer.Option(None, "--campaign", help="The campaign folder "
+                                           "(default: the folder above the report with fieldcal.db)."),
+    reason: Optional[str] = typer.Option(None, "--reason", help="Why (kept in the audit trail)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """Remove from REPORT.sig.json every signature the campaign's audit trail does not
+    record (left by an interrupted signing, or made outside fieldcal). The removal is
+    recorded in the audit trail first; recorded signatures are never touched.
+
+    Example: fieldcal drop-unrecorded HULL-3/reports/FC-1A2B3C4D5E6F7A8B.xlsx
+    """
+    from fieldcal.report.signing import drop_unrecorded
+    from fieldcal.report import _os_user
+
+    dropped = drop_unrecorded(report, campaign, _os_user(), reason)
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        return print_json({"report": report, "dropped": dropped})
+    if not dropped:
+        typer.echo(f"{report}: every signature is recorded in the audit trail; nothing dropped")
+    for d in dropped:
+        typer.echo(f"dropped signature {d['n']}: {d['meaning'] or '?'} by key {d['key_id'] or '?'} "
+                   f"at {d['signed_at'] or '?'} (not in the audit trail)")
 
 
 @keys_app.command("new")

@@ -9,7 +9,6 @@ exact ``file:line:col`` and the text found there.
 from __future__ import annotations
 
 import hashlib
-import os
 import re
 from dataclasses import dataclass, field
 
@@ -57,20 +56,10 @@ class TextFile:
 
 
 def read_bytes(path: str) -> bytes:
-    """The file's bytes, with a clear error for a missing, unreadable or empty file."""
-    try:
-        size = os.path.getsize(path)
-        if size > MAX_TEXT_BYTES:
-            raise InputError(f"file is too large ({size} bytes)", context=str(path))
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise InputError("file not found", context=str(path), hint="check the path") from None
-    except IsADirectoryError:
-        raise InputError("is a directory, not an export file", context=str(path)) from None
-    except OSError as exc:
-        raise InputError(f"cannot read the file: {exc.strerror}", context=str(path)) from None
-    return raw
+    """The file's bytes, with a clear error for a missing, unreadable, special or huge file."""
+    from fieldcal.fileio import read_input
+
+    return read_input(path, MAX_TEXT_BYTES)
 
 
 def decode(path: str, raw: bytes) -> TextFile:

@@ -91,8 +91,11 @@ def read_sheet(ws, sheet: str, path: str, opts: ImportOptions):
 
 
 def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
+    from fieldcal.io.xlsx_check import check_workbook
+
     require_defusedxml()
     check_zip(raw, path)
+    check_workbook(raw, path)  # every sheet's cells, before any reader parses them
     import openpyxl
 
     try:
@@ -104,7 +107,17 @@ def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
         if opts.sheet is not None and opts.sheet not in names:
             raise InputError(f"no sheet {opts.sheet!r}", context=path, hint=f"sheets: {', '.join(names)}")
         chosen = [opts.sheet] if opts.sheet else names
-        found = [(s, r) for s in chosen if (r := read_sheet(wb[s], s, path, opts)) is not None]
+        found = []
+        for s in chosen:
+            try:
+                r = read_sheet(wb[s], s, path, opts)
+            except FormatError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - what check_workbook cannot foresee
+                raise FormatError(f"the sheet cannot be read ({type(exc).__name__}: "
+                                  f"{str(exc)[:120]})", context=f"{path}[{s}]") from None
+            if r is not None:
+                found.append((s, r))
     finally:
         wb.close()
     if not found:
@@ -142,7 +155,8 @@ def _table(found, path: str, opts: ImportOptions, factor: float) -> Table:
             for role in ("x", "y", "z", "sx", "sy", "sz"):
                 v = get.get(role)
                 if isinstance(v, (int, float)) and not isinstance(v, bool):
-                    nums.append(float(v) if np.isfinite(v) else np.nan)
+                    fv = float(v)  # a Python int may exceed int64: numpy needs the float
+                    nums.append(fv if np.isfinite(fv) else np.nan)
                 elif role in ("sx", "sy", "sz") and (v is None or _text(v).strip() == ""):
                     nums.append(np.nan)
                 else:

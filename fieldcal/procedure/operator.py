@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Protocol
 
 from fieldcal.errors import InputError
+from fieldcal.fileio import read_input
 
 
 class Operator(Protocol):
@@ -40,8 +41,30 @@ def export_path(campaign_folder: Path, rel_path: str) -> Path:
     return path if path.is_absolute() else campaign_folder / path
 
 
+MAX_EXPORT_BYTES = 256 * 1024 * 1024  # tracker exports are kilobytes to a few megabytes
+
+
+def listed_export(campaign_folder: Path, rel_path: str, where: str, allow_outside: bool = False) -> Path:
+    """The path of a file campaign.yaml lists, refused (exit 2, naming the line) when it lies
+    outside the campaign folder (symbolic links followed) unless the manifest says
+    ``allow_outside: true``: whatever a run imports stays in the append-only store for good."""
+    if "\0" in rel_path:
+        raise InputError(f"the file name {rel_path!r} contains a NUL byte", context=where)
+    path = export_path(campaign_folder, rel_path)
+    if not allow_outside:
+        try:
+            inside = path.resolve().is_relative_to(Path(campaign_folder).resolve())
+        except (OSError, RuntimeError, ValueError):
+            inside = False
+        if not inside:
+            raise InputError(f"{rel_path} is outside the campaign folder", context=where,
+                             hint="copy it into the campaign folder (e.g. exports/), or set "
+                                  "allow_outside: true in campaign.yaml")
+    return path
+
+
 def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, station: str, data, actor: str,
-                  where: str, dedupe: bool = True, reimport: bool = False) -> int | None:
+                  where: str, dedupe: bool = True, reimport: bool = False, allow_outside: bool = False) -> int | None:
     """Import one export file for a station, unless these bytes are already imported there.
 
     One store transaction per file: the raw bytes, the import row and all its observations.
@@ -51,12 +74,11 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
     """
     from fieldcal.io import read_export
 
-    path = export_path(campaign_folder, rel_path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
+    path = listed_export(campaign_folder, rel_path, where, allow_outside)
+    if not path.exists() and not path.is_symlink():
         raise InputError(f"export not found: {path}", context=where,
-                         hint="check the path under exports: (relative to the campaign folder)") from None
+                         hint="check the path under exports: (relative to the campaign folder)")
+    raw = read_input(path, MAX_EXPORT_BYTES, where)
     sha = hashlib.sha256(raw).hexdigest()
     current = store.imports(procedure=procedure, station=station, include_superseded=not reimport)
     if dedupe and any(imp.raw_sha256 == sha for imp in current):
@@ -216,8 +238,10 @@ class BatchOperator:
             keep, why = 0, "import options changed (format, units, profile, sheet or rename)"
         else:
             for k, rel in enumerate(data.exports[:len(done)]):
-                path = export_path(self.campaign.folder, rel)
-                if path.is_file() and hashlib.sha256(path.read_bytes()).hexdigest() != done[k].raw_sha256:
+                w = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
+                path = listed_export(self.campaign.folder, rel, w, self.campaign.manifest.allow_outside)
+                if path.is_file() and hashlib.sha256(read_input(path, MAX_EXPORT_BYTES, w)).hexdigest() \
+                        != done[k].raw_sha256:
                     keep, why = k, f"the export listed at position {k + 1} changed ({rel})"
                     break
             else:
@@ -233,7 +257,7 @@ class BatchOperator:
             w = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
             # byte-identical rounds are imported as given (dedupe=False)
             import_export(self.store, self.campaign.folder, rel, proc, station, data, self.actor, w,
-                          dedupe=False)
+                          dedupe=False, allow_outside=self.campaign.manifest.allow_outside)
 
     def distances(self, ctx, step) -> dict:
         """The station-to-station distance table named by the station's ``distances:`` entry."""
@@ -246,10 +270,10 @@ class BatchOperator:
         if rel is None:
             raise InputError(f"station {station}: no distance table", context=where,
                              hint="add distances: exports/distances.csv (from,to,distance[,sigma] in mm)")
-        path = Path(rel) if Path(rel).is_absolute() else self.campaign.folder / rel
-        if not path.is_file():
+        path = listed_export(self.campaign.folder, rel, where, self.campaign.manifest.allow_outside)
+        if not path.exists():
             raise InputError(f"distance table not found: {path}", context=where)
-        raw = path.read_bytes()
+        raw = read_input(path, MAX_EXPORT_BYTES, where)
         sha = self.store.add_raw_file(path.name, raw, actor=self.actor)
         records = read_distances(str(path))
         return {"records": [list(r) for r in records], "file": str(rel), "sha256": sha}

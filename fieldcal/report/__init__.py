@@ -84,20 +84,29 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
             raise
     sha = digest.file_sha256(path)
     content = digest.content_digest(path)
-    sig_path = None
-    if signer is not None:
-        sig_path = signing.add_signature(path, signer, meaning, content=content, sha256=sha,
-                                         signed_at=signed_at, visible=True,
-                                         supersedes=supersedes, reason=reason)
     detail = {"report_id": data.report_id, "file": path.name, "sha256": sha,
               "content_sha256": content.sha256, "basis_head": data.basis_head,
               "verdict": data.verdict, "supersedes": supersedes, "reason": reason,
               "signed_by": signer.key_id if signer else None, "meaning": meaning,
               "written_at": written_at}
-    signing.record(folder, actor or (signer.id if signer else _os_user()), "report_written", detail)
-    if signer is not None:
-        signing.record(folder, signer.id, "report_signed", signing.audit_detail(
-            data.report_id, path, sha, signer, meaning, signed_at, supersedes, reason, True))
+    sig_path = None
+    from fieldcal.campaign.manifest import STORE
+    from fieldcal.store import Store
+
+    # the audit entries first, then the signature file (docs/records.md: a kill in between
+    # leaves a recorded signature the file lacks, never a signature the campaign never saw)
+    with Store.open(Path(folder) / STORE) as st:
+        st.audit(actor or (signer.id if signer else _os_user()), "report_written", detail)
+        if signer is not None:
+            sig_path = signing.add_signature(
+                path, signer, meaning, content=content, sha256=sha, signed_at=signed_at,
+                visible=True, supersedes=supersedes, reason=reason,
+                record=lambda env: st.audit(signer.id, "report_signed", signing.audit_detail(
+                    data.report_id, path, sha, signer, meaning, signed_at, supersedes, reason,
+                    True, env)))
+            from fieldcal.report.checkpoints import write_checkpoint
+
+            write_checkpoint(st, signer)
     return ReportResult(path, data.report_id, data.campaign, data.verdict, sha,
                         content.sha256, sig_path, signer.key_id if signer else None, supersedes,
                         data.verdict_text)

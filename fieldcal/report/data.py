@@ -29,7 +29,7 @@ from fieldcal.procedure.outcome import StepOutcome
 from fieldcal.procedure.plan import plan
 from fieldcal.store.audit import canonical_json
 
-REPORT_ACTIONS = ("report_written", "report_signed")
+REPORT_ACTIONS = ("report_written", "report_signed", "signature_dropped")
 
 
 @dataclass(frozen=True)
@@ -113,11 +113,15 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
     man = campaign.manifest
     if supersedes is not None and not (reason or "").strip():
         raise InputError("an amended report needs a reason", hint="add --reason TEXT")
-    if not campaign.store_path.exists():
+    from fieldcal.store.anchors import lost_history
+
+    if not campaign.store_path.exists() and not lost_history(campaign.store_path):
         raise StoreError("no campaign store yet", context=str(campaign.store_path),
                          hint=f"fieldcal run {folder} creates it")
     plans = plan(campaign)  # the run's own loader: shared parameters, duplicates, stations
-    with Store.open(campaign.store_path) as st:
+    # one read snapshot: everything shown is as of one moment, checked first (records.md)
+    with Store.open(campaign.store_path, readonly=True) as st, st.snapshot():
+        st.require_intact()
         entries = st.audit_entries()
         if supersedes is not None:
             written = {e.detail.get("report_id") for e in entries if e.action == "report_written"}

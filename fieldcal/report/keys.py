@@ -223,10 +223,24 @@ def _unseal(sealed, passphrase: str, key_id: str, where: str):
     return Ed25519PrivateKey.from_private_bytes(raw)
 
 
+def check_private_mode(path: str) -> None:
+    """Refuse a private key file that others may read or write (as ssh does)."""
+    if os.name != "posix":  # pragma: no cover - no POSIX modes
+        return
+    try:
+        mode = os.stat(path).st_mode & 0o777
+    except OSError as exc:
+        raise SignatureError(f"cannot read the key file: {exc}", context=path) from None
+    if mode & 0o077:
+        raise SignatureError(f"the private key file has mode {mode:04o}: others can read it, so "
+                             "it is not used", context=path, hint=f"chmod 600 {path}")
+
+
 def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
     from cryptography.hazmat.primitives import serialization as ser
 
     info, doc = find_key(ref, key_dir)
+    check_private_mode(info.path)
     try:
         priv = _unseal(doc["private_key"], passphrase, info.key_id, info.path)
     except (ValueError, TypeError):

@@ -17,8 +17,12 @@ signature is over the DSSE pre-authentication encoding
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
+import os
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 from fieldcal import __version__
 from fieldcal.errors import InputError, SignatureError
@@ -85,10 +89,69 @@ def read_sig_file(path) -> dict:
     return doc
 
 
+@contextmanager
+def sig_lock(report) -> Iterator[None]:
+    """Exclusive lock (POSIX flock on ``REPORT.xlsx.sig.json.lock``) held from reading the
+    signature file to renaming its new version in: two signers at once both keep theirs."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - non-POSIX
+        yield
+        return
+    sp = sig_path_for(report)
+    lock = sp.with_name(sp.name + ".lock")
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise SignatureError(f"cannot lock the signature file: {exc}", context=str(lock)) from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def body_sha256(env: dict) -> str | None:
+    """SHA-256 of an envelope's signed statement (the bytes of its payload), or None."""
+    try:
+        return hashlib.sha256(base64.b64decode(env["payload"], validate=True)).hexdigest()
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _existing(report: Path, sha256: str) -> dict:
+    """The report's signature file (or a new one), checked to be for these bytes."""
+    sp = sig_path_for(report)
+    if not sp.exists():
+        return {"format": SIG_FORMAT, "report": report.name, "envelopes": []}
+    doc = read_sig_file(sp)
+    for env in doc["envelopes"]:
+        try:
+            subj = json.loads(base64.b64decode(env["payload"]))["subject"][0]["digest"]["sha256"]
+        except (KeyError, IndexError, TypeError, ValueError):
+            raise SignatureError("an existing signature in the file is unreadable",
+                                 context=str(sp), hint="fieldcal verify says more") from None
+        if subj != sha256:
+            raise SignatureError("the existing signatures are for other bytes than this "
+                                 "report", context=str(sp), hint="fieldcal verify REPORT")
+    return doc
+
+
+def _write_doc(report: Path, doc: dict) -> Path:
+    sp = sig_path_for(report)
+    atomic_write(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
+    return sp
+
+
 def add_signature(report, signer, meaning: str, content=None, sha256: str | None = None,
                   signed_at: str | None = None, visible: bool = False, supersedes=None,
-                  reason=None) -> Path:
-    """Sign the report's exact bytes; create or extend REPORT.sig.json (atomically)."""
+                  reason=None, record=None) -> Path:
+    """Sign the report's exact bytes; create or extend REPORT.sig.json (atomically).
+
+    ``record(envelope)`` (when given) is called with the new envelope, under the lock and
+    before the file is written: it commits the audit entry, so a signature in the file is
+    always one the campaign recorded (a kill in between leaves a recorded signature the file
+    lacks, which ``verify --campaign`` names; the signer signs again)."""
     from fieldcal.report import digest
     from fieldcal.report.keys import check_meaning
 
@@ -100,32 +163,29 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
     if not fields.get("Report id"):
         raise InputError("this workbook has no fieldcal Signature sheet with a report id",
                          context=str(report), hint="sign reports written by fieldcal report")
-    sp = sig_path_for(report)
-    doc = {"format": SIG_FORMAT, "report": report.name, "envelopes": []}
-    if sp.exists():
-        doc = read_sig_file(sp)
-        for env in doc["envelopes"]:
-            try:
-                subj = json.loads(base64.b64decode(env["payload"]))["subject"][0]["digest"]["sha256"]
-            except (KeyError, IndexError, TypeError, ValueError):
-                raise SignatureError("an existing signature in the file is unreadable",
-                                     context=str(sp), hint="fieldcal verify says more") from None
-            if subj != sha256:
-                raise SignatureError("the existing signatures are for other bytes than this "
-                                     "report", context=str(sp), hint="fieldcal verify REPORT")
-    stmt = statement(report.name, sha256, signer, meaning, signed_at or utc_now(whole_seconds=True), content,
-                     fields, supersedes, reason, visible)
-    doc["envelopes"].append(envelope(stmt, signer))
-    atomic_write(sp, (json.dumps(doc, indent=1, ensure_ascii=False) + "\n").encode())
-    return sp
+    with sig_lock(report):
+        doc = _existing(report, sha256)
+        stmt = statement(report.name, sha256, signer, meaning, signed_at or utc_now(whole_seconds=True), content,
+                         fields, supersedes, reason, visible)
+        env = envelope(stmt, signer)
+        if any(isinstance(e, dict) and e.get("payload") == env["payload"]
+               for e in doc["envelopes"]):
+            return sig_path_for(report)  # this very statement (same second) is signed already
+        if record is not None:
+            record(env)
+        doc["envelopes"].append(env)
+        return _write_doc(report, doc)
 
 
 def audit_detail(report_id, path, sha, signer, meaning, signed_at, supersedes, reason,
-                 visible) -> dict:
+                 visible, env=None) -> dict:
+    """The report_signed entry; ``statement_sha256`` names the exact signed statement, so
+    the audit lookup of ``verify --campaign`` matches the whole claim (meaning included)."""
     return {"report_id": report_id, "file": Path(path).name, "sha256": sha,
             "key_id": signer.key_id, "signer": signer.id, "name": signer.name,
             "meaning": meaning, "signed_at": signed_at, "supersedes": supersedes,
-            "reason": reason, "visible_on_signature_sheet": visible}
+            "reason": reason, "visible_on_signature_sheet": visible,
+            "statement_sha256": None if env is None else body_sha256(env)}
 
 
 def record(folder, actor: str, action: str, detail: dict) -> str:
@@ -185,6 +245,7 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
     from fieldcal.campaign.manifest import STORE
 
     with Store.open(folder / STORE) as st:
+        st.require_intact()  # never sign on the strength of an altered store
         head = fields.get("Audit-chain head") or ""
         written = {e.detail.get("sha256"): e.detail for e in st.audit_entries() if e.action == "report_written"}
         if sha not in written:
@@ -197,9 +258,58 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
         check_approval(meaning, written[sha].get("verdict"), reason, str(report))
         signed_at = utc_now(whole_seconds=True)
         sp = add_signature(report, signer, meaning, content, sha, signed_at, False,
-                           supersedes, reason)
-        st.audit(signer.id, "report_signed", audit_detail(
-            fields.get("Report id"), report, sha, signer, meaning, signed_at, supersedes,
-            reason, False))
+                           supersedes, reason, record=lambda env: st.audit(
+                               signer.id, "report_signed", audit_detail(
+                                   fields.get("Report id"), report, sha, signer, meaning,
+                                   signed_at, supersedes, reason, False, env)))
+        from fieldcal.report.checkpoints import write_checkpoint
+
+        write_checkpoint(st, signer)
     return sp, {"report_id": fields.get("Report id"), "signed_at": signed_at,
                 "supersedes": supersedes}
+
+
+def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str | None = None):
+    """Remove from REPORT.sig.json every envelope the campaign's audit trail does not record
+    (left by an interrupted signing of an older fieldcal, or made outside it); the removal
+    is itself recorded ("signature_dropped", what was removed and why) before the file is
+    rewritten. Returns the dropped envelopes' descriptions ([] when all are recorded)."""
+    from fieldcal.campaign.manifest import STORE
+    from fieldcal.report import digest
+    from fieldcal.report.verify import _recorded
+    from fieldcal.store import Store
+
+    report = Path(report)
+    sp = sig_path_for(report)
+    if not sp.exists():
+        raise InputError("this report has no signature file", context=str(sp))
+    folder = find_campaign(report, campaign)
+    sha = digest.file_sha256(report)
+    with Store.open(folder / STORE) as st, sig_lock(report):
+        st.require_intact()
+        doc = read_sig_file(sp)
+        signed = [e.detail for e in st.audit_entries() if e.action == "report_signed"
+                  and e.detail.get("sha256") == sha]
+        keep, dropped = [], []
+        for n, env in enumerate(doc["envelopes"], start=1):
+            try:
+                stmt = json.loads(base64.b64decode(env["payload"], validate=True))
+                pred, keyid = stmt["predicate"], str(env["signatures"][0]["keyid"])
+                subj = stmt["subject"][0]["digest"]["sha256"]
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError):
+                pred, keyid, subj = {}, "", None
+            bsha = body_sha256(env) if isinstance(env, dict) else None
+            if subj == sha and bsha and any(_recorded(d, sha, keyid, pred, bsha) for d in signed):
+                keep.append(env)
+                continue
+            dropped.append({"n": n, "statement_sha256": bsha, "key_id": keyid,
+                            "meaning": pred.get("meaning") if isinstance(pred, dict) else None,
+                            "signed_at": pred.get("signed_at") if isinstance(pred, dict) else None})
+        if not dropped:
+            return []
+        st.audit(actor, "signature_dropped", {"file": report.name, "sha256": sha,
+                                              "dropped": dropped, "kept": len(keep),
+                                              "reason": reason or "not recorded in the audit trail"})
+        doc["envelopes"] = keep
+        _write_doc(report, doc)
+    return dropped

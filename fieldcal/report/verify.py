@@ -14,6 +14,7 @@ import base64
 import binascii
 import json
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 
 from fieldcal.errors import InputError, SignatureError
@@ -30,6 +31,12 @@ class SigResult:
     valid: bool = True
 
 
+CLOCK_SKEW_S = 300  # a signature dated more than 5 minutes ahead of this clock is refused
+OFFLINE_NOTE = ("signing times are each signer's own claim: without --campaign a backdated "
+                "signature (e.g. by a key revoked since) cannot be proven wrong offline; pass "
+                "--campaign DIR to check every signature against the campaign's audit trail")
+
+
 @dataclass
 class Verification:
     report: str
@@ -37,6 +44,7 @@ class Verification:
     signatures: list[SigResult] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def valid(self) -> bool:
@@ -45,7 +53,8 @@ class Verification:
     def to_json(self) -> dict:
         return {"valid": self.valid, "report_sha256": self.report_sha256,
                 "signatures": [s.__dict__.copy() for s in self.signatures],
-                "problems": list(self.problems), "warnings": list(self.warnings)}
+                "problems": list(self.problems), "warnings": list(self.warnings),
+                "notes": list(self.notes)}
 
 
 def _decode(env, n: int, problems: list[str]):
@@ -105,6 +114,10 @@ def _check_key(n, pred, keyid, body, sig, keyring, res: SigResult, problems) -> 
         at = parse_time(pred["signed_at"], "signed_at")
     except SignatureError:
         return bad(f"signed_at {pred['signed_at']!r} is not a UTC time")
+    now = datetime.now(timezone.utc)
+    if (at - now).total_seconds() > CLOCK_SKEW_S:
+        bad(f"dated in the future: signed_at {pred['signed_at']} is more than "
+            f"{CLOCK_SKEW_S // 60} minutes after this computer's clock ({now:%Y-%m-%dT%H:%M:%SZ})")
     if entry.revoked_at is not None and at >= entry.revoked_at:
         why = f" ({entry.info.revoked_reason})" if entry.info.revoked_reason else ""
         bad(f"key revoked at {entry.info.revoked_at}{why}, before this signature "
@@ -172,12 +185,18 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
 
     heads = []
     visible = []  # (n, res, predicate) of signatures that claim a row on the Signature sheet
+    first: dict[bytes, int] = {}  # signed statement -> the envelope that first holds it
     for n, env in enumerate(doc["envelopes"], start=1):
         dec = _decode(env if isinstance(env, dict) else {}, n, out.problems)
         if dec is None:
             out.signatures.append(SigResult("", "", "", "", False))
             continue
         stmt, body, keyid, sig = dec
+        if body in first:  # the same signed statement twice: listed once, reported
+            out.problems.append(f"signature {n}: a duplicate of signature {first[body]} (the "
+                                "same signed statement twice: the signature file was edited)")
+            continue
+        first[body] = n
         pred = stmt["predicate"]
         res = SigResult(keyid, str(pred["signer"].get("name")), str(pred["meaning"]),
                         str(pred["signed_at"]))
@@ -185,13 +204,15 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
         _check_key(n, pred, keyid, body, sig, keyring, res, out.problems)
         _check_file(stmt, n, out.report_sha256, content, res, out.problems)
         _check_claims(n, pred, content, res, out.problems)
-        heads.append((n, res, pred.get("campaign") or {}, stmt, keyid))
+        heads.append((n, res, pred.get("campaign") or {}, stmt, keyid, body))
         if pred.get("visible_on_signature_sheet"):
             visible.append((n, res, pred, keyid))
     _check_sheet(content, visible, out.problems)
     out.warnings.extend(four_eyes([h[3]["predicate"] for h in heads]))
     if campaign is not None:
-        _check_campaign(campaign, heads, out.problems)
+        _check_campaign(campaign, heads, out.report_sha256, out.problems, out.notes)
+    else:
+        out.notes.append(OFFLINE_NOTE)
     return out
 
 
@@ -283,31 +304,69 @@ def _check_sheet(content_fn, visible, problems) -> None:
                         "but not shown on the Signature sheet")
 
 
-def _check_campaign(folder, heads, problems) -> None:
+def _recorded(entry_detail: dict, sha, keyid, pred, body_sha: str) -> bool:
+    """Whether a report_signed audit entry records this very signature: by the digest of
+    the signed statement (entries since it was recorded), else by subject, key, time and
+    meaning (older entries), so another claim made later with the same key never matches."""
+    d = entry_detail
+    if d.get("statement_sha256"):
+        return d["statement_sha256"] == body_sha
+    return (d.get("sha256"), d.get("key_id"), d.get("signed_at"), d.get("meaning")) == \
+        (sha, keyid, pred.get("signed_at"), pred.get("meaning"))
+
+
+def _check_campaign(folder, heads, file_sha, problems, notes) -> None:
+    """Against the campaign's store (checked intact first): every signature must be one the
+    audit trail records, and every signature it records for these bytes must be there."""
+    import hashlib
+
     from fieldcal.campaign.manifest import STORE
     from fieldcal.store import Store
 
-    with Store.open(Path(folder) / STORE) as st:
+    with Store.open(Path(folder) / STORE, readonly=True) as st, st.snapshot():
+        st.require_intact()
         cid = st.meta_get("campaign")
         entries = st.audit_entries()
+        hashes = {e.hash for e in entries}
         written = {e.detail.get("sha256") for e in entries if e.action == "report_written"}
-        signed = {(e.detail.get("sha256"), e.detail.get("key_id"), e.detail.get("signed_at"))
-                  for e in entries if e.action == "report_signed"}
-        for n, res, camp, stmt, keyid in heads:
+        signed = [e for e in entries if e.action == "report_signed"]
+        matched: set[int] = set()
+        for n, res, camp, stmt, keyid, body in heads:
             sha = stmt["subject"][0]["digest"].get("sha256")
+            body_sha = hashlib.sha256(body).hexdigest()
+            hit = [e for e in signed if e.detail.get("sha256") == sha and
+                   _recorded(e.detail, sha, keyid, stmt["predicate"], body_sha)]
+            matched.update(e.seq for e in hit)
             if sha not in written:
                 res.valid = False
                 problems.append(f"signature {n}: campaign mismatch: the signed file is not a report this "
                                 f"campaign's store records as written (SHA-256 {str(sha)[:16]}...)")
-            elif (sha, keyid, stmt["predicate"].get("signed_at")) not in signed:
+            elif not hit:
                 res.valid = False
                 problems.append(f"signature {n}: campaign mismatch: this signature is not in the campaign's "
-                                "audit trail (made outside fieldcal, or its time was changed)")
+                                "audit trail (made outside fieldcal, its meaning or time was changed, or "
+                                "left by a failed signing: fieldcal drop-unrecorded REPORT removes it)")
             if camp.get("id") != cid:
                 res.valid = False
                 problems.append(f"signature {n}: campaign mismatch: signed for campaign "
                                 f"{camp.get('id')!r}, the store at {folder} is {cid!r}")
-            elif not st.has_audit_hash(str(camp.get("audit_head"))):
+            elif str(camp.get("audit_head")) not in hashes:
                 res.valid = False
                 problems.append(f"signature {n}: campaign mismatch: audit head "
                                 f"{camp.get('audit_head')} is not in the store at {folder}")
+        present = [e for e in signed if e.seq in matched]
+        for e in signed:
+            if e.detail.get("sha256") == file_sha and e.seq not in matched:
+                d = e.detail
+                what = (f"the audit trail (entry {e.seq}) records '{d.get('meaning')}' by "
+                        f"{d.get('name')} (key {d.get('key_id')}, {d.get('signed_at')})")
+                again = [x for x in present if x.seq > e.seq and
+                         (x.detail.get("key_id"), x.detail.get("meaning")) ==
+                         (d.get("key_id"), d.get("meaning"))]
+                if again:
+                    notes.append(f"{what}; the signature file lacks it, and the same key signed "
+                                 f"the same meaning again later (entry {again[0].seq})")
+                else:
+                    problems.append(f"missing signature: {what} but the signature file lacks "
+                                    "it (removed, lost, or its signing was interrupted: sign "
+                                    "again)")

@@ -1,0 +1,194 @@
+"""Validation of an .xlsx workbook's parts before any reader parses them (docs/records.md).
+
+Whatever reads the cells afterwards (openpyxl, or a faster reader), these checks run first
+on the raw zip, so a hostile workbook is refused with ``file[sheet]!cell`` and exit 2:
+
+- zip members: only stored or deflated (no other compression method, no encryption);
+- every worksheet's XML is well formed (a truncated sheet names the sheet and XML line);
+- every cell reference is a valid A1 reference inside Excel's grid (XFD1048576);
+- every cell type is one Excel writes; a number cell's value is a short decimal number
+  (no 5,000-digit integers), a boolean 0 or 1, a shared string index within the table.
+"""
+
+from __future__ import annotations
+
+import io
+import posixpath
+import re
+import zipfile
+from xml.etree.ElementTree import ParseError
+
+from fieldcal.errors import FormatError
+
+NS_MAIN = "{http://schemas.openxmlformats.org/spreadsheetml/2006/main}"
+NS_REL = "{http://schemas.openxmlformats.org/officeDocument/2006/relationships}"
+NS_PKG_REL = "{http://schemas.openxmlformats.org/package/2006/relationships}"
+CELL_REF = re.compile(r"^\$?([A-Z]{1,3})\$?([1-9][0-9]{0,6})$")
+NUMBER = re.compile(r"^[ ]*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,4})?[ ]*$")
+MAX_NUMBER_CHARS = 64
+MAX_COL, MAX_ROW = 16384, 1048576
+TYPES = {None, "n", "s", "str", "inlineStr", "b", "e", "d"}
+ALLOWED_COMPRESSION = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED)
+
+
+def _col_number(letters: str) -> int:
+    n = 0
+    for ch in letters:
+        n = n * 26 + ord(ch) - 64
+    return n
+
+
+def _sheet_names(zf: zipfile.ZipFile, path: str) -> dict[str, str]:
+    """zip member -> sheet name, from the workbook and its relationships (best effort)."""
+    from defusedxml import ElementTree as ET
+
+    try:
+        wb = ET.fromstring(zf.read("xl/workbook.xml"))
+        rels = ET.fromstring(zf.read("xl/_rels/workbook.xml.rels"))
+    except (KeyError, ParseError, ValueError, OSError, zipfile.BadZipFile, EOFError,
+            NotImplementedError, RuntimeError):
+        return {}
+    except Exception:  # noqa: BLE001 - defusedxml refusals (entities, DTDs): the reader reports them
+        return {}
+    targets = {}
+    for r in rels.iter(f"{NS_PKG_REL}Relationship"):
+        t = r.get("Target") or ""
+        t = t.lstrip("/") if t.startswith("/") else posixpath.normpath(posixpath.join("xl", t))
+        targets[r.get("Id")] = t
+    out = {}
+    for s in wb.iter(f"{NS_MAIN}sheet"):
+        target = targets.get(s.get(f"{NS_REL}id"))
+        if target:
+            out[target] = s.get("name") or target
+    return out
+
+
+def check_members(raw: bytes, path: str) -> None:
+    """Refuse compression methods and encryption that an .xlsx never uses."""
+    with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+        for info in zf.infolist():
+            if info.compress_type not in ALLOWED_COMPRESSION:
+                raise FormatError(f"zip member {info.filename!r} uses compression method "
+                                  f"{info.compress_type} (an .xlsx is stored or deflated only)",
+                                  context=path)
+            if info.flag_bits & 0x1:
+                raise FormatError(f"zip member {info.filename!r} is encrypted", context=path,
+                                  hint="save the workbook without a password")
+
+
+def check_workbook(raw: bytes, path: str) -> None:
+    """Every check of the module docstring; FormatError naming ``file[sheet]!cell``."""
+    from defusedxml import ElementTree as ET
+
+    check_members(raw, path)
+    with zipfile.ZipFile(io.BytesIO(raw)) as zf:
+        names = _sheet_names(zf, path)
+        n_shared = _shared_count(zf)
+        members = [i.filename for i in zf.infolist()
+                   if i.filename.startswith("xl/worksheets/") and i.filename.endswith(".xml")]
+        for member in members:
+            sheet = names.get(member, member)
+            where = f"{path}[{sheet}]"
+            try:
+                with zf.open(member) as fh:
+                    _check_sheet(ET.iterparse(fh, events=("start", "end")), where, n_shared)
+            except ParseError as exc:
+                line, col = getattr(exc, "position", (0, 0))
+                raise FormatError(f"the sheet's XML is malformed or truncated at XML line {line}, "
+                                  f"column {col}", context=where) from None
+            except (zipfile.BadZipFile, EOFError, OSError, zlib_error()) as exc:
+                raise FormatError(f"the sheet cannot be unpacked ({type(exc).__name__}: {exc})",
+                                  context=where) from None
+            except FormatError:
+                raise
+            except ValueError as exc:  # defusedxml refusals (entities, DTDs) are ValueErrors
+                raise FormatError(f"the sheet's XML is refused ({type(exc).__name__}: {exc})",
+                                  context=where) from None
+
+
+def zlib_error():
+    import zlib
+
+    return zlib.error
+
+
+def _shared_count(zf: zipfile.ZipFile) -> int | None:
+    from defusedxml import ElementTree as ET
+
+    try:
+        with zf.open("xl/sharedStrings.xml") as fh:
+            n = 0
+            for _, el in ET.iterparse(fh, events=("end",)):
+                if el.tag == f"{NS_MAIN}si":
+                    n += 1
+                    el.clear()
+            return n
+    except KeyError:
+        return 0
+    except Exception:  # noqa: BLE001 - a broken string table is the reader's to report
+        return None
+
+
+def _check_sheet(events, where: str, n_shared: int | None) -> None:
+    row_number, next_col = 0, 1
+    for kind, el in events:
+        if el.tag == f"{NS_MAIN}row":
+            if kind == "start":
+                r = el.get("r")
+                row_number = int(r) if r is not None and r.isdigit() and len(r) < 9 \
+                    else row_number + 1
+                next_col = 1
+            else:
+                el.clear()
+            continue
+        if kind != "end" or el.tag != f"{NS_MAIN}c":
+            continue
+        ref = el.get("r")
+        if ref is not None:
+            m = CELL_REF.match(ref)
+            if not m or _col_number(m.group(1)) > MAX_COL or int(m.group(2)) > MAX_ROW:
+                raise FormatError(f"bad cell reference {ref[:40]!r} (expected A1 .. XFD1048576)",
+                                  context=f"{where}!{ref[:40]}")
+            cell = ref.replace("$", "")
+            next_col = _col_number(m.group(1)) + 1
+        else:
+            cell = f"{_letters(next_col)}{row_number}"
+            next_col += 1
+        t = el.get("t")
+        if t not in TYPES:
+            raise FormatError(f"unknown cell type {t[:20]!r}", context=f"{where}!{cell}")
+        v = el.find(f"{NS_MAIN}v")
+        text = None if v is None else (v.text or "")
+        if text is not None:
+            _check_value(t, text, f"{where}!{cell}", n_shared)
+        el.clear()
+
+
+def _check_value(t: str | None, text: str, where: str, n_shared: int | None) -> None:
+    shown = text[:20] + ("..." if len(text) > 20 else "")
+    if t in (None, "n"):
+        if len(text) > MAX_NUMBER_CHARS or not NUMBER.match(text):
+            raise FormatError(f"a number cell holds {shown!r} ({len(text)} characters), not a "
+                              "number", context=where)
+    elif t == "b" and text.strip() not in ("0", "1"):
+        raise FormatError(f"a boolean cell holds {shown!r}, not 0 or 1", context=where)
+    elif t == "s":
+        if not text.strip().isdigit() or len(text) > 12 or \
+                (n_shared is not None and int(text) >= n_shared):
+            raise FormatError(f"a shared-string cell points to {shown!r}, outside the workbook's "
+                              "string table", context=where)
+    elif t == "d":
+        from datetime import datetime
+
+        try:
+            datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
+        except ValueError:
+            raise FormatError(f"a date cell holds {shown!r}, not an ISO 8601 date", context=where) from None
+
+
+def _letters(col: int) -> str:
+    out = ""
+    while col:
+        col, rem = divmod(col - 1, 26)
+        out = chr(65 + rem) + out
+    return out
