@@ -9,7 +9,7 @@ from datetime import datetime
 from pathlib import Path
 
 from fieldcal.errors import RecipeError, SignatureError
-from fieldcal.report.keys import ID_RE, KeyInfo, key_id_of, parse_meanings, parse_time
+from fieldcal.report.keys import ID_RE, KEY_ID_RE, KeyInfo, key_id_of, parse_meanings, parse_time
 
 FIELDS = ("id", "name", "key_id", "public_key", "meanings", "valid_from", "valid_until",
           "revoked_at", "revoked_reason")
@@ -59,7 +59,18 @@ def load_keyring(path) -> Keyring:
             if e.get(k) in (None, ""):
                 raise SignatureError(f"keyring entry {i + 1} has no {k!r}", context=w)
         if not isinstance(e["id"], str) or not ID_RE.match(e["id"]):
-            raise SignatureError(f"bad key name {e['id']!r}", context=where("keys", i, "id"))
+            raise SignatureError(f"bad key name {str(e['id'])[:60]!r}", context=where("keys", i, "id"))
+        for k, ok, expected in (
+                ("name", isinstance(e["name"], str) and 0 < len(e["name"].strip()) <= 200,
+                 "the printed name (text, up to 200 characters)"),
+                ("key_id", isinstance(e["key_id"], str) and bool(KEY_ID_RE.match(e["key_id"])),
+                 "16 lower-case hex digits"),
+                ("public_key", isinstance(e["public_key"], str), "base64 text"),
+                ("revoked_reason", e.get("revoked_reason") is None or isinstance(e["revoked_reason"], str),
+                 "text or null")):
+            if not ok:
+                raise SignatureError(f"{k}: expected {expected}, got {str(e.get(k))[:60]!r}",
+                                     context=where("keys", i, k))
         try:
             pub = base64.b64decode(str(e["public_key"]), validate=True)
         except (binascii.Error, ValueError):

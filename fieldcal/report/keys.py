@@ -25,6 +25,7 @@ Retired and revoked keys stay in the keyring so old reports still verify.
 from __future__ import annotations
 
 import base64
+import binascii
 import hashlib
 import json
 import os
@@ -77,6 +78,9 @@ def key_folder(explicit=None) -> Path:
 
 
 def parse_meanings(text) -> tuple[str, ...]:
+    if not isinstance(text, (str, list, tuple)) or \
+            (not isinstance(text, str) and not all(isinstance(m, str) for m in text)):
+        raise InputError(f"meanings must be a list of {', '.join(MEANINGS)}, got {text!r}"[:200])
     items = [m.strip() for m in (text.split(",") if isinstance(text, str) else text) if m.strip()]
     bad = [m for m in items if m not in MEANINGS]
     if bad or not items:
@@ -148,15 +152,95 @@ def _info(doc: dict, path: str) -> KeyInfo:
 
 
 def _read_key_file(path: Path) -> dict:
+    from fieldcal.fileio import read_input
+
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        doc = json.loads(read_input(path, MAX_KEY_FILE_BYTES).decode("utf-8"))
+    except InputError as exc:
+        raise SignatureError(f"cannot read the key file: {exc.message}", context=str(path)) from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise SignatureError(f"cannot read the key file: {exc}", context=str(path)) from None
     need = ("format", "id", "name", "key_id", "public_key", "meanings", "private_key")
     if not isinstance(doc, dict) or doc.get("format") != KEY_FORMAT or any(k not in doc for k in need):
         raise SignatureError(f"not a fieldcal key file (expected {KEY_FORMAT} with "
                              f"{', '.join(need)})", context=str(path))
+    check_key_fields(doc, str(path))
     return doc
+
+
+MAX_KEY_FILE_BYTES = 64 * 1024
+KEY_ID_RE = re.compile(r"^[0-9a-f]{16}$")
+# scrypt bounds: n a power of two from 2^10 to 2^20, r 1..16, p 1..4, memory 128*n*r <= 1 GiB
+# (fieldcal writes n = 2^15, r = 8, p = 1: 32 MiB); beyond them a key file is refused unread.
+SCRYPT_N = (2**10, 2**20)
+SCRYPT_R = (1, 16)
+SCRYPT_P = (1, 4)
+SCRYPT_MAX_BYTES = 1 << 30
+
+
+def _field(doc: dict, key: str, where: str, ok: bool, expected: str) -> None:
+    if not ok:
+        raise SignatureError(f"key file field {key!r}: expected {expected}, got "
+                             f"{str(doc.get(key))[:60]!r}", context=where,
+                             hint="the key file was damaged or edited; use another key")
+
+
+def _b64(v, n: int | tuple[int, int]) -> bytes | None:
+    if not isinstance(v, str) or len(v) > 4096:
+        return None
+    try:
+        b = base64.b64decode(v, validate=True)
+    except (binascii.Error, ValueError):
+        return None
+    lo, hi = (n, n) if isinstance(n, int) else n
+    return b if lo <= len(b) <= hi else None
+
+
+def check_key_fields(doc: dict, where: str) -> None:
+    """Every field of a key file, with the scrypt parameters bounded (exit 2 naming it)."""
+    _field(doc, "id", where, isinstance(doc["id"], str) and bool(ID_RE.match(doc["id"])),
+           "a key name (letters, digits, '.', '_', '-')")
+    _field(doc, "name", where, isinstance(doc["name"], str) and 0 < len(doc["name"].strip()) <= 200,
+           "the printed name (text, up to 200 characters)")
+    _field(doc, "key_id", where, isinstance(doc["key_id"], str) and bool(KEY_ID_RE.match(doc["key_id"])),
+           "16 lower-case hex digits")
+    pub = _b64(doc["public_key"], 32)
+    _field(doc, "public_key", where, pub is not None, "the base64 of a raw 32-byte Ed25519 key")
+    _field(doc, "key_id", where, key_id_of(pub) == doc["key_id"], f"{key_id_of(pub)} (of its public_key)")
+    try:
+        parse_meanings(doc["meanings"])
+    except InputError:
+        _field(doc, "meanings", where, False, f"a list among {', '.join(MEANINGS)}")
+    if doc.get("created_at") is not None:
+        _field(doc, "created_at", where, isinstance(doc["created_at"], str) and _is_time(doc["created_at"]),
+               "a UTC ISO-8601 time")
+    sealed = doc["private_key"]
+    if isinstance(sealed, str):
+        _field(doc, "private_key", where, len(sealed) < 8192 and sealed.startswith("-----BEGIN"),
+               "a sealed key or an encrypted PEM")
+        return
+    _field(doc, "private_key", where, isinstance(sealed, dict), "a sealed key (a mapping)")
+    _field(sealed, "kdf", where, sealed.get("kdf") == "scrypt", "'scrypt'")
+    _field(sealed, "cipher", where, sealed.get("cipher") == "chacha20-poly1305", "'chacha20-poly1305'")
+    n, r, p = (sealed.get(k) for k in ("n", "r", "p"))
+    ints = all(isinstance(x, int) and not isinstance(x, bool) for x in (n, r, p))
+    _field(sealed, "n", where, ints and SCRYPT_N[0] <= n <= SCRYPT_N[1] and n & (n - 1) == 0,
+           f"a power of two from {SCRYPT_N[0]} to {SCRYPT_N[1]}")
+    _field(sealed, "r", where, SCRYPT_R[0] <= r <= SCRYPT_R[1], f"{SCRYPT_R[0]} to {SCRYPT_R[1]}")
+    _field(sealed, "p", where, SCRYPT_P[0] <= p <= SCRYPT_P[1], f"{SCRYPT_P[0]} to {SCRYPT_P[1]}")
+    _field(sealed, "n", where, 128 * n * r <= SCRYPT_MAX_BYTES, f"128*n*r within {SCRYPT_MAX_BYTES} bytes")
+    _field(sealed, "salt", where, _b64(sealed.get("salt"), (16, 64)) is not None, "16 to 64 base64 bytes")
+    _field(sealed, "nonce", where, _b64(sealed.get("nonce"), 12) is not None, "12 base64 bytes")
+    _field(sealed, "ciphertext", where, _b64(sealed.get("ciphertext"), 48) is not None,
+           "48 base64 bytes (the sealed 32-byte key and its tag)")
+
+
+def _is_time(v: str) -> bool:
+    try:
+        parse_time(v, "")
+    except SignatureError:
+        return False
+    return True
 
 
 def list_keys(key_dir=None) -> list[KeyInfo]:
@@ -208,7 +292,13 @@ def _unseal(sealed, passphrase: str, key_id: str, where: str):
 
     pw = (passphrase or "").encode("utf-8")
     if isinstance(sealed, str):  # keys written before scrypt sealing: PKCS#8 PBES2
-        return ser.load_pem_private_key(sealed.encode("ascii"), password=pw)
+        try:
+            return ser.load_pem_private_key(sealed.encode("ascii"), password=pw)
+        except (ValueError, TypeError):
+            raise
+        except Exception as exc:  # noqa: BLE001 - UnsupportedAlgorithm and backend errors
+            raise SignatureError(f"the key file's private key cannot be loaded ({type(exc).__name__})",
+                                 context=where) from None
     try:
         if sealed.get("kdf") != "scrypt" or sealed.get("cipher") != "chacha20-poly1305":
             raise SignatureError("unknown private key protection", context=where)
@@ -218,8 +308,15 @@ def _unseal(sealed, passphrase: str, key_id: str, where: str):
                                           key_id.encode("ascii"))
     except InvalidTag:
         raise ValueError("wrong passphrase") from None
-    except (KeyError, TypeError, ValueError) as exc:
+    except SignatureError:
+        raise
+    except (KeyError, TypeError, ValueError, OverflowError, MemoryError) as exc:
         raise SignatureError(f"the key file's private key is damaged ({type(exc).__name__})", context=where) from None
+    except BaseException as exc:  # the backend's panics are BaseExceptions: never a traceback
+        if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+            raise
+        raise SignatureError(f"the key file's private key cannot be unsealed ({type(exc).__name__})",
+                             context=where) from None
     return Ed25519PrivateKey.from_private_bytes(raw)
 
 
@@ -246,6 +343,10 @@ def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
     except (ValueError, TypeError):
         raise SignatureError(f"wrong passphrase for key {info.id} ({info.key_id}), or the key file was altered",
                              context=info.path) from None
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    if not isinstance(priv, Ed25519PrivateKey):
+        raise SignatureError("the key file's private key is not an Ed25519 key", context=info.path)
     pub = priv.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
     if key_id_of(pub) != info.key_id or pub != info.public_key:
         raise SignatureError("the key file's private and public keys do not match",
@@ -279,10 +380,16 @@ def parse_time(v, where: str) -> datetime | None:
         dt = datetime(v.year, v.month, v.day)
     else:
         try:
-            dt = datetime.fromisoformat(str(v).replace("Z", "+00:00"))
+            text = str(v)
+            if len(text) > 64:
+                raise ValueError("too long")
+            dt = datetime.fromisoformat(text.replace("Z", "+00:00"))
         except ValueError:
             raise SignatureError(f"expected a UTC ISO-8601 time such as 2024-05-01T12:00:00Z, "
                                  f"got {v!r}", context=where) from None
     if dt.tzinfo is None:
         dt = dt.replace(tzinfo=timezone.utc)
-    return dt.astimezone(timezone.utc)
+    try:
+        return dt.astimezone(timezone.utc)
+    except OverflowError:
+        raise SignatureError(f"time {v!r} is out of range", context=where) from None
