@@ -194,6 +194,36 @@ def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
     return out
 
 
+def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> None:
+    """What the schema leaves open until parameters are substituted: a key typed "a number
+    or a $parameter" (or "a list or a $parameter") must hold a number (a list) once
+    resolved, so ``rounds: three`` fails here and not in the middle of a run."""
+    import math
+    import typing
+
+    for key, f in type(model).model_fields.items():
+        args = typing.get_args(f.annotation)
+        others = [a for a in args if a not in (str, type(None))]
+        if str not in args or not others or any(typing.get_origin(a) is typing.Literal for a in others):
+            continue
+        v = step.get(key)
+        if v is None:
+            continue
+        bad = None
+        if isinstance(v, str):
+            kinds = " or ".join("an integer" if a is int else "a number" if a is float else "a list"
+                                for a in others)
+            bad = f"expected {kinds} (or a $parameter), got {v!r}"
+        elif int in others and float not in others:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() or v < 1:
+                bad = f"expected a whole number >= 1, got {v!r}"
+        elif float in others:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                bad = f"expected a finite number, got {v!r}"
+        if bad:
+            raise RecipeError(f"step '{step['id']}': {key}: {bad}", context=loaded.where(i, key))
+
+
 def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
     """Duplicate ids, unknown stations, references to missing/later steps or wrong kinds,
     points used that no measure step produces, undefined parameters."""
@@ -206,6 +236,7 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
     for i, step in enumerate(steps):
         sid = step["id"]
         where = loaded.where(i, "id")
+        check_resolved_types(loaded, i, rec.steps[i], step)
         if sid in seen:
             raise RecipeError(f"step '{sid}': id: duplicate id (first on line {loaded.step_line(seen[sid])})", context=where)
         if "station" in step and step["station"] not in rec.stations:

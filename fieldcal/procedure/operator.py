@@ -4,6 +4,7 @@ the guided session (its own module) asks a person. Both feed the same engine."""
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
 from typing import Protocol
 
@@ -41,7 +42,14 @@ def export_path(campaign_folder: Path, rel_path: str) -> Path:
     return path if path.is_absolute() else campaign_folder / path
 
 
-MAX_EXPORT_BYTES = 256 * 1024 * 1024  # tracker exports are kilobytes to a few megabytes
+MAX_EXPORT_BYTES = 256 * 1024 * 1024
+
+
+def _is_file(path: Path) -> bool:
+    try:
+        return path.is_file()
+    except (OSError, ValueError):  # e.g. a name too long: read_input says so
+        return True  # tracker exports are kilobytes to a few megabytes
 
 
 def listed_export(campaign_folder: Path, rel_path: str, where: str, allow_outside: bool = False) -> Path:
@@ -75,10 +83,13 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
     from fieldcal.io import read_export
 
     path = listed_export(campaign_folder, rel_path, where, allow_outside)
-    if not path.exists() and not path.is_symlink():
-        raise InputError(f"export not found: {path}", context=where,
-                         hint="check the path under exports: (relative to the campaign folder)")
-    raw = read_input(path, MAX_EXPORT_BYTES, where)
+    try:
+        raw = read_input(path, MAX_EXPORT_BYTES, where)
+    except InputError as exc:
+        if exc.message.endswith("file not found"):
+            raise InputError(f"export not found: {path}", context=where,
+                             hint="check the path under exports: (relative to the campaign folder)") from None
+        raise
     sha = hashlib.sha256(raw).hexdigest()
     current = store.imports(procedure=procedure, station=station, include_superseded=not reimport)
     if dedupe and any(imp.raw_sha256 == sha for imp in current):
@@ -240,7 +251,7 @@ class BatchOperator:
             for k, rel in enumerate(data.exports[:len(done)]):
                 w = self.campaign.where("procedures", ctx.index, "stations", station, "exports", k)
                 path = listed_export(self.campaign.folder, rel, w, self.campaign.manifest.allow_outside)
-                if path.is_file() and hashlib.sha256(read_input(path, MAX_EXPORT_BYTES, w)).hexdigest() \
+                if _is_file(path) and hashlib.sha256(read_input(path, MAX_EXPORT_BYTES, w)).hexdigest() \
                         != done[k].raw_sha256:
                     keep, why = k, f"the export listed at position {k + 1} changed ({rel})"
                     break
@@ -271,7 +282,7 @@ class BatchOperator:
             raise InputError(f"station {station}: no distance table", context=where,
                              hint="add distances: exports/distances.csv (from,to,distance[,sigma] in mm)")
         path = listed_export(self.campaign.folder, rel, where, self.campaign.manifest.allow_outside)
-        if not path.exists():
+        if not os.path.lexists(path):
             raise InputError(f"distance table not found: {path}", context=where)
         raw = read_input(path, MAX_EXPORT_BYTES, where)
         sha = self.store.add_raw_file(path.name, raw, actor=self.actor)
