@@ -11,6 +11,8 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fieldcal.errors import IntegrityError, StoreError
 from fieldcal.store import Store
@@ -232,3 +234,24 @@ def test_report_events_between_commits_move_the_head(filled):
     with Store.open(filled) as s:
         h = s.audit("anna", "report_written", {"sha256": "x"})
     assert json.loads(anchors.head_path(filled).read_text())["hash"] == h
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(flips=st.lists(st.tuples(st.integers(100, 106_000), st.integers(0, 7)), min_size=1, max_size=8))
+def test_bit_flips_are_damage_never_a_crash(tmp_path, flips):
+    """Random bit flips in a store: it reads clean (the flip hit unused space) or the open /
+    verify reports damage, exit 1; never another exception (the fuzz family 'store')."""
+    data = bytearray(LEGACY.read_bytes())
+    for pos, bit in flips:
+        data[pos % len(data)] ^= 1 << bit
+    db = tmp_path / "flipped.db"
+    for q in (db, Path(f"{db}-wal"), Path(f"{db}-shm")):
+        if q.exists():
+            q.unlink()
+    db.write_bytes(bytes(data))
+    try:
+        with Store.open(db, readonly=True) as s:
+            s.verify()
+            s.meta_get("campaign")
+    except StoreError as exc:
+        assert exc.exit_code == 1, exc

@@ -17,7 +17,7 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from fieldcal.errors import FormatError, InputError
+from fieldcal.errors import FieldcalError, FormatError, InputError
 from fieldcal.io.observations import ImportResult, Observation, Provenance, Source, SourceFile, Table, build_result
 from fieldcal.io.profiles import FORMATS, PRESETS, ImportOptions, check, load_profile, parse_columns
 
@@ -109,7 +109,12 @@ def read_exports(paths, options: ImportOptions | None = None, **flags) -> Import
         raise InputError("no files to import", hint="name one or more export files")
     parts, formats, units, reasons, frames, reader_warnings = [], [], [], [], [], []
     for path in paths:
-        f, table, used, fmt, why = _read_one(path, opts)
+        try:
+            f, table, used, fmt, why = _read_one(path, opts)
+        except FieldcalError as exc:  # every message about a file names it
+            if not exc.context:
+                exc.context = str(path)
+            raise
         parts.append((f, table, _where(f.path, table)))
         formats.append(fmt)
         units.append(used)

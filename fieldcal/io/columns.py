@@ -81,7 +81,14 @@ def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: st
             flat = sep.join(lines).split(sep)
             return lambda role: flat[index[role]::k]
     split = layout.split or (lambda ln: split_cells(ln, sep))
-    rows = [split(ln) for ln in lines]
+    rows = []
+    for i, ln in enumerate(lines):
+        try:
+            rows.append(split(ln))
+        except FormatError as exc:  # a splitter knows the line's text, not its number
+            if not exc.context:
+                exc.context = f"{path}:{numbers[i]}"
+            raise
     for i, row in enumerate(rows):
         if len(row) < width:
             missing = [r for r in needed if index[r] >= len(row)]

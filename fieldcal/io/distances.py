@@ -315,6 +315,8 @@ def _stations_json(path: str) -> StationFile:
         doc = json.loads(tf.text)
     except json.JSONDecodeError as exc:
         raise FormatError(f"invalid JSON: {exc.msg}", context=f"{path}:{exc.lineno}:{exc.colno}") from None
+    except (ValueError, RecursionError) as exc:  # a 5,000-digit number, nesting too deep
+        raise FormatError(f"invalid JSON: {str(exc)[:80]}", context=path) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("stations"), dict):
         raise FormatError("expected an object with 'stations' (the output of fieldcal selfcal --json)",
                           context=path)

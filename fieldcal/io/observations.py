@@ -159,16 +159,20 @@ class ImportResult:
         station = self._station(station)
         return sorted(rd for st, rd in self._groups() if st == station)
 
+    def _files_text(self) -> str:
+        """The files of the import, for the context of an error about it."""
+        return ", ".join(f.path for f in self.files)
+
     def _station(self, station: str | None) -> str:
         stations = self.station_names()
         if station is not None:
             if station not in stations:
                 raise InputError(f"no station {station!r} in the import",
-                                 hint=f"stations: {', '.join(stations)}")
+                                 context=self._files_text(), hint=f"stations: {', '.join(stations)}")
             return station
         if len(stations) > 1:
             raise InputError(f"the import holds {len(stations)} stations: {', '.join(stations)}",
-                             hint="choose one station")
+                             context=self._files_text(), hint="choose one station")
         return stations[0] if stations else ""
 
     def pointset(self, round: int = 1, station: str | None = None) -> PointSet:
@@ -177,7 +181,7 @@ class ImportResult:
         idx = self._groups().get((station, int(round)))
         if not idx:
             raise InputError(f"no observations for station {station!r} round {round}",
-                             hint=f"rounds present: {', '.join(map(str, self.rounds_of(station)))}")
+                             context=self._files_text(), hint=f"rounds present: {', '.join(map(str, self.rounds_of(station)))}")
         sig = None
         if self.sigma is not None and not np.isnan(self.sigma[idx]).any():
             sig = self.sigma[idx]

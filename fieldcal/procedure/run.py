@@ -125,8 +125,8 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
                 where = exc.context or loaded.where(k)
                 msg = f"{exc.message}"
                 store.record_step(loaded.name, step["id"], "error", f"{where}: {msg}", "", {}, actor=operator.actor)
-                if not exc.context:
-                    exc.context = f"{loaded.name}: step '{step['id']}'"
+                if not exc.context:  # the recipe file and the step's line
+                    exc.context = f"{loaded.where(k)}: step '{step['id']}'"
                 else:
                     exc.message = f"{loaded.name}: step '{step['id']}': {exc.message}"
                 raise

@@ -158,8 +158,8 @@ def _read_key_file(path: Path) -> dict:
         doc = json.loads(read_input(path, MAX_KEY_FILE_BYTES).decode("utf-8"))
     except InputError as exc:
         raise SignatureError(f"cannot read the key file: {exc.message}", context=str(path)) from None
-    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        raise SignatureError(f"cannot read the key file: {exc}", context=str(path)) from None
+    except (ValueError, RecursionError) as exc:  # bad UTF-8, bad JSON, a 5,000-digit number
+        raise SignatureError(f"cannot read the key file: {str(exc)[:120]}", context=str(path)) from None
     need = ("format", "id", "name", "key_id", "public_key", "meanings", "private_key")
     if not isinstance(doc, dict) or doc.get("format") != KEY_FORMAT or any(k not in doc for k in need):
         raise SignatureError(f"not a fieldcal key file (expected {KEY_FORMAT} with "

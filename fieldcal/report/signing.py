@@ -33,6 +33,7 @@ SIG_FORMAT = "fieldcal-signatures/v1"
 PAYLOAD_TYPE = "application/vnd.in-toto+json"
 STATEMENT_TYPE = "https://in-toto.io/Statement/v1"
 PREDICATE_TYPE = "https://fieldcal.dev/report-signature/v1"
+MAX_SIG_BYTES = 16 * 1024 * 1024  # an envelope is ~2 KB
 
 
 def sig_path_for(report) -> Path:
@@ -75,13 +76,17 @@ def envelope(stmt: dict, signer) -> dict:
 
 
 def read_sig_file(path) -> dict:
+    from fieldcal.fileio import read_input
+
     p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(str(p))
     try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise SignatureError(f"signature file is not valid JSON: {exc}", context=str(p)) from None
+        doc = json.loads(read_input(p, MAX_SIG_BYTES).decode("utf-8"))
+    except InputError as exc:
+        raise SignatureError(f"signature file: {exc.message}", context=str(p)) from None
+    except (ValueError, RecursionError) as exc:  # bad UTF-8, bad JSON, a 5,000-digit number
+        raise SignatureError(f"signature file is not valid JSON: {str(exc)[:120]}", context=str(p)) from None
     if not isinstance(doc, dict) or doc.get("format") != SIG_FORMAT or \
             not isinstance(doc.get("envelopes"), list):
         raise SignatureError(f"not a fieldcal signature file (expected format {SIG_FORMAT} "
@@ -128,7 +133,7 @@ def _existing(report: Path, sha256: str) -> dict:
     for env in doc["envelopes"]:
         try:
             subj = json.loads(base64.b64decode(env["payload"]))["subject"][0]["digest"]["sha256"]
-        except (KeyError, IndexError, TypeError, ValueError):
+        except (KeyError, IndexError, TypeError, ValueError, RecursionError):
             raise SignatureError("an existing signature in the file is unreadable",
                                  context=str(sp), hint="fieldcal verify says more") from None
         if subj != sha256:
@@ -296,7 +301,7 @@ def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str 
                 stmt = json.loads(base64.b64decode(env["payload"], validate=True))
                 pred, keyid = stmt["predicate"], str(env["signatures"][0]["keyid"])
                 subj = stmt["subject"][0]["digest"]["sha256"]
-            except (KeyError, IndexError, TypeError, ValueError, AttributeError):
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError, RecursionError):
                 pred, keyid, subj = {}, "", None
             bsha = body_sha256(env) if isinstance(env, dict) else None
             if subj == sha and bsha and any(_recorded(d, sha, keyid, pred, bsha) for d in signed):

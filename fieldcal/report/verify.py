@@ -77,7 +77,7 @@ def _decode(env, n: int, problems: list[str]):
                 raise ValueError(f"the statement has no {k!r} ({typ.__name__})")
         if not isinstance(stmt["subject"][0]["digest"]["sha256"], str):
             raise ValueError("the statement's subject has no sha256")
-    except (AttributeError, KeyError, IndexError, TypeError, ValueError, binascii.Error) as exc:
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError, binascii.Error, RecursionError) as exc:
         problems.append(f"signature {n}: malformed envelope ({exc})")
         return None
     return stmt, body, keyid, sig

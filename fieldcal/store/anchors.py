@@ -72,8 +72,8 @@ def read_head(db: Path) -> Head | None:
         doc = json.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"the head file {p.name} is unreadable ({exc})") from None
+    except (OSError, ValueError, RecursionError) as exc:
+        raise ValueError(f"the head file {p.name} is unreadable ({str(exc)[:80]})") from None
     if not isinstance(doc, dict) or doc.get("format") != HEAD_FORMAT or \
             not isinstance(doc.get("seq"), int) or isinstance(doc.get("seq"), bool) or \
             not isinstance(doc.get("hash"), str) or not isinstance(doc.get("at"), str):
@@ -123,8 +123,8 @@ def read_checkpoints(db: Path) -> tuple[list[tuple[int, dict]], list[str]]:
             st = rec["statement"]
             if not isinstance(st.get("seq"), int) or not isinstance(st.get("head"), str):
                 raise ValueError("no seq and head")
-        except ValueError as exc:
-            problems.append(f"checkpoints: {p.name}:{n}: unreadable line ({exc})")
+        except (ValueError, RecursionError) as exc:
+            problems.append(f"checkpoints: {p.name}:{n}: unreadable line ({str(exc)[:80]})")
             continue
         out.append((n, rec))
     return out, problems

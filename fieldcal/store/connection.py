@@ -29,7 +29,7 @@ from fieldcal.store.audit import AuditEntry
 
 DB_FILENAME = "fieldcal.db"
 BUSY_TIMEOUT_S = 10.0
-_DB_ERRORS = (sqlite3.Error, UnicodeEncodeError, OverflowError)
+_DB_ERRORS = (sqlite3.Error, UnicodeEncodeError, UnicodeDecodeError, OverflowError)
 STORE_ACTIONS = frozenset({"schema_migrated", "raw_file", "import", "supersede", "level",
                            "step_run", "publish_field", "meta_set"})
 
@@ -69,7 +69,11 @@ class Connection:
             cls._create(p)
         try:
             conn = cls._connect(p, readonly)
-        except sqlite3.Error as exc:
+        except (sqlite3.Error, UnicodeDecodeError) as exc:
+            if isinstance(exc, UnicodeDecodeError) or "malformed" in str(exc) or \
+                    "not a database" in str(exc):
+                raise IntegrityError(f"the store is corrupt: {exc}", context=str(p),
+                                     hint="restore it from a backup") from None
             raise StoreError(f"cannot open the store: {exc}", context=str(p)) from exc
         st = cls(conn, p)
         st.readonly = readonly
@@ -162,7 +166,7 @@ class Connection:
             if not exc.context:
                 exc.context = str(self.path)
             raise
-        except sqlite3.Error as exc:
+        except (sqlite3.Error, UnicodeDecodeError) as exc:
             raise self._err(exc) from exc
         if version < migrations.LATEST:
             with self._write() as c:
@@ -193,6 +197,9 @@ class Connection:
 
     def _err(self, exc: Exception) -> StoreError:
         text = str(exc)
+        if isinstance(exc, UnicodeDecodeError):  # text in the file that is not UTF-8: damage
+            return IntegrityError(f"the store is corrupt: {text}", context=str(self.path),
+                                  hint="restore it from a backup")
         if isinstance(exc, (UnicodeEncodeError, OverflowError)):  # lone surrogate, huge int
             return StoreError(f"value cannot be stored: {text}", context=str(self.path))
         if isinstance(exc, sqlite3.DatabaseError) and (

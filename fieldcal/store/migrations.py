@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import sqlite3
 
-from fieldcal.errors import StoreError
+from fieldcal.errors import IntegrityError, StoreError
 
 APPLICATION_ID = 0x46434C44  # 'FCLD' in the database header marks a fieldcal store
 
@@ -175,6 +175,9 @@ def check_header(conn: sqlite3.Connection) -> int:
     version = current_version(conn)
     if version == 0:
         if conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]:
+            if conn.execute("PRAGMA application_id").fetchone()[0] == APPLICATION_ID:
+                raise IntegrityError("the store is damaged: its schema_version table is gone",
+                                     hint="restore it from a backup")
             raise StoreError("the database is not a fieldcal campaign store",
                              hint="open the fieldcal.db of a campaign folder")
     elif conn.execute("PRAGMA application_id").fetchone()[0] != APPLICATION_ID:
