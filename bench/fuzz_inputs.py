@@ -104,7 +104,19 @@ class Seeds:
                          if p.is_file() and not p.name.endswith(".json"))
         self.exports = [p for p in exports + data_io if p.suffix.lower() != ".xlsx"]
         self.xlsx = [p for p in exports + data_io if p.suffix.lower() == ".xlsx"]
-        self.distances = [p for p in self.exports if "dist" in p.name.lower()] or self.exports[:1]
+        self.distances = [p for p in self.exports if "dist" in p.name.lower()]
+        if not self.distances:  # a self-calibration table: 5 stations, all 10 distances
+            import itertools
+            import math
+
+            pos = {"M1": (0, 0, 0), "M2": (4000, 0, 0), "M3": (1500, 3500, 0),
+                   "M4": (1800, 1200, 2500), "M5": (3000, 2800, 1200)}
+            rows = ["from,to,distance,sigma"] + [
+                f"{a},{b},{math.dist(pos[a], pos[b]):.4f},0.010"
+                for a, b in itertools.combinations(sorted(pos), 2)]
+            p = tmp / "distances.csv"
+            p.write_text("\n".join(rows) + "\n")
+            self.distances = [p]
         self.recipes = sorted(Path(shipped("procedures", "external-field.yaml")).parent.glob("*.yaml"))
         self.manifest = (camp / "campaign.yaml").read_bytes()
         kd = tmp / "keys"
@@ -129,9 +141,12 @@ class Seeds:
         self.db_bytes = self.db.read_bytes()
 
 
-def make_case(family: str, seeds: Seeds, rng: random.Random, work: Path):
-    """(callable, description) of one mutated input."""
+def make_case(family: str, seeds: Seeds, rng: random.Random, work: Path, mutated: bool = True):
+    """(callable, description) of one mutated input (``mutated=False``: the seed itself)."""
     from fieldcal.io import ImportOptions, read_export
+
+    mutate = globals()["mutate"] if mutated else (lambda data, rng: data)
+    mutate_xlsx = globals()["mutate_xlsx"] if mutated else (lambda data, rng: data)
 
     if family == "export":
         src = rng.choice(seeds.exports)
@@ -267,6 +282,12 @@ def main() -> int:
         total = sum(WEIGHTS.values())
         plan = [f for f, w in WEIGHTS.items() for _ in range(round(args.n * w / total))]
         rng.shuffle(plan)
+        seeds_ok = {}
+        for family in WEIGHTS:  # the unmutated seeds must pass: else the counts mean little
+            work = tmp / "work" / family
+            work.mkdir(parents=True, exist_ok=True)
+            fn, _ = make_case(family, seeds, random.Random(0), work, mutated=False)
+            seeds_ok[family] = classify(fn, args.timeout)
         per: dict[str, Counter] = {f: Counter() for f in WEIGHTS}
         examples: dict[str, list] = {}
         for k, family in enumerate(plan):
@@ -284,6 +305,7 @@ def main() -> int:
             "inputs": len(plan), "seed": args.seed, "timeout_s": args.timeout,
             "exit_codes": dict(sorted(codes.items())),
             "crashes": codes.get("3", 0), "timeouts": codes.get("timeout", 0),
+            "seed_exit_codes": {f: c for f, (c, _) in seeds_ok.items()},
             "families": {f: {"n": sum(c.values()), "exit_codes": dict(sorted(c.items())),
                              "crashes": c.get("3", 0), "timeouts": c.get("timeout", 0)}
                          for f, c in per.items()},

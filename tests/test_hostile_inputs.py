@@ -167,3 +167,55 @@ def test_recipe_values_fail_at_load_or_not_at_all(tmp_path, key, value):
         for k in ("tol", "rms_tol", "max_tol", "round_tol"):
             if k in s:
                 assert isinstance(s[k], (int, float)) and not isinstance(s[k], bool)
+
+
+TOKENS = [b"\x00", b"-1e309", b"9" * 5000, b"nan", b"&a", b"*a", b"? [a, b]", b"\xff", b"\"",
+          b"\n" * 5, b",,", b";", b"\t", b"[]", b"{}", b"null", b": :"]
+EDIT = st.tuples(st.sampled_from(["flip", "cut", "insert"]), st.integers(0, 10**6),
+                 st.integers(0, 255), st.sampled_from(TOKENS))
+
+
+def edited(data: bytes, edits) -> bytes:
+    b = bytearray(data)
+    for op, pos, val, tok in edits:
+        i = pos % max(len(b), 1)
+        if op == "flip" and b:
+            b[i] ^= 1 << (val % 8)
+        elif op == "cut":
+            del b[i:i + 1 + val % 40]
+        else:
+            b[i:i] = tok
+    return bytes(b)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(edits=st.lists(EDIT, min_size=1, max_size=5))
+def test_mutated_manifests_never_crash(template, tmp_path, edits):
+    from fieldcal.campaign.manifest import load_campaign
+    from fieldcal.procedure.run import plan
+
+    folder = tmp_path / "m"
+    folder.mkdir(exist_ok=True)
+    (folder / "campaign.yaml").write_bytes(edited((template / "campaign.yaml").read_bytes(), edits))
+    try:
+        plan(load_campaign(folder))
+    except FieldcalError as exc:
+        assert exc.exit_code == 2 and str(folder) in str(exc), exc
+
+
+DISTANCES = ("from,to,distance,sigma\nM1,M2,4000.0000,0.01\nM1,M3,3807.8866,0.01\n"
+             "M1,M4,3550.3521,0.01\nM2,M3,4301.1626,0.01\nM2,M4,3553.8711,0.01\n"
+             "M3,M4,3584.6897,0.01\n").encode()
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(edits=st.lists(EDIT, min_size=1, max_size=5))
+def test_mutated_distance_tables_never_crash(tmp_path, edits):
+    from fieldcal.io.distances import read_distances
+
+    p = tmp_path / "d.csv"
+    p.write_bytes(edited(DISTANCES, edits))
+    try:
+        read_distances(str(p))
+    except FieldcalError as exc:
+        assert exc.exit_code == 2 and str(p) in str(exc), exc

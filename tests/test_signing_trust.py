@@ -289,3 +289,52 @@ def test_sig_file_payload_is_decodable(base, camp):
     _, report = camp
     stmt = json.loads(base64.b64decode(envelopes(report)[0]["payload"]))
     assert stmt["predicate"]["meaning"] == "prepared"
+
+
+def test_report_reads_one_snapshot(camp, monkeypatch):
+    """A run committing while a report gathers: the report shows the store as of one moment,
+    its basis head and its observations agree (nothing newer than the head)."""
+    from fieldcal.report.data import basis, gather
+
+    folder, _ = camp
+    with Store.open(folder / "fieldcal.db") as st:
+        entries = st.audit_entries()
+        head_before = entries[basis(entries) - 1].hash
+        n_obs = len(st.observations())
+    orig = Store.latest_step
+    written = []
+
+    def racing(self, *a, **k):
+        if not written:  # a concurrent writer commits a new import mid-report
+            with Store.open(folder / "fieldcal.db") as w:
+                imp = w.imports()[0]
+                written.append(w.add_import(imp.procedure, imp.station, None, imp.raw_sha256,
+                                            imp.fmt, imp.units, [{"point": "RACE", "round": 1,
+                                            "x": 1.0, "y": 2.0, "z": 3.0, "line": 1,
+                                            "text": "RACE 1 2 3"}], actor="racer"))
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(Store, "latest_step", racing)
+    data = gather(folder)
+    assert written and data.basis_head == head_before
+    assert len(data.observations) == n_obs
+    assert all(o.point != "RACE" for o in data.observations)
+    with Store.open(folder / "fieldcal.db", readonly=True) as st:
+        assert any(o.point == "RACE" for o in st.observations())
+
+
+def test_checkpoint_commands(base, camp, capsys, monkeypatch):
+    from fieldcal.cli import main
+    from fieldcal.store import anchors
+
+    folder, _ = camp
+    monkeypatch.setenv("FIELDCAL_PASSPHRASE", "pw-op")
+    assert main(["campaign", "checkpoint", str(folder), "--key", "op", "--key-dir",
+                 str(base["kd"])]) == 0
+    assert "signed by key" in capsys.readouterr().out
+    assert main(["run", str(folder), "--checkpoint-key", "op", "--key-dir", str(base["kd"])]) in (0, 1)
+    recs, bad = anchors.read_checkpoints(folder / "fieldcal.db")
+    assert bad == [] and len(recs) >= 3  # report --sign, campaign checkpoint, run
+    capsys.readouterr()
+    assert main(["campaign", "verify", str(folder), "--keyring", str(base["ring"])]) == 0
+    assert "signed checkpoint(s)" in capsys.readouterr().out
