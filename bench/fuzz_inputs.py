@@ -88,6 +88,15 @@ def mutate_xlsx(raw: bytes, rng: random.Random) -> bytes:
     return out.getvalue()
 
 
+def _error_fixture(p: Path) -> bool:
+    """A tests/data/io file kept for the error it gives (its .expected.json has 'error')."""
+    exp = p.with_name(p.stem + ".expected.json")
+    try:
+        return "error" in json.loads(exp.read_text())
+    except (OSError, ValueError):
+        return False
+
+
 class Seeds:
     """Valid inputs of every family, made once in a temporary folder."""
 
@@ -101,7 +110,7 @@ class Seeds:
         self.camp = camp
         exports = sorted(p for p in (camp / "exports").rglob("*") if p.is_file())
         data_io = sorted(p for p in (ROOT / "tests" / "data" / "io").glob("*")
-                         if p.is_file() and not p.name.endswith(".json"))
+                         if p.is_file() and not p.name.endswith(".json") and not _error_fixture(p))
         self.exports = [p for p in exports + data_io if p.suffix.lower() != ".xlsx"]
         self.xlsx = [p for p in exports + data_io if p.suffix.lower() == ".xlsx"]
         self.distances = [p for p in self.exports if "dist" in p.name.lower()]
@@ -220,7 +229,7 @@ def make_case(family: str, seeds: Seeds, rng: random.Random, work: Path, mutated
             if q.exists():
                 q.unlink()
         b = bytearray(seeds.db_bytes)
-        for _ in range(rng.choice([1, 1, 2, 4, 8])):
+        for _ in range(rng.choice([1, 1, 2, 4, 8]) if mutated else 0):
             i = rng.randrange(100, len(b))  # keep the header's magic: a flip inside the pages
             b[i] ^= 1 << rng.randrange(8)
         p.write_bytes(bytes(b))

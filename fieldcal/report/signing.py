@@ -193,15 +193,6 @@ def audit_detail(report_id, path, sha, signer, meaning, signed_at, supersedes, r
             "statement_sha256": None if env is None else body_sha256(env)}
 
 
-def record(folder, actor: str, action: str, detail: dict) -> str:
-    """Append a report event to the campaign's audit trail; returns the entry's hash."""
-    from fieldcal.campaign.manifest import STORE
-    from fieldcal.store import Store
-
-    with Store.open(Path(folder) / STORE) as st:
-        return st.audit(actor, action, detail)
-
-
 def find_campaign(report, explicit=None) -> Path:
     """The campaign folder of a report: ``explicit``, else the nearest folder above the
     report holding campaign.yaml and fieldcal.db."""
