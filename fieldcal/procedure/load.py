@@ -39,18 +39,24 @@ def resolve_path(name_or_path: str, base_dir: Path | None = None) -> Path:
     """A shipped recipe name (``external-field``) or a path to a recipe file."""
     from fieldcal.resources import data_dir
 
+    def is_file(p: Path) -> bool:
+        try:
+            return p.is_file()
+        except (OSError, ValueError):  # a name too long, a NUL byte: no such recipe
+            return False
+
     cand = Path(name_or_path)
     if base_dir is not None and not cand.is_absolute():
         rel = base_dir / cand
-        if rel.is_file():
+        if is_file(rel):
             return rel
-    if cand.suffix in (".yaml", ".yml") and cand.is_file():
+    if cand.suffix in (".yaml", ".yml") and is_file(cand):
         return cand
     shipped = data_dir("procedures") / f"{name_or_path}.yaml"
-    if shipped.is_file():
+    if is_file(shipped):
         return shipped
     have = ", ".join(sorted(p.stem for p in data_dir("procedures").glob("*.yaml")))
-    raise RecipeError(f"no recipe {name_or_path!r}", hint=f"shipped recipes: {have}; or give a path to a .yaml file")
+    raise RecipeError(f"no recipe {name_or_path[:80]!r}", hint=f"shipped recipes: {have}; or give a path to a .yaml file")
 
 
 def load_recipe(path) -> LoadedRecipe:
