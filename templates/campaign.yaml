@@ -4,6 +4,7 @@ campaign: HULL-3                         # campaign id (short, unique)
 site: Hull block 3, bay 2                # free text
 operator: {id: jqi, name: Jane Q. Inspector}
 instrument: {model: Leica AT901, serial: "392108"}
+# allow_outside: true                    # only if exports must be read from outside this folder
 
 procedures:                              # run in this order
   - run: external-field                  # a shipped recipe name, or a path to a recipe file

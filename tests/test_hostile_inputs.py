@@ -219,3 +219,30 @@ def test_mutated_distance_tables_never_crash(tmp_path, edits):
         read_distances(str(p))
     except FieldcalError as exc:
         assert exc.exit_code == 2 and str(p) in str(exc), exc
+
+
+@pytest.mark.parametrize("text, opts, where", [
+    ("// SpatialAnalyzer SA 2022.2.0624.7 ( x64 )\n// AXES = CARTESIAN: X Y Z (m)\n"
+     "// Collection Group Point X Y Z\n\nA B C 1.0 2.0 3.0\nA B two words 1.0 2.0 3.0\n",
+     {}, ":6"),
+    ("garbage\nmore\n", {"format": "csv", "units": "mm"}, ""),
+])
+def test_import_errors_name_the_file_and_line(tmp_path, text, opts, where):
+    from fieldcal.io import ImportOptions, read_export
+
+    p = tmp_path / "e.txt"
+    p.write_text(text)
+    with pytest.raises(InputError) as err:
+        read_export(str(p), ImportOptions(**opts))
+    assert err.value.context == f"{p}{where}", err.value
+
+
+def test_several_stations_error_names_the_files(tmp_path):
+    from fieldcal.io import ImportOptions, read_export
+
+    p = tmp_path / "two.csv"
+    p.write_text("station,name,x,y,z\nS1,A,1,2,3\nS1,B,4,5,6\nS2,A,1,2,3\n")
+    res = read_export(str(p), ImportOptions(units="mm"))
+    with pytest.raises(InputError, match="holds 2 stations") as err:
+        res.pointset()
+    assert err.value.context == str(p)

@@ -53,9 +53,11 @@ def _text_lines(path: str) -> list[str]:
     import io
 
     from fieldcal.io.xlsx import check_zip, require_defusedxml
+    from fieldcal.io.xlsx_check import check_workbook
 
     require_defusedxml()
     check_zip(raw, path)
+    check_workbook(raw, path)  # cells checked before openpyxl parses them (file[sheet]!cell)
     from openpyxl import load_workbook
 
     try:
@@ -65,11 +67,15 @@ def _text_lines(path: str) -> list[str]:
     try:
         ws = wb.worksheets[0]
         out = []
-        for row in ws.iter_rows(values_only=True):
-            cells = ["" if v is None else (repr(v) if isinstance(v, float) else str(v)) for v in row]
-            while cells and cells[-1] == "":
-                cells.pop()
-            out.append(";".join(c.replace(";", ",") for c in cells))
+        try:
+            for row in ws.iter_rows(values_only=True):
+                cells = ["" if v is None else (repr(v) if isinstance(v, float) else str(v)) for v in row]
+                while cells and cells[-1] == "":
+                    cells.pop()
+                out.append(";".join(c.replace(";", ",") for c in cells))
+        except Exception as exc:  # noqa: BLE001 - what check_workbook cannot foresee
+            raise FormatError(f"the sheet cannot be read ({type(exc).__name__})",
+                              context=f"{path}[{ws.title}]") from None
         return out
     finally:
         wb.close()
