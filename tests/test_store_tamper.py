@@ -255,3 +255,37 @@ def test_bit_flips_are_damage_never_a_crash(tmp_path, flips):
             s.meta_get("campaign")
     except StoreError as exc:
         assert exc.exit_code == 1, exc
+
+
+def test_restore_accepted_on_purpose(filled, tmp_path):
+    """An older copy restored on purpose: accept-history records it, retires the anchors that
+    name the lost entries (kept beside the store) and the store verifies again."""
+    copy = tmp_path / "before.db"
+    with Store.open(filled) as s:
+        s.backup(copy)
+        s.audit("anna", "note", {"x": 2})
+    shutil.copyfile(copy, filled)
+    with Store.open(filled) as s:
+        with pytest.raises(StoreError, match="reason"):
+            s.accept_history("anna", " ")
+        detail = s.accept_history("anna", "disk failed; Monday's backup")
+        assert detail["problems"] and detail["retired"] == [
+            n for n in detail["retired"] if n.startswith("fieldcal.db.head.retired-")]
+        assert s.verify() == []
+        e = s.audit_entries()[-1]
+        assert e.action == "history_accepted" and e.detail["reason"] == "disk failed; Monday's backup"
+        assert s.accept_history("anna", "again") == {}
+    assert (filled.parent / detail["retired"][0]).exists()
+    assert anchors.read_head(filled).hash == e.hash
+
+
+def test_accept_history_refused_on_an_altered_store(filled, tmp_path):
+    copy = tmp_path / "before.db"
+    with Store.open(filled) as s:
+        s.backup(copy)
+        s.audit("anna", "note", {"x": 2})
+    shutil.copyfile(copy, filled)
+    raw_sql(filled, "DROP TRIGGER imports_no_update", "UPDATE imports SET actor = 'eve'")
+    with Store.open(filled) as s:
+        with pytest.raises(IntegrityError, match="besides its anchors"):
+            s.accept_history("anna", "restore")

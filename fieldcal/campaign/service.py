@@ -56,6 +56,13 @@ def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=
                 write_checkpoint(store, checkpoint_signer)
 
 
+def accept_history(folder, reason: str, actor: str) -> dict:
+    """``campaign accept-history``: accept on purpose the history an older copy lacks."""
+    campaign = load_campaign(folder)
+    with campaign_lock(campaign.folder), open_store(campaign, create=False) as store:
+        return store.accept_history(actor, reason)
+
+
 def checkpoint(folder, signer) -> dict:
     """Sign the campaign's current audit head into its checkpoints (the store checked first)."""
     from fieldcal.report.checkpoints import write_checkpoint

@@ -139,6 +139,35 @@ def checkpoint_command(
                f"{stmt['key_id']} at {stmt['at']}")
 
 
+@campaign_app.command("accept-history")
+def accept_history_command(
+    folder: str = typer.Argument(..., help="The campaign folder."),
+    reason: str = typer.Option(..., "--reason", help="Why the lost records are accepted (kept in the audit trail)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
+) -> None:
+    """After restoring an older fieldcal.db on purpose: record in the audit trail that the
+    newer records are accepted as lost (with the reason and what the anchors said), and move
+    the head file and the checkpoints naming them aside (kept as *.retired-TIME). Refused
+    while the store has any other problem.
+
+    Example: fieldcal campaign accept-history HULL-3 --reason "disk failed, restored Monday's backup"
+    """
+    from fieldcal.campaign.service import accept_history
+    from fieldcal.report import _os_user
+
+    detail = accept_history(folder, reason, _os_user())
+    if as_json:
+        from fieldcal.cli._output import print_json
+
+        return print_json({"accepted": bool(detail), **detail})
+    if not detail:
+        typer.echo(f"{folder}: the store holds every anchored entry; nothing to accept")
+        return
+    for p in detail["problems"]:
+        typer.echo(f"accepted: {p}")
+    typer.echo(f"retired: {', '.join(detail['retired']) or 'nothing'}; recorded in the audit trail")
+
+
 def run_command(
     folder: str = typer.Argument(..., help="The campaign folder (campaign.yaml inside)."),
     redo: Optional[List[str]] = typer.Option(None, "--redo", help="Redo this step (id or PROCEDURE:STEP); repeatable."),

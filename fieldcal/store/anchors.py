@@ -158,7 +158,8 @@ def problems(db: Path, has_entry) -> list[str]:
     if h is not None and not has_entry(h.seq, h.hash):
         out.append(f"head file: it records audit entry {h.seq} ({h.hash[:16]}..., {h.at}) "
                    "which the store does not hold: newer records were removed or the store "
-                   "was replaced by an older or rewritten copy")
+                   "was replaced by an older or rewritten copy (restored on purpose: fieldcal "
+                   "campaign accept-history)")
     recs, bad = read_checkpoints(db)
     out += bad
     for n, rec in recs:
@@ -168,4 +169,30 @@ def problems(db: Path, has_entry) -> list[str]:
                        f"{st.get('at', '?')}) names audit entry {st['seq']} "
                        f"({str(st['head'])[:16]}...) which the store does not hold: history "
                        "was removed or rewritten")
+    return out
+
+
+def retire(db: Path, keep_checkpoint, stamp: str) -> list[str]:
+    """Move the head file and the checkpoints aside (``<name>.retired-<stamp>``, kept, never
+    deleted) after a restore accepted on purpose; checkpoint lines whose head the store still
+    holds (``keep_checkpoint(record) -> bool``) stay in force. Returns the files retired."""
+    out = []
+    tag = stamp.replace(":", "").replace("-", "")
+    h = head_path(db)
+    if h.exists():
+        dest = h.with_name(f"{h.name}.retired-{tag}")
+        os.replace(h, dest)
+        out.append(dest.name)
+    cp = checkpoints_path(db)
+    if cp.exists():
+        recs, _ = read_checkpoints(db)
+        kept = [json.dumps(rec, sort_keys=True, ensure_ascii=False) for _, rec in recs
+                if keep_checkpoint(rec)]
+        dest = cp.with_name(f"{cp.name}.retired-{tag}")
+        os.replace(cp, dest)
+        out.append(dest.name)
+        if kept:
+            tmp = cp.with_name(f".{cp.name}.{os.getpid()}.tmp")
+            tmp.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
+            os.replace(tmp, cp)
     return out

@@ -258,6 +258,33 @@ class Store(Connection):
                                  hint="fieldcal campaign verify lists every problem; restore "
                                       "fieldcal.db from a backup")
 
+    def accept_history(self, actor: str, reason: str) -> dict:
+        """After an older copy of the store was restored on purpose: record that the lost
+        entries are accepted (who, why, what the anchors said), then retire the head file and
+        the checkpoints that name entries the store no longer holds (docs/records.md).
+        Refused while the store has any other problem."""
+        if not isinstance(reason, str) or not reason.strip():
+            raise StoreError("accepting lost history needs a reason", hint="say why, e.g. --reason")
+        problems = self.verify()
+        lost = [p for p in problems if p.startswith(("head file:", "checkpoints:"))]
+        other = [p for p in problems if p not in lost]
+        if other:
+            raise IntegrityError("the store has problems besides its anchors: " + "; ".join(other[:3]),
+                                 context=str(self.path), hint="fieldcal campaign verify lists them")
+        if not lost:
+            return {}
+        with self._read() as c:
+            held = {e.hash for e in self._audit_entries(c)}
+        detail = {"reason": reason, "problems": lost}
+        self.audit(actor, "history_accepted", detail)
+        from fieldcal.store import anchors
+
+        with anchors.locked(self.path):
+            detail["retired"] = anchors.retire(self.path, lambda rec: rec["statement"]["head"] in held,
+                                               au.utc_now())
+        self._update_head()
+        return detail
+
     @staticmethod
     def _record_checks(c: Any, entries: list[au.AuditEntry]) -> list[str]:
         obs: dict[int, list[ObservationRow]] = {}

@@ -59,7 +59,8 @@ class Connection:
         if lost:
             raise IntegrityError(lost, context=str(p),
                                  hint="restore fieldcal.db from a backup (never start over "
-                                      "in this folder: its records are referenced)")
+                                      "in this folder: its records are referenced), then "
+                                      "fieldcal campaign accept-history DIR --reason TEXT")
         if not p.exists() and (not create or readonly):
             raise StoreError("no campaign store here", context=str(p),
                              hint="check the path, or create the campaign first")
