@@ -258,7 +258,7 @@ def classify(fn, timeout: float) -> tuple[str, str | None]:
     except _Exit1:
         return "1", None
     except FieldcalError as exc:
-        return str(exc.exit_code), None
+        return str(exc.exit_code), (None if exc.exit_code != 2 else "msg:" + str(exc))
     except Timeout:
         return "timeout", "timeout"
     except BaseException as exc:  # noqa: BLE001 - this is what the harness counts
@@ -296,15 +296,24 @@ def main() -> int:
             work = tmp / "work" / family
             work.mkdir(parents=True, exist_ok=True)
             fn, _ = make_case(family, seeds, random.Random(0), work, mutated=False)
-            seeds_ok[family] = classify(fn, args.timeout)
+            code, why = classify(fn, args.timeout)
+            seeds_ok[family] = (code, None if why is None else why[:200])
         per: dict[str, Counter] = {f: Counter() for f in WEIGHTS}
         examples: dict[str, list] = {}
+        unnamed: Counter = Counter()
+        unnamed_examples: list = []
         for k, family in enumerate(plan):
             work = tmp / "work" / family
             work.mkdir(parents=True, exist_ok=True)
             fn, src = make_case(family, seeds, rng, work)
             code, why = classify(fn, args.timeout)
             per[family][code] += 1
+            if why is not None and why.startswith("msg:"):  # exit 2: does it name the file?
+                if str(work) not in why:
+                    unnamed[family] += 1
+                    if len(unnamed_examples) < 10:
+                        unnamed_examples.append({"family": family, "message": why[4:200]})
+                why = None
             if why is not None and len(examples.setdefault(why, [])) < 1:
                 examples[why].append({"family": family, "seed_file": src, "case": k})
         codes = Counter()
@@ -315,9 +324,11 @@ def main() -> int:
             "exit_codes": dict(sorted(codes.items())),
             "crashes": codes.get("3", 0), "timeouts": codes.get("timeout", 0),
             "seed_exit_codes": {f: c for f, (c, _) in seeds_ok.items()},
+            "seed_messages": {f: w for f, (_, w) in seeds_ok.items() if w},
             "families": {f: {"n": sum(c.values()), "exit_codes": dict(sorted(c.items())),
                              "crashes": c.get("3", 0), "timeouts": c.get("timeout", 0)}
                          for f, c in per.items()},
+            "exit2_not_naming_the_file": dict(unnamed), "exit2_unnamed_examples": unnamed_examples,
             "distinct_failures": [{"failure": w, **e[0]} for w, e in list(examples.items())[:25]],
             "seconds": round(time.perf_counter() - t0, 1),
         }

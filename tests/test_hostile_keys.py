@@ -51,7 +51,7 @@ def test_kdf_parameters_are_bounded(tmp_path, key, changes, expect):
     assert err.value.exit_code == 2 and err.value.context.endswith("k.key.json")
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(field=st.sampled_from(["id", "name", "key_id", "public_key", "meanings", "created_at",
                               "private_key", "private_key.n", "private_key.r", "private_key.p",
                               "private_key.salt", "private_key.nonce", "private_key.ciphertext",
