@@ -289,3 +289,17 @@ def test_accept_history_refused_on_an_altered_store(filled, tmp_path):
     with Store.open(filled) as s:
         with pytest.raises(IntegrityError, match="besides its anchors"):
             s.accept_history("anna", "restore")
+
+
+def test_temp_files_of_killed_creators_are_removed(tmp_path):
+    import subprocess
+    import sys
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    stale = tmp_path / f".fieldcal.db.{dead}.new"
+    stale.write_bytes(b"half a store")
+    Path(f"{stale}-journal").write_bytes(b"x")
+    with Store.open(tmp_path / "fieldcal.db", create=True) as s:
+        assert s.verify() == []
+    assert not stale.exists() and not Path(f"{stale}-journal").exists()

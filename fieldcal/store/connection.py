@@ -34,6 +34,16 @@ STORE_ACTIONS = frozenset({"schema_migrated", "raw_file", "import", "supersede",
                            "step_run", "publish_field", "meta_set"})
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # another user's process: alive
+        return True
+    return True
+
+
 class Connection:
     """Base of Store: the sqlite3 connection and its discipline."""
 
@@ -106,6 +116,10 @@ class Connection:
     def _create(cls, p: Path) -> None:
         """A new store, complete with its schema, renamed into place: so a ``fieldcal.db``
         that is empty or has no schema was never left by fieldcal (anchors.lost_history)."""
+        for old in p.parent.glob(f".{p.name}.*.new*"):  # left by creators killed mid-way
+            pid = old.name[len(p.name) + 2:].split(".")[0]
+            if pid.isdigit() and not _alive(int(pid)):
+                old.unlink(missing_ok=True)
         tmp = p.with_name(f".{p.name}.{os.getpid()}.new")
         try:
             conn = sqlite3.connect(str(tmp), isolation_level=None)
@@ -272,7 +286,10 @@ class Connection:
         snapshot (``snapshot()``) it reads in that one."""
         c = self._c()
         if c.in_transaction:
-            yield c
+            try:
+                yield c
+            except _DB_ERRORS as exc:
+                raise self._err(exc) from exc
             return
         try:
             c.execute("BEGIN")
