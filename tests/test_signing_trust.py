@@ -338,3 +338,14 @@ def test_checkpoint_commands(base, camp, capsys, monkeypatch):
     capsys.readouterr()
     assert main(["campaign", "verify", str(folder), "--keyring", str(base["ring"])]) == 0
     assert "signed checkpoint(s)" in capsys.readouterr().out
+
+
+def test_guide_refuses_an_altered_store(camp):
+    import io
+
+    from fieldcal.guide.session import run_guide
+
+    folder, _ = camp
+    _alter(folder)
+    with pytest.raises(IntegrityError, match="observations_no_update"):
+        run_guide(folder, plain=True, stdin=io.StringIO("quit\n"))

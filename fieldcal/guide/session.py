@@ -107,6 +107,7 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
     watcher = Watcher(watch) if watch else None
     screen = Screen(plain, wrap=plain and sys.stdout.isatty())
     with campaign_lock(campaign.folder, wait=False), open_store(campaign, create=True) as store:
+        store.require_intact()  # like run: never continue from an altered store (docs/records.md)
         actor = campaign.manifest.operator.id
         where: dict = {}
 
