@@ -105,9 +105,10 @@ def test_sigkill_loses_no_acknowledged_import(tmp_path: Path) -> None:
     for k in range(KILLS):
         proc = subprocess.Popen([sys.executable, str(child), str(db), str(k)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        if k == 0:      # kill while the store is being created and migrated
+        if k == 0:      # kill while the store is being created (a temp file, then renamed in)
             deadline = time.monotonic() + 10
-            while not db.exists() and time.monotonic() < deadline:
+            while not (db.exists() or any(tmp_path.glob(".fieldcal.db.*.new"))) and \
+                    time.monotonic() < deadline:
                 time.sleep(0.0005)
             time.sleep(rng.uniform(0.0, 0.005))
             first = b""
