@@ -186,8 +186,15 @@ def render(data, branding, signatures: list[dict] | None = None):
 
 
 def save(wb, path) -> Path:
-    """Write ``wb`` to ``path`` atomically: temp file in the same folder, fsync, rename."""
+    """Write ``wb`` to ``path`` atomically: temp file in the same folder, fsync, rename.
+
+    The workbook is zipped in memory first: zipped straight into the temp file, a full disk
+    would leave openpyxl's half-written zip to fail again, noisily, when it is collected."""
+    import io
+
     from fieldcal.fileio import atomic_write
 
-    return atomic_write(path, wb.save)
+    buf = io.BytesIO()
+    wb.save(buf)
+    return atomic_write(path, buf.getvalue())
 

@@ -106,10 +106,12 @@ class Connection:
             conn.execute("SELECT count(*) FROM sqlite_master").fetchone()
             return conn
         except sqlite3.OperationalError:
-            if Path(f"{p}-wal").exists():
+            wal = Path(f"{p}-wal")
+            if wal.exists() and wal.stat().st_size > 0:
                 raise
-        # no -wal file: every commit is in the main file, which can be read as immutable
-        # (a WAL database needs its -shm file, which a full disk may not let SQLite make)
+        # no -wal file, or an empty one (as a failed attempt on a full disk leaves): every
+        # commit is in the main file, which can be read as immutable (a WAL database needs
+        # its -shm file, which a full disk may not let SQLite write)
         return sqlite3.connect(uri + "?mode=ro&immutable=1", uri=True, isolation_level=None)
 
     @classmethod
