@@ -303,3 +303,21 @@ def test_temp_files_of_killed_creators_are_removed(tmp_path):
     with Store.open(tmp_path / "fieldcal.db", create=True) as s:
         assert s.verify() == []
     assert not stale.exists() and not Path(f"{stale}-journal").exists()
+
+
+def test_read_only_open_when_sqlite_cannot_make_its_shm(filled, monkeypatch):
+    """On a full disk SQLite fails to set up the -shm file of a read-only WAL reader (checked
+    by hand on a full tmpfs): fieldcal then reads the main file as immutable."""
+    from fieldcal.store import connection
+
+    real = sqlite3.connect
+
+    def full_disk(target, *a, **k):
+        if "mode=ro" in str(target) and "immutable" not in str(target):
+            Path(f"{filled}-wal").write_bytes(b"")  # what the failed attempt leaves
+            raise sqlite3.OperationalError("disk I/O error")
+        return real(target, *a, **k)
+
+    monkeypatch.setattr(connection.sqlite3, "connect", full_disk)
+    with Store.open(filled, readonly=True) as s:
+        assert s.verify() == [] and s.meta_get("campaign") == "C-1"
