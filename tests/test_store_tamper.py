@@ -321,3 +321,15 @@ def test_read_only_open_when_sqlite_cannot_make_its_shm(filled, monkeypatch):
     monkeypatch.setattr(connection.sqlite3, "connect", full_disk)
     with Store.open(filled, readonly=True) as s:
         assert s.verify() == [] and s.meta_get("campaign") == "C-1"
+
+
+def test_head_moved_by_a_writer_after_the_snapshot_began(filled):
+    """A check reading one snapshot while another process commits (and moves the head file)
+    is not fooled into reporting lost history."""
+    with Store.open(filled, readonly=True) as reader, reader.snapshot():
+        n = len(reader.audit_entries())  # the snapshot begins here
+        with Store.open(filled) as writer:
+            writer.audit("anna", "note", {"x": 2})
+        assert anchors.read_head(filled).seq == n + 1
+        assert reader.verify() == []
+        assert len(reader.audit_entries()) == n

@@ -366,8 +366,31 @@ class Connection:
         out += au.check_chain(entries)
         if self._head_of is not None:
             by_seq = {e.seq: e.hash for e in entries}
-            out += anchors.problems(self._head_of, lambda seq, h: by_seq.get(seq) == h)
+            top = max(by_seq, default=0)
+
+            def held(seq: int, h: str) -> bool:
+                if seq in by_seq:
+                    return by_seq[seq] == h
+                # newer than this read snapshot: a writer may have committed it (and moved
+                # the head file) since the snapshot began; ask the database as it is now
+                return seq > top and self._live_has(seq, h)
+
+            out += anchors.problems(self._head_of, held)
         return out
+
+    def _live_has(self, seq: int, h: str) -> bool:
+        """Whether the store holds audit entry ``seq`` with hash ``h``, outside any snapshot."""
+        try:
+            conn = self._connect(self.path, self.readonly)
+        except (sqlite3.Error, UnicodeDecodeError):
+            return False
+        try:
+            return conn.execute("SELECT 1 FROM audit WHERE seq = ? AND hash = ?",
+                                (seq, h)).fetchone() is not None
+        except (sqlite3.Error, UnicodeDecodeError):
+            return False
+        finally:
+            conn.close()
 
     def backup(self, dest_path: str | os.PathLike) -> None:
         """Copy with the sqlite backup API, integrity_check the copy, then rename it in."""
