@@ -51,6 +51,7 @@ def _text_lines(path: str) -> list[str]:
 
     from fieldcal.io import xlsxsheet
     from fieldcal.io.xlsx import check_zip, require_defusedxml
+    from fieldcal.io.xlsx_check import check_workbook
 
     check_zip(raw, path)
 
@@ -62,6 +63,8 @@ def _text_lines(path: str) -> list[str]:
                 cells.pop()
             out.append(";".join(c.replace(";", ",") for c in cells))
         return out
+
+    check_workbook(raw, path)  # cells checked before any reader parses them (file[sheet]!cell)
 
     try:  # the importers' direct sheet reader; openpyxl for anything it does not take
         book = xlsxsheet.open_book(raw)
@@ -77,7 +80,12 @@ def _text_lines(path: str) -> list[str]:
     except Exception as exc:  # noqa: BLE001 - a broken workbook is bad input, not a crash
         raise FormatError(f"not a readable .xlsx workbook ({type(exc).__name__})", context=path) from None
     try:
-        return joined(wb.worksheets[0].iter_rows(values_only=True))
+        ws = wb.worksheets[0]
+        try:
+            return joined(ws.iter_rows(values_only=True))
+        except Exception as exc:  # noqa: BLE001 - what check_workbook cannot foresee
+            raise FormatError(f"the sheet cannot be read ({type(exc).__name__})",
+                              context=f"{path}[{ws.title}]") from None
     finally:
         wb.close()
 
@@ -311,6 +319,8 @@ def _stations_json(path: str) -> StationFile:
         doc = json.loads(tf.text)
     except json.JSONDecodeError as exc:
         raise FormatError(f"invalid JSON: {exc.msg}", context=f"{path}:{exc.lineno}:{exc.colno}") from None
+    except (ValueError, RecursionError) as exc:  # a 5,000-digit number, nesting too deep
+        raise FormatError(f"invalid JSON: {str(exc)[:80]}", context=path) from None
     if not isinstance(doc, dict) or not isinstance(doc.get("stations"), dict):
         raise FormatError("expected an object with 'stations' (the output of fieldcal selfcal --json)",
                           context=path)

@@ -18,6 +18,7 @@ from fieldcal.io.delimited import header_layout, units_hint
 from fieldcal.io.observations import Table
 from fieldcal.io.profiles import ImportOptions, unit_factor
 from fieldcal.io.text import parse_column
+from fieldcal.io.xlsx_check import check_workbook
 
 MAX_MEMBERS = 2_000
 MAX_UNCOMPRESSED = 512 * 1024 * 1024
@@ -121,14 +122,25 @@ def _sheets(raw: bytes, path: str, opts: ImportOptions):
         if opts.sheet is not None and opts.sheet not in names:
             raise InputError(f"no sheet {opts.sheet!r}", context=path, hint=f"sheets: {', '.join(names)}")
         chosen = [opts.sheet] if opts.sheet else names
-        return [(s, r) for s in chosen
-                if (r := read_sheet(wb[s].iter_rows(min_row=1, values_only=True), s, path, opts)) is not None]
+        found = []
+        for s in chosen:
+            try:
+                r = read_sheet(wb[s].iter_rows(min_row=1, values_only=True), s, path, opts)
+            except FormatError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - what check_workbook cannot foresee
+                raise FormatError(f"the sheet cannot be read ({type(exc).__name__}: "
+                                  f"{str(exc)[:120]})", context=f"{path}[{s}]") from None
+            if r is not None:
+                found.append((s, r))
+        return found
     finally:
         wb.close()
 
 
 def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
     check_zip(raw, path)
+    check_workbook(raw, path)  # every sheet's cells, before any reader parses them
     found = _sheets(raw, path, opts)
     if not found:
         raise FormatError("no sheet has a header row with name, x, y, z columns", context=path,
@@ -240,7 +252,8 @@ def _row_by_row(data, index, sheet: str, path: str, opts: ImportOptions):
         for role in ("x", "y", "z", "sx", "sy", "sz"):
             v = get.get(role)
             if isinstance(v, (int, float)) and not isinstance(v, bool):
-                out.append(float(v) if np.isfinite(v) else np.nan)
+                fv = float(v)  # a Python int may exceed int64: numpy needs the float
+                out.append(fv if np.isfinite(fv) else np.nan)
             elif role in ("sx", "sy", "sz") and (v is None or _text(v).strip() == ""):
                 out.append(np.nan)
             else:

@@ -38,18 +38,24 @@ def resolve_path(name_or_path: str, base_dir: Path | None = None) -> Path:
     """A shipped recipe name (``external-field``) or a path to a recipe file."""
     from fieldcal.resources import data_dir
 
+    def is_file(p: Path) -> bool:
+        try:
+            return p.is_file()
+        except (OSError, ValueError):  # a name too long, a NUL byte: no such recipe
+            return False
+
     cand = Path(name_or_path)
     if base_dir is not None and not cand.is_absolute():
         rel = base_dir / cand
-        if rel.is_file():
+        if is_file(rel):
             return rel
-    if cand.suffix in (".yaml", ".yml") and cand.is_file():
+    if cand.suffix in (".yaml", ".yml") and is_file(cand):
         return cand
     shipped = data_dir("procedures") / f"{name_or_path}.yaml"
-    if shipped.is_file():
+    if is_file(shipped):
         return shipped
     have = ", ".join(sorted(p.stem for p in data_dir("procedures").glob("*.yaml")))
-    raise RecipeError(f"no recipe {name_or_path!r}", hint=f"shipped recipes: {have}; or give a path to a .yaml file")
+    raise RecipeError(f"no recipe {name_or_path[:80]!r}", hint=f"shipped recipes: {have}; or give a path to a .yaml file")
 
 
 def load_recipe(path) -> LoadedRecipe:
@@ -193,6 +199,36 @@ def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
     return out
 
 
+def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> None:
+    """What the schema leaves open until parameters are substituted: a key typed "a number
+    or a $parameter" (or "a list or a $parameter") must hold a number (a list) once
+    resolved, so ``rounds: three`` fails here and not in the middle of a run."""
+    import math
+    import typing
+
+    for key, f in type(model).model_fields.items():
+        args = typing.get_args(f.annotation)
+        others = [a for a in args if a not in (str, type(None))]
+        if str not in args or not others or any(typing.get_origin(a) is typing.Literal for a in others):
+            continue
+        v = step.get(key)
+        if v is None:
+            continue
+        bad = None
+        if isinstance(v, str):
+            kinds = " or ".join("an integer" if a is int else "a number" if a is float else "a list"
+                                for a in others)
+            bad = f"expected {kinds} (or a $parameter), got {v!r}"
+        elif int in others and float not in others:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer() or v < 1:
+                bad = f"expected a whole number >= 1, got {v!r}"
+        elif float in others:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                bad = f"expected a finite number, got {v!r}"
+        if bad:
+            raise RecipeError(f"step '{step['id']}': {key}: {bad}", context=loaded.where(i, key))
+
+
 def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
     """Duplicate ids, unknown stations, references to missing/later steps or wrong kinds,
     points used that no measure step produces, undefined parameters."""
@@ -205,6 +241,7 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
     for i, step in enumerate(steps):
         sid = step["id"]
         where = loaded.where(i, "id")
+        check_resolved_types(loaded, i, rec.steps[i], step)
         if sid in seen:
             raise RecipeError(f"step '{sid}': id: duplicate id (first on line {loaded.step_line(seen[sid])})", context=where)
         if "station" in step and step["station"] not in rec.stations:
