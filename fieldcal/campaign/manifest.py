@@ -14,6 +14,7 @@
             exports: [exports/out-r1.txt, exports/out-r2.txt, exports/out-r3.txt]
             format: sa
             rename: {"Point 1": ERS1}
+    allow_outside: false              # true: exports may lie outside the campaign folder
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from fieldcal.errors import RecipeError
-from fieldcal.procedure import yamlsrc
+from fieldcal import yamlfile
 
 MANIFEST = "campaign.yaml"
 STORE = "fieldcal.db"
@@ -150,6 +151,8 @@ class Manifest(_Strict):
     instrument: Instrument
     procedures: list[ProcedureEntry] = Field(min_length=1)
     report: dict[str, Any] = Field(default_factory=dict)
+    # files listed outside the campaign folder are refused unless this says true
+    allow_outside: bool = False
 
 
 @dataclass(frozen=True)
@@ -167,7 +170,7 @@ class Campaign:
         return self.folder / STORE
 
     def where(self, *loc: Union[str, int]) -> str:
-        line = yamlsrc.line_of(self.lines, loc)
+        line = yamlfile.line_of(self.lines, loc)
         return f"{self.manifest_path}:{line}" if line else str(self.manifest_path)
 
 
@@ -179,14 +182,14 @@ def load_campaign(folder) -> Campaign:
     if not path.is_file():
         raise RecipeError(f"no {MANIFEST} in the campaign folder", context=str(folder),
                           hint="fieldcal campaign new DIR writes a commented template")
-    data, lines = yamlsrc.load(path)
+    data, lines = yamlfile.load(path)
     if not isinstance(data, dict):
         raise RecipeError("campaign.yaml must be a mapping (campaign, site, operator, instrument, procedures)",
                           context=f"{path}:1")
     try:
         manifest = Manifest.model_validate(data)
     except ValidationError as exc:
-        raise yamlsrc.pydantic_error(exc, str(path), lines) from None
+        raise yamlfile.pydantic_error(exc, str(path), lines) from None
     return Campaign(folder, manifest, lines)
 
 

@@ -10,14 +10,19 @@ from __future__ import annotations
 import importlib
 import os
 import sys
-import tempfile
 import time
 import traceback
 
-import typer
+# Start-up (docs/startup-and-import.md): fieldcal's linear algebra is small (3x3 frames, a few
+# hundred unknowns at most), where BLAS worker threads spin for more CPU than they save. Cap
+# them at one before numpy is first imported, unless the user set them.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from fieldcal import __version__
-from fieldcal.errors import FieldcalError
+import typer  # noqa: E402
+
+from fieldcal import __version__  # noqa: E402
+from fieldcal.errors import FieldcalError  # noqa: E402
 
 # Command modules, each exposing ``register(app)``. Order is the order in --help.
 COMMAND_MODULES = (
@@ -103,6 +108,8 @@ if app.registered_callback is not None:
 
 
 def _crash_log(exc: BaseException) -> str:
+    import tempfile  # only when crashing: not on every command's start-up path
+
     folder = os.environ.get("FIELDCAL_CRASH_DIR") or tempfile.gettempdir()
     path = os.path.join(folder, f"fieldcal-crash-{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}.log")
     with open(path, "w", encoding="utf-8") as fh:
@@ -119,12 +126,79 @@ def report_error(exc: FieldcalError) -> int:
     return exc.exit_code
 
 
+_click_command = None
+
+
+def _command():
+    """The click command tree of ``app``, built once per process.
+
+    Start-up (docs/startup-and-import.md): every ``--help`` flag that was not given would
+    otherwise reach the command with the value None, and typer builds a pydantic validator
+    for it (importing pydantic, about 60 ms) just to coerce that None; with a default of False
+    a ``--help`` of any subcommand needs no pydantic at all.
+    """
+    global _click_command
+    if _click_command is None:
+        cmd = typer.main.get_command(app)
+        plain = _plain_text_coercion()
+        stack = [cmd]
+        while stack:
+            c = stack.pop()
+            opt = c.get_help_option(c.context_class(c))
+            if opt is not None and opt.default is None:
+                opt.default = False
+            if plain is not None:
+                plain(c.params)
+            stack.extend(getattr(c, "commands", {}).values())
+        _click_command = cmd
+    return _click_command
+
+
+def _plain_text_coercion():
+    """A setter giving text parameters (``str``, ``List[str]``) a coercion without pydantic,
+    or None when the installed typer has no such hook.
+
+    Start-up (docs/startup-and-import.md): typer (0.2x) builds a pydantic validator for every
+    parameter it coerces, so ``fieldcal verify REPORT`` or ``fieldcal import FILE`` would import
+    pydantic (about 60 ms) to pass strings through unchanged. Text needs no validation: the
+    value is returned as typer's validator would return it (a list for ``List[str]``); anything
+    else still goes through typer's own coercion. This uses typer's internal RuntimeParam: with
+    a typer that lacks it nothing is changed, only slower.
+    """
+    try:
+        from typing import List
+
+        from typer._coercion import RuntimeParam, build_runtime_param
+    except ImportError:
+        return None
+    text_types = (str, List[str], list[str])
+
+    class _Text(RuntimeParam):
+        def _coerce_value(self, value, param, ctx):
+            if isinstance(value, str):
+                return value
+            if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+                return list(value)
+            return build_runtime_param(param.type_descriptor).coerce(value, param=param, ctx=ctx)
+
+    def set_plain(params) -> None:
+        for p in params:
+            desc = getattr(p, "type_descriptor", None)
+            if (desc is None or getattr(p, "_runtime_param", False) is not None
+                    or desc.annotation not in text_types or desc.file_annotation is not None
+                    or getattr(desc.parameter_info, "parser", None) is not None):
+                continue
+            p._runtime_param = _Text(parameter_info=desc.parameter_info, annotation=desc.annotation)
+
+    return set_plain
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point. Exit codes: 0 ok, 1 failed check, 2 bad input, 3 internal error."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     try:
-        rc = app(args=args, prog_name="fieldcal", standalone_mode=False)
+        rc = _command().main(args=args, prog_name="fieldcal", standalone_mode=False)
     except FieldcalError as exc:
         if debug:
             traceback.print_exc()

@@ -17,7 +17,7 @@ from dataclasses import fields, replace
 
 import numpy as np
 
-from fieldcal.errors import FormatError, InputError
+from fieldcal.errors import FieldcalError, FormatError, InputError
 from fieldcal.io.observations import ImportResult, Observation, Provenance, Source, SourceFile, Table, build_result
 from fieldcal.io.profiles import FORMATS, PRESETS, ImportOptions, check, load_profile, parse_columns
 
@@ -50,7 +50,7 @@ def _read_one(path: str, opts: ImportOptions):
     from fieldcal.io import sniff, text
 
     raw = text.read_bytes(path)
-    if not raw.strip():
+    if not raw or raw.isspace():  # (not raw.strip(): that copies the whole file)
         raise FormatError("no points in the file: it is empty", context=str(path), hint="export the points again")
     fmt, why, vstars = opts.format, "", False
     tf = None
@@ -109,7 +109,12 @@ def read_exports(paths, options: ImportOptions | None = None, **flags) -> Import
         raise InputError("no files to import", hint="name one or more export files")
     parts, formats, units, reasons, frames, reader_warnings = [], [], [], [], [], []
     for path in paths:
-        f, table, used, fmt, why = _read_one(path, opts)
+        try:
+            f, table, used, fmt, why = _read_one(path, opts)
+        except FieldcalError as exc:  # every message about a file names it
+            if not exc.context:
+                exc.context = str(path)
+            raise
         parts.append((f, table, _where(f.path, table)))
         formats.append(fmt)
         units.append(used)
@@ -129,8 +134,13 @@ def _where(path: str, table: Table):
 def _plausibility(result: ImportResult) -> list[str]:
     """Warnings for spans that look like a unit mistake (values in m read as mm, or the reverse)."""
     out = []
-    for station in result.station_names():
-        idx = [i for i, s in enumerate(result.stations) if s == station]
+    stations = result.station_names()
+    if len(stations) == 1:  # the usual case: no per-row work
+        groups = {stations[0]: np.arange(len(result))}
+    else:
+        labels = np.array(result.stations)
+        groups = {st: np.flatnonzero(labels == st) for st in stations}
+    for station, idx in groups.items():
         if len(idx) < 3:
             continue
         span = float(np.ptp(result.xyz[idx], axis=0).max())

@@ -9,7 +9,7 @@ exact ``file:line:col`` and the text found there.
 from __future__ import annotations
 
 import hashlib
-import os
+import math
 import re
 from dataclasses import dataclass, field
 
@@ -57,20 +57,10 @@ class TextFile:
 
 
 def read_bytes(path: str) -> bytes:
-    """The file's bytes, with a clear error for a missing, unreadable or empty file."""
-    try:
-        size = os.path.getsize(path)
-        if size > MAX_TEXT_BYTES:
-            raise InputError(f"file is too large ({size} bytes)", context=str(path))
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise InputError("file not found", context=str(path), hint="check the path") from None
-    except IsADirectoryError:
-        raise InputError("is a directory, not an export file", context=str(path)) from None
-    except OSError as exc:
-        raise InputError(f"cannot read the file: {exc.strerror}", context=str(path)) from None
-    return raw
+    """The file's bytes, with a clear error for a missing, unreadable, special or huge file."""
+    from fieldcal.fileio import read_input
+
+    return read_input(path, MAX_TEXT_BYTES)
 
 
 def decode(path: str, raw: bytes) -> TextFile:
@@ -81,7 +71,9 @@ def decode(path: str, raw: bytes) -> TextFile:
     except UnicodeDecodeError:
         text, enc = raw.decode("latin-1"), "latin-1"
     if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
+        text = text.replace("\r\n", "\n")
+        if "\r" in text:
+            text = text.replace("\r", "\n")
     if "\x00" in text:
         raise FormatError("binary data (NUL bytes) in a text export", context=str(path),
                           hint="is this the right file? use --format xlsx for workbooks")
@@ -126,7 +118,7 @@ def cell_at(line: str, sep: str | None, index: int) -> tuple[int, str]:
 
 
 def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
-                 optional: bool = False) -> np.ndarray:
+                 optional: bool = False, plain: bool = False) -> np.ndarray:
     """Convert one column of number cells to float, all or nothing.
 
     cells   : the raw cell texts, one per row
@@ -134,20 +126,31 @@ def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
     where   : callable ``row_index -> context string`` (``file:line:col``) for errors
     decimal : ``point``, ``comma`` (decimal comma) or ``thousands`` (``2,698.6984``)
     optional: blank cells become NaN instead of an error
+    plain   : the caller checked that the cells' text is ASCII without '_' (the chunk they
+              came from), so a point-decimal column needs no joined copy for that test
     Returns (N,) float.
     """
     if not cells:
         return np.zeros(0)
+    if plain and decimal == "point":
+        try:
+            values = np.array(cells, dtype=float)
+            if np.isfinite(values).all():
+                return values
+        except ValueError:
+            pass
+        return _parse_slow(cells, what, where, decimal, optional)
     joined = "\n".join(cells)
     fast = joined.isascii() and "_" not in joined
     if decimal == "comma":
         fast = fast and "." not in joined
         joined = joined.replace(",", ".")
-    elif decimal == "thousands":
-        fast = fast and "," not in joined
+    elif decimal == "thousands" and fast and "," in joined:
+        fast = _thousands_ok(joined)
+        joined = joined.replace(",", "") if fast else joined
     if fast:
         try:
-            values = np.array(joined.split("\n"), dtype=float)
+            values = np.array(joined.split("\n") if decimal != "point" else cells, dtype=float)
             if np.isfinite(values).all():
                 return values
         except ValueError:
@@ -155,27 +158,54 @@ def parse_column(cells: list[str], what: str, where, *, decimal: str = "point",
     return _parse_slow(cells, what, where, decimal, optional)
 
 
+def _thousands_ok(joined: str) -> bool:
+    """Whether every comma in the (ASCII) column text is a thousands separator: 1-3 digits
+    before it with no '.' or exponent in front, exactly 3 digits after. Vectorised so a FARO
+    column costs one pass, not a regex per cell; a False sends the column to the cell-by-cell
+    check, which names the bad cell."""
+    b = np.frombuffer(b"\n\n\n\n" + joined.encode("ascii") + b"\n\n\n\n\n", dtype=np.uint8)
+    digit = (b >= 48) & (b <= 57)
+    c = np.flatnonzero(b == 44)
+    after = digit[c + 1] & digit[c + 2] & digit[c + 3] & ~digit[c + 4]
+    d1, d2, d3 = digit[c - 1], digit[c - 1] & digit[c - 2], digit[c - 1] & digit[c - 2] & digit[c - 3]
+    if not (after.all() and d1.all() and not (d3 & digit[c - 4]).any()):
+        return False
+    before = b[c - 1 - d1.astype(np.int64) - d2 - d3]  # the character in front of the digit group
+    pre = b[c - 2 - d1.astype(np.int64) - d2 - d3]
+    exp = np.isin(pre, (101, 69)) & np.isin(before, (43, 45))  # e+ e- E+ E-
+    return not (np.isin(before, (46, 101, 69)) | exp).any()  # '.', 'e', 'E'
+
+
+def is_number(cell: str, decimal: str = "point") -> bool:
+    """Whether ``cell`` reads as a number under the ``decimal`` rule of :func:`parse_column`."""
+    return _CELL[decimal].fullmatch(cell) is not None
+
+
+def parse_number(cell: str, what: str, where: str, decimal: str = "point") -> float:
+    """One number cell (the rules of :func:`parse_column`); errors name ``where``."""
+    s = cell.strip()
+    if not _CELL[decimal].fullmatch(cell):
+        found = repr(s) if s else "an empty cell"
+        raise FormatError(f"expected a number for '{what}', found {found}", context=where,
+                          hint=_number_hint(s, decimal))
+    if decimal == "comma":
+        s = s.replace(",", ".")
+    elif decimal == "thousands":
+        s = s.replace(",", "")
+    v = float(s)
+    if not math.isfinite(v):
+        raise FormatError(f"expected a finite number for '{what}', found {s!r}", context=where,
+                          hint="the value overflows a double; check the cell")
+    return v
+
+
 def _parse_slow(cells, what, where, decimal, optional) -> np.ndarray:
-    pattern = _CELL[decimal]
     out = np.empty(len(cells))
     for i, cell in enumerate(cells):
-        s = cell.strip()
-        if not s and optional:
+        if optional and not cell.strip():
             out[i] = np.nan
             continue
-        if not pattern.fullmatch(cell):
-            found = repr(s) if s else "an empty cell"
-            raise FormatError(f"expected a number for '{what}', found {found}", context=where(i),
-                              hint=_number_hint(s, decimal))
-        if decimal == "comma":
-            s = s.replace(",", ".")
-        elif decimal == "thousands":
-            s = s.replace(",", "")
-        v = float(s)
-        if not np.isfinite(v):
-            raise FormatError(f"expected a finite number for '{what}', found {s!r}", context=where(i),
-                              hint="the value overflows a double; check the cell")
-        out[i] = v
+        out[i] = parse_number(cell, what, where(i), decimal)
     return out
 
 

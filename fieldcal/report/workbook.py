@@ -340,10 +340,16 @@ def render(data, branding, signatures: list[dict] | None = None):
 
 
 def save(book, path) -> Path:
-    """Write the rendered ``book`` to ``path`` atomically: temp file in the same folder,
-    fsync, rename."""
+    """Write the rendered ``book`` (or an openpyxl Workbook) to ``path`` atomically: temp
+    file in the same folder, fsync, rename.
+
+    The workbook is zipped in memory first: zipped straight into the temp file, a full disk
+    would leave openpyxl's half-written zip to fail again, noisily, when it is collected."""
+    import io
+
     from fieldcal.fileio import atomic_write
 
-    wb = getattr(book, "wb", book)  # a Book, or an openpyxl Workbook
-    return atomic_write(path, wb.save)
+    buf = io.BytesIO()
+    getattr(book, "wb", book).save(buf)
+    return atomic_write(path, buf.getvalue())
 

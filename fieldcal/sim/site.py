@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from fieldcal.core.transforms import Transform
 from fieldcal.core.uncertainty import AT901, PERFECT, TrackerNoise, simulate_readings
 from fieldcal.errors import InputError, RecipeError
-from fieldcal.procedure import yamlsrc
+from fieldcal import yamlfile
 from fieldcal.fileio import atomic_write
 from fieldcal.sim import exports
 
@@ -67,13 +67,13 @@ class Site(_Strict):
 
 
 def load_site(path) -> Site:
-    data, lines = yamlsrc.load(path)
+    data, lines = yamlfile.load(path)
     if not isinstance(data, dict):
         raise RecipeError("a site description is a YAML mapping", context=f"{path}:1")
     try:
         return Site.model_validate(data)
     except ValidationError as exc:
-        raise yamlsrc.pydantic_error(exc, str(path), lines) from None
+        raise yamlfile.pydantic_error(exc, str(path), lines) from None
 
 
 def _noise(spec: NoiseSpec) -> TrackerNoise:
@@ -87,7 +87,6 @@ def _noise(spec: NoiseSpec) -> TrackerNoise:
 
 def simulate(site: Site, out_dir) -> Path:
     """Write exports and campaign.yaml for ``site`` into ``out_dir`` (created; must be empty)."""
-    import yaml
 
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()):
@@ -131,7 +130,7 @@ def simulate(site: Site, out_dir) -> Path:
         "procedures": manifest_procs,
     }
     text = (f"# Simulated campaign written by fieldcal simulate (seed {site.seed}, noise: {noise.name}).\n"
-            + yaml.safe_dump(manifest, sort_keys=False, allow_unicode=True))
+            + yamlfile.dump(manifest, sort_keys=False, allow_unicode=True))
     atomic_write(out / "campaign.yaml", text.encode("utf-8"))
     return out
 
