@@ -60,3 +60,34 @@ def simulate_readings(xyz_station, noise: TrackerNoise, rng: np.random.Generator
     sa = noise.sigma_ang(d)
     s_noisy = s + rng.standard_normal(s.shape) * np.column_stack([sa, sa, noise.sigma_d(d)])
     return from_spherical(s_noisy)
+
+
+def draw_readings(xyz_station, model, rng: np.random.Generator):
+    """Noisy observations of true points (station frame, mm) drawn from an instrument model
+    (fieldcal.core.instrument): independent normal errors on Hz, V and D with the model's
+    sigmas at each point's range and zenith angle (docs/uncertainty.md)."""
+    s = to_spherical(xyz_station)
+    s_hz, s_v, s_d = model.sigmas(s[:, 2], s[:, 1])
+    sig = np.column_stack([np.broadcast_to(s_hz, len(s)), np.broadcast_to(s_v, len(s)),
+                           np.broadcast_to(s_d, len(s))])
+    return from_spherical(s + rng.standard_normal(s.shape) * sig)
+
+
+def draw_level(up, model, rng: np.random.Generator):
+    """A level reading of the true unit ``up`` with two independent tilt errors of
+    ``model.sigma_level_rad`` about axes perpendicular to it (docs/uncertainty.md)."""
+    u = np.asarray(up, dtype=float).reshape(3)
+    u = u / np.linalg.norm(u)
+    s = float(model.sigma_level_rad)
+    if s == 0:
+        return u
+    e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    w = s * rng.standard_normal(2)
+    # rotate u by the small rotation vector w0 e1 + w1 e2 (exact, not linearised)
+    from fieldcal.core.transforms import rotation_about
+
+    axis = w[0] * e1 + w[1] * e2
+    ang = float(np.linalg.norm(axis))
+    return u if ang == 0 else rotation_about(axis / ang, ang) @ u
