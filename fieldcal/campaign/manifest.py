@@ -3,7 +3,8 @@
     campaign: HULL-3
     site: Hull block 3, bay 2
     operator: {id: jqi, name: Jane Q. Inspector}
-    instrument: {model: Leica AT901, serial: "392108"}
+    instrument: {model: Leica AT901, serial: "392108"}   # + a shipped model or sigma_* keys
+                                                          # (docs/uncertainty.md)
     procedures:
       - run: external-field
         parameters: {origin: [3000, 0, 5000], rounds: 3}
@@ -84,8 +85,36 @@ class Person(_Strict):
 
 
 class Instrument(_Strict):
+    """The campaign's tracker: model and serial, and its uncertainty model (docs/uncertainty.md):
+    ``model`` a shipped model name, or the sigma_* keys (standard uncertainties, k = 1)."""
+
     model: Text
     serial: Text
+    sigma_hz_arcsec: Optional[float] = None
+    sigma_v_arcsec: Optional[float] = None
+    sigma_transverse_mm: Optional[float] = None
+    sigma_d_mm: Optional[float] = None
+    sigma_d_ppm: Optional[float] = None
+    sigma_level_arcsec: Optional[float] = None
+
+    def mapping(self) -> dict:
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
+class StationInstrument(_Strict):
+    """A station's own instrument (overrides the campaign's): any of the same keys."""
+
+    model: Optional[Text] = None
+    serial: Optional[Text] = None
+    sigma_hz_arcsec: Optional[float] = None
+    sigma_v_arcsec: Optional[float] = None
+    sigma_transverse_mm: Optional[float] = None
+    sigma_d_mm: Optional[float] = None
+    sigma_d_ppm: Optional[float] = None
+    sigma_level_arcsec: Optional[float] = None
+
+    def mapping(self) -> dict:
+        return {k: v for k, v in self.model_dump().items() if v is not None}
 
 
 class Level(_Strict):
@@ -130,6 +159,7 @@ class StationData(_Strict):
     sheet: Optional[str] = None
     rename: dict[str, str] = Field(default_factory=dict)
     distances: Optional[str] = None  # for station self-calibration: a from,to,distance table
+    instrument: Optional[StationInstrument] = None  # this station's tracker, if not the campaign's
 
     @model_validator(mode="after")
     def _level_forms(self):
@@ -190,7 +220,12 @@ def load_campaign(folder) -> Campaign:
         manifest = Manifest.model_validate(data)
     except ValidationError as exc:
         raise yamlfile.pydantic_error(exc, str(path), lines) from None
-    return Campaign(folder, manifest, lines)
+    campaign = Campaign(folder, manifest, lines)
+    for i, proc in enumerate(manifest.procedures):  # bad sigma keys are bad input, said now
+        for name in proc.stations:
+            instrument_model(campaign, i, name)
+    instrument_model(campaign)
+    return campaign
 
 
 def level_up(data: StationData):
@@ -206,3 +241,20 @@ def level_up(data: StationData):
     lv = data.level
     up = up_from_tilts(tilt_rad(lv.tilt_x, lv.unit, "tilt_x"), tilt_rad(lv.tilt_y, lv.unit, "tilt_y"))
     return up.tolist(), f"tilts x {data.level.tilt_x:g} y {data.level.tilt_y:g} {data.level.unit}"
+
+
+def instrument_model(campaign: Campaign, index: int | None = None, station: str | None = None):
+    """The instrument model of a campaign, or of one station of its procedure ``index`` (the
+    station's ``instrument:`` overrides the campaign's). An UnknownInstrument when the model is
+    not shipped and no sigma is stated (then no uncertainty is stated)."""
+    from fieldcal.core.instrument import InstrumentModel
+
+    man = campaign.manifest
+    model = InstrumentModel.from_mapping(man.instrument.mapping(), campaign.where("instrument"))
+    if index is None or station is None:
+        return model
+    data = man.procedures[index].stations.get(station)
+    if data is None or data.instrument is None:
+        return model
+    return model.overridden(data.instrument.mapping(),
+                            campaign.where("procedures", index, "stations", station, "instrument"))
