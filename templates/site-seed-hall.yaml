@@ -8,10 +8,16 @@
 campaign: DEMO-SEED-HALL
 site: Seed hall (simulated), internal/external regional space
 operator: {id: demo, name: Demo Operator}
-instrument: {model: Leica AT901 (simulated), serial: SIM-0001}
-seed: 6                        # the demo seed: a run in which every acceptance passes
+# The instrument model (standard uncertainties, k = 1; docs/uncertainty.md) is written into
+# campaign.yaml and the noise is drawn from it: an AT901-class tracker (domain.md §10: 3 urad
+# angles, 7.5 um transverse, 5 um + 0.4 ppm distance) and a 0.5 arcsec level, both simulated
+# values chosen for the demo, not a datasheet.
+instrument: {model: Leica AT901 (simulated), serial: SIM-0001, sigma_hz_arcsec: 0.62,
+             sigma_v_arcsec: 0.62, sigma_transverse_mm: 0.0075, sigma_d_mm: 0.005,
+             sigma_d_ppm: 0.4, sigma_level_arcsec: 0.5}
+seed: 6
 rounds: 3
-noise: {model: AT901}          # or a_d_mm, b_d, a_ang_urad, b_ang_mm_urad (domain.md §10)
+noise: {model: instrument}     # draw from the instrument model; none: noise-free
 points:
   TB1: [500.0, 0.0, 5000.0]     # direction points (not published in the seed; placed on x)
   TB2: [5500.0, 0.0, 5000.0]
@@ -28,11 +34,17 @@ points:
   P3: [5560.69, 975.31, 2845.05]
   P4: [6550.20, -481.54, 2846.80]
 procedures:
+  # auto: the round tolerances are what the instrument model predicts for this geometry at
+  # 1 % false-fail per step (docs/uncertainty.md); the seed's fixed 0.05 / 0.10 mm are the
+  # recipes' defaults, and each run states how often an honest campaign fails them
   - run: external-field
-    parameters: {origin: [3000.0, 0.0, 5000.0], rounds: 3}
+    parameters: {origin: [3000.0, 0.0, 5000.0], rounds: 3, round_tol_mm: auto}
   - run: inner-field-multipoint
+    parameters: {round_tol_mm: auto}
   - run: inner-field-two-point-level
+    parameters: {round_tol_mm: auto}
   - run: inner-field-two-station
+    parameters: {round_tol_mm: auto}
   - run: consistency-check
 stations:
   - {procedure: external-field, station: OUT, position: [3000.0, -4200.0, 3200.0],

@@ -8,8 +8,15 @@ from fieldcal.resources import shipped
 from fieldcal.sim.site import Site, load_site, simulate
 
 
-def seed_site(**changes) -> Site:
-    return load_site(shipped("templates", "site-seed-hall.yaml")).model_copy(update=changes)
+def seed_site(auto: bool = False, **changes) -> Site:
+    """The demo's site; with the recipes' fixed round tolerances unless ``auto`` (the template
+    itself says round_tol_mm: auto)."""
+    site = load_site(shipped("templates", "site-seed-hall.yaml"))
+    if not auto:
+        procs = [p.model_copy(update={"parameters": {k: v for k, v in p.parameters.items() if k != "round_tol_mm"}})
+                 for p in site.procedures]
+        site = site.model_copy(update={"procedures": procs})
+    return site.model_copy(update=changes)
 
 
 def with_station(site: Site, procedure: str, station: str, **changes) -> Site:

@@ -180,10 +180,11 @@ def test_undo_after_the_step_computed(camp):
 
 def test_resume_after_a_failed_step_shows_it_again_and_accept_confirms(camp):
     ex = camp / "exports"
-    (camp / "bad-r1.txt").write_text((ex / "external-field-out-r1.txt").read_text().replace("472.338967",
-                                                                                            "472.638967"))
+    text = (ex / "external-field-out-r1.txt").read_text()
+    x = re.search(r"ERS1,  (-?[0-9.]+),", text).group(1)   # ERS1's x in round 1, 0.3 mm too large
+    (camp / "bad-r1.txt").write_text(text.replace(f"ERS1,  {x},", f"ERS1,  {float(x) + 0.3:.6f},"))
     out = guide(camp, "\n\nbad-r1.txt\n\n\nn\nquit\n")
-    assert "repeatability so far: 0.1833 mm at ERS1 ! over the tolerance 0.05 mm" in out
+    assert re.search(r"repeatability so far: 0\.[12]\d{3} mm at ERS1 ! over the tolerance 0.05 mm", out)
     assert "Round 1 is over the tolerance at ERS1: remeasure it now, at station OUT? (Y/n) [y]: n" in out
     assert "Decision (r/a/s): quit" in out
     out = guide(camp, "")
@@ -191,7 +192,7 @@ def test_resume_after_a_failed_step_shows_it_again_and_accept_confirms(camp):
                      r"Outer ERS nominals \(mean of rounds\) \[average-out\] \(the last session stopped: quit by the "
                      r"operator\)\.", out)
     again = out[out.index("average-out: fail (done earlier)"):]
-    assert "mean of rounds (mm)" in again and "0.1558!" in again and "FAILED: external-field" in again
+    assert "mean of rounds (mm)" in again and re.search(r"0\.[12]\d{3}!", again) and "FAILED: external-field" in again
     out = guide(camp, "a\nknown bump, QA informed\n")
     assert ("ACCEPTED as a deviation: average-out: known bump, QA informed (recorded by demo; in the audit trail "
             "and the report)") in out

@@ -98,7 +98,8 @@ def test_numbers_are_numeric_with_mm_formats(report, demo):
     x, dev = ws.cell(row=hdr + 1, column=2), ws.cell(row=hdr + 1, column=5)
     assert x.data_type == "n" and "mm" in x.number_format and "mm" in dev.number_format
     with Store.open(demo / "fieldcal.db") as st:
-        assert x.value == st.field("external")["ERS1"][0]  # full precision, not rounded text
+        # full precision, not rounded text (openpyxl writes 16 significant digits)
+            assert x.value == pytest.approx(st.field("external")["ERS1"][0], rel=1e-15, abs=0)
     obs = wb["Observations"]
     assert obs.cell(row=4, column=7).data_type == "n"
 

@@ -150,6 +150,17 @@ def _verdict(rows):
     return verdict((r.outcome, r.result) for r in rows)
 
 
+def published_uncertainty(folder) -> dict:
+    """{FIELD: {POINT: {cov, sigma}}} of the published fields that state one (docs/uncertainty.md)."""
+    from fieldcal.procedure.run import field_uncertainties
+
+    campaign = load_campaign(folder)
+    if not campaign.store_path.exists():
+        return {}
+    with open_store(campaign, create=False) as store:
+        return field_uncertainties(store, store.fields())
+
+
 def verify(folder, keyring=None) -> tuple[object, list[str], dict]:
     """integrity_check, foreign keys, the schema, the audit chain and its anchors (head file,
     signed checkpoints, checked against ``keyring`` when given), the raw blobs and every

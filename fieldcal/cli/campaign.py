@@ -43,9 +43,11 @@ def status_command(
     campaign, rows, points, verdict = status(folder)
     fields = {k: len(v) for k, v in points.items()}
     if as_json:
+        from fieldcal.campaign.service import published_uncertainty
         from fieldcal.cli._output import print_json
 
         print_json({"campaign": campaign.manifest.campaign, "fields": fields,
+                    "uncertainty": published_uncertainty(folder),
                     "steps": [r.status_json() for r in rows], "verdict": verdict.text, "outcome": verdict.outcome,
                     "accepted_deviations": verdict.accepted, "coordinates": points})
         return

@@ -28,7 +28,20 @@ def render_run(report, out=None) -> None:
     if report.consistency:
         render_consistency(report.consistency, out)
     st = outcome_style(report.outcome) or "bold"
-    out.print(f"overall: [{st}]{report.verdict.text}[/{st}]")
+    out.print(f"overall: [{st}]{report.verdict.text}[/{st}]" + _risk_words(report))
+
+
+def _risk_words(report) -> str:
+    """The campaign's overall false-fail risk beside the verdict (docs/uncertainty.md)."""
+    risk = getattr(report, "risk", None) or {}
+    if not risk.get("tolerances"):
+        return ""
+    worst = max(risk["tolerances"].items(), key=lambda kv: kv[1]["false_fail"])
+    s = (f" (decision rule {risk['decision_rule']}; an honest campaign with this instrument and geometry fails "
+         f"{100 * risk['campaign_false_fail']:.1f} % of the time; largest: {worst[0]} {100 * worst[1]['false_fail']:.1f} %")
+    if risk.get("not_stated"):
+        s += f"; {len(risk['not_stated'])} tolerance(s) without a stated risk"
+    return s + ")"
 
 
 def render_fields(fields: dict, out) -> None:

@@ -179,6 +179,17 @@ def check_parameter(name: str, spec, value, where: str, what: str):
         if not isinstance(value, list) or len(value) != 3:
             raise bad("three numbers [x, y, z] in mm")
         return [number(v) for v in value]
+    if t == "length" and "tol" in name and isinstance(value, str):
+        from fieldcal.procedure.risk import auto_false_fail, is_auto
+
+        if not is_auto(value):
+            raise bad("a tolerance > 0 mm, or auto (or auto 0.5%: the limit from the instrument model at that "
+                      "false-fail probability)")
+        try:
+            auto_false_fail(value)
+        except Exception as exc:
+            raise bad(f"auto with a probability between 0 and 50 % ({exc})") from None
+        return value.strip()
     v = number(value)
     if t == "length" and not v > 0:
         raise bad("a length > 0 mm")

@@ -44,7 +44,10 @@ class RunReport:
     campaign: str
     steps: list[StepOutcome] = field(default_factory=list)
     fields: dict = field(default_factory=dict)
+    uncertainty: dict = field(default_factory=dict)  # field -> point -> {cov, sigma}, stated ones
     consistency: dict = field(default_factory=dict)
+    method_agreement: dict = field(default_factory=dict)  # "m2 - m1" -> {points, joint}
+    risk: dict = field(default_factory=dict)  # false-fail probabilities of the tolerances, and overall
     details: dict = field(default_factory=dict)  # procedure -> step id -> values
 
     @property
@@ -70,7 +73,10 @@ class RunReport:
             "steps": [{"procedure": s.procedure, "id": s.id, "kind": s.kind, "outcome": s.outcome,
                        "message": s.message, "reused": s.reused} for s in self.steps],
             "fields": self.fields,
+            "uncertainty": self.uncertainty,
             "consistency": self.consistency,
+            "method_agreement": self.method_agreement,
+            "risk": self.risk,
             "fieldcal_version": __version__,
         }
 
@@ -89,6 +95,7 @@ class Context:
         self.campaign = campaign
         self.values: dict[str, dict] = {}
         self.digests: dict[str, str] = {}
+        self.steps: dict[str, dict] = {}  # the resolved steps run so far (for the uncertainty chain)
 
     def field(self, name: str, required: bool = True):
         pts = self.store.field(name)
@@ -156,8 +163,81 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
             run_json = getattr(kinds.kind(s["kind"]).module, "run_json", None)
             if run_json is not None:
                 report.consistency.update(run_json(ctx.values[s["id"]]))
+                report.method_agreement.update(ctx.values[s["id"]].get("method_agreement") or {})
     report.fields = {name: pts for name, pts in store.fields().items()}
+    report.uncertainty = field_uncertainties(store, report.fields)
+    report.risk = campaign_risk(report.details)
     return report
+
+
+def campaign_risk(details: dict) -> dict:
+    """Each stated tolerance's false-fail probability (PROCEDURE:STEP[:METHOD]) and the campaign's
+    overall risk, 1 - prod(1 - p) (docs/uncertainty.md); tolerances without a stated risk listed."""
+    from fieldcal.procedure.risk import campaign_risk as combine
+
+    per, unstated = {}, []
+    for proc, steps in details.items():
+        for sid, values in steps.items():
+            items = [("", values.get("risk"))] if isinstance(values, dict) and "risk" in values else []
+            if isinstance(values, dict) and values.get("level_check"):
+                items.append((":level", _level_risk(values["level_check"])))
+            for m, res in (values.get("methods") or {}).items() if isinstance(values, dict) else ():
+                items.append((":" + m, (res.get("uncertainty") or {}).get("risk") or {"stated": False}))
+                items.append((f":{m}:all_tol", {"stated": False}))
+                if res.get("level_check"):
+                    items.append((f":{m}:level", _level_risk(res["level_check"])))
+            for suffix, r in items:
+                key = f"{proc}:{sid}{suffix}"
+                if r and r.get("stated"):
+                    per[key] = {"false_fail": r["false_fail"], "tolerance": r.get("tolerance"), "auto": r.get("auto")}
+                else:
+                    unstated.append(key)
+    return {"tolerances": per, "campaign_false_fail": combine(v["false_fail"] for v in per.values()),
+            "not_stated": unstated, "decision_rule": "simple",
+            "combination": "1 - prod(1 - p), the tolerances taken as independent"}
+
+
+def _level_risk(lc: dict) -> dict:
+    return ({"stated": True, "false_fail": lc["false_fail"], "tolerance": "level vs the field's vertical", "auto": True}
+            if lc.get("stated") else {"stated": False})
+
+
+def field_uncertainties(store, fields) -> dict:
+    """{FIELD: {POINT: {cov, sigma}}} for the published fields that state an uncertainty."""
+    from fieldcal.procedure.uncertainty import public
+
+    out = {}
+    for name in fields:
+        unc = public((store.field_provenance(name) or {}).get("uncertainty"))
+        if unc is not None:
+            out[name] = unc
+    return out
+
+
+def _uncertainty_inputs(ctx, step, field_names) -> dict:
+    """What a step's uncertainty statements depend on beyond its values (docs/uncertainty.md):
+    the instrument model of its station, the stated uncertainty of the fields it reads and the
+    level readings of the stations it fits; empty when none (the digest is then as before)."""
+    from fieldcal.core.instrument import is_unknown
+    from fieldcal.procedure.uncertainty import station_level, station_model
+
+    out = {}
+    stations = [None, *ctx.campaign.manifest.procedures[ctx.index].stations]
+    models = {st or "": station_model(ctx, st) for st in stations}
+    if not all(is_unknown(m) for m in models.values()):  # every step's risk and uncertainty follow them
+        out["instruments"] = {k: None if is_unknown(m) else m.as_dict() for k, m in models.items()}
+    for n in field_names:
+        unc = (ctx.store.field_provenance(n) or {}).get("uncertainty") or {}
+        if unc.get("stated"):
+            out[n] = step_digest(unc)
+    refs = [r for key in ("measure", "inside") for r in (step.get(key) if isinstance(step.get(key), list)
+                                                          else [step.get(key)]) if r]
+    for r in refs:
+        st = (ctx.values.get(r) or {}).get("station")
+        lv = station_level(ctx, st) if st else None
+        if lv is not None:
+            out["level:" + st] = lv
+    return out
 
 
 def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
@@ -166,6 +246,9 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
     read = list(kind.fields_read(step))
     if read:
         inputs["fields"] = {n: store.field(n) for n in read}
+    extra = _uncertainty_inputs(ctx, step, read)
+    if extra:
+        inputs["uncertainty"] = extra
     latest = store.latest_step(ctx.procedure, step["id"])
     out = None
     if kind.operator:
@@ -194,6 +277,7 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
         if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
             store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
     ctx.values[step["id"]] = values
+    ctx.steps[step["id"]] = step
     ctx.digests[step["id"]] = d
     upstream[step["id"]] = step_digest(values)
     sr = StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)

@@ -2,7 +2,10 @@
 
 The site gives the true assembly coordinates of every point, each station's pose
 (T_assembly_from_station: position in mm and intrinsic ZXY Euler angles in degrees), what it
-sees, its level, the export layout, the instrument noise model (domain.md §10) and a seed.
+sees, its level, the export layout and a seed. The noise is drawn from the campaign's own
+instrument model (``instrument:``, the same keys as campaign.yaml: docs/uncertainty.md): each
+reading's Hz, V and D, and each level reading (a levelled station is truly off level by the
+model's sigma_level), so that what the campaign states about its uncertainty can be checked.
 """
 
 from __future__ import annotations
@@ -14,13 +17,19 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fieldcal.core.transforms import Transform
-from fieldcal.core.uncertainty import AT901, PERFECT, TrackerNoise, simulate_readings
+from fieldcal.core.instrument import ARCSEC, InstrumentModel, is_unknown
+from fieldcal.core.transforms import rotation_aligning
+from fieldcal.core.uncertainty import draw_level, draw_readings
 from fieldcal.errors import InputError, RecipeError
 from fieldcal import yamlfile
 from fieldcal.fileio import atomic_write
 from fieldcal.sim import exports
 
-NOISE_MODELS = {"AT901": AT901, "none": PERFECT}
+NOISE_MODELS = ("instrument", "AT901", "none")
+# The former built-in AT901-class noise (domain.md §10), as instrument-model keys; used when a
+# site says noise: {model: AT901} and its instrument states no model of its own.
+AT901_KEYS = {"sigma_hz_arcsec": 3.0e-6 / ARCSEC, "sigma_v_arcsec": 3.0e-6 / ARCSEC, "sigma_transverse_mm": 0.0075,
+              "sigma_d_mm": 0.005, "sigma_d_ppm": 0.4}
 
 
 class _Strict(BaseModel):
@@ -28,7 +37,11 @@ class _Strict(BaseModel):
 
 
 class NoiseSpec(_Strict):
-    model: Optional[str] = "AT901"
+    """``instrument`` (draw from the site's instrument model), ``none`` (noise-free) or the
+    older forms: ``AT901`` or a_d_mm, b_d, a_ang_urad, b_ang_mm_urad, which become the
+    campaign's instrument model (written into campaign.yaml)."""
+
+    model: Optional[str] = "instrument"
     a_d_mm: Optional[float] = None
     b_d: Optional[float] = None
     a_ang_urad: Optional[float] = None
@@ -76,13 +89,34 @@ def load_site(path) -> Site:
         raise yamlfile.pydantic_error(exc, str(path), lines) from None
 
 
-def _noise(spec: NoiseSpec) -> TrackerNoise:
+def _instrument(site: Site) -> tuple[dict, InstrumentModel | None]:
+    """(campaign.yaml instrument mapping, the model the noise is drawn from; None = noise-free)."""
+    spec = site.noise
+    mapping = dict(site.instrument)
+    stated = InstrumentModel.from_mapping(mapping, "site instrument")
+    legacy = None
     if spec.a_d_mm is not None:
-        return TrackerNoise(spec.a_d_mm, spec.b_d or 0.0, (spec.a_ang_urad or 0.0) * 1e-6,
-                            (spec.b_ang_mm_urad or 0.0) * 1e-6, name="site noise model")
-    if spec.model not in NOISE_MODELS:
-        raise InputError(f"noise model {spec.model!r} is not known", hint=f"use {', '.join(NOISE_MODELS)} or give a_d_mm ...")
-    return NOISE_MODELS[spec.model]
+        legacy = {"sigma_d_mm": spec.a_d_mm, "sigma_d_ppm": (spec.b_d or 0.0) * 1e6,
+                  "sigma_hz_arcsec": (spec.a_ang_urad or 0.0) * 1e-6 / ARCSEC,
+                  "sigma_v_arcsec": (spec.a_ang_urad or 0.0) * 1e-6 / ARCSEC,
+                  "sigma_transverse_mm": (spec.b_ang_mm_urad or 0.0) * 1e-6}
+    elif spec.model not in NOISE_MODELS:
+        raise InputError(f"noise model {spec.model!r} is not known",
+                         hint=f"use {', '.join(NOISE_MODELS)} or give a_d_mm, b_d, a_ang_urad, b_ang_mm_urad")
+    elif spec.model == "AT901" and is_unknown(stated):
+        legacy = AT901_KEYS
+    if legacy is not None:
+        if not is_unknown(stated) and spec.a_d_mm is not None:
+            raise InputError("the site states both an instrument model and noise a_d_mm ...: give one",
+                             hint="put the sigma_* keys under instrument:")
+        mapping.update(legacy)
+        stated = InstrumentModel.from_mapping(mapping, "site instrument")
+    if spec.model == "none":
+        return mapping, None
+    if is_unknown(stated):
+        raise InputError(f"the site's instrument {mapping.get('model')!r} states no uncertainty model",
+                         hint="give a shipped model or the sigma_* keys under instrument:, or noise: {model: none}")
+    return mapping, stated
 
 
 def simulate(site: Site, out_dir) -> Path:
@@ -94,7 +128,7 @@ def simulate(site: Site, out_dir) -> Path:
     (out / "exports").mkdir(parents=True, exist_ok=True)
     _check_stations(site)
     rng = np.random.default_rng(site.seed)
-    noise = _noise(site.noise)
+    instrument, model = _instrument(site)
     manifest_procs = []
     by_proc: dict[str, dict] = {}
     for st in site.stations:
@@ -103,10 +137,18 @@ def simulate(site: Site, out_dir) -> Path:
             raise InputError(f"station {st.procedure}/{st.station} sees unknown points: {', '.join(unknown)}")
         T_assembly_from_station = Transform.from_euler("ZXY", np.radians(st.rotation_zxy_deg), st.position)
         T_station = T_assembly_from_station.inverse()
+        reported_up = T_station.apply_vectors([0.0, 0.0, 1.0])
+        if st.level == "levelled":
+            reported_up = np.array([0.0, 0.0, 1.0])
+        if st.level != "none" and model is not None:
+            # the level reading is off by the model's sigma_level: tilt the true station instead
+            # of the reading, so a levelled station still says levelled: true
+            true_up = draw_level(reported_up, model, rng)
+            T_station = Transform(rotation_aligning(reported_up, true_up), np.zeros(3)) @ T_station
         truth = T_station.apply(np.array([site.points[p] for p in st.sees], dtype=float))
         rounds = []
         for k in range(1, site.rounds + 1):
-            noisy = simulate_readings(truth, noise, rng)
+            noisy = truth.copy() if model is None else draw_readings(truth, model, rng)
             if st.bad_round == k:
                 noisy[0, 0] += st.bad_offset_mm
             rounds.append({p: tuple(v) for p, v in zip(st.sees, noisy.tolist())})
@@ -117,8 +159,7 @@ def simulate(site: Site, out_dir) -> Path:
         if st.level == "levelled":
             entry["levelled"] = True
         elif st.level == "up":
-            up = T_station.apply_vectors([0.0, 0.0, 1.0])
-            entry["level"] = {"up": [float(u) for u in up]}
+            entry["level"] = {"up": [float(u) for u in reported_up]}
         by_proc.setdefault(st.procedure, {})[st.station] = entry
     for proc in site.procedures:
         manifest_procs.append({"run": proc.run, "parameters": dict(proc.parameters), "stations": by_proc.get(proc.run, {})})
@@ -126,10 +167,11 @@ def simulate(site: Site, out_dir) -> Path:
         "campaign": site.campaign,
         "site": site.site,
         "operator": site.operator,
-        "instrument": site.instrument,
+        "instrument": instrument,
         "procedures": manifest_procs,
     }
-    text = (f"# Simulated campaign written by fieldcal simulate (seed {site.seed}, noise: {noise.name}).\n"
+    text = (f"# Simulated campaign written by fieldcal simulate (seed {site.seed}, noise: "
+            f"{'none' if model is None else 'from the instrument model'}).\n"
             + yamlfile.dump(manifest, sort_keys=False, allow_unicode=True))
     atomic_write(out / "campaign.yaml", text.encode("utf-8"))
     return out

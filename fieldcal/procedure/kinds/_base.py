@@ -112,7 +112,8 @@ def tol_mm(value) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"expected a tolerance in mm, got {value!r}") from None
+        raise InputError(f"expected a tolerance in mm, got {value!r}",
+                         hint="auto is available for round tolerances (round_tol, a check's tol)") from None
     if not v > 0:
         raise InputError(f"a tolerance must be positive, got {v}")
     return v

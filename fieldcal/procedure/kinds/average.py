@@ -44,8 +44,10 @@ def panel_title(values: dict) -> str:
 
 
 def run(ctx, step) -> StepOutput:
-    tol = tol_mm(step["round_tol"])
+    from fieldcal.procedure import risk
+
     names = list(step["points"])
+    tol, tol_risk = risk.round_tolerance(ctx, step, "round_tol", names, True, tol_mm)
     transforms = [Transform.from_dict(d) for d in ctx.values[step["transforms"]]["transforms"]]
     rounds = rounds_of(ctx, step["measure"])
     if len(transforms) != len(rounds):
@@ -59,12 +61,13 @@ def run(ctx, step) -> StepOutput:
     bad = [f"{n} {'xyz'[a]} (round {worst_round[i, a]})" for i, n in enumerate(names) for a in range(3)
            if dev[i, a] > tol]
     msg = f"{len(names)} points, mean of {len(rounds)} rounds; max |deviation from mean| {worst_dev:.4f} mm " \
-          f"(tolerance {tol:g} mm per axis)" + (f"; over tolerance: {', '.join(bad)}" if bad else "")
+          f"(tolerance {tol:.4g} mm per axis; {risk.words(tol_risk)})" + (f"; over tolerance: {', '.join(bad)}" if bad else "")
     return StepOutput(outcome, msg, {
         "points": dict(zip(names, mean.tolist())),
         "max_dev": dict(zip(names, dev.tolist())),
         "rounds": [dict(zip(names, a.tolist())) for a in arr],
         "round_tol": tol,
+        "risk": tol_risk,
         "n_rounds": len(rounds),
         "acceptance": outcome,
     })

@@ -27,12 +27,15 @@ def rule(spec: dict, result: dict) -> tuple:
 
 
 def run(ctx, step) -> StepOutput:
-    tol = tol_mm(step["tol"])
+    from fieldcal.procedure import risk
+
     rounds = rounds_of(ctx, step["measure"])
     names = sorted(set.intersection(*(set(r) for r in rounds)))
+    tol, tol_risk = risk.round_tolerance(ctx, step, "tol", names, False, tol_mm)
     arr = np.stack([xyz(r, names) for r in rounds])
     dev = np.abs(arr - arr.mean(axis=0)).max(axis=0)
     worst_dev = float(dev.max()) if dev.size else 0.0
     outcome = judge_limit(worst_dev, tol)
-    return StepOutput(outcome, f"round repeatability {worst_dev:.4f} mm (tolerance {tol:g} mm)",
-                      {"max_dev": dict(zip(names, dev.tolist())), "tol": tol})
+    return StepOutput(outcome, f"round repeatability {worst_dev:.4f} mm (tolerance {tol:.4g} mm; "
+                      f"{risk.words(tol_risk)})",
+                      {"max_dev": dict(zip(names, dev.tolist())), "tol": tol, "risk": tol_risk})

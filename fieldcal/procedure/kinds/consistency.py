@@ -59,7 +59,8 @@ def run_json(values: dict) -> dict:
     out = {}
     for m, res in values.get("methods", {}).items():
         out[m] = {p: {k: v[k] for k in ("mean_diff", "abs_mean_diff", "max_diff", "mean_out", "mean_in",
-                                         "outcome_axes", "outcome")} for p, v in res["points"].items()}
+                                         "outcome_axes", "outcome", "En", "u_in", "u_out", "outcome_en_axes")
+                      if k in v} for p, v in res["points"].items()}
     return out
 
 
@@ -96,6 +97,8 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
 
 
 def run(ctx, step) -> StepOutput:
+    from fieldcal.procedure import uncertainty as uq
+
     mean_tol, all_tol = tol_mm(step["mean_tol"]), tol_mm(step["all_tol"])
     fit_tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
     ref, checks = list(step["reference"]), list(step["check_points"])
@@ -117,12 +120,23 @@ def run(ctx, step) -> StepOutput:
             fit_outcomes.append(res.outcome)
             in_rounds.append(dict(zip(checks, res.transform.apply(xyz(r, checks)).tolist())))
         points = compare(outside, in_rounds, checks, mean_tol, all_tol)
+        en = uq.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
+        for p, row in (en.get("points") or {}).items():
+            points[p].update(row)
+        lc = uq.level_check(ctx, ctx.values[step["inside"]]["station"], step["inside"], name, ref, dof_of(step), excl)
+        if lc:
+            fit_outcomes.append(lc["outcome"])
         m_out = worst(*(p["outcome"] for p in points.values()), *fit_outcomes)
         outcomes.append(m_out)
         worst_mean = max(max(p["abs_mean_diff"]) for p in points.values())
         worst_all = max(max(p["max_diff"]) for p in points.values())
-        parts.append(f"{m}: means within {worst_mean:.3f} mm, all within {worst_all:.3f} mm ({m_out})")
+        parts.append(f"{m}: means within {worst_mean:.3f} mm, all within {worst_all:.3f} mm ({m_out})"
+                     + (f", largest En {max(max(p['En']) for p in en['points'].values()):.2f}; mean_tol: "
+                        f"{en['risk']['statement']}" if en.get("stated") else "")
+                     + (f"; {uq.level_words(lc)}" if lc else ""))
         methods[m] = {"points": points, "fits": fits, "outcome": m_out, "field": name,
+                      "uncertainty": {k: v for k, v in en.items() if k != "points"},
+                      **({"level_check": lc} if lc else {}),
                       "field_provenance": ctx.field_provenance(name), "inside_rounds": in_rounds}
     rule = (f"per point and axis: |mean inside - mean outside| <= {mean_tol:g} mm and the largest difference "
             f"among all {2 * len(inside)} measurements <= {all_tol:g} mm passes; otherwise fails")
@@ -134,6 +148,13 @@ def run(ctx, step) -> StepOutput:
     excl = excluded(step, ref)
     if excl:
         parts.append(f"excluded from the fits: {', '.join(excl)}")
+    agreement = uq.method_agreement(ctx, [m for m in step["methods"] if m not in skipped], ref)
+    disagree = [f"{pair} (d2 {r['joint']['d2']:.1f} > {r['joint']['limit']:.1f})" for pair, r in agreement.items()
+                if r["joint"].get("outcome") == "fail"]
+    if any(r["joint"].get("stated") for r in agreement.values()):
+        parts.append("the inner-field methods agree within their uncertainty (1 % false-fail)" if not disagree
+                     else "the inner-field methods disagree beyond their uncertainty: " + ", ".join(disagree))
     return StepOutput(outcome, "; ".join(parts) or "no inner field published",
                       {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol, "all_tol": all_tol,
+                       "method_agreement": agreement, "en_rule": uq.EN_RULE,
                        **({"excluded": excl} if excl else {})})

@@ -76,9 +76,18 @@ def run(ctx, step) -> StepOutput:
                                        res.transform.apply(xyz(r, targets))):
                 if not c.inside:
                     outside[c.point] = max(outside.get(c.point, 0.0), c.outside_mm)
-    outcome = worst(*outcomes, *(["warn"] if outside or ill else []))
+    from fieldcal.procedure import risk
+    from fieldcal.procedure import uncertainty as uq
+
+    level_check = None
+    if not step.get("level"):  # a level the fit did not use is checked against the field's vertical
+        station = ctx.values[step["measure"]]["station"]
+        level_check = uq.level_check(ctx, station, step["measure"], step["field"], names, dof_of(step), excl)
+    tol_risk = risk.fit_tolerance(ctx, step, "locate", names, dof_of(step), excl, tol.rms_mm, tol.max_mm)
+    outcome = worst(*outcomes, *(["warn"] if outside or ill else []),
+                    *([level_check["outcome"]] if level_check else []))
     msg = f"located on {step['field']} ({', '.join(names)}): RMS max {max(f['rms'] for f in fits):.4f} mm, " \
-          f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}"
+          f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}; {risk.words(tol_risk)}"
     if ill:
         msg += f"; {ill.text()}"
     if outside:
@@ -86,6 +95,9 @@ def run(ctx, step) -> StepOutput:
             f"{p} by {d:.0f} mm" for p, d in outside.items())
     if excl:
         msg += f"; excluded: {', '.join(excl)}"
+    if level_check:
+        msg += "; " + uq.level_words(level_check)
     return StepOutput(outcome, msg, {"transforms": transforms, "fits": fits, "containment_outside_mm": outside,
+                                     "risk": tol_risk, **({"level_check": level_check} if level_check else {}),
                                      "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
                                      **({"excluded": excl} if excl else {})})

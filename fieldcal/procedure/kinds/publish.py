@@ -43,16 +43,21 @@ def run(ctx, step) -> StepOutput:
         if keep:
             inputs[sid] = keep
     src_outcome = src.get("acceptance", "pass")
+    from fieldcal.procedure.uncertainty import published_uncertainty, words
+
+    unc = published_uncertainty(ctx, step["source"])
     publish = Publish(step["field"], src["points"], {
         "inputs": inputs, "source_outcome": src_outcome,
         "procedure": ctx.procedure, "recipe_sha256": ctx.recipe_sha256, "source_step": step["source"],
         "rounds": src.get("n_rounds"), "max_dev": src.get("max_dev"),
         "method_steps": {k: v.get("fits") for k, v in ctx.values.items() if "fits" in v},
+        "uncertainty": unc,
         **src.get("provenance_extra", {}),
     })
+    said = words(unc)
     if src_outcome in ("fail", "error"):
         return StepOutput("fail", f"published field {step['field']!r} ({len(src['points'])} points) although "
-                          f"{step['source']} failed its acceptance: later steps use it, the campaign fails",
+                          f"{step['source']} failed its acceptance: later steps use it, the campaign fails; {said}",
                           {"field": step["field"], "points": src["points"], "source_outcome": src_outcome}, publish)
-    return StepOutput("pass", f"published field {step['field']!r} ({len(src['points'])} points)",
+    return StepOutput("pass", f"published field {step['field']!r} ({len(src['points'])} points); {said}",
                       {"field": step["field"], "points": src["points"]}, publish)

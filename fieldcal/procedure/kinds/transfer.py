@@ -62,11 +62,14 @@ def run(ctx, step) -> StepOutput:
         outcomes.append(res.outcome)
         out_rounds.append(dict(zip(carry, res.transform.apply(xyz(a, carry)).tolist())))
         ill = ill_conditioned(res, xyz(b, common), carry, xyz(a, carry) if carry else [], tol, ill)
+    from fieldcal.procedure import risk
+
+    tol_risk = risk.fit_tolerance(ctx, step, "transfer", common, dof_of(step), excl, tol.rms_mm, tol.max_mm)
     return StepOutput(
         worst(*outcomes, *(["warn"] if ill else [])),
         f"{step['source']} located in {step['target']} on {', '.join(common)}: RMS max "
-        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}"
+        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}; {risk.words(tol_risk)}"
         + (f"; {ill.text()}" if ill else "")
         + (f"; excluded: {', '.join(excl)}" if excl else ""),
-        {"rounds": out_rounds, "fits": fits, **({"excluded": excl} if excl else {})},
+        {"rounds": out_rounds, "fits": fits, "risk": tol_risk, **({"excluded": excl} if excl else {})},
     )

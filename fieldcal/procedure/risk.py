@@ -1,0 +1,150 @@
+"""Decisions that state their risk (docs/uncertainty.md).
+
+For a tolerance on a statistic of zero-mean errors (the deviations of rounds from their mean,
+the residuals of a best fit, the difference inside minus outside), the instrument model gives
+the statistic's distribution for an honest campaign of this geometry: the errors are Gaussian
+to first order with the covariance of the chain (fieldcal.core.chains); the statistic (a
+maximum, an RMS) is not linear, so its distribution is sampled from that Gaussian (Monte Carlo
+of the first-order model, JCGM 101), seeded from the step so that a rerun says the same.
+
+- the false-fail probability of a numeric tolerance: P(statistic > limit);
+- ``auto``: the limit is the (1 - p) quantile of the statistic, p the stated false-fail
+  probability of the step (default 1 %);
+- the campaign's overall false-fail risk: 1 - prod(1 - p_i) over its tolerances (the steps
+  treated as independent, which they nearly are: each has its own shots).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+
+import numpy as np
+
+from fieldcal.core import chains as ch
+from fieldcal.errors import InputError
+
+DEFAULT_FALSE_FAIL = 0.01
+WARN_RISK = 0.05
+N_SAMPLES = 20000
+_AUTO = re.compile(r"^\s*auto\s*(?:\(?\s*([0-9]*\.?[0-9]+)\s*%\s*\)?)?\s*$", re.IGNORECASE)
+
+
+def is_auto(value) -> bool:
+    return isinstance(value, str) and _AUTO.match(value) is not None
+
+
+def auto_false_fail(value) -> float:
+    """The false-fail probability of ``auto`` (1 %) or ``auto 0.5%``."""
+    m = _AUTO.match(value)
+    if m is None:
+        raise InputError(f"expected a tolerance in mm or auto [P %], got {value!r}")
+    p = DEFAULT_FALSE_FAIL if m.group(1) is None else float(m.group(1)) / 100.0
+    if not 0 < p < 0.5:
+        raise InputError(f"auto {100 * p:g} %: the false-fail probability must be between 0 and 50 %")
+    return p
+
+
+def _rng(*key) -> np.random.Generator:
+    h = hashlib.sha256("\0".join(map(str, key)).encode()).digest()
+    return np.random.default_rng(int.from_bytes(h[:8], "little"))
+
+
+def samples(q: ch.Linear, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, k) draws of the zero-mean errors of ``q`` (its covariance, first order)."""
+    mats = [m for m in q.sens.values() if m.size]
+    if not mats:
+        return np.zeros((n, len(q.value)))
+    S = np.hstack(mats)
+    return rng.standard_normal((n, S.shape[1])) @ S.T
+
+
+def max_abs(y: np.ndarray) -> np.ndarray:
+    return np.abs(y).max(axis=1)
+
+
+def fit_stats(y: np.ndarray, rounds: int, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest RMS and largest |residual| over the rounds, per draw; y (n, rounds * npts * 3)."""
+    e = y.reshape(len(y), rounds, -1, 3)[:, :, used, :]
+    norms = np.linalg.norm(e, axis=3)
+    return np.sqrt((norms ** 2).mean(axis=2)).max(axis=1), norms.max(axis=(1, 2))
+
+
+class Risk:
+    """The sampled distribution of one step's statistic(s) for an honest campaign."""
+
+    def __init__(self, key, q: ch.Linear, n: int = N_SAMPLES):
+        self.q = q
+        self.y = samples(q, n, _rng(*key))
+
+    def p_fail(self, stat: np.ndarray, limit: float) -> float:
+        return float(np.mean(stat > limit))
+
+    @staticmethod
+    def quantile(stat: np.ndarray, p: float) -> float:
+        return float(np.quantile(stat, 1.0 - p))
+
+
+def statement(p: float) -> str:
+    """The risk in words, with the warning over WARN_RISK."""
+    s = f"an honest campaign fails it with probability {100 * p:.1f} % (instrument model)"
+    if p > WARN_RISK:
+        s += f" - WARNING: over {100 * WARN_RISK:g} %"
+    return s
+
+
+def campaign_risk(ps) -> float:
+    """1 - prod(1 - p): the chance that an honest campaign fails at least one tolerance."""
+    out = 1.0
+    for p in ps:
+        out *= 1.0 - p
+    return 1.0 - out
+
+
+# --------------------------------------------------------------------------- per step kind
+
+def round_tolerance(ctx, step, key: str, names, frame: bool, check_number) -> tuple[float, dict]:
+    """(limit mm, risk statement) of a round-repeatability tolerance (numeric or auto)."""
+    from fieldcal.procedure import uncertainty as uq
+
+    value = step[key]
+    auto = is_auto(value)
+    try:
+        q = uq.round_errors(ctx, step, names, frame)
+    except uq.NotPropagated as exc:
+        if auto:
+            raise InputError(f"{key}: auto needs the instrument's uncertainty model: {exc}") from None
+        return check_number(value), {"stated": False, "note": str(exc)}
+    stat = max_abs(Risk((ctx.procedure, step["id"], key), q).y)
+    target = auto_false_fail(value) if auto else None
+    limit = Risk.quantile(stat, target) if auto else check_number(value)
+    p = float(np.mean(stat > limit))
+    return limit, {"stated": True, "tolerance": key, "auto": auto, "target": target, "false_fail": p,
+                   "limit_mm": limit, "statement": statement(p)}
+
+
+def fit_tolerance(ctx, step, kind: str, names, free, excl, rms_tol: float, max_tol: float) -> dict:
+    """The false-fail probability of a best fit's RMS and max tolerances over all its rounds."""
+    from fieldcal.procedure import uncertainty as uq
+
+    try:
+        q = uq.locate_errors(ctx, step, names, free, excl) if kind == "locate" else \
+            uq.transfer_errors(ctx, step, names, free, excl)
+    except uq.NotPropagated as exc:
+        return {"stated": False, "note": str(exc)}
+    n_rounds = len(q.value) // (3 * len(names))
+    used = np.array([n not in set(excl) for n in names])
+    rms, mx = fit_stats(Risk((ctx.procedure, step["id"], "fit"), q).y, n_rounds, used)
+    p = float(np.mean((rms > rms_tol) | (mx > max_tol)))
+    return {"stated": True, "tolerance": "rms_tol, max_tol", "auto": False, "false_fail": p,
+            "statement": statement(p)}
+
+
+def words(info: dict) -> str:
+    if not info.get("stated"):
+        return f"risk not stated: {info.get('note')}"
+    if info.get("auto"):
+        return (f"limit auto = {info['limit_mm']:.4f} mm at {100 * info['target']:g} % false-fail "
+                f"(instrument model, this geometry)")
+    return info["statement"]
+

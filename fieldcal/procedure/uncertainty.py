@@ -1,0 +1,406 @@
+"""The uncertainty of a published field, through the chain of steps that made it
+(docs/uncertainty.md).
+
+The steps of a procedure compute values; this module evaluates the same chain again to first
+order (fieldcal.core.chains), step by step from the published field's source back to the
+shots, the level readings and the upstream fields, with the instrument model of each station.
+It calls the same core functions the steps call (level frame, best fit, mean of rounds), with
+the same inputs (the points a decision excluded, the free parameters the recipe states).
+
+An upstream field enters with its stored sensitivities, so two fields that share a source
+(the external field, one station's level) stay correlated downstream.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fieldcal.core import chains as ch
+from fieldcal.core.bestfit import fit
+from fieldcal.core.instrument import is_unknown
+
+# Propagation through these step kinds is known; any other kind in a field's chain means the
+# field gets no stated uncertainty (and the publish step says why).
+KNOWN_KINDS = ("measure", "level", "frame", "locate", "transfer", "average")
+
+
+class NotPropagated(Exception):
+    """The chain holds something this module cannot propagate; the message says what."""
+
+
+def station_model(ctx, station: str | None):
+    """The instrument model of a station of this procedure (None: the campaign's)."""
+    from fieldcal.campaign.manifest import instrument_model
+
+    return instrument_model(ctx.campaign, ctx.index, station)
+
+
+class Chain:
+    """Linearised values of a procedure's steps, computed on demand and memoised."""
+
+    def __init__(self, ctx):
+        self.ctx = ctx
+        self.memo: dict[str, dict] = {}
+
+    def step(self, sid: str) -> dict:
+        spec = self.ctx.steps.get(sid)
+        if spec is None:
+            raise NotPropagated(f"step {sid!r} was not run in this session")
+        if sid not in self.memo:
+            kind = spec["kind"]
+            if kind not in KNOWN_KINDS:
+                raise NotPropagated(f"no propagation through a {kind!r} step ({sid})")
+            self.memo[sid] = getattr(self, "_" + kind)(spec, self.ctx.values[sid])
+        return self.memo[sid]
+
+    def rounds(self, refs) -> list[dict]:
+        refs = refs if isinstance(refs, list) else [refs]
+        lists = [self.step(r)["rounds"] for r in refs]
+        merged = []
+        for per_round in zip(*lists):
+            m: dict = {}
+            for d in per_round:
+                m.update(d)
+            merged.append(m)
+        return merged
+
+    def model(self, station: str):
+        model = station_model(self.ctx, station)
+        if is_unknown(model):
+            raise NotPropagated(f"instrument {getattr(model, 'name', None)!r} of station {station} has no known "
+                                "uncertainty model (give a shipped model or the sigma_* keys in campaign.yaml)")
+        return model
+
+    # -- step kinds -------------------------------------------------------------------
+    def _measure(self, spec, values):
+        station = spec["station"]
+        model = self.model(station)
+        rounds = values["rounds"]
+        names = sorted(set.intersection(*(set(r) for r in rounds))) if rounds else []
+        prefix = f"{self.ctx.procedure}/{station}/{spec['id']}"
+        return {"rounds": ch.measured_rounds(model, rounds, names, prefix)}
+
+    def _level(self, spec, values):
+        station = spec["station"]
+        model = self.model(station)
+        return {"up": ch.level(model, values["up"], f"{self.ctx.procedure}/{station}/level")}
+
+    def _frame(self, spec, values):
+        up = self.step(spec["level"])["up"]
+        tb1, tb2 = spec["direction_points"]
+        origin = [float(v) for v in spec["origin"]]
+        rounds = self.rounds(spec["measure"])
+
+        def apply(k, points):
+            r = rounds[k]
+            return ch.level_frame_points(up, r[tb1], r[tb2], points, origin)
+
+        return {"apply": apply, "n": len(rounds)}
+
+    def _locate(self, spec, values):
+        nominal = field_linear(self.ctx, spec["field"])
+        names = list(spec["points"])
+        excl = list(values.get("excluded") or ())
+        up = self.step(spec["level"])["up"] if spec.get("level") else None
+        free = tuple(spec.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz"))
+        rounds = self.rounds(spec["measure"])
+
+        def apply(k, points):
+            pts, _ = ch.fitted_points([rounds[k][n] for n in names], [nominal[n] for n in names], points, names,
+                                      up=up, free=free, exclude=excl)
+            return pts
+
+        return {"apply": apply, "n": len(rounds)}
+
+    def _transfer(self, spec, values):
+        src, dst = self.rounds(spec["source"]), self.rounds(spec["target"])
+        common, carry = list(spec["common"]), list(spec["carry"])
+        excl = list(values.get("excluded") or ())
+        free = tuple(spec.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz"))
+        out = []
+        for a, b in zip(src, dst):
+            pts, _ = ch.fitted_points([a[n] for n in common], [b[n] for n in common], [a[n] for n in carry], common,
+                                      free=free, exclude=excl)
+            out.append(dict(zip(carry, pts)))
+        return {"rounds": out}
+
+    def _average(self, spec, values):
+        names = list(spec["points"])
+        tf = self.step(spec["transforms"])
+        rounds = self.rounds(spec["measure"])
+        per_round = [ch.stack(tf["apply"](k, [r[n] for n in names])) for k, r in enumerate(rounds)]
+        pts = dict(zip(names, ch.split(ch.mean(per_round))))
+        for n, q in pts.items():  # the chain evaluates what the step computed
+            if np.abs(q.value - np.asarray(values["points"][n])).max() > 1e-6:
+                raise NotPropagated(f"the linearised chain does not reproduce {n} of step {spec['id']}")
+        return {"points": pts}
+
+
+def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
+    """A published field's points as Linear quantities from its stored uncertainty."""
+    pts = ctx.field(name)
+    prov = ctx.field_provenance(name) or {}
+    unc = prov.get("uncertainty") or {}
+    sens = unc.get("sensitivities")
+    if not sens:
+        raise NotPropagated(f"field {name!r} states no uncertainty" + (f" ({unc['note']})" if unc.get("note") else ""))
+    return {p: ch.Linear.from_json({"value": pts[p], "sens": sens[p]}) for p in pts if p in sens}
+
+
+def published_uncertainty(ctx, source_step: str) -> dict:
+    """What a publish step stores: per point its 3x3 covariance (mm^2) and sensitivities, and
+    the instrument; or a note saying why no uncertainty is stated."""
+    spec = ctx.steps.get(source_step) or {}
+    if spec.get("kind") == "selfcal":
+        return _from_adjustment(ctx.values[source_step], f"{ctx.procedure}/{source_step}")
+    try:
+        pts = Chain(ctx).step(source_step).get("points")
+        if pts is None:
+            raise NotPropagated(f"step {source_step!r} publishes no points with a chain")
+    except NotPropagated as exc:
+        return {"stated": False, "note": str(exc)}
+    out = {"stated": True, "method": "first order (JCGM 100 sec. 5), sensitivities to shots, levels and fields",
+           "units": "mm^2", "frame": "the field's frame", "points": {}, "sensitivities": {}}
+    for n, q in pts.items():
+        c = q.cov()
+        out["points"][n] = {"cov": c.tolist(), "sigma": np.sqrt(np.clip(np.diag(c), 0, None)).tolist()}
+        out["sensitivities"][n] = {k: m.tolist() for k, m in q.sens.items() if np.any(m)}
+    return out
+
+
+def words(unc: dict) -> str:
+    """What a publish step says of its field's uncertainty."""
+    if not unc.get("stated"):
+        return f"no uncertainty stated: {unc.get('note')}"
+    worst_pt, worst = max(((p, max(v["sigma"])) for p, v in unc["points"].items()), key=lambda x: x[1])
+    return f"largest standard uncertainty {worst:.4f} mm ({worst_pt}; U = {2 * worst:.4f} mm, k = 2)"
+
+
+def public(unc: dict | None) -> dict | None:
+    """The --json form of a field's uncertainty: {POINT: {cov, sigma}}; None when not stated."""
+    if not unc or not unc.get("stated"):
+        return None
+    return {p: {"cov": v["cov"], "sigma": v["sigma"]} for p, v in unc["points"].items()}
+
+
+
+def _from_adjustment(values: dict, source: str) -> dict:
+    """A self-calibration publishes its own rigorous covariance (3-2-1 datum)."""
+    extra = values.get("provenance_extra") or {}
+    names, cov = extra.get("stations_order"), extra.get("covariance_mm2")
+    if not names or cov is None:
+        return {"stated": False, "note": "the self-calibration gave no covariance"}
+    val = np.concatenate([np.asarray(values["points"][n], dtype=float) for n in names])
+    q = ch.from_covariance(val, cov, source)
+    pts = dict(zip(names, ch.split(q)))
+    return {"stated": True, "method": "the adjustment's rigorous covariance (3-2-1 datum)", "units": "mm^2",
+            "frame": "the field's frame", "points": {n: {"cov": p.cov().tolist(), "sigma": p.sigma().tolist()}
+                                                     for n, p in pts.items()},
+            "sensitivities": {n: {k: m.tolist() for k, m in p.sens.items()} for n, p in pts.items()}}
+
+
+# --------------------------------------------------------------------------- consistency
+
+EN_LIMIT = 1.0          # En <= 1 conforms (U = 2 sigma each side)
+EN_RULE = ("En = |difference| / sqrt(U1^2 + U2^2), U = 2 sigma (k = 2) of each side; En <= 1 agrees. "
+           "Reported beside the tolerances; the tolerances decide the step")
+AGREEMENT_FALSE_FAIL = 0.01  # two methods' fields compared as a whole: 1 % false-fail
+LEVEL_FALSE_FAIL = 0.01  # a levelled station's disagreement with a field's vertical: 1 % false-fail
+
+
+def en(diff, u1, u2) -> list[float]:
+    """Normalised error per axis, En = |diff| / sqrt(U1^2 + U2^2), U = 2 sigma (docs/uncertainty.md)."""
+    d = np.abs(np.asarray(diff, dtype=float))
+    U = 2.0 * np.sqrt(np.asarray(u1, dtype=float) ** 2 + np.asarray(u2, dtype=float) ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(U > 0, d / np.where(U > 0, U, 1.0), np.inf).tolist()
+
+
+def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
+    """Per check point of one method: sigma outside and inside (k = 1), En per axis and its
+    outcome, and the sigma of the difference with the correlations kept (the shared field)."""
+    try:
+        chain = Chain(ctx)
+        out_pts = chain.step(step["outside"])["points"]
+        nominal = field_linear(ctx, "inner/" + method)
+        in_pts, _ = ch.fitted_field(chain.rounds(step["inside"]), nominal, ref, checks, free=free, exclude=excl)
+    except NotPropagated as exc:
+        return {"stated": False, "note": str(exc)}
+    pts = {}
+    diffs = []
+    for n in checks:
+        o, i = out_pts[n], in_pts[n]
+        diffs.append(ch.difference(i, o))
+        diff = i.value - o.value
+        e = en(diff, i.sigma(), o.sigma())
+        d_cov = i.cov() + o.cov() - ch.cross_cov(i, o) - ch.cross_cov(o, i)
+        pts[n] = {"u_out": o.sigma().tolist(), "u_in": i.sigma().tolist(), "En": e,
+                  "outcome_en_axes": ["pass" if x <= EN_LIMIT else "fail" for x in e],
+                  "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
+    from fieldcal.procedure import risk
+
+    stat = risk.max_abs(risk.Risk((ctx.procedure, step["id"], method, "mean_tol"), ch.stack(diffs)).y)
+    p = float(np.mean(stat > float(step["mean_tol"])))
+    return {"stated": True, "points": pts, "risk": {"stated": True, "tolerance": "mean_tol", "auto": False,
+                                                     "false_fail": p, "statement": risk.statement(p)}}
+
+
+def method_agreement(ctx, methods, names) -> dict:
+    """The inner-field methods against each other: per pair, point and axis the difference,
+    En (U = 2 sigma from each field's stated covariance) and its outcome."""
+    fields = {}
+    for m in methods:
+        prov = ctx.field_provenance("inner/" + m) or {}
+        unc = prov.get("uncertainty") or {}
+        pts = ctx.field("inner/" + m, required=False)
+        if pts is not None:
+            fields[m] = (pts, unc.get("points") if unc.get("stated") else None)
+    out = {}
+    ms = list(fields)
+    for a_i, a in enumerate(ms):
+        for b in ms[a_i + 1:]:
+            (pa, ua), (pb, ub) = fields[a], fields[b]
+            rows = {}
+            for n in names:
+                if n not in pa or n not in pb:
+                    continue
+                diff = (np.asarray(pb[n]) - np.asarray(pa[n])).tolist()
+                row = {"diff": diff}
+                if ua and ub and n in ua and n in ub:
+                    e = en(diff, ua[n]["sigma"], ub[n]["sigma"])
+                    row.update(En=e, outcome="pass" if max(e) <= EN_LIMIT else "fail")
+                rows[n] = row
+            joint = _joint_difference(ctx, a, b, [n for n in names if n in rows])
+            out[f"{b} - {a}"] = {"points": rows, "joint": joint}
+    return out
+
+
+def _joint_difference(ctx, a: str, b: str, names) -> dict:
+    """All points of two fields at once: the squared Mahalanobis distance of their differences
+    (correlations through shared sources kept) against chi-square at 1 - AGREEMENT_FALSE_FAIL."""
+    from scipy.stats import chi2
+
+    try:
+        la, lb = field_linear(ctx, "inner/" + a), field_linear(ctx, "inner/" + b)
+    except NotPropagated as exc:
+        return {"stated": False, "note": str(exc)}
+    d = ch.difference(ch.stack([lb[n] for n in names]), ch.stack([la[n] for n in names]))
+    C = d.cov()
+    d2 = float(d.value @ np.linalg.lstsq(C, d.value, rcond=None)[0])
+    dof = int(np.linalg.matrix_rank(C))
+    limit = float(chi2.ppf(1 - AGREEMENT_FALSE_FAIL, dof))
+    return {"stated": True, "d2": d2, "dof": dof, "limit": limit, "false_fail": AGREEMENT_FALSE_FAIL,
+            "outcome": "pass" if d2 <= limit else "fail"}
+
+
+def station_level(ctx, station: str):
+    """(up, source) of a station's level reading in this procedure, or None."""
+    row = ctx.store.levels(ctx.procedure, station)
+    if row is not None:
+        return list(row.up), row.source
+    from fieldcal.campaign.manifest import level_up
+
+    data = ctx.campaign.manifest.procedures[ctx.index].stations.get(station)
+    return level_up(data) if data is not None else None
+
+
+def level_check(ctx, station: str, measure_ref, field_name: str, names, free, excl) -> dict | None:
+    """A station with a level reading, located on a field by a best fit that did not use the
+    level: the angle between its level (carried into the field by the fit) and the field's
+    vertical, its uncertainty and the outcome. None when the station has no level reading.
+
+    The tilt vector (the horizontal components of the carried up vector, rad) is averaged
+    over the rounds; it fails when its squared Mahalanobis distance exceeds the chi-square
+    (2 degrees of freedom) quantile at 1 - LEVEL_FALSE_FAIL; the limit is quoted as an angle.
+    """
+    from scipy.stats import chi2
+
+    lv = station_level(ctx, station)
+    if lv is None:
+        return None
+    up, source = lv
+    k2 = float(chi2.ppf(1 - LEVEL_FALSE_FAIL, 2))
+    names = list(names)
+    try:
+        chain = Chain(ctx)
+        model = chain.model(station)
+        up_lin = ch.level(model, up, f"{ctx.procedure}/{station}/level")
+        nominal = field_linear(ctx, field_name)
+        tilts = []
+        for r in chain.rounds(measure_ref):
+            inp = ch.stack([*(r[n] for n in names), *(nominal[n] for n in names), up_lin])
+            n3 = 3 * len(names)
+
+            def fn(x):
+                res = fit(names, x[:n3].reshape(-1, 3), x[n3:2 * n3].reshape(-1, 3), free=free, exclude=excl)
+                q = res.transform.R @ (x[2 * n3:] / np.linalg.norm(x[2 * n3:]))
+                return q[:2]
+
+            tilts.append(ch.propagate(fn, inp))
+        t = ch.mean(tilts)
+    except NotPropagated as exc:
+        return {"station": station, "level_source": source, "stated": False, "note": str(exc), "outcome": "pass"}
+    C = t.cov()
+    angle = float(np.linalg.norm(t.value))
+    u = float(np.sqrt(np.trace(C) / 2))
+    d2 = float(t.value @ np.linalg.solve(C, t.value)) if np.linalg.det(C) > 0 else float("inf")
+    arcsec = 648000.0 / np.pi
+    return {"station": station, "level_source": source, "stated": True, "field": field_name,
+            "angle_arcsec": angle * arcsec, "u_arcsec": u * arcsec, "limit_arcsec": np.sqrt(k2) * u * arcsec,
+            "d2": d2, "false_fail": LEVEL_FALSE_FAIL, "outcome": "fail" if d2 > k2 else "pass"}
+
+
+def level_words(lc: dict) -> str:
+    if not lc.get("stated"):
+        return f"level of {lc['station']} not checked against the field: {lc['note']}"
+    word = "FAILS" if lc["outcome"] == "fail" else "agrees"
+    return (f"level of {lc['station']} vs the vertical of {lc['field']}: {lc['angle_arcsec']:.1f} arcsec "
+            f"(u = {lc['u_arcsec']:.1f} arcsec, limit {lc['limit_arcsec']:.1f} arcsec at "
+            f"{100 * lc['false_fail']:g} % false-fail): {word}")
+
+
+# --------------------------------------------------------------------------- statistics' errors
+
+def round_errors(ctx, step, names, frame: bool = True) -> ch.Linear:
+    """The deviations of each round from the mean of rounds (rounds x points x 3, stacked) as
+    zero-mean errors: in the frame of the step's transforms (average) or the station's (check)."""
+    chain = Chain(ctx)
+    rounds = chain.rounds(step["measure"])
+    if frame:
+        tf = chain.step(step["transforms"])
+        per_round = [ch.stack(tf["apply"](k, [r[n] for n in names])) for k, r in enumerate(rounds)]
+    else:
+        per_round = [ch.stack([r[n] for n in names]) for r in rounds]
+    m = ch.mean(per_round)
+    return ch.stack([ch.difference(q, m) for q in per_round])
+
+
+def fit_errors(ctx, rounds_a, nominal_of, names, free, excl, up=None) -> ch.Linear:
+    """Best-fit residuals of every round (rounds x points x 3, stacked), to first order."""
+    out = []
+    for k, r in enumerate(rounds_a):
+        nominal = nominal_of(k)
+        parts = [*(r[n] for n in names), *(nominal[n] for n in names)] + ([up] if up is not None else [])
+        inp = ch.stack(parts)
+        n3 = 3 * len(names)
+
+        def fn(x):
+            u = x[2 * n3:] if up is not None else None
+            return fit(names, x[:n3].reshape(-1, 3), x[n3:2 * n3].reshape(-1, 3), up=u, free=free,
+                       exclude=excl).residuals.reshape(-1)
+
+        out.append(ch.propagate(fn, inp))
+    return ch.stack(out)
+
+
+def locate_errors(ctx, step, names, free, excl) -> ch.Linear:
+    chain = Chain(ctx)
+    nominal = field_linear(ctx, step["field"])
+    up = chain.step(step["level"])["up"] if step.get("level") else None
+    return fit_errors(ctx, chain.rounds(step["measure"]), lambda k: nominal, names, free, excl, up)
+
+
+def transfer_errors(ctx, step, names, free, excl) -> ch.Linear:
+    chain = Chain(ctx)
+    dst = chain.rounds(step["target"])
+    return fit_errors(ctx, chain.rounds(step["source"]), lambda k: dst[k], names, free, excl)
