@@ -37,8 +37,11 @@ def run_demo(out, seed: int | None = None):
 
     folder = prepare_folder(out)
     site = load_site(shipped("templates", "site-seed-hall.yaml"))
-    if seed is not None:
-        site = site.model_copy(update={"seed": seed})
+    if seed is None:  # no hand-picked seed: every demo is a fresh honest campaign (docs/uncertainty.md)
+        import secrets
+
+        seed = secrets.randbelow(2**31)
+    site = site.model_copy(update={"seed": seed})
     staging = folder / "campaign"
     simulate(site, staging)
     # move the campaign into the folder itself (campaign.yaml and exports/ at the top)
@@ -47,3 +50,15 @@ def run_demo(out, seed: int | None = None):
     staging.rmdir()
     (folder / MARKER).write_text("written by fieldcal demo; replaced by the next demo run\n")
     return folder, run(folder), site.seed
+
+
+def fixed_tolerance_risks(report) -> list[tuple[str, float, float]]:
+    """(PROCEDURE:STEP, the recipe's fixed limit mm, its false-fail probability) of each auto
+    tolerance of a run: what the seed's fixed numbers would have risked here."""
+    out = []
+    for proc, steps in report.details.items():
+        for sid, values in steps.items():
+            d = ((values or {}).get("risk") or {}).get("recipe_default") if isinstance(values, dict) else None
+            if d:
+                out.append((f"{proc}:{sid}", d["limit_mm"], d["false_fail"]))
+    return out

@@ -82,8 +82,12 @@ def test_internal_error_goes_to_crash_log(monkeypatch, tmp_path, capsys):
 
 def test_demo_runs_all_five_procedures(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--json"]) == 0
+    assert main(["demo", "--out", str(out), "--json", "--seed", "6"]) == 0
     res = json.loads(capsys.readouterr().out)
+    assert res["seed"] == 6 and set(res["uncertainty"]) == set(res["fields"])
+    # the seed's fixed round tolerances are stated with their risk beside the auto ones
+    assert res["fixed_tolerance_risk"]["external-field:average-out"]["limit_mm"] == 0.05
+    assert 0 <= res["risk"]["campaign_false_fail"] < 0.2
     assert res["outcome"] in ("pass", "warn")  # the seed hall: inner ERS lie outside the outer ERS hull
     assert set(res["fields"]) == {"external", "inner/multipoint", "inner/two-point-level", "inner/two-station"}
     assert set(res["consistency"]) == {"multipoint", "two-point-level", "two-station"}
@@ -92,7 +96,7 @@ def test_demo_runs_all_five_procedures(tmp_path, capsys):
     assert res["summary"]["max_mean_diff_mm"] < 0.10
     assert res["summary"]["max_inconsistency_mm"] < 0.15
     # a second demo into the same folder replaces the previous one
-    assert main(["demo", "--out", str(out), "--json"]) == 0
+    assert main(["demo", "--out", str(out), "--json", "--seed", "6"]) == 0
     assert json.loads(capsys.readouterr().out)["summary"] == res["summary"]
 
 

@@ -17,7 +17,7 @@ from fieldcal.cli import main
 def demo(tmp_path_factory):
     from fieldcal.demo import run_demo
 
-    folder, _, _ = run_demo(tmp_path_factory.mktemp("cli") / "demo")
+    folder, _, _ = run_demo(tmp_path_factory.mktemp("cli") / "demo", 6)
     return folder
 
 

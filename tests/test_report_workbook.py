@@ -23,7 +23,7 @@ EVIL = '=HYPERLINK("http://evil.example/x","click")'
 def demo(tmp_path_factory):
     from fieldcal.demo import run_demo
 
-    folder, report, _ = run_demo(tmp_path_factory.mktemp("rep") / "demo")
+    folder, report, _ = run_demo(tmp_path_factory.mktemp("rep") / "demo", 6)
     (folder / "outcome.txt").write_text(report.outcome)
     return folder
 

@@ -25,7 +25,7 @@ def env(tmp_path_factory):
     from fieldcal.demo import run_demo
 
     root = tmp_path_factory.mktemp("sign")
-    folder, _, _ = run_demo(root / "demo")
+    folder, _, _ = run_demo(root / "demo", 6)
     kd = root / "keys"
     op = keys.new_key("jqi", "Jane Q. Inspector", "pw-jqi", ("prepared",), kd)
     qa = keys.new_key("qa", "Lee QA", "pw-qa", ("reviewed", "approved"), kd)

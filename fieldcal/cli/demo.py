@@ -13,7 +13,8 @@ def register(app: typer.Typer) -> None:
 
 def demo_command(
     out: str = typer.Option("fieldcal-demo", "--out", help="Folder for the demo campaign (a previous demo there is replaced)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the simulated tracker noise (default: the template's)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the simulated tracker noise (default: a new "
+                                       "random one, printed, so that a run can be repeated)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Simulate the seed paper's hall, run all five procedures and print the fields and the
@@ -25,7 +26,7 @@ def demo_command(
 
     Example: fieldcal demo --out /tmp/demo && fieldcal campaign status /tmp/demo
     """
-    from fieldcal.demo import run_demo
+    from fieldcal.demo import fixed_tolerance_risks, run_demo
     from fieldcal.procedure.run import outcome_exit_code
     from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM, seed_method_summary
 
@@ -40,6 +41,8 @@ def demo_command(
         from fieldcal.cli._output import print_json
 
         print_json(dict(report.to_json(), folder=str(folder), seed=used_seed,
+                        fixed_tolerance_risk={k: {"limit_mm": lim, "false_fail": p}
+                                              for k, lim, p in fixed_tolerance_risks(report)},
                         report={"path": str(report_path), "signature": str(sig_path), "key_id": key_id,
                                 "keyring": str(folder / "keyring.yaml"), "demo_key": True},
                         summary={"max_inconsistency_mm": max_all, "max_mean_diff_mm": max_mean,
@@ -58,6 +61,11 @@ def demo_command(
         out_c.print(f"fieldcal demo: the seed hall simulated with a Leica AT901-class tracker (seed {used_seed}), "
                     f"campaign in {folder}")
         render_run(report, out_c)
+        fixed = fixed_tolerance_risks(report)
+        if fixed:
+            out_c.print("round tolerances are auto (instrument model, 1 % false-fail each); the seed's fixed ones "
+                        "would fail honest campaigns here: " + ", ".join(
+                            f"{k} {lim:g} mm {100 * p:.0f} %" for k, lim, p in fixed))
         _beside_seed(out_c, cons)
         out_c.print(f"largest inconsistency {max_all:.3f} mm (seed paper: {SEED_MAX_INCONSISTENCY_MM:.2f} mm); "
                     f"mean differences within {max_mean:.3f} mm (seed paper: {SEED_MAX_MEAN_DIFF_MM:.2f} mm)")

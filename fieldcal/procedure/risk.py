@@ -119,8 +119,23 @@ def round_tolerance(ctx, step, key: str, names, frame: bool, check_number) -> tu
     target = auto_false_fail(value) if auto else None
     limit = Risk.quantile(stat, target) if auto else check_number(value)
     p = float(np.mean(stat > limit))
-    return limit, {"stated": True, "tolerance": key, "auto": auto, "target": target, "false_fail": p,
-                   "limit_mm": limit, "statement": statement(p)}
+    info = {"stated": True, "tolerance": key, "auto": auto, "target": target, "false_fail": p,
+            "limit_mm": limit, "statement": statement(p)}
+    fixed = _recipe_default(ctx, step, key) if auto else None
+    if fixed is not None:  # what the recipe's own number would risk here
+        info["recipe_default"] = {"limit_mm": fixed, "false_fail": float(np.mean(stat > fixed))}
+    return limit, info
+
+
+def _recipe_default(ctx, step, key: str) -> float | None:
+    """The recipe's default for the parameter a step's tolerance names (``$name``), if numeric."""
+    raw = next((s for s in ctx.recipe.recipe.steps if s.id == step["id"]), None)
+    ref = getattr(raw, key, None) if raw is not None else None
+    if not (isinstance(ref, str) and ref.startswith("$")):
+        return None
+    spec = ctx.recipe.recipe.parameters.get(ref[1:])
+    d = getattr(spec, "default", None)
+    return float(d) if isinstance(d, (int, float)) and not isinstance(d, bool) else None
 
 
 def fit_tolerance(ctx, step, kind: str, names, free, excl, rms_tol: float, max_tol: float) -> dict:
@@ -144,7 +159,12 @@ def words(info: dict) -> str:
     if not info.get("stated"):
         return f"risk not stated: {info.get('note')}"
     if info.get("auto"):
-        return (f"limit auto = {info['limit_mm']:.4f} mm at {100 * info['target']:g} % false-fail "
-                f"(instrument model, this geometry)")
+        s = (f"limit auto = {info['limit_mm']:.4f} mm at {100 * info['target']:g} % false-fail "
+             f"(instrument model, this geometry)")
+        d = info.get("recipe_default")
+        if d:
+            s += (f"; the recipe's {d['limit_mm']:g} mm would fail {100 * d['false_fail']:.1f} % of honest "
+                  f"campaigns")
+        return s
     return info["statement"]
 

@@ -1,0 +1,46 @@
+"""Decisions that state their risk: the false-fail probability a tolerance states matches how
+often honest simulated campaigns fail it; auto limits; fieldcal simulate --runs; the demo."""
+
+import json
+
+import numpy as np
+
+from fieldcal.cli import main
+from fieldcal.sim.runs import simulate_runs
+from tests.campaign_helpers import seed_site
+
+
+def external_only(**changes):
+    site = seed_site(**changes)
+    return site.model_copy(update={"procedures": site.procedures[:1],
+                                   "stations": [s for s in site.stations if s.procedure == "external-field"]})
+
+
+def test_a_fixed_tolerance_fails_as_often_as_it_says():
+    # the seed's outer round tolerance, 0.05 mm, with this AT901-class tracker at 4-9 m
+    res = simulate_runs(external_only(), 40, seed=100)
+    row = res["steps"]["external-field:average-out"]
+    p = row["stated_false_fail"]
+    assert 0.05 < p < 0.6  # the seed's fixed number is a real risk here
+    observed = 1 - row["pass_fraction"]
+    assert abs(observed - p) < 3.5 * np.sqrt(p * (1 - p) / 40) + 0.01, (observed, p)
+
+
+def test_auto_round_tolerance_and_simulate_runs_json(tmp_path, capsys):
+    site = external_only(auto=True)
+    path = tmp_path / "site.yaml"
+    import yaml
+    path.write_text(yaml.safe_dump(json.loads(site.model_dump_json()), sort_keys=False))
+    assert main(["simulate", str(path), "--runs", "4", "--seed", "7", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["runs"] == 4 and res["seeds"] == [7, 10]
+    row = res["steps"]["external-field:average-out"]
+    assert abs(row["stated_false_fail"] - 0.01) < 1e-9 and 0 <= row["pass_fraction"] <= 1
+    assert main(["simulate", str(path), "--runs", "2", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_the_demo_passes_as_often_as_it_says():
+    site = seed_site(auto=True)
+    res = simulate_runs(site, 8, seed=2000)
+    assert res["campaigns_failed"] <= 1
+    assert 0.0 < res["stated_campaign_false_fail"] < 0.10
