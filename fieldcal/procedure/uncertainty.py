@@ -4,6 +4,9 @@
 The steps of a procedure compute values; this module evaluates the same chain again to first
 order (fieldcal.core.chains), step by step from the published field's source back to the
 shots, the level readings and the upstream fields, with the instrument model of each station.
+Each kind module says how its values go to first order with an optional
+``linear(chain, step, values) -> dict`` (docs/step-kinds.md); a kind without it ends the chain
+(the field then states no uncertainty, and says why).
 It calls the same core functions the steps call (level frame, best fit, mean of rounds), with
 the same inputs (the points a decision excluded, the free parameters the recipe states).
 
@@ -19,9 +22,6 @@ from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.instrument import is_unknown
 
-# Propagation through these step kinds is known; any other kind in a field's chain means the
-# field gets no stated uncertainty (and the publish step says why).
-KNOWN_KINDS = ("measure", "level", "frame", "locate", "transfer", "average")
 
 
 class NotPropagated(Exception):
@@ -47,10 +47,12 @@ class Chain:
         if spec is None:
             raise NotPropagated(f"step {sid!r} was not run in this session")
         if sid not in self.memo:
-            kind = spec["kind"]
-            if kind not in KNOWN_KINDS:
-                raise NotPropagated(f"no propagation through a {kind!r} step ({sid})")
-            self.memo[sid] = getattr(self, "_" + kind)(spec, self.ctx.values[sid])
+            from fieldcal.procedure import kinds
+
+            linear = getattr(kinds.kind(spec["kind"]).module, "linear", None)
+            if linear is None:
+                raise NotPropagated(f"no propagation through a {spec['kind']!r} step ({sid})")
+            self.memo[sid] = linear(self, spec, self.ctx.values[sid])
         return self.memo[sid]
 
     def rounds(self, refs) -> list[dict]:
@@ -71,70 +73,6 @@ class Chain:
                                 "uncertainty model (give a shipped model or the sigma_* keys in campaign.yaml)")
         return model
 
-    # -- step kinds -------------------------------------------------------------------
-    def _measure(self, spec, values):
-        station = spec["station"]
-        model = self.model(station)
-        rounds = values["rounds"]
-        names = sorted(set.intersection(*(set(r) for r in rounds))) if rounds else []
-        prefix = f"{self.ctx.procedure}/{station}/{spec['id']}"
-        return {"rounds": ch.measured_rounds(model, rounds, names, prefix)}
-
-    def _level(self, spec, values):
-        station = spec["station"]
-        model = self.model(station)
-        return {"up": ch.level(model, values["up"], f"{self.ctx.procedure}/{station}/level")}
-
-    def _frame(self, spec, values):
-        up = self.step(spec["level"])["up"]
-        tb1, tb2 = spec["direction_points"]
-        origin = [float(v) for v in spec["origin"]]
-        rounds = self.rounds(spec["measure"])
-
-        def apply(k, points):
-            r = rounds[k]
-            return ch.level_frame_points(up, r[tb1], r[tb2], points, origin)
-
-        return {"apply": apply, "n": len(rounds)}
-
-    def _locate(self, spec, values):
-        nominal = field_linear(self.ctx, spec["field"])
-        names = list(spec["points"])
-        excl = list(values.get("excluded") or ())
-        up = self.step(spec["level"])["up"] if spec.get("level") else None
-        free = tuple(spec.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz"))
-        rounds = self.rounds(spec["measure"])
-
-        def apply(k, points):
-            pts, _ = ch.fitted_points([rounds[k][n] for n in names], [nominal[n] for n in names], points, names,
-                                      up=up, free=free, exclude=excl)
-            return pts
-
-        return {"apply": apply, "n": len(rounds)}
-
-    def _transfer(self, spec, values):
-        src, dst = self.rounds(spec["source"]), self.rounds(spec["target"])
-        common, carry = list(spec["common"]), list(spec["carry"])
-        excl = list(values.get("excluded") or ())
-        free = tuple(spec.get("dof") or ("tx", "ty", "tz", "rx", "ry", "rz"))
-        out = []
-        for a, b in zip(src, dst):
-            pts, _ = ch.fitted_points([a[n] for n in common], [b[n] for n in common], [a[n] for n in carry], common,
-                                      free=free, exclude=excl)
-            out.append(dict(zip(carry, pts)))
-        return {"rounds": out}
-
-    def _average(self, spec, values):
-        names = list(spec["points"])
-        tf = self.step(spec["transforms"])
-        rounds = self.rounds(spec["measure"])
-        per_round = [ch.stack(tf["apply"](k, [r[n] for n in names])) for k, r in enumerate(rounds)]
-        pts = dict(zip(names, ch.split(ch.mean(per_round))))
-        for n, q in pts.items():  # the chain evaluates what the step computed
-            if np.abs(q.value - np.asarray(values["points"][n])).max() > 1e-6:
-                raise NotPropagated(f"the linearised chain does not reproduce {n} of step {spec['id']}")
-        return {"points": pts}
-
 
 def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
     """A published field's points as Linear quantities from its stored uncertainty."""
@@ -150,16 +88,13 @@ def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
 def published_uncertainty(ctx, source_step: str) -> dict:
     """What a publish step stores: per point its 3x3 covariance (mm^2) and sensitivities, and
     the instrument; or a note saying why no uncertainty is stated."""
-    spec = ctx.steps.get(source_step) or {}
-    if spec.get("kind") == "selfcal":
-        return _from_adjustment(ctx.values[source_step], f"{ctx.procedure}/{source_step}")
     try:
         pts = Chain(ctx).step(source_step).get("points")
         if pts is None:
             raise NotPropagated(f"step {source_step!r} publishes no points with a chain")
     except NotPropagated as exc:
         return {"stated": False, "note": str(exc)}
-    out = {"stated": True, "method": "first order (JCGM 100 sec. 5), sensitivities to shots, levels and fields",
+    out = {"stated": True, "method": "first order (JCGM 100 sec. 5): shots, levels, fields and adjustments",
            "units": "mm^2", "frame": "the field's frame", "points": {}, "sensitivities": {}}
     for n, q in pts.items():
         c = q.cov()
@@ -184,19 +119,6 @@ def public(unc: dict | None) -> dict | None:
 
 
 
-def _from_adjustment(values: dict, source: str) -> dict:
-    """A self-calibration publishes its own rigorous covariance (3-2-1 datum)."""
-    extra = values.get("provenance_extra") or {}
-    names, cov = extra.get("stations_order"), extra.get("covariance_mm2")
-    if not names or cov is None:
-        return {"stated": False, "note": "the self-calibration gave no covariance"}
-    val = np.concatenate([np.asarray(values["points"][n], dtype=float) for n in names])
-    q = ch.from_covariance(val, cov, source)
-    pts = dict(zip(names, ch.split(q)))
-    return {"stated": True, "method": "the adjustment's rigorous covariance (3-2-1 datum)", "units": "mm^2",
-            "frame": "the field's frame", "points": {n: {"cov": p.cov().tolist(), "sigma": p.sigma().tolist()}
-                                                     for n, p in pts.items()},
-            "sensitivities": {n: {k: m.tolist() for k, m in p.sens.items()} for n, p in pts.items()}}
 
 
 # --------------------------------------------------------------------------- consistency

@@ -71,3 +71,18 @@ def run(ctx, step) -> StepOutput:
         "n_rounds": len(rounds),
         "acceptance": outcome,
     })
+
+
+def linear(chain, step, values) -> dict:
+    """The mean of rounds to first order, checked to reproduce the step's own values."""
+    from fieldcal.core import chains as ch
+    from fieldcal.procedure.uncertainty import NotPropagated
+
+    names = list(step["points"])
+    tf = chain.step(step["transforms"])
+    per_round = [ch.stack(tf["apply"](k, [r[n] for n in names])) for k, r in enumerate(chain.rounds(step["measure"]))]
+    pts = dict(zip(names, ch.split(ch.mean(per_round))))
+    for n, q in pts.items():
+        if np.abs(q.value - np.asarray(values["points"][n])).max() > 1e-6:
+            raise NotPropagated(f"the linearised chain does not reproduce {n} of step {step['id']}")
+    return {"points": pts}

@@ -44,3 +44,18 @@ def run(ctx, step) -> StepOutput:
         f"frame from level + {tb1}/{tb2}: baseline {np.mean(baselines):.1f} mm, M = {origin}",
         {"transforms": transforms, "baseline_mm": baselines, "origin": origin, "kind": "level+two-points"},
     )
+
+
+def linear(chain, step, values) -> dict:
+    """Per round, points carried into the level frame to first order (docs/uncertainty.md)."""
+    from fieldcal.core import chains as ch
+
+    up = chain.step(step["level"])["up"]
+    tb1, tb2 = step["direction_points"]
+    origin = [float(v) for v in step["origin"]]
+    rounds = chain.rounds(step["measure"])
+
+    def apply(k, points):
+        return ch.level_frame_points(up, rounds[k][tb1], rounds[k][tb2], points, origin)
+
+    return {"apply": apply, "n": len(rounds)}

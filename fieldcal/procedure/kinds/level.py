@@ -30,3 +30,11 @@ def run(ctx, step) -> StepOutput:
     tilt = float(np.degrees(np.arccos(np.clip(up[2], -1, 1))) * 3600)
     return StepOutput("pass", f"level of {step['station']}: tilt {tilt:.1f} arcsec ({lv['source']})",
                       {"up": up.tolist(), "source": lv["source"], "station": step["station"]})
+
+
+def linear(chain, step, values) -> dict:
+    """The level reading to first order: two tilt errors of sigma_level (docs/uncertainty.md)."""
+    from fieldcal.core import chains as ch
+
+    station = step["station"]
+    return {"up": ch.level(chain.model(station), values["up"], f"{chain.ctx.procedure}/{station}/level")}

@@ -101,3 +101,22 @@ def run(ctx, step) -> StepOutput:
                                      "risk": tol_risk, **({"level_check": level_check} if level_check else {}),
                                      "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
                                      **({"excluded": excl} if excl else {})})
+
+
+def linear(chain, step, values) -> dict:
+    """Per round, points carried by the best fit on the field to first order (docs/uncertainty.md)."""
+    from fieldcal.core import chains as ch
+    from fieldcal.procedure.uncertainty import field_linear
+
+    nominal = field_linear(chain.ctx, step["field"])
+    names = list(step["points"])
+    excl = list(values.get("excluded") or ())
+    up = chain.step(step["level"])["up"] if step.get("level") else None
+    rounds = chain.rounds(step["measure"])
+
+    def apply(k, points):
+        pts, _ = ch.fitted_points([rounds[k][n] for n in names], [nominal[n] for n in names], points, names,
+                                  up=up, free=dof_of(step), exclude=excl)
+        return pts
+
+    return {"apply": apply, "n": len(rounds)}

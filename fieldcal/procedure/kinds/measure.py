@@ -40,3 +40,14 @@ def run(ctx, step) -> StepOutput:
         f"{len(step['points'])} points x {len(data['rounds'])} rounds from station {step['station']}",
         {"station": step["station"], "rounds": data["rounds"], "imports": data.get("imports", [])},
     )
+
+
+def linear(chain, step, values) -> dict:
+    """The rounds to first order: every shot its own source (docs/uncertainty.md)."""
+    from fieldcal.core import chains as ch
+
+    station = step["station"]
+    model = chain.model(station)
+    rounds = values["rounds"]
+    names = sorted(set.intersection(*(set(r) for r in rounds))) if rounds else []
+    return {"rounds": ch.measured_rounds(model, rounds, names, f"{chain.ctx.procedure}/{station}/{step['id']}")}

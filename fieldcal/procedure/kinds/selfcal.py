@@ -109,3 +109,17 @@ def layout_verdict(res, sigma_d: float) -> dict:
             f"the {best} of the same mean edge ({others[best]['inner_trace_mm2']:.3g} mm^2)")
     return {"available": True, "mean_edge_mm": edge, "this": this, "standard": others, "best_standard": best,
             "ratio_to_best": ratio, "text": text, "criterion": "rigorous, sigma_d = %g mm" % sigma_d}
+
+
+def linear(chain, step, values) -> dict:
+    """The station coordinates with the adjustment's rigorous covariance (3-2-1 datum)."""
+    from fieldcal.core import chains as ch
+    from fieldcal.procedure.uncertainty import NotPropagated
+
+    extra = values.get("provenance_extra") or {}
+    names, cov = extra.get("stations_order"), extra.get("covariance_mm2")
+    if not names or cov is None:
+        raise NotPropagated("the self-calibration gave no covariance")
+    val = np.concatenate([np.asarray(values["points"][n], dtype=float) for n in names])
+    q = ch.from_covariance(val, cov, f"{chain.ctx.procedure}/{step['id']}")
+    return {"points": dict(zip(names, ch.split(q)))}

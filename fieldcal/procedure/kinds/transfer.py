@@ -73,3 +73,17 @@ def run(ctx, step) -> StepOutput:
         + (f"; excluded: {', '.join(excl)}" if excl else ""),
         {"rounds": out_rounds, "fits": fits, "risk": tol_risk, **({"excluded": excl} if excl else {})},
     )
+
+
+def linear(chain, step, values) -> dict:
+    """The carried points per round to first order (docs/uncertainty.md)."""
+    from fieldcal.core import chains as ch
+
+    common, carry = list(step["common"]), list(step["carry"])
+    excl = list(values.get("excluded") or ())
+    out = []
+    for a, b in zip(chain.rounds(step["source"]), chain.rounds(step["target"])):
+        pts, _ = ch.fitted_points([a[n] for n in common], [b[n] for n in common], [a[n] for n in carry], common,
+                                  free=dof_of(step), exclude=excl)
+        out.append(dict(zip(carry, pts)))
+    return {"rounds": out}
