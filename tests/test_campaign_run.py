@@ -149,6 +149,9 @@ def test_station_self_calibration_recipe_runs_and_reports(tmp_path, capsys):
     assert st["M1"] == [0.0, 0.0, 0.0] and st["M2"][1:] == [0.0, 0.0] and st["M3"][2] == 0.0 and st["M4"][2] > 0
     for n, p in P.items():  # the simulated layout is already in the 3-2-1 datum
         assert np.abs(np.array(st[n]) - p).max() < 0.05
+    # the published stations carry the adjustment's covariance (M1 is the datum: zero)
+    unc = out["uncertainty"]["multilateration/stations"]
+    assert unc["M1"]["sigma"] == [0.0, 0.0, 0.0] and unc["M4"]["sigma"][2] > 0
     assert main(["report", str(folder), "-o", str(tmp_path / "r.xlsx")]) == 0
     capsys.readouterr()
     ws = load_workbook(tmp_path / "r.xlsx")["Self-calibration"]
