@@ -44,3 +44,32 @@ def test_the_demo_passes_as_often_as_it_says():
     res = simulate_runs(site, 8, seed=2000)
     assert res["campaigns_failed"] <= 1
     assert 0.0 < res["stated_campaign_false_fail"] < 0.10
+
+
+def test_guarded_decision_rule_on_the_consistency_means(tmp_path):
+    import yaml
+
+    from fieldcal.campaign.service import run
+    from tests.campaign_helpers import make_campaign
+
+    site = seed_site(seed=21)
+    site = site.model_copy(update={"procedures": [p if p.run != "consistency-check" else
+                                                  p.model_copy(update={"parameters": {"mean_tol_mm": 0.03}})
+                                                  for p in site.procedures]})
+    folder = make_campaign(tmp_path, site)
+    simple = run(folder)
+    assert simple.risk["decision_rule"] == "simple"
+    data = yaml.safe_load((folder / "campaign.yaml").read_text())
+    data["decision_rule"] = "guarded"
+    (folder / "campaign.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
+    guarded = run(folder)
+    assert guarded.risk["decision_rule"] == "guarded"
+    values = guarded.details["consistency-check"]["consistency"]
+    assert "decision rule guarded (ISO 14253-1)" in values["rule"]
+    for m, res in values["methods"].items():
+        for p, row in res["points"].items():
+            for d, U, dec in zip(row["abs_mean_diff"], row["U_mean_diff"], row["outcome_mean_axes"]):
+                assert dec == ("pass" if d + U <= 0.03 else "fail" if d - U > 0.03 else "inconclusive")
+    decisions = {dec for res in values["methods"].values() for row in res["points"].values()
+                 for dec in row["outcome_mean_axes"]}
+    assert "inconclusive" in decisions  # a 0.03 mm limit is within the uncertainty of these means

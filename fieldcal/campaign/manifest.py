@@ -183,6 +183,9 @@ class Manifest(_Strict):
     report: dict[str, Any] = Field(default_factory=dict)
     # files listed outside the campaign folder are refused unless this says true
     allow_outside: bool = False
+    # ISO 14253-1 (docs/uncertainty.md): simple (a value within its limit conforms) or guarded
+    # (the expanded uncertainty of the value decides conformance / nonconformance / inconclusive)
+    decision_rule: Literal["simple", "guarded"] = "simple"
 
 
 @dataclass(frozen=True)

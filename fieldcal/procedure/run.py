@@ -166,7 +166,7 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
                 report.method_agreement.update(ctx.values[s["id"]].get("method_agreement") or {})
     report.fields = {name: pts for name, pts in store.fields().items()}
     report.uncertainty = field_uncertainties(store, report.fields)
-    report.risk = campaign_risk(report.details)
+    report.risk = dict(campaign_risk(report.details), decision_rule=campaign.manifest.decision_rule)
     return report
 
 
@@ -226,6 +226,8 @@ def _uncertainty_inputs(ctx, step, field_names) -> dict:
     models = {st or "": station_model(ctx, st) for st in stations}
     if not all(is_unknown(m) for m in models.values()):  # every step's risk and uncertainty follow them
         out["instruments"] = {k: None if is_unknown(m) else m.as_dict() for k, m in models.items()}
+    if ctx.campaign.manifest.decision_rule != "simple":
+        out["decision_rule"] = ctx.campaign.manifest.decision_rule
     for n in field_names:
         unc = (ctx.store.field_provenance(n) or {}).get("uncertainty") or {}
         if unc.get("stated"):

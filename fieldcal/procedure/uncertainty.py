@@ -167,6 +167,32 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
                                                      "false_fail": p, "statement": risk.statement(p)}}
 
 
+def guarded(points: dict, mean_tol: float) -> list[str]:
+    """ISO 14253-1 guarded rule on |mean inside - mean outside| per axis, U = 2 u (the
+    difference's standard uncertainty with its correlations): conformance when |d| + U <= the
+    limit, nonconformance when |d| - U > it, inconclusive between (a warn). Rewrites the points'
+    mean outcomes in place; returns the "point axis" labels found inconclusive."""
+    inconclusive = []
+    for n, row in points.items():
+        if "u_diff_correlated" not in row:
+            continue
+        mean_axes = []
+        for a, (d, u) in enumerate(zip(row["abs_mean_diff"], row["u_diff_correlated"])):
+            U = 2.0 * u
+            decision = "pass" if d + U <= mean_tol else "fail" if d - U > mean_tol else "inconclusive"
+            if decision == "inconclusive":
+                inconclusive.append(f"{n} {'xyz'[a]}")
+            mean_axes.append(decision)
+        row["outcome_mean_axes"] = mean_axes
+        row["U_mean_diff"] = [2.0 * u for u in row["u_diff_correlated"]]
+        axes = []
+        for m, x in zip(mean_axes, row["outcome_max_axes"]):
+            axes.append("fail" if "fail" in (m, x) else "warn" if m == "inconclusive" else "pass")
+        row["outcome_axes"] = axes
+        row["outcome"] = "fail" if "fail" in axes else "warn" if "warn" in axes else "pass"
+    return inconclusive
+
+
 def method_agreement(ctx, methods, names) -> dict:
     """The inner-field methods against each other: per pair, point and axis the difference,
     En (U = 2 sigma from each field's stated covariance) and its outcome."""

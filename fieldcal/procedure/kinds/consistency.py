@@ -123,6 +123,8 @@ def run(ctx, step) -> StepOutput:
         en = uq.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
         for p, row in (en.get("points") or {}).items():
             points[p].update(row)
+        rule_in_force = ctx.campaign.manifest.decision_rule
+        inconclusive = uq.guarded(points, mean_tol) if rule_in_force == "guarded" and en.get("stated") else []
         lc = uq.level_check(ctx, ctx.values[step["inside"]]["station"], step["inside"], name, ref, dof_of(step), excl)
         if lc:
             fit_outcomes.append(lc["outcome"])
@@ -133,13 +135,19 @@ def run(ctx, step) -> StepOutput:
         parts.append(f"{m}: means within {worst_mean:.3f} mm, all within {worst_all:.3f} mm ({m_out})"
                      + (f", largest En {max(max(p['En']) for p in en['points'].values()):.2f}; mean_tol: "
                         f"{en['risk']['statement']}" if en.get("stated") else "")
-                     + (f"; {uq.level_words(lc)}" if lc else ""))
+                     + (f"; {uq.level_words(lc)}" if lc else "")
+                     + (f"; guarded rule: inconclusive at {', '.join(inconclusive)}" if inconclusive else ""))
         methods[m] = {"points": points, "fits": fits, "outcome": m_out, "field": name,
                       "uncertainty": {k: v for k, v in en.items() if k != "points"},
                       **({"level_check": lc} if lc else {}),
                       "field_provenance": ctx.field_provenance(name), "inside_rounds": in_rounds}
     rule = (f"per point and axis: |mean inside - mean outside| <= {mean_tol:g} mm and the largest difference "
             f"among all {2 * len(inside)} measurements <= {all_tol:g} mm passes; otherwise fails")
+    if ctx.campaign.manifest.decision_rule == "guarded":
+        rule += ("; decision rule guarded (ISO 14253-1): the mean difference conforms when |d| + U <= "
+                 f"{mean_tol:g} mm, does not when |d| - U > {mean_tol:g} mm, else inconclusive (warn); U = 2 u")
+    else:
+        rule += "; decision rule simple (ISO 14253-1 without a guard band)"
     if skipped:
         parts.append(f"skipped (field not published): {', '.join(skipped)}")
     outcome = worst(*outcomes) if outcomes else "fail"
