@@ -58,6 +58,10 @@ def test_network_recipe_publishes_the_adjusted_field_with_its_covariance(tmp_pat
     e = est - T.apply(truth.points)
     m2 = [float(e[j] @ np.linalg.solve(np.array(cov[p]), e[j])) for j, p in enumerate(POINTS)]
     assert max(m2) < 25 and np.abs(e).max() < 0.1
+    # run --json states it beside the fields, in the form of the seed methods' fields
+    unc = out["uncertainty"]["network"]
+    assert set(unc) == set(POINTS) and np.allclose(unc["P05"]["cov"], cov["P05"])
+    assert np.allclose(unc["P05"]["sigma"], np.sqrt(np.diag(cov["P05"])))
     # a rerun reuses every step and publishes the same field
     rc, again = _run(folder, capsys)
     assert rc == 0 and again["fields"]["network"] == field

@@ -103,6 +103,18 @@ def published_uncertainty(ctx, source_step: str) -> dict:
     return out
 
 
+def from_point_covariances(points: dict, cov: dict, source: str, method: str) -> dict:
+    """A field's stored uncertainty from per-point 3x3 covariances (an adjustment's); each point
+    is its own source, so correlations between points are not carried downstream."""
+    out = {"stated": True, "method": method, "units": "mm^2", "frame": "the field's frame", "points": {},
+           "sensitivities": {}, "correlations": "per point only"}
+    for n in points:
+        q = ch.from_covariance(points[n], cov[n], f"{source}/{n}")
+        out["points"][n] = {"cov": q.cov().tolist(), "sigma": q.sigma().tolist()}
+        out["sensitivities"][n] = {k: m.tolist() for k, m in q.sens.items()}
+    return out
+
+
 def words(unc: dict) -> str:
     """What a publish step says of its field's uncertainty."""
     if not unc.get("stated"):

@@ -89,6 +89,7 @@ def _instrument(ctx, step):
 def run(ctx, step) -> StepOutput:
     from fieldcal.core.network import Datum, Options, adjust
     from fieldcal.network.service import network_of, shot_covariance, station_spec
+    from fieldcal.procedure.uncertainty import from_point_covariances
 
     model = _instrument(ctx, step)
     ups = {ctx.values[s]["station"]: ctx.values[s]["up"] for s in step.get("levels") or []}
@@ -135,6 +136,8 @@ def run(ctx, step) -> StepOutput:
                   "method": "network adjustment (docs/network.md)", "datum": {"kind": "free",
                                                                               "points": res.datum_points},
                   "covariance_mm2": cov, "sigma0": res.sigma0, "dof": res.dof, "global_test": g,
+                  "uncertainty": from_point_covariances(pts, cov, f"{ctx.procedure}/{step['id']}",
+                                                        "the network adjustment's covariance (docs/network.md)"),
                   "instrument": model.as_dict(), "removed": removed, "stations": stations_out,
                   "inputs": {mid: {"station": ctx.values[mid]["station"],
                                    "imports": ctx.values[mid].get("imports", [])} for mid in step["measure"]}}
