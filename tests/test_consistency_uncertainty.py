@@ -30,6 +30,10 @@ def test_a_false_levelled_outside_is_caught_by_a_levelled_station_inside(tmp_pat
     step = locate_in(honest)
     assert step.outcome in ("pass", "warn") and "level of IN vs the vertical of external" in step.message
     assert "agrees" in step.message
+    # the located station carries its pose covariance, 6x6 per round
+    pose = honest.details["inner-field-multipoint"]["locate-in"]["pose_covariance"]
+    c = np.array(pose["per_round"][0])
+    assert pose["stated"] and c.shape == (6, 6) and np.all(np.linalg.eigvalsh(c) > 0)
     # 10 arcsec off level (0.25 mm over 5 m) at the outside station, which says levelled: true
     bad = run(make_campaign(tmp_path, method_one_site(out_tilt_deg=10 / 3600), "bad"))
     step = locate_in(bad)

@@ -50,7 +50,9 @@ class Linear:
         object.__setattr__(self, "value", v)
         s = {}
         for k, m in self.sens.items():
-            m = np.asarray(m, dtype=float).reshape(len(v), -1)
+            m = np.asarray(m, dtype=float)
+            if m.ndim != 2 or m.shape[0] != len(v):
+                m = m.reshape(len(v), -1)
             s[k] = m
         object.__setattr__(self, "sens", s)
 

@@ -353,6 +353,23 @@ def fit_errors(ctx, rounds_a, nominal_of, names, free, excl, up=None) -> ch.Line
     return ch.stack(out)
 
 
+def pose_covariances(ctx, step, names, free, excl) -> dict:
+    """Per round the 6x6 covariance of a located station's pose T_field_from_station
+    (tx, ty, tz mm; wx, wy, wz rad, small rotations about the field's axes), or a note."""
+    try:
+        chain = Chain(ctx)
+        nominal = field_linear(ctx, step["field"])
+        up = chain.step(step["level"])["up"] if step.get("level") else None
+        covs = []
+        for r in chain.rounds(step["measure"]):
+            _, pose = ch.fitted_points([r[n] for n in names], [nominal[n] for n in names], [], names, up=up,
+                                       free=free, exclude=excl)
+            covs.append(ch.pose_covariance(pose).tolist())
+    except NotPropagated as exc:
+        return {"stated": False, "note": str(exc)}
+    return {"stated": True, "order": ["tx_mm", "ty_mm", "tz_mm", "wx_rad", "wy_rad", "wz_rad"], "per_round": covs}
+
+
 def locate_errors(ctx, step, names, free, excl) -> ch.Linear:
     chain = Chain(ctx)
     nominal = field_linear(ctx, step["field"])

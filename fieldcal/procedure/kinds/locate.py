@@ -84,6 +84,7 @@ def run(ctx, step) -> StepOutput:
         station = ctx.values[step["measure"]]["station"]
         level_check = uq.level_check(ctx, station, step["measure"], step["field"], names, dof_of(step), excl)
     tol_risk = risk.fit_tolerance(ctx, step, "locate", names, dof_of(step), excl, tol.rms_mm, tol.max_mm)
+    pose_cov = uq.pose_covariances(ctx, step, names, dof_of(step), excl)
     outcome = worst(*outcomes, *(["warn"] if outside or ill else []),
                     *([level_check["outcome"]] if level_check else []))
     msg = f"located on {step['field']} ({', '.join(names)}): RMS max {max(f['rms'] for f in fits):.4f} mm, " \
@@ -98,7 +99,8 @@ def run(ctx, step) -> StepOutput:
     if level_check:
         msg += "; " + uq.level_words(level_check)
     return StepOutput(outcome, msg, {"transforms": transforms, "fits": fits, "containment_outside_mm": outside,
-                                     "risk": tol_risk, **({"level_check": level_check} if level_check else {}),
+                                     "risk": tol_risk, "pose_covariance": pose_cov,
+                                     **({"level_check": level_check} if level_check else {}),
                                      "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
                                      **({"excluded": excl} if excl else {})})
 
