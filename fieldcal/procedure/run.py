@@ -183,7 +183,6 @@ def campaign_risk(details: dict) -> dict:
                 items.append((":level", _level_risk(values["level_check"])))
             for m, res in (values.get("methods") or {}).items() if isinstance(values, dict) else ():
                 items.append((":" + m, (res.get("uncertainty") or {}).get("risk") or {"stated": False}))
-                items.append((f":{m}:all_tol", {"stated": False}))
                 if res.get("level_check"):
                     items.append((f":{m}:level", _level_risk(res["level_check"])))
             for suffix, r in items:

@@ -155,9 +155,15 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
     outcome, and the sigma of the difference with the correlations kept (the shared field)."""
     try:
         chain = Chain(ctx)
-        out_pts = chain.step(step["outside"])["points"]
+        outside = chain.step(step["outside"])
+        out_pts, out_rounds = outside["points"], outside["per_round"]
         nominal = field_linear(ctx, "inner/" + method)
-        in_pts, _ = ch.fitted_field(chain.rounds(step["inside"]), nominal, ref, checks, free=free, exclude=excl)
+        in_rounds = []
+        for r in chain.rounds(step["inside"]):
+            pts_k, _ = ch.fitted_points([r[n] for n in ref], [nominal[n] for n in ref], [r[n] for n in checks], ref,
+                                        free=free, exclude=excl)
+            in_rounds.append(dict(zip(checks, pts_k)))
+        in_pts = dict(zip(checks, ch.split(ch.mean([ch.stack([rd[n] for n in checks]) for rd in in_rounds]))))
     except NotPropagated as exc:
         return {"stated": False, "note": str(exc)}
     pts = {}
@@ -173,10 +179,19 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
                   "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
     from fieldcal.procedure import risk
 
-    stat = risk.max_abs(risk.Risk((ctx.procedure, step["id"], method, "mean_tol"), ch.stack(diffs)).y)
-    p = float(np.mean(stat > float(step["mean_tol"])))
-    return {"stated": True, "points": pts, "risk": {"stated": True, "tolerance": "mean_tol", "auto": False,
-                                                     "false_fail": p, "statement": risk.statement(p)}}
+    # both tolerances from one sample: the mean differences and all 2N individual values per point
+    values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
+    y = risk.Risk((ctx.procedure, step["id"], method, "mean_tol, all_tol"), ch.stack([*diffs, *values])).y
+    k = 3 * len(checks)
+    mean_stat = risk.max_abs(y[:, :k])
+    v = y[:, k:].reshape(len(y), len(out_rounds) + len(in_rounds), len(checks), 3)
+    all_stat = (v.max(axis=1) - v.min(axis=1)).reshape(len(y), -1).max(axis=1)
+    fails_mean, fails_all = mean_stat > float(step["mean_tol"]), all_stat > float(step["all_tol"])
+    p = float(np.mean(fails_mean | fails_all))
+    return {"stated": True, "points": pts, "risk": {
+        "stated": True, "tolerance": "mean_tol, all_tol", "auto": False, "false_fail": p,
+        "false_fail_mean_tol": float(np.mean(fails_mean)), "false_fail_all_tol": float(np.mean(fails_all)),
+        "statement": risk.statement(p)}}
 
 
 def guarded(points: dict, mean_tol: float) -> list[str]:

@@ -85,4 +85,4 @@ def linear(chain, step, values) -> dict:
     for n, q in pts.items():
         if np.abs(q.value - np.asarray(values["points"][n])).max() > 1e-6:
             raise NotPropagated(f"the linearised chain does not reproduce {n} of step {step['id']}")
-    return {"points": pts}
+    return {"points": pts, "per_round": [dict(zip(names, ch.split(q))) for q in per_round]}

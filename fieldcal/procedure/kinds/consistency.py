@@ -133,7 +133,7 @@ def run(ctx, step) -> StepOutput:
         worst_mean = max(max(p["abs_mean_diff"]) for p in points.values())
         worst_all = max(max(p["max_diff"]) for p in points.values())
         parts.append(f"{m}: means within {worst_mean:.3f} mm, all within {worst_all:.3f} mm ({m_out})"
-                     + (f", largest En {max(max(p['En']) for p in en['points'].values()):.2f}; mean_tol: "
+                     + (f", largest En {max(max(p['En']) for p in en['points'].values()):.2f}; mean_tol and all_tol: "
                         f"{en['risk']['statement']}" if en.get("stated") else "")
                      + (f"; {uq.level_words(lc)}" if lc else "")
                      + (f"; guarded rule: inconclusive at {', '.join(inconclusive)}" if inconclusive else ""))
