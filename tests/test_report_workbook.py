@@ -82,7 +82,11 @@ def test_summary_names_everything(report, demo):
     assert len(procs) == 2 and all(len(r[3]) == 64 for r in procs)
     # every pass/fail row names its tolerance and decision rule
     avg = next(r for r in s if r and r[1] == "average-out" and r[0] == "external-field")
-    assert avg[5] == 0.05 and "<= 0.05 mm passes" in avg[7]
+    from fieldcal.store import Store
+
+    with Store.open(demo / "fieldcal.db") as st:  # the demo's outer round tolerance is auto
+        tol = st.latest_step("external-field", "average-out").result["round_tol"]
+    assert avg[5] == tol and f"<= {tol:g} mm passes" in avg[7]
     cons = next(r for r in s if r and r[2] == "consistency")
     assert (cons[5], cons[6]) == (0.1, 0.15) and "mean inside - mean outside" in cons[7]
 

@@ -210,6 +210,16 @@ def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
     return out
 
 
+def _auto_keys(step: dict) -> tuple[str, ...]:
+    """The keys of a step kind whose tolerance may be ``auto`` (the kind module's AUTO_KEYS)."""
+    from fieldcal.procedure import kinds
+    from fieldcal.procedure.risk import is_auto
+
+    k = kinds.get(step.get("kind"))
+    keys = tuple(getattr(k.module, "AUTO_KEYS", ())) if k is not None else ()
+    return tuple(key for key in keys if is_auto(step.get(key)))
+
+
 def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> None:
     """What the schema leaves open until parameters are substituted: a key typed "a number
     or a $parameter" (or "a list or a $parameter") must hold a number (a list) once
@@ -226,6 +236,8 @@ def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> Non
         if v is None:
             continue
         bad = None
+        if isinstance(v, str) and key in _auto_keys(step):
+            continue  # a tolerance that may be auto (docs/uncertainty.md), checked as a parameter
         if isinstance(v, str):
             kinds = " or ".join("an integer" if a is int else "a number" if a is float else "a list"
                                 for a in others)

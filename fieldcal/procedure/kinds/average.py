@@ -12,6 +12,7 @@ from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
 
 KIND = "average"
+AUTO_KEYS = ("round_tol",)  # the tolerance may be auto (docs/uncertainty.md)
 REFS = {"measure": ("measure", "transfer"), "transforms": ("frame", "locate")}
 PANEL = "points"
 

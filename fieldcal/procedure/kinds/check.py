@@ -10,6 +10,7 @@ from fieldcal.core.tolerance import judge_limit
 from fieldcal.procedure.kinds._base import Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
 
 KIND = "check"
+AUTO_KEYS = ("tol",)  # the tolerance may be auto (docs/uncertainty.md)
 REFS = {"measure": ("measure", "transfer")}
 
 
