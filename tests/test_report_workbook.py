@@ -24,7 +24,7 @@ EVIL = '=HYPERLINK("http://evil.example/x","click")'
 def demo(tmp_path_factory):
     from fieldcal.demo import run_demo
 
-    folder, report, _ = run_demo(tmp_path_factory.mktemp("rep") / "demo")
+    folder, report, _ = run_demo(tmp_path_factory.mktemp("rep") / "demo", 6)
     (folder / "outcome.txt").write_text(report.outcome)
     return folder
 
@@ -82,8 +82,12 @@ def test_summary_names_everything(report, demo):
     procs = [r for r in s if r and r[0] in ("external-field", "consistency-check") and r[1] == 1]
     assert len(procs) == 2 and all(len(r[5]) == 64 for r in procs)
     # every pass/fail row names its tolerance and decision rule (the decision-rule table)
+    from fieldcal.store import Store
+
+    with Store.open(demo / "fieldcal.db") as st:  # the demo's outer round tolerance is auto
+        tol = st.latest_step("external-field", "average-out").result["round_tol"]
     avg = [r for r in s if len(r) > 6 and r[1] == "average-out" and r[0] == "external-field"]
-    assert avg[-1][2] == 0.05 and "<= 0.05 mm passes" in avg[-1][5]
+    assert avg[-1][2] == tol and f"<= {tol:g} mm passes" in avg[-1][5]
     cons = [r for r in s if len(r) > 6 and r[1] == "consistency" and r[0] == "consistency-check"]
     assert (cons[-1][2], cons[-1][3]) == (0.1, 0.15) and "mean inside - mean outside" in cons[-1][5]
 
@@ -99,7 +103,8 @@ def test_numbers_are_numeric_with_mm_formats(report, demo):
     x, dev = ws.cell(row=hdr + 1, column=2), ws.cell(row=hdr + 1, column=5)
     assert x.data_type == "n" and "mm" in x.number_format and "mm" in dev.number_format
     with Store.open(demo / "fieldcal.db") as st:
-        assert x.value == st.field("external")["ERS1"][0]  # full precision, not rounded text
+        # full precision, not rounded text (openpyxl writes 16 significant digits)
+            assert x.value == pytest.approx(st.field("external")["ERS1"][0], rel=1e-15, abs=0)
     obs = wb["Observations"]
     assert obs.cell(row=4, column=7).data_type == "n"
 

@@ -179,6 +179,17 @@ def check_parameter(name: str, spec, value, where: str, what: str):
         if not isinstance(value, list) or len(value) != 3:
             raise bad("three numbers [x, y, z] in mm")
         return [number(v) for v in value]
+    if t == "length" and "tol" in name and isinstance(value, str):
+        from fieldcal.procedure.risk import auto_false_fail, is_auto
+
+        if not is_auto(value):
+            raise bad("a tolerance > 0 mm, or auto (or auto 0.5%: the limit from the instrument model at that "
+                      "false-fail probability)")
+        try:
+            auto_false_fail(value)
+        except Exception as exc:
+            raise bad(f"auto with a probability between 0 and 50 % ({exc})") from None
+        return value.strip()
     v = number(value)
     if t == "length" and not v > 0:
         raise bad("a length > 0 mm")
@@ -199,6 +210,16 @@ def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
     return out
 
 
+def _auto_keys(step: dict) -> tuple[str, ...]:
+    """The keys of a step kind whose tolerance may be ``auto`` (the kind module's AUTO_KEYS)."""
+    from fieldcal.procedure import kinds
+    from fieldcal.procedure.risk import is_auto
+
+    k = kinds.get(step.get("kind"))
+    keys = tuple(getattr(k.module, "AUTO_KEYS", ())) if k is not None else ()
+    return tuple(key for key in keys if is_auto(step.get(key)))
+
+
 def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> None:
     """What the schema leaves open until parameters are substituted: a key typed "a number
     or a $parameter" (or "a list or a $parameter") must hold a number (a list) once
@@ -215,6 +236,8 @@ def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> Non
         if v is None:
             continue
         bad = None
+        if isinstance(v, str) and key in _auto_keys(step):
+            continue  # a tolerance that may be auto (docs/uncertainty.md), checked as a parameter
         if isinstance(v, str):
             kinds = " or ".join("an integer" if a is int else "a number" if a is float else "a list"
                                 for a in others)

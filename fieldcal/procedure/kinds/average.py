@@ -12,6 +12,7 @@ from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
 
 KIND = "average"
+AUTO_KEYS = ("round_tol",)  # the tolerance may be auto (docs/uncertainty.md)
 REFS = {"measure": ("measure", "transfer"), "transforms": ("frame", "locate")}
 PANEL = "points"
 
@@ -44,8 +45,10 @@ def panel_title(values: dict) -> str:
 
 
 def run(ctx, step) -> StepOutput:
-    tol = tol_mm(step["round_tol"])
+    from fieldcal.procedure import risk
+
     names = list(step["points"])
+    tol, tol_risk = risk.round_tolerance(ctx, step, "round_tol", names, True, tol_mm)
     transforms = [Transform.from_dict(d) for d in ctx.values[step["transforms"]]["transforms"]]
     rounds = rounds_of(ctx, step["measure"])
     if len(transforms) != len(rounds):
@@ -59,12 +62,28 @@ def run(ctx, step) -> StepOutput:
     bad = [f"{n} {'xyz'[a]} (round {worst_round[i, a]})" for i, n in enumerate(names) for a in range(3)
            if dev[i, a] > tol]
     msg = f"{len(names)} points, mean of {len(rounds)} rounds; max |deviation from mean| {worst_dev:.4f} mm " \
-          f"(tolerance {tol:g} mm per axis)" + (f"; over tolerance: {', '.join(bad)}" if bad else "")
+          f"(tolerance {tol:.4g} mm per axis; {risk.words(tol_risk)})" + (f"; over tolerance: {', '.join(bad)}" if bad else "")
     return StepOutput(outcome, msg, {
         "points": dict(zip(names, mean.tolist())),
         "max_dev": dict(zip(names, dev.tolist())),
         "rounds": [dict(zip(names, a.tolist())) for a in arr],
         "round_tol": tol,
+        "risk": tol_risk,
         "n_rounds": len(rounds),
         "acceptance": outcome,
     })
+
+
+def linear(chain, step, values) -> dict:
+    """The mean of rounds to first order, checked to reproduce the step's own values."""
+    from fieldcal.core import chains as ch
+    from fieldcal.procedure.uncertainty import NotPropagated
+
+    names = list(step["points"])
+    tf = chain.step(step["transforms"])
+    per_round = [ch.stack(tf["apply"](k, [r[n] for n in names])) for k, r in enumerate(chain.rounds(step["measure"]))]
+    pts = dict(zip(names, ch.split(ch.mean(per_round))))
+    for n, q in pts.items():
+        if np.abs(q.value - np.asarray(values["points"][n])).max() > 1e-6:
+            raise NotPropagated(f"the linearised chain does not reproduce {n} of step {step['id']}")
+    return {"points": pts, "per_round": [dict(zip(names, ch.split(q))) for q in per_round]}

@@ -62,11 +62,28 @@ def run(ctx, step) -> StepOutput:
         outcomes.append(res.outcome)
         out_rounds.append(dict(zip(carry, res.transform.apply(xyz(a, carry)).tolist())))
         ill = ill_conditioned(res, xyz(b, common), carry, xyz(a, carry) if carry else [], tol, ill)
+    from fieldcal.procedure import risk
+
+    tol_risk = risk.fit_tolerance(ctx, step, "transfer", common, dof_of(step), excl, tol.rms_mm, tol.max_mm)
     return StepOutput(
         worst(*outcomes, *(["warn"] if ill else [])),
         f"{step['source']} located in {step['target']} on {', '.join(common)}: RMS max "
-        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}"
+        f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}; {risk.words(tol_risk)}"
         + (f"; {ill.text()}" if ill else "")
         + (f"; excluded: {', '.join(excl)}" if excl else ""),
-        {"rounds": out_rounds, "fits": fits, **({"excluded": excl} if excl else {})},
+        {"rounds": out_rounds, "fits": fits, "risk": tol_risk, **({"excluded": excl} if excl else {})},
     )
+
+
+def linear(chain, step, values) -> dict:
+    """The carried points per round to first order (docs/uncertainty.md)."""
+    from fieldcal.core import chains as ch
+
+    common, carry = list(step["common"]), list(step["carry"])
+    excl = list(values.get("excluded") or ())
+    out = []
+    for a, b in zip(chain.rounds(step["source"]), chain.rounds(step["target"])):
+        pts, _ = ch.fitted_points([a[n] for n in common], [b[n] for n in common], [a[n] for n in carry], common,
+                                  free=dof_of(step), exclude=excl)
+        out.append(dict(zip(carry, pts)))
+    return {"rounds": out}
