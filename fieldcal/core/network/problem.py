@@ -129,7 +129,9 @@ def check_network(net: Network) -> None:
         raise InputError("a shot has a non-finite covariance")
     if len(net.distances) and np.any(net.distances.sigma_mm <= 0):
         raise InputError("a distance needs a sigma > 0 mm")
-    if all(s.range_scale for s in net.stations) and len(net.distances) == 0:
+    # nominal coordinates (fixed or weighted datum) carry the scale; free and station datums do not
+    if all(s.range_scale for s in net.stations) and len(net.distances) == 0 \
+            and net.datum.kind in ("free", "station"):
         raise GeometryError("every station estimates its range scale and no distance is given: the network "
                             "scale is not determined", hint="add a scale bar (distances:) or drop range_scale "
                                                             "from one station")
