@@ -30,3 +30,96 @@ def test_nominal_coordinates_give_the_scale_when_every_station_has_a_range_scale
         truth_scale = np.array([0.0, 20e-6, 0.0, 0.0])
         assert np.all(np.abs(res.state.scale - truth_scale) < 4 * sig), (res.state.scale, sig)
         assert sig.max() < 1e-6 and res.global_test["outcome"] == "pass"
+
+
+# Textbook values of Baarda's B-method (Baarda 1968, "A testing procedure for use in geodetic
+# networks", Netherlands Geodetic Commission, Publications on Geodesy 2(5); the same table in
+# Caspary 1987, "Concepts of network and deformation analysis", ch. 4): a two-sided test of
+# alpha0 = 0.1 % and power beta0 = 80 % give the critical value 3.29 (z(0.9995) = 3.290527) and
+# the non-centrality delta0 = 3.2905 + 0.8416 = 4.13, i.e. lambda0 = delta0^2 = 17.07.
+def test_critical_values_and_mdb_factor_match_baardas_table():
+    from fieldcal.core.network.stats import critical_values
+
+    one = critical_values(alpha=0.001, power=0.80, n_tests=1, dof=100)
+    assert one.w == pytest.approx(3.290527, abs=2e-6)
+    assert one.delta0 == pytest.approx(4.1321, abs=1e-4) and one.delta0 ** 2 == pytest.approx(17.07, abs=0.01)
+    # Sidak: 50 tests at a family-wise alpha = 1 - 0.999^50 = 4.8794 % test each at 0.1 % exactly
+    fam = critical_values(alpha=1 - 0.999 ** 50, power=0.80, n_tests=50, dof=100)
+    assert fam.alpha_i == pytest.approx(0.001, rel=1e-9) and fam.w == pytest.approx(3.290527, abs=2e-6)
+    # 146 tests at 5 %: alpha_i = 1 - 0.95^(1/146) = 3.51262e-4 (by hand: -expm1(ln 0.95 / 146)),
+    # z(1 - alpha_i / 2) = 3.5742 (normal table, by bisection on erfc in the test below)
+    ex = critical_values(alpha=0.05, power=0.80, n_tests=146, dof=98)
+    assert ex.alpha_i == pytest.approx(3.51262e-4, rel=1e-5)
+    from math import erfc, sqrt
+
+    lo, hi = 3.0, 4.5
+    for _ in range(80):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if erfc(mid / sqrt(2)) > ex.alpha_i else (lo, mid)
+    assert ex.w == pytest.approx(lo, abs=1e-9) and ex.w == pytest.approx(3.5742, abs=1e-4)
+
+
+def _dense_reference(net, res):
+    """Independent dense least squares at the adjusted state: levelled stations R = Rz(theta), station
+    datum (ST1 held), design matrix by central differences of Hz, V, D written out here."""
+    st = res.state
+    m, n = len(net.stations), len(net.point_names)
+    theta0 = np.arctan2(st.R[:, 1, 0], st.R[:, 0, 0])
+    x0 = np.concatenate([st.c[1:].ravel(), theta0[1:], st.points.ravel()])
+    si, pj = net.shots.station, net.shots.point
+
+    def f(x):
+        c = np.vstack([st.c[:1], x[:3 * (m - 1)].reshape(-1, 3)])
+        th = np.concatenate([theta0[:1], x[3 * (m - 1):4 * (m - 1)]])
+        p = x[4 * (m - 1):].reshape(n, 3)
+        d = p[pj] - c[si]
+        ct, s = np.cos(th[si]), np.sin(th[si])
+        u = np.stack([ct * d[:, 0] + s * d[:, 1], -s * d[:, 0] + ct * d[:, 1], d[:, 2]], axis=1)   # Rz^T d
+        rho = np.hypot(u[:, 0], u[:, 1])
+        return np.stack([np.arctan2(u[:, 1], u[:, 0]), np.arctan2(rho, u[:, 2]), np.linalg.norm(u, axis=1)], 1)
+
+    l = net.shots.hvd
+    v = f(x0) - l
+    v[:, 0] = (v[:, 0] + np.pi) % (2 * np.pi) - np.pi
+    A = np.zeros((3 * len(l), len(x0)))
+    for k in range(len(x0)):
+        h = 1e-4 if k < 3 * (m - 1) or k >= 4 * (m - 1) else 1e-9
+        e = np.zeros(len(x0))
+        e[k] = h
+        dfk = (f(x0 + e) - f(x0 - e)) / (2 * h)
+        dfk[:, 0] = (dfk[:, 0] * 2 * h + np.pi) % (2 * np.pi) - np.pi
+        dfk[:, 0] /= 2 * h
+        A[:, k] = dfk.ravel()
+    Qll = np.zeros((3 * len(l), 3 * len(l)))
+    for s in range(len(l)):
+        Qll[3 * s:3 * s + 3, 3 * s:3 * s + 3] = net.shots.cov[s]
+    P = np.linalg.inv(Qll)
+    N = A.T @ P @ A
+    Qvv = Qll - A @ np.linalg.solve(N, A.T)
+    return v, A, P, Qvv
+
+
+def test_redundancy_w_and_mdb_match_a_dense_textbook_solution():
+    net, _ = simulate_network(4, 10, seed=31, tilt_rad=0.0)
+    net = replace(net, datum=Datum("station", station="ST1"))
+    res = adjust(net, Options(snoop=False))
+    v, A, P, Qvv = _dense_reference(net, res)
+    assert np.abs(A.T @ P @ v.ravel()).max() < 1e-6 * np.abs(A.T @ P).sum(axis=1).max()   # normal equations
+    r = np.diag(Qvv @ P)
+    PQP = P @ Qvv @ P
+    w = (P @ v.ravel()) / np.sqrt(np.diag(PQP))
+    mdb = res.critical.delta0 / np.sqrt(np.diag(PQP))
+    assert r.sum() == pytest.approx(res.dof, abs=1e-6) and res.dof == 3 * len(v) - A.shape[1]
+    ns = len(v)
+    rows = res.rows
+    for c in range(3):                  # engine rows: all Hz, then all V, then all D
+        sl = slice(c * ns, (c + 1) * ns)
+        assert np.allclose(rows["residual"][sl], v[:, c], rtol=1e-6, atol=1e-12)
+        assert np.allclose(rows["redundancy"][sl], r[c::3], atol=1e-6)
+        assert np.allclose(rows["w"][sl], w[c::3], atol=1e-5)
+        assert np.allclose(rows["mdb"][sl], mdb[c::3], rtol=1e-5)
+    # uncorrelated shots: the textbook forms w = v / (sigma sqrt(r)), MDB = delta0 sigma / sqrt(r)
+    sig = np.sqrt(np.einsum("sii->si", net.shots.cov)).ravel()
+    if np.allclose(net.shots.cov, np.einsum("sii,ij->sij", net.shots.cov, np.eye(3))):
+        assert np.allclose(w, v.ravel() / (sig * np.sqrt(r)), atol=1e-5)
+        assert np.allclose(mdb, res.critical.delta0 * sig / np.sqrt(r), rtol=1e-5)
