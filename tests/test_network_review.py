@@ -123,3 +123,59 @@ def test_redundancy_w_and_mdb_match_a_dense_textbook_solution():
     if np.allclose(net.shots.cov, np.einsum("sii,ij->sij", net.shots.cov, np.eye(3))):
         assert np.allclose(w, v.ravel() / (sig * np.sqrt(r)), atol=1e-5)
         assert np.allclose(mdb, res.critical.delta0 * sig / np.sqrt(r), rtol=1e-5)
+
+
+def _gama(xml, out):
+    import subprocess
+    import xml.etree.ElementTree as ET
+
+    r = subprocess.run(["gama-local", str(xml), "--xml", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    ns = "{http://www.gnu.org/software/gama/gama-local-adjustment}"
+    adj = ET.parse(out).getroot().find(f"{ns}coordinates/{ns}adjusted")
+    xyz = {p.find(f"{ns}id").text: np.array([float(e.text) * 1000 for e in p if e.tag != f"{ns}id"]) for p in adj}
+    cm = ET.parse(out).getroot().find(f"{ns}coordinates/{ns}cov-mat")
+    dim, band = int(cm.find(f"{ns}dim").text), int(cm.find(f"{ns}band").text)
+    vals = iter(float(e.text) for e in cm.findall(f"{ns}flt"))
+    C = np.zeros((dim, dim))
+    for i in range(dim):
+        for j in range(i, min(dim, i + band + 1)):
+            C[i, j] = C[j, i] = next(vals)
+    cov = {name: C[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k, name in enumerate(xyz)}   # mm^2, listing order
+    return xyz, cov
+
+
+@pytest.mark.skipif(__import__("shutil").which("gama-local") is None, reason="gama-local is not on PATH")
+def test_gnu_gama_agrees_on_covariances_and_from_perturbed_approximations(tmp_path, capsys):
+    """gama-local gives the same inner-constraint covariance of every point; started 0.3 mm away from
+    fieldcal's solution (non-datum points and stations) it finds the same coordinates."""
+    import json
+    import re
+    from pathlib import Path
+
+    from fieldcal.cli import main
+
+    example = Path(__file__).resolve().parent.parent / "templates" / "network" / "network.yaml"
+    xml = tmp_path / "net.xml"
+    assert main(["export", "gama", str(example), "-o", str(xml)]) == 0
+    capsys.readouterr()
+    assert main(["adjust", str(example), "--json", "--no-snoop"]) == 0
+    ours = json.loads(capsys.readouterr().out)
+    _, cov = _gama(xml, tmp_path / "out.xml")
+    for name, p in ours["points"].items():
+        # gama prints 8 significant digits (mm^2); measured relative agreement 2e-8
+        assert np.allclose(cov[name], p["cov"], rtol=1e-6, atol=1e-12), name
+    rng = np.random.default_rng(3)
+
+    def perturb(m):
+        if 'adj="XYZ"' in m.group(0):
+            return m.group(0)
+        return re.sub(r'(\b[xyz])="([-0-9.]+)"',
+                      lambda q: f'{q.group(1)}="{float(q.group(2)) + rng.uniform(-3e-4, 3e-4):.10f}"', m.group(0))
+
+    xml.write_text(re.sub(r"<point [^>]*/>", perturb, xml.read_text()))
+    xyz, _ = _gama(xml, tmp_path / "out2.xml")
+    for name, v in xyz.items():
+        mine = ours["points"][name]["xyz"] if name in ours["points"] else ours["stations"][name]["position"]
+        # measured: within 3.6e-5 mm after gama's single linear step from 0.3 mm away
+        assert np.abs(v - mine).max() < 2e-4, name
