@@ -179,3 +179,60 @@ def test_gnu_gama_agrees_on_covariances_and_from_perturbed_approximations(tmp_pa
         mine = ours["points"][name]["xyz"] if name in ours["points"] else ours["stations"][name]["position"]
         # measured: within 3.6e-5 mm after gama's single linear step from 0.3 mm away
         assert np.abs(v - mine).max() < 2e-4, name
+
+
+def _vstars_network(folder, sample, inflate=None, drop=None):
+    """Station A: the real V-STARS bundle (its sX sY sZ); station B: the same points seen from a
+    simulated tracker station (30 deg turned, 5 um noise) weighted by an instrument model."""
+    rows = [r.split(",") for r in sample.read_text().splitlines() if r.strip()]
+    lines = []
+    for r in rows:
+        if r[0] == drop:
+            continue
+        if r[0] == inflate:
+            r = r[:4] + [f"{float(s) * 1000:.3f}" for s in r[4:7]] + r[7:]
+        lines.append(",".join(r))
+    (folder / "a.csv").write_text("\n".join(lines) + "\n")
+    xyz = np.array([[float(v) for v in r[1:4]] for r in rows])
+    th = np.radians(30.0)
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    u = (xyz - [2000.0, -1500.0, 300.0]) @ R + np.random.default_rng(1).normal(0, 0.005, xyz.shape)
+    (folder / "b.csv").write_text("name,x,y,z\n" + "".join(f"{r[0]},{a:.5f},{b:.5f},{c:.5f}\n"
+                                                           for r, (a, b, c) in zip(rows, u)))
+    (folder / "network.yaml").write_text(
+        "network: VSTARS\ninstrument: {sigma_hz_arcsec: 1, sigma_v_arcsec: 1, sigma_d_mm: 0.005}\n"
+        "stations:\n  A: {exports: [a.csv], units: mm}\n  B: {exports: [b.csv], format: csv, units: mm}\n"
+        "datum:\n  station: B\n")        # the frame of B, the same with and without A's shot
+    return folder / "network.yaml", {r[0]: np.array([float(s) for s in r[4:7]]) for r in rows}
+
+
+def test_vstars_sigmas_weight_the_shots_of_the_real_sample(shared_dir, tmp_path):
+    from fieldcal.network.service import load_network
+    from fieldcal.sim.network import cartesian_cov
+
+    sample = shared_dir / "samples" / "vstars" / "Solat_M2_Set37_2024-08-24_Bundle4.csv"
+    path, sig = _vstars_network(tmp_path, sample)
+    net = load_network(str(path)).network
+    a = net.shots.station == 0
+    C = cartesian_cov(net.shots.hvd[a], net.shots.cov[a])
+    S = np.array([sig[net.point_names[int(j)]] for j in net.shots.point[a]])
+    assert a.sum() == len(sig) == 418
+    assert np.allclose(C, np.einsum("ni,ij->nij", S ** 2, np.eye(3)), rtol=1e-9, atol=1e-15)
+    # in the solution: a point whose V-STARS sigmas are made 1000x larger is adjusted as if station A
+    # had not seen it at all, and its stated sigmas made it sharper than that
+    name = "CODE1"
+    full = adjust(net, Options(snoop=False))
+    k = net.point_names.index(name)
+    for folder, kw in (("inflated", {"inflate": name}), ("dropped", {"drop": name})):
+        (tmp_path / folder).mkdir()
+        p, _ = _vstars_network(tmp_path / folder, sample, **kw)
+        n2 = load_network(str(p)).network
+        res = adjust(n2, Options(snoop=False))
+        j = n2.point_names.index(name)
+        if folder == "inflated":
+            inflated = np.diag(res.points_cov[j])
+        else:
+            dropped = np.diag(res.points_cov[j])
+    assert np.allclose(inflated, dropped, rtol=1e-3)
+    assert np.all(np.diag(full.points_cov[k]) < 0.9 * dropped)
+    assert np.trace(full.points_cov[k]) < np.sum(sig[name] ** 2)      # sharper than A's own shot
