@@ -44,7 +44,8 @@ def test_shipped_example_adjusts_with_the_json_contract(capsys, tmp_path):
     assert set(out) >= TOP_KEYS
     assert out["converged"] is True and out["global_test"]["outcome"] == "pass"
     assert set(out["global_test"]) >= {"chi2", "lower", "upper", "outcome"}
-    assert out["datum"] == {"kind": "free", "points": ["P01", "P02", "P03", "P04"], "reference_station": "ST1"}
+    assert out["datum"] == {"kind": "free", "points": ["P01", "P02", "P03", "P04"], "reference_station": "ST1",
+                            "defect": 4}
     p = out["points"]["P05"]
     assert set(p) >= {"xyz", "cov", "sigma", "ellipsoid_95", "stations"} and p["stations"] == 4
     assert np.allclose(np.sqrt(np.diag(p["cov"])), p["sigma"])

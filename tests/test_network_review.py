@@ -236,3 +236,19 @@ def test_vstars_sigmas_weight_the_shots_of_the_real_sample(shared_dir, tmp_path)
     assert np.allclose(inflated, dropped, rtol=1e-3)
     assert np.all(np.diag(full.points_cov[k]) < 0.9 * dropped)
     assert np.trace(full.points_cov[k]) < np.sum(sig[name] ** 2)      # sharper than A's own shot
+
+
+def test_the_datum_defect_is_reported(tmp_path, capsys):
+    import json
+
+    from fieldcal.cli import main
+    from fieldcal.sim.network import write_example
+
+    write_example(tmp_path)
+    path = tmp_path / "network.yaml"
+    assert main(["adjust", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["datum"]["defect"] == 4          # levelled: 3 + 1
+    path.write_text(path.read_text().replace("    levelled: true\n", ""))       # every station 6-DOF
+    main(["adjust", str(path), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["datum"]["defect"] == 6 and all(not s["levelled"] for s in out["stations"].values())

@@ -15,6 +15,7 @@ import numpy as np
 from fieldcal import __version__
 from fieldcal.core.instrument import ARCSEC
 from fieldcal.core.network import LEVELLED
+from fieldcal.core.network.problem import rotation_defect
 from fieldcal.core.network.stats import K95_3D
 
 ANGLE_KINDS = ("hz", "v", "level_x", "level_y")
@@ -121,6 +122,12 @@ def diagnostics(res, bins: int = 4) -> dict:
     return out
 
 
+
+def datum_defect(res) -> int:
+    """What the datum removes: 3 translations and 3 rotations, or 1 (about the vertical) when a station is
+    tied to gravity; a missing scale is refused before the adjustment (docs/network.md, "Datum")."""
+    return 3 + rotation_defect(res.network.stations)
+
 def to_json(res, loaded) -> dict:
     crit = res.critical
     stations = {}
@@ -134,7 +141,8 @@ def to_json(res, loaded) -> dict:
     return {
         "network": res.network.name, "converged": res.converged, "iterations": res.iterations,
         "sigma0": res.sigma0, "dof": res.dof, "global_test": res.global_test,
-        "datum": {"kind": res.datum_kind, "points": res.datum_points, "reference_station": res.reference},
+        "datum": {"kind": res.datum_kind, "points": res.datum_points, "reference_station": res.reference,
+                  "defect": datum_defect(res)},
         "points": points, "stations": stations, "observations": observation_rows(res),
         "outliers": outlier_rows(res),
         "critical_values": {"alpha": crit.alpha, "alpha_per_test": crit.alpha_i, "tests": crit.n_tests,
@@ -203,7 +211,7 @@ def render(out, top: int = 20) -> None:
     g = js["global_test"]
     con.print(f"Network {js['network']}: {len(js['stations'])} stations, {len(js['points'])} points, "
               f"{len(res.network.shots)} shots, {len(res.network.distances)} distances; "
-              f"datum {res.datum_kind} ({len(res.datum_points)} points"
+              f"datum {res.datum_kind} ({len(res.datum_points)} points, defect {datum_defect(res)}"
               f"{', reference ' + res.reference if res.reference else ''}); {res.iterations} iterations")
     style = "green" if g["outcome"] == "pass" else "red"
     lo = "-" if g["lower"] is None else f"{np.sqrt(g['lower'] / max(res.dof, 1)):.3f}"
