@@ -252,3 +252,27 @@ def test_the_datum_defect_is_reported(tmp_path, capsys):
     main(["adjust", str(path), "--json"])
     out = json.loads(capsys.readouterr().out)
     assert out["datum"]["defect"] == 6 and all(not s["levelled"] for s in out["stations"].values())
+
+
+def test_mdb_effect_matches_a_re_adjustment_also_for_distance_coupled_points():
+    """The MDB's effect on the shot's point: bias the observation by its MDB, adjust again, and
+    measure how far the point moved (station datum, so both solutions share one frame)."""
+    net, _ = simulate_network(4, 20, seed=17, distances=3)
+    net = replace(net, datum=Datum("station", station="ST1"))
+    res = adjust(net, Options(snoop=False))
+    ns = len(net.shots)
+    coupled = set(net.distances.i.tolist()) | set(net.distances.j.tolist())
+    on_s = [s for s in range(ns) if net.shots.point[s] in coupled and net.shots.station[s] != 0]
+    on_p = [s for s in range(ns) if net.shots.point[s] not in coupled and net.shots.station[s] != 0]
+    assert on_s and on_p
+    for s in (on_s[0], on_s[-1], on_p[0]):
+        for c in range(3):
+            row = c * ns + s
+            eff, mdb = res.rows["mdb_effect_mm"][row], res.rows["mdb"][row]
+            assert np.isfinite(eff) and eff > 0
+            hvd = net.shots.hvd.copy()
+            hvd[s, c] += mdb
+            biased = adjust(replace(net, shots=replace(net.shots, hvd=hvd)), Options(snoop=False))
+            j = int(net.shots.point[s])
+            moved = np.linalg.norm(biased.points_xyz[j] - res.points_xyz[j])
+            assert moved == pytest.approx(eff, rel=2e-3), (s, c)

@@ -213,5 +213,20 @@ def influence(blk: Block, cov: Covariance, point_part: int = 0) -> np.ndarray | 
         Qps = -cov.Z[pi[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]]
         G = G + Qps @ np.transpose(Js, (0, 2, 1))
     raw = next(i for k, i, _ in blk.parts if k == "P" and np.any(i >= 0))
-    G[raw < 0] = np.nan          # fixed or S-side points: not reported
+    # a point that a distance couples sits in the station system (its "S" part follows its "P" part):
+    # its row of Q is Q_ss and Q_sp = -Z^T there (docs/network.md, "Solver")
+    k0 = [n for n, (k, i, _) in enumerate(blk.parts) if k == "P" and np.any(i >= 0)][point_part]
+    side = blk.parts[k0 + 1][1] if k0 + 1 < len(blk.parts) and blk.parts[k0 + 1][0] == "S" else None
+    on_s = (raw < 0) & (side[:, 0] >= 0) if side is not None and side.ndim == 2 else np.zeros(len(raw), bool)
+    if on_s.any():
+        ptc = side[on_s]
+        Gs = np.zeros((int(on_s.sum()), 3, G.shape[2]))
+        for pj, Jp in P:
+            Qsp = -np.transpose(cov.Z[pj[on_s][:, None, None], np.arange(3)[None, :, None], ptc[:, None, :]],
+                                (0, 2, 1))
+            Gs += Qsp @ np.transpose(Jp[on_s], (0, 2, 1))
+        for cols, Js in S:
+            Gs += cov.Qss[ptc[:, :, None], cols[on_s][:, None, :]] @ np.transpose(Js[on_s], (0, 2, 1))
+        G[on_s] = Gs
+    G[(raw < 0) & ~on_s] = np.nan          # fixed points: not reported
     return G
