@@ -178,6 +178,56 @@ SCRYPT_P = (1, 4)
 SCRYPT_MAX_BYTES = 1 << 30
 
 
+# Legacy (PKCS#8 PBES2) keys: the PBKDF2 iteration count bounded like scrypt's parameters, so a
+# key file cannot make an unlock run for hours (docs/records.md). cryptography wrote 2048.
+PBKDF2_ROUNDS = (1000, 1_000_000)
+_OID_PBES2 = bytes.fromhex("2a864886f70d01050d")   # 1.2.840.113549.1.5.13
+_OID_PBKDF2 = bytes.fromhex("2a864886f70d01050c")  # 1.2.840.113549.1.5.12
+
+
+def _der(buf: bytes, at: int, tag: int) -> tuple[bytes, int]:
+    """The body of the DER element with ``tag`` at ``at`` and the offset after it (ValueError if not)."""
+    if at + 2 > len(buf) or buf[at] != tag:
+        raise ValueError("unexpected DER element")
+    n, at = buf[at + 1], at + 2
+    if n & 0x80:
+        k = n & 0x7F
+        if not 1 <= k <= 3 or at + k > len(buf):
+            raise ValueError("bad DER length")
+        n, at = int.from_bytes(buf[at:at + k], "big"), at + k
+    if at + n > len(buf):
+        raise ValueError("truncated DER")
+    return buf[at:at + n], at + n
+
+
+def pkcs8_pbkdf2_rounds(pem: str) -> int | None:
+    """The PBKDF2 iteration count of an encrypted PKCS#8 PEM (PBES2), None for any other form."""
+    lines = pem.strip().splitlines()
+    if len(lines) < 3 or lines[0] != "-----BEGIN ENCRYPTED PRIVATE KEY-----" \
+            or lines[-1] != "-----END ENCRYPTED PRIVATE KEY-----":
+        return None
+    try:
+        der = base64.b64decode("".join(lines[1:-1]), validate=True)
+        info, _ = _der(der, 0, 0x30)                  # EncryptedPrivateKeyInfo
+        alg, _ = _der(info, 0, 0x30)                  # encryptionAlgorithm
+        oid, at = _der(alg, 0, 0x06)
+        if oid != _OID_PBES2:
+            return None
+        params, _ = _der(alg, at, 0x30)               # PBES2-params
+        kdf, _ = _der(params, 0, 0x30)                # keyDerivationFunc
+        oid, at = _der(kdf, 0, 0x06)
+        if oid != _OID_PBKDF2:
+            return None
+        pbkdf2, _ = _der(kdf, at, 0x30)               # PBKDF2-params: salt, iterationCount, ...
+        _, at = _der(pbkdf2, 0, 0x04)
+        count, _ = _der(pbkdf2, at, 0x02)
+    except (ValueError, binascii.Error):
+        return None
+    if not 1 <= len(count) <= 8:
+        return None
+    return int.from_bytes(count, "big", signed=True)
+
+
 def _field(doc: dict, key: str, where: str, ok: bool, expected: str) -> None:
     if not ok:
         raise SignatureError(f"key file field {key!r}: expected {expected}, got "
@@ -218,6 +268,10 @@ def check_key_fields(doc: dict, where: str) -> None:
     if isinstance(sealed, str):
         _field(doc, "private_key", where, len(sealed) < 8192 and sealed.startswith("-----BEGIN"),
                "a sealed key or an encrypted PEM")
+        rounds = pkcs8_pbkdf2_rounds(sealed)
+        _field(doc, "private_key", where, rounds is not None and PBKDF2_ROUNDS[0] <= rounds <= PBKDF2_ROUNDS[1],
+               f"an encrypted PKCS#8 PEM (PBES2, PBKDF2 with {PBKDF2_ROUNDS[0]} to {PBKDF2_ROUNDS[1]} "
+               f"iterations{'' if rounds is None else f', not {rounds}'})")
         return
     _field(doc, "private_key", where, isinstance(sealed, dict), "a sealed key (a mapping)")
     _field(sealed, "kdf", where, sealed.get("kdf") == "scrypt", "'scrypt'")
