@@ -302,8 +302,39 @@ def test_piped_session_signs_with_the_passphrase_from_the_environment(pristine, 
     assert "Passphrase of key" not in r.stdout and re.search(r"Signed \(prepared\) by Demo Operator", r.stdout)
     report = next((folder / "reports").glob("*.xlsx"))
     assert verify_report(report).signatures[0].name == "Demo Operator"
+    # a session that signs its report ends on a signed checkpoint of the audit head
+    import json
+    stmt = json.loads((folder / "fieldcal.db.checkpoints").read_text().splitlines()[-1])["statement"]
+    with Store.open(folder / "fieldcal.db") as st:
+        assert stmt["seq"] == st.audit_entries()[-1].seq and stmt["signer"] == "demo"
     # without it, piped: unsigned, and no answer line is read as a passphrase
     e.pop("FIELDCAL_PASSPHRASE")
     r = subprocess.run(EXE + ["guide", str(folder)], input="y\ny\n\n\n", text=True, capture_output=True, env=e,
                        timeout=300)
     assert "FIELDCAL_PASSPHRASE is not set: the report is written unsigned" in r.stdout
+
+
+def test_session_with_checkpoint_key_signs_the_audit_head_when_it_ends(camp, tmp_path):
+    import json
+
+    from fieldcal.report import keys
+
+    keys.new_key("op", "Night Operator", "correct horse battery", key_dir=tmp_path / "cfg" / "fieldcal" / "keys")
+    e = {**env(camp.parent), "FIELDCAL_PASSPHRASE": "correct horse battery"}
+    # the input ends at the first prompt: a stopped session is checkpointed too
+    r = subprocess.run(EXE + ["guide", str(camp), "--checkpoint-key", "op"], input="", text=True,
+                       capture_output=True, env=e, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = (camp / "fieldcal.db.checkpoints").read_text().splitlines()
+    stmt = json.loads(lines[-1])["statement"]
+    with Store.open(camp / "fieldcal.db") as st:
+        last = st.audit_entries()[-1]
+    assert (stmt["seq"], stmt["head"], stmt["signer"]) == (last.seq, last.hash, "op")
+    assert last.action == "guide_stop" and f"Checkpoint: audit entry {last.seq} signed" in r.stdout
+    v = subprocess.run(EXE + ["campaign", "verify", str(camp)], capture_output=True, text=True, env=e, timeout=120)
+    assert v.returncode == 0 and "1 signed checkpoint(s)" in v.stdout, v.stdout + v.stderr
+    # piped, without the passphrase: refused before the session starts (exit 2, one line)
+    e.pop("FIELDCAL_PASSPHRASE")
+    r = subprocess.run(EXE + ["guide", str(camp), "--checkpoint-key", "op"], input="", text=True,
+                       capture_output=True, env=e, timeout=120)
+    assert r.returncode == 2 and "FIELDCAL_PASSPHRASE is not set" in r.stderr and "Traceback" not in r.stderr

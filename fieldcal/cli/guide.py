@@ -15,6 +15,10 @@ def guide_command(
     folder: str = typer.Argument(..., help="The campaign folder (campaign.yaml inside)."),
     watch: Optional[str] = typer.Option(None, "--watch", help="Import export files as the tracker software drops them in this folder."),
     plain: bool = typer.Option(False, "--plain", help="Line-by-line output, no colour or panels (also with NO_COLOR or without a tty)."),
+    checkpoint_key: Optional[str] = typer.Option(None, "--checkpoint-key", help="When the session ends, sign "
+                                                 "the audit head with this key (the operator's) into "
+                                                 "fieldcal.db.checkpoints."),
+    key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys."),
 ) -> None:
     """Walk the operator through the campaign's procedures, one step at a time.
 
@@ -34,6 +38,11 @@ def guide_command(
     """
     from fieldcal.guide.session import run_guide
 
-    code = run_guide(folder, watch=watch, plain=plain)
+    signer = None
+    if checkpoint_key is not None:  # the passphrase asked (or read from the environment) first
+        from fieldcal.cli.report import _signer
+
+        signer = _signer(checkpoint_key, key_dir)
+    code = run_guide(folder, watch=watch, plain=plain, checkpoint_signer=signer)
     if code:
         raise typer.Exit(code)

@@ -87,9 +87,10 @@ def status_rows(store, plans) -> list[tuple[str, str, str, str]]:
     return rows
 
 
-def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
+def run_guide(folder, watch=None, plain: bool = False, stdin=None, checkpoint_signer=None) -> int:
     """Run a guided session on a campaign folder. Returns the exit code (0; 130 on Ctrl-C, 129
-    when the terminal closed)."""
+    when the terminal closed). With ``checkpoint_signer`` (a keys.Signer) the audit head is
+    signed into the checkpoints when the session ends, however it ends (docs/records.md)."""
     from fieldcal.campaign.manifest import load_campaign
     from fieldcal.campaign.service import campaign_lock, open_store
     from fieldcal.guide.measure import Rewind
@@ -171,7 +172,21 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None) -> int:
                 signal.signal(signal.SIGHUP, old_hup)
             if old_int is not None:
                 signal.signal(signal.SIGINT, old_int)
+            if checkpoint_signer is not None:
+                _checkpoint(store, checkpoint_signer, screen)
     return 0
+
+
+def _checkpoint(store, signer, screen) -> None:
+    """Sign the audit head at the end of the session, as run --checkpoint-key does."""
+    from fieldcal.report.checkpoints import write_checkpoint
+
+    stmt = write_checkpoint(store, signer)
+    try:
+        if stmt:
+            screen.say(f"Checkpoint: audit entry {stmt['seq']} signed by key {signer.key_id} ({signer.name}).", "note")
+    except (OSError, ValueError):
+        pass  # the terminal is gone (SIGHUP): the checkpoints file has it
 
 
 def _ctrl_c_works():
