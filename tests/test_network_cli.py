@@ -70,6 +70,18 @@ def test_human_output_is_not_cut_when_piped(tmp_path):
     assert "…" not in r.stdout and "PASS" in r.stdout and "ST4" in r.stdout and "P12" in r.stdout
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX pipes")
+def test_a_closed_pipe_is_not_a_failed_adjustment():
+    # `fieldcal adjust network.yaml | head -1`: read one line, close the pipe; exit 0 as unpiped
+    p = subprocess.Popen([sys.executable, "-m", "fieldcal", "adjust", str(EXAMPLE)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    first = p.stdout.readline()
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=300) == 0 and first.startswith(b"Network EXAMPLE-4"), err
+    assert "Traceback" not in err and "internal error" not in err
+
+
 def test_a_blunder_is_named_and_removed(example, capsys):
     p = example / "st3.csv"
     lines = p.read_text().splitlines()

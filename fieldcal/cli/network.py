@@ -39,9 +39,10 @@ def adjust_command(
 
         print_json(out.json)
     else:
+        from fieldcal.cli._output import console
         from fieldcal.network.report import render
 
-        render(out)
+        render(out, console=console())
     if not out.ok:
         raise typer.Exit(1)
 

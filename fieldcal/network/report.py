@@ -190,16 +190,17 @@ def write_csv(res, folder: str) -> list[str]:
     return files
 
 
-def render(out, top: int = 20) -> None:
-    """Rich tables on stdout; wide enough that nothing is cut when piped."""
+def render(out, top: int = 20, console=None) -> None:
+    """Rich tables on ``console`` (default stdout); wide enough that nothing is cut when piped.
+    The CLI passes its own console, which turns a closed pipe into a quiet exit 0."""
     import sys
 
     from rich.console import Console
     from rich.table import Table
 
     res, js = out.result, out.json
-    con = Console(width=None if sys.stdout.isatty() else 200, highlight=False, soft_wrap=False,
-                  no_color=bool(os.environ.get("NO_COLOR")))
+    con = console or Console(width=None if sys.stdout.isatty() else 200, highlight=False, soft_wrap=False,
+                             no_color=bool(os.environ.get("NO_COLOR")))
     g = js["global_test"]
     con.print(f"Network {js['network']}: {len(js['stations'])} stations, {len(js['points'])} points, "
               f"{len(res.network.shots)} shots, {len(res.network.distances)} distances; "
