@@ -61,3 +61,24 @@ def test_a_closed_pipe_is_not_a_failed_check(done):
         err = p.stderr.read().decode()
         assert p.wait(timeout=300) == 0 and first, (args, err)
         assert "Traceback" not in err and "internal error" not in err and "Broken pipe" not in err
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX pipes")
+@pytest.mark.parametrize("args", [["procedures", "validate", "procedures/external-field.yaml"],
+                                  ["campaign", "verify", "{folder}"]])
+def test_a_pipe_closed_before_the_first_line_is_not_a_failed_check(done, args):
+    # the reader is gone before anything is written (`| true`): typer.echo meets EPIPE at once
+    import pathlib
+
+    folder, env, _ = done
+    root = pathlib.Path(__file__).resolve().parents[1]
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run(EXE + [a.format(folder=folder) for a in args], stdout=w, stderr=subprocess.PIPE,
+                           env=env, cwd=root, timeout=300)
+    finally:
+        os.close(w)
+    err = p.stderr.decode()
+    assert p.returncode == 0, err
+    assert "Traceback" not in err and "internal error" not in err

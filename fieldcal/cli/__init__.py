@@ -213,6 +213,12 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return _closed_pipe()
+    except SystemExit as exc:
+        # typer turns an EPIPE from echo into sys.exit(1) after wrapping sys.stdout: that is a
+        # closed pipe (``fieldcal verify R | head -1``), not a failed check
+        if type(sys.stdout).__name__ == "PacifyFlushWrapper":
+            return _closed_pipe()
+        raise
     except Exception as exc:  # noqa: BLE001 - the last line of defence
         if _is_broken_pipe(exc):
             return _closed_pipe()
