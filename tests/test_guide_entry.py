@@ -338,3 +338,22 @@ def test_session_with_checkpoint_key_signs_the_audit_head_when_it_ends(camp, tmp
     r = subprocess.run(EXE + ["guide", str(camp), "--checkpoint-key", "op"], input="", text=True,
                        capture_output=True, env=e, timeout=120)
     assert r.returncode == 2 and "FIELDCAL_PASSPHRASE is not set" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_closed_output_stops_the_session_cleanly_with_exit_0(camp):
+    # `fieldcal guide DIR | head -1` with the reader gone before the first line: a recorded stop
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run(EXE + ["guide", str(camp)], stdin=subprocess.DEVNULL, stdout=w, stderr=subprocess.PIPE,
+                           env=env(camp.parent), timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 0 and b"Traceback" not in p.stderr, p.stderr
+    with Store.open(camp / "fieldcal.db") as st:
+        actions = [e.action for e in st.audit_entries()]
+    if "guide_session" in actions:  # the session had started: its stop is recorded
+        assert actions[-1] == "guide_stop"
+    # and the next session runs as if nothing happened
+    out = guide(camp, "")
+    assert "Stopped at" in out and "the input ended" in out

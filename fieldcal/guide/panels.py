@@ -33,10 +33,15 @@ class Screen:
             self.full = not stream.isatty()  # piped or logged: full width, nothing cut (docs/operator.md)
         except (AttributeError, ValueError):
             self.full = True
-        self.console = Console(file=file, highlight=False, emoji=False, soft_wrap=False,
-                               no_color=plain, force_terminal=False if plain else None,
-                               color_system=None if plain else "auto",
-                               width=4000 if (self.full and plain and file is None) else None)
+
+        class _Console(Console):
+            def on_broken_pipe(self) -> None:  # rich would exit 1: a closed pipe is no failed check
+                raise BrokenPipeError()
+
+        self.console = _Console(file=file, highlight=False, emoji=False, soft_wrap=False,
+                                no_color=plain, force_terminal=False if plain else None,
+                                color_system=None if plain else "auto",
+                                width=4000 if (self.full and plain and file is None) else None)
 
     # -- basics --------------------------------------------------------------------------
     def say(self, text: str, style: str = "") -> None:

@@ -159,6 +159,9 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None, checkpoint_si
             except (OSError, ValueError):
                 pass  # nobody is there to read it: the audit trail has it
             return 129
+        except BrokenPipeError:  # the reader of the output went away (| head): a clean stop, exit 0
+            store.audit(actor, "guide_stop", {**where, "reason": "the output was closed"})
+            raise
         except KeyboardInterrupt:
             try:
                 store.audit(actor, "guide_stop", {**where, "reason": "interrupted (Ctrl-C)"})
