@@ -113,6 +113,9 @@ class ReportData:
     extra: dict = field(default_factory=dict)
     decisions: list[Decision] = field(default_factory=list)
     manifest_sha256: str = ""
+    uncertainty: dict = field(default_factory=dict)  # {FIELD: {POINT: {cov, sigma}}}, as run --json
+    unstated: dict = field(default_factory=dict)     # {FIELD: why it states no uncertainty}
+    risk: dict = field(default_factory=dict)         # as run --json "risk" (docs/uncertainty.md)
 
     @property
     def n_observations(self) -> int:
@@ -166,6 +169,7 @@ def _verdict_of(steps: list):
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
     """Everything the report shows, from ``folder``'s campaign.yaml and fieldcal.db."""
     from fieldcal.campaign.manifest import load_campaign
+    from fieldcal.procedure.run import campaign_risk, field_uncertainties
     from fieldcal.store import Store
 
     campaign = load_campaign(folder)
@@ -208,6 +212,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
                                        loaded.sha256, run_sha))
         fields = st.fields()
         provenance = {name: st.field_provenance(name) or {} for name in fields}
+        uncertainty = field_uncertainties(st, fields)
         imports = {i.id: i for i in st.imports()}
         with st._read() as c:
             count, max_id = c.execute(
@@ -236,7 +241,34 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
         raw_names=raw_names, audit=entries, basis_head=head,
         basis_time=entries[-1].created_at if entries else "", dates=dates,
         extra={"report_config": dict(man.report)}, decisions=decisions,
-        manifest_sha256=_file_sha256(campaign.folder / "campaign.yaml"))
+        manifest_sha256=_file_sha256(campaign.folder / "campaign.yaml"),
+        uncertainty=uncertainty, unstated=_unstated(provenance, uncertainty, campaign),
+        risk=_risk(steps, man.decision_rule, campaign_risk))
+
+
+def _unstated(provenance: dict, uncertainty: dict, campaign) -> dict:
+    """Why each published field without a stated uncertainty has none: the campaign's unknown
+    instrument model, else its publish step's note (docs/uncertainty.md)."""
+    from fieldcal.campaign.manifest import instrument_model
+    from fieldcal.core.instrument import is_unknown
+
+    unknown = is_unknown(instrument_model(campaign))
+    out = {}
+    for name, prov in provenance.items():
+        if name not in uncertainty:
+            note = (prov.get("uncertainty") or {}).get("note")
+            out[name] = ("instrument model unknown" + f" ({campaign.manifest.instrument.model})"
+                         if unknown or not note else note)
+    return out
+
+
+def _risk(steps: list, rule: str, campaign_risk) -> dict:
+    """The run's "risk" object (fieldcal.procedure.run.campaign_risk) from the stored step values."""
+    details: dict = {}
+    for s in steps:
+        if isinstance(s.result, dict) and s.result:
+            details.setdefault(s.procedure, {})[s.id] = s.result
+    return dict(campaign_risk(details), decision_rule=rule)
 
 
 def _file_sha256(path) -> str:

@@ -5,6 +5,7 @@ row helpers are in workbook.Sheet and the print set-up in layout (docs/report.md
 from __future__ import annotations
 
 from fieldcal.core.tolerance import WARN_FRACTION, judge_limit
+from fieldcal.report import stated
 from fieldcal.report.layout import VERDICT_FILLS, Style
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
@@ -161,6 +162,8 @@ def summary(sh: Sheet, data, branding, sigs: list[dict], obs_sheets: list[str]) 
         if rule == NOT_JUDGED:
             continue
         sh.tline([s.procedure, s.id, t1, t2, what, rule], spans, outcome=step_mark(s)[1])
+    sh.skip()
+    stated.summary_risk(sh, data)
     if branding.footer:
         sh.skip()
         sh.note(branding.footer)
@@ -294,6 +297,8 @@ def field_sheet(sh: Sheet, data, name: str) -> None:
         sh.line([p, *xyz[:3], *dev[:3], mark(outcome)],
                 [None, MM_COORD, MM_COORD, MM_COORD, MM, MM, MM], outcome=outcome)
     sh.skip()
+    stated.field_uncertainty(sh, data, name, _table_name(name))
+    sh.skip()
     mine = [d for d in data.decisions if d.procedure == prov.get("procedure")]
     decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
                     FIELD_DECISION_SPANS)
@@ -360,6 +365,9 @@ def consistency(sh: Sheet, data) -> None:
                              for f in mv.get("fits") or [])
             sh.tline([m, mark(mv["outcome"]), fits], spans, outcome=mv["outcome"])
         sh.skip()
+        stated.consistency_en(sh, res)
+        stated.method_agreement(sh, res)
+        stated.level_checks(sh, res)
         mine = [d for d in data.decisions if d.procedure == s.procedure]
         decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
                         ((1, 2), (3, 3), (4, 5), (6, 6), (7, 7), (8, 10)))
