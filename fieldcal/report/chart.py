@@ -79,3 +79,34 @@ def add_charts(sh: Sheet, methods: dict, mean_tol: float | None, all_tol: float 
                 s.graphicalProperties.line.width = 22000
             chart += line
         sh.charts.append((chart, f"A{at + i * (CHART_ROWS + 1)}"))
+
+
+def add_scatter(sh: Sheet, anchor_row: int, title: str, x_title: str, y_title: str,
+                x_col: int, y_cols: list[int], head: int, last: int, height_cm: float = 7.0) -> None:
+    """A scatter chart (markers only) of columns ``y_cols`` against ``x_col`` of the data block
+    rows head+1..last (row ``head`` holds the series names), anchored at ``anchor_row``."""
+    from openpyxl.chart import ScatterChart, Series
+    from openpyxl.chart.data_source import StrRef
+    from openpyxl.chart.series import SeriesLabel
+    from openpyxl.utils import get_column_letter as L, quote_sheetname
+
+    chart = ScatterChart()
+    chart.title = title
+    chart.style = 13
+    chart.x_axis.title = x_title
+    chart.y_axis.title = y_title
+    chart.y_axis.numFmt = "0.00"
+    chart.height, chart.width = height_cm, 24
+    chart.legend.position = "b"
+    chart.x_axis.delete = False
+    chart.y_axis.delete = False
+    chart.y_axis.tickLblPos = "low"  # labels at the left edge, not across the points
+    xs = _ref(sh.name, x_col, head + 1, x_col, last)
+    for c in y_cols:
+        s = Series(_ref(sh.name, c, head + 1, c, last), xs)
+        s.tx = SeriesLabel(strRef=StrRef(f"{quote_sheetname(sh.name)}!${L(c)}${head}"))
+        s.marker.symbol = "circle"
+        s.marker.size = 5
+        s.graphicalProperties.line.noFill = True
+        chart.series.append(s)
+    sh.charts.append((chart, f"A{anchor_row}"))

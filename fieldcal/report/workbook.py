@@ -299,9 +299,10 @@ def safe_title(name: str, taken: set[str]) -> str:
 
 def render(data, branding, signatures: list[dict] | None = None):
     """The report of ``data`` (ReportData) as a write-only Book; only the sheets that apply,
-    in this order: Summary, the field sheets, Consistency, Self-calibration, Fits, Imports,
+    in this order: Summary, the field sheets, Consistency, Self-calibration, Network adjustment,
+    Fits, Imports,
     Observations (more sheets past Excel's row limit), Audit, Signature (docs/report.md)."""
-    from fieldcal.report import records, sheets
+    from fieldcal.report import network_sheet, records, sheets
     from fieldcal.report.book import Book
 
     sigs = signatures or []
@@ -324,6 +325,8 @@ def render(data, branding, signatures: list[dict] | None = None):
         one("Consistency", sheets.consistency)
     if any(s.kind == "selfcal" and s.result.get("points") for s in data.steps):
         one("Self-calibration", sheets.selfcal, orientation="portrait")
+    if network_sheet.has_network(data):
+        one("Network adjustment", network_sheet.network)
     if records.has_fits(data):
         one("Fits", records.fits)
     if data.imports:

@@ -15,6 +15,7 @@ from typing import Literal, Optional
 
 import numpy as np
 
+from fieldcal.core.instrument import ARCSEC
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import Names, Num, Publish, StepModel, StepOutput, as_float
 
@@ -86,6 +87,28 @@ def _instrument(ctx, step):
     return InstrumentModel.from_mapping(mapping, "")
 
 
+def report_values(res, points) -> dict:
+    """What the report's network sheet shows beside the summary (docs/report.md): the 95 %
+    ellipsoid semi-axes per point, the stations' sigmas, the named outliers, and per shot still used its range (m),
+    zenith angle V (deg) and residuals (Hz, V arcsec; D mm), by fieldcal.network.report's rows."""
+    from fieldcal.network.report import outlier_rows, point_rows, station_rows
+
+    ell = {r["name"]: r["ellipsoid_95"] for r in point_rows(res) if r["name"] in set(points)}
+    act = np.flatnonzero(res.active)
+    n = len(act)
+    rows = res.rows
+    resid = np.asarray(rows["residual"][:3 * n], float).reshape(3, n)  # shot rows first: hz, v, d
+    hvd = res.network.shots.hvd[act]
+    shots = {"station": list(rows["station"][:n]), "point": list(rows["point"][:n]),
+             "range_m": (hvd[:, 2] / 1000.0).tolist(), "zenith_deg": np.degrees(hvd[:, 1]).tolist(),
+             "hz_arcsec": (resid[0] / ARCSEC).tolist(), "v_arcsec": (resid[1] / ARCSEC).tolist(),
+             "d_mm": resid[2].tolist()}
+    outliers = [{k: float(v) if isinstance(v, np.floating) else v for k, v in r.items()}
+                for r in outlier_rows(res)]
+    st_sigma = {r["name"]: {"sigma_position": r["sigma_position"], "shots": r["shots"]} for r in station_rows(res)}
+    return {"ellipsoid_95": ell, "outliers": outliers, "shot_residuals": shots, "station_sigma": st_sigma}
+
+
 def run(ctx, step) -> StepOutput:
     from fieldcal.core.network import Datum, Options, adjust
     from fieldcal.network.service import network_of, shot_covariance, station_spec
@@ -143,5 +166,6 @@ def run(ctx, step) -> StepOutput:
                                    "imports": ctx.values[mid].get("imports", [])} for mid in step["measure"]}}
     values = {"points": pts, "sigma": sigma, "covariance_mm2": cov, "sigma0": res.sigma0, "dof": res.dof,
               "global_test": g, "removed": removed, "stations": stations_out, "field": step["field"],
-              "acceptance": "pass" if ok else "fail", "datum_points": res.datum_points}
+              "acceptance": "pass" if ok else "fail", "datum_points": res.datum_points,
+              **report_values(res, step["points"])}
     return StepOutput("pass" if ok else "fail", msg, values, Publish(step["field"], pts, provenance))
