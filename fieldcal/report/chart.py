@@ -81,6 +81,9 @@ def add_charts(sh: Sheet, methods: dict, mean_tol: float | None, all_tol: float 
         sh.charts.append((chart, f"A{at + i * (CHART_ROWS + 1)}"))
 
 
+SCATTER_COLOURS = ("1F4E79", "C62828", "2E7D32")
+
+
 def add_scatter(sh: Sheet, anchor_row: int, title: str, x_title: str, y_title: str,
                 x_col: int, y_cols: list[int], head: int, last: int, height_cm: float = 7.0) -> None:
     """A scatter chart (markers only) of columns ``y_cols`` against ``x_col`` of the data block
@@ -88,6 +91,7 @@ def add_scatter(sh: Sheet, anchor_row: int, title: str, x_title: str, y_title: s
     from openpyxl.chart import ScatterChart, Series
     from openpyxl.chart.data_source import StrRef
     from openpyxl.chart.series import SeriesLabel
+    from openpyxl.chart.shapes import GraphicalProperties
     from openpyxl.utils import get_column_letter as L, quote_sheetname
 
     chart = ScatterChart()
@@ -100,13 +104,17 @@ def add_scatter(sh: Sheet, anchor_row: int, title: str, x_title: str, y_title: s
     chart.legend.position = "b"
     chart.x_axis.delete = False
     chart.y_axis.delete = False
-    chart.y_axis.tickLblPos = "low"  # labels at the left edge, not across the points
+    chart.y_axis.tickLblPos = "low"  # labels at the edges, not across the points
+    chart.x_axis.tickLblPos = "low"
+    chart.x_axis.numFmt = "0.0"  # not the data block's unit text
     xs = _ref(sh.name, x_col, head + 1, x_col, last)
-    for c in y_cols:
+    for c, colour in zip(y_cols, SCATTER_COLOURS):
         s = Series(_ref(sh.name, c, head + 1, c, last), xs)
         s.tx = SeriesLabel(strRef=StrRef(f"{quote_sheetname(sh.name)}!${L(c)}${head}"))
         s.marker.symbol = "circle"
         s.marker.size = 5
+        s.marker.graphicalProperties = GraphicalProperties(solidFill=colour)
+        s.marker.graphicalProperties.line.solidFill = colour
         s.graphicalProperties.line.noFill = True
         chart.series.append(s)
     sh.charts.append((chart, f"A{anchor_row}"))

@@ -12,7 +12,7 @@ from __future__ import annotations
 from fieldcal.report.chart import add_scatter
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
-NET_WIDTHS = (16, 12, 15, 15, 15, 11, 11, 11, 11, 11, 9)  # landscape: 137 units
+NET_WIDTHS = (22, 12, 14, 14, 14, 11, 11, 11, 10, 10, 8)  # landscape: 137 units
 CHART_ROWS = 17   # rows a 7 cm chart covers; two charts a landscape page
 ARCS = '0.00" arcsec"'
 
@@ -36,8 +36,8 @@ def _one(sh: Sheet, s) -> None:
     sh.kv("Procedure / step", f"{s.procedure} / {s.id}")
     sh.kv("Outcome", mark(s.outcome))
     sh.kv("Published field", res.get("field", ""))
-    sh.kv("sigma0 (a posteriori / a priori)", res.get("sigma0"), "0.000")
-    sh.kv("Degrees of freedom (redundancy)", res.get("dof"), INT)
+    sh.kv("sigma0 (a posteriori)", res.get("sigma0"), "0.000")
+    sh.kv("Redundancy (dof)", res.get("dof"), INT)
     sh.kv("Global test", f"{mark(g.get('outcome', ''))}: chi2 {_g(g.get('chi2'))} within "
           f"[{_g(g.get('lower'))}, {_g(g.get('upper'))}] (two-sided chi-square at the step's alpha)")
     sh.kv("Datum", "free network, inner constraints over " + (", ".join(res.get("datum_points") or [])
@@ -59,9 +59,8 @@ def _one(sh: Sheet, s) -> None:
     sig = res.get("sigma") or {}
     sh.caption("Points: adjusted X, Y, Z (datum frame, mm); sigma = standard uncertainty (k = 1, "
                "mm); a, b, c = semi-axes of the 95 % confidence ellipsoid (mm), largest first")
-    hdr = sh.header(["Point", "X", "Y", "Z", "sigma x", "sigma y", "sigma z", "a (95 %)",
+    sh.header(["Point", "X", "Y", "Z", "sigma x", "sigma y", "sigma z", "a (95 %)",
                      "b (95 %)", "c (95 %)"])
-    sh.repeat = sh.repeat or (hdr, hdr)
     for p, xyz in res["points"].items():
         e = sorted(ell.get(p) or [], reverse=True) or ["not stored (run again)", None, None]
         sh.line([p, *xyz, *(sig.get(p) or [None] * 3), *e],

@@ -49,21 +49,28 @@ def consistency_en(sh: Sheet, res: dict) -> None:
         sh.kv("En", "not stated: " + _why(methods))
         return
     sh.caption("Table 8: En per method, check point and axis: En = |mean inside - mean outside| "
-               "/ sqrt(U_in^2 + U_out^2), U = 2 sigma (k = 2); En <= 1 agrees (mm, En no unit)")
+               "/ sqrt(U_in^2 + U_out^2), U = 2 sigma (k = 2); En <= 1 agrees. Beside the "
+               "tolerances, which decide the step (sigma in mm, En no unit)")
     if res.get("en_rule"):
         sh.note(str(res["en_rule"]))
-    spans = [(i, i) for i in range(1, 10)] + [(10, 10)]
-    sh.theader(["Method", "Point", "En x", "En y", "En z", "sigma in x", "sigma in y",
-                "sigma in z", "sigma out (x, y, z)", "Outcome (En > 1 axes)"], spans)
+    spans = [(i, i) for i in range(1, 9)] + [(9, 10)]
+    sh.theader(["Method", "Point", "En x", "En y", "En z", "sigma inside x", "sigma inside y",
+                "sigma inside z", "Outcome (axes with En > 1)"], spans)
     for m, p, v in rows:
         en = v["En"]
         axes = v.get("outcome_en_axes") or ["pass" if e <= 1 else "fail" for e in en]
         bad = [ax for ax, o in zip(AXES, axes) if o != "pass"]
-        out = "pass" if not bad else "fail"
-        u_out = ", ".join(f"{x:.4f}" for x in v.get("u_out") or ())
-        sh.tline([m, p, *en, *(v.get("u_in") or [None] * 3), u_out,
-                  out.upper() + f" ({', '.join(bad)})" if bad else out], spans,
-                 [None, None, EN_FMT, EN_FMT, EN_FMT, MM, MM, MM], outcome=out)
+        sh.tline([m, p, *en, *(v.get("u_in") or [None] * 3),
+                  f"EN > 1 ({', '.join(bad)})" if bad else "pass"], spans,
+                 [None, None, EN_FMT, EN_FMT, EN_FMT, MM, MM, MM], outcome="warn" if bad else None)
+    sh.skip()
+    first = next(iter(methods.values()))["points"]
+    sh.caption("Table 8a: standard uncertainty (k = 1) of the mean outside per check point, mm "
+               "(the same for every method)")
+    spans = ((1, 2), (3, 3), (4, 4), (5, 5))
+    sh.theader(["Point", "sigma outside x", "sigma outside y", "sigma outside z"], spans)
+    for p, v in first.items():
+        sh.tline([p, *(v.get("u_out") or [None] * 3)], spans, [None, MM, MM, MM])
     sh.skip()
 
 
@@ -86,15 +93,16 @@ def method_agreement(sh: Sheet, res: dict) -> None:
                  spans, [None, "0.00", "0", "0.00", PCT], outcome=j["outcome"])
     sh.skip()
     sh.caption("Table 10: method differences per point and axis (second method minus first, mm) "
-               "and their En (U = 2 sigma of each field)")
+               "and their En (U = 2 sigma of each field; the joint test of table 9 decides)")
     spans = [(1, 2), (3, 3), (4, 4), (5, 5), (6, 6), (7, 7), (8, 8), (9, 9), (10, 10)]
     sh.theader(["Pair", "Point", "d x", "d y", "d z", "En x", "En y", "En z", "Outcome"], spans)
     for pair, r in agreement.items():
         for p, v in (r.get("points") or {}).items():
-            en = v.get("En") or [None] * 3
-            o = v.get("outcome", "")
-            sh.tline([pair, p, *v["diff"], *en, _mark(o)], spans,
-                     [None, None, MM, MM, MM, EN_FMT, EN_FMT, EN_FMT], outcome=o)
+            en = v.get("En")
+            bad = [ax for ax, e in zip(AXES, en or ()) if e > 1]
+            o = "not stated" if en is None else f"EN > 1 ({', '.join(bad)})" if bad else "pass"
+            sh.tline([pair, p, *v["diff"], *(en or [None] * 3), o], spans,
+                     [None, None, MM, MM, MM, EN_FMT, EN_FMT, EN_FMT], outcome="warn" if bad else None)
     sh.skip()
 
 
