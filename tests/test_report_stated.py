@@ -221,3 +221,23 @@ def test_network_sheet_prints_legibly_with_its_charts(network, tmp_path):
     for s in ("sigma0", "a (95 %)", "removed, adjusted again", "Angle residuals against range",
               "Distance residuals against zenith angle V"):
         assert s in text, s
+
+
+def test_summary_shows_the_level_against_the_fields_vertical(tmp_path):
+    from fieldcal.campaign.service import run
+    from test_consistency_uncertainty import method_one_site
+
+    from campaign_helpers import make_campaign
+
+    # 10 arcsec off level at the outside station, which says levelled: true (caught inside)
+    folder = make_campaign(tmp_path, method_one_site(out_tilt_deg=10 / 3600), "bad")
+    lc = run(folder).details["inner-field-multipoint"]["locate-in"]["level_check"]
+    _, path = render_to(folder, tmp_path / "l.xlsx")
+    ws = load_workbook(path)["Summary"]
+    head, body = table(ws, "Step")
+    assert head == ["Step", "Station", "Field", "Angle", "u (k = 1)", "Limit", "Outcome"]
+    row = next([c for c in r if c.value is not None] for r in body
+               if r[0].value == "inner-field-multipoint:locate-in")
+    assert [c.value for c in row[1:7]] == ["IN", "external", pytest.approx(lc["angle_arcsec"]),
+                                          pytest.approx(lc["u_arcsec"]), pytest.approx(lc["limit_arcsec"]), "FAIL"]
+    assert row[3].value == pytest.approx(10.0, abs=4 * lc["u_arcsec"]) and '" arcsec"' in row[3].number_format

@@ -367,7 +367,6 @@ def consistency(sh: Sheet, data) -> None:
         sh.skip()
         stated.consistency_en(sh, res)
         stated.method_agreement(sh, res)
-        stated.level_checks(sh, res)
         mine = [d for d in data.decisions if d.procedure == s.procedure]
         decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
                         ((1, 2), (3, 3), (4, 5), (6, 6), (7, 7), (8, 10)))

@@ -15,6 +15,7 @@ AXES = ("x", "y", "z")
 K_EXPANDED = 2.0   # U = k sigma, k = 2 (docs/uncertainty.md)
 EN_FMT = "0.00"
 PCT = "0.00%"
+ARCS = '0.0" arcsec"'
 RULE_WORDS = {
     "simple": "simple (ISO 14253-1 without a guard band: a value within its limit conforms)",
     "guarded": ("guarded (ISO 14253-1: |d| + U <= limit conforms, |d| - U > limit does not, "
@@ -106,21 +107,33 @@ def method_agreement(sh: Sheet, res: dict) -> None:
     sh.skip()
 
 
-def level_checks(sh: Sheet, res: dict) -> None:
-    """The level of each inside station against the field's vertical (when it has one)."""
-    rows = [(m, mv["level_check"]) for m, mv in (res.get("methods") or {}).items()
-            if mv.get("level_check")]
+def level_checks(sh: Sheet, data) -> None:
+    """Each levelled station's level against the vertical of the field it was located on
+    (a locate step or a consistency method): angle, its standard uncertainty, the limit."""
+    rows = []
+    for s in data.steps:
+        res = s.result if isinstance(s.result, dict) else {}
+        if res.get("level_check"):
+            rows.append((f"{s.procedure}:{s.id}", res["level_check"]))
+        for m, mv in (res.get("methods") or {}).items():
+            if mv.get("level_check"):
+                rows.append((f"{s.procedure}:{s.id}:{m}", mv["level_check"]))
     if not rows:
         return
-    sh.caption("Level against the field's vertical: t = horizontal part of the station's up "
-               "vector carried into the field (rad); fails when t^T C^-1 t > chi2_2(0.99)")
-    spans = ((1, 2), (3, 3), (4, 10))
-    sh.theader(["Method", "Outcome", "Statement"], spans)
-    for m, lc in rows:
-        words = lc.get("message") or lc.get("note") or ", ".join(
-            f"{k} {v}" for k, v in lc.items() if isinstance(v, (int, float, str)))
-        sh.tline([m, _mark(lc.get("outcome", "")), words], spans, outcome=lc.get("outcome"))
-    sh.skip()
+    sh.caption("Level against the field's vertical: angle between a station's level (carried into "
+               "the field by its best fit) and the field's vertical; fails over the chi-square "
+               "limit at 1 % false-fail (arcsec)")
+    spans = ((1, 2), (3, 3), (4, 4), (5, 5), (6, 6), (7, 7), (8, 8))
+    sh.theader(["Step", "Station", "Field", "Angle", "u (k = 1)", "Limit", "Outcome"], spans)
+    for where, lc in rows:
+        if not lc.get("stated"):
+            sh.tline([where, lc.get("station", ""), "not stated: " + str(lc.get("note", ""))],
+                     ((1, 2), (3, 3), (4, 8)))
+            continue
+        o = lc.get("outcome", "")
+        sh.tline([where, lc["station"], lc.get("field", ""), lc["angle_arcsec"], lc["u_arcsec"],
+                  lc["limit_arcsec"], _mark(o)], spans, [None, None, None, ARCS, ARCS, ARCS],
+                 outcome=o)
 
 
 def summary_risk(sh: Sheet, data) -> None:
@@ -144,6 +157,8 @@ def summary_risk(sh: Sheet, data) -> None:
         sh.kv("Campaign false-fail risk", "not stated: no tolerance states its risk")
     if risk.get("not_stated"):
         sh.kv("Tolerances without a stated risk", ", ".join(risk["not_stated"]))
+    sh.skip()
+    level_checks(sh, data)
 
 
 def _why(methods: dict) -> str:
