@@ -1,6 +1,6 @@
 """The demo campaign: the seed's hall simulated, all five procedures run.
 
-A Leica AT901-class tracker (domain.md §10) measures the seed's hall (Yu et al. 2017:
+A Leica AT901-class tracker (docs/methods.md §10) measures the seed's hall (Yu et al. 2017:
 ERS1-ERS8 and P1-P4 from its tables 1, 2 and 5) from seven stations; fieldcal builds the
 external field, the inner field by the three methods, and the consistency check.
 """

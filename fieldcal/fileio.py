@@ -1,5 +1,5 @@
 """Files fieldcal writes (reports, signatures, keyrings, exports, CSV tables): a temp file in
-the same folder, fsync, rename, then fsync the folder (quality.md, Durability). One place.
+the same folder, fsync, rename, then fsync the folder (docs/records.md). One place.
 And the one way input files are read (``read_input``): regular files only, size checked
 before reading, read in bounded chunks (docs/records.md, hostile input)."""
 

@@ -1,5 +1,5 @@
 """Library entry for multilateration: self-calibration of the stations from their mutual
-distances, locating targets from known stations, and the layout studies (domain.md §8).
+distances, locating targets from known stations, and the layout studies (docs/methods.md §8).
 
 The commands (fieldcal/cli/multilat.py) and the ``selfcal`` recipe step
 (fieldcal/procedure/kinds/selfcal.py) call these functions; they only parse options and render.

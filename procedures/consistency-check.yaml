@@ -1,4 +1,4 @@
-# Inside/outside consistency check (domain.md §7). A station outside located on the outer ERS
+# Inside/outside consistency check (docs/methods.md §7). A station outside located on the outer ERS
 # points and a station inside located on the inner ERS points of each published inner field
 # both measure the check points N rounds. Per method, point and axis: signed and absolute
 # difference of the means (inside - outside) and the largest difference among all 2N

@@ -1,6 +1,6 @@
-# External accuracy field (domain.md §5): a levelled tracker outside measures the direction
+# External accuracy field (docs/methods.md §5): a levelled tracker outside measures the direction
 # points TB1/TB2 and the outer ERS points N rounds. Each round builds the assembly frame from
-# the level and TB1/TB2 (domain.md §4) with M = (TB1 + TB2) / 2 assigned the value `origin`;
+# the level and TB1/TB2 (docs/methods.md §4) with M = (TB1 + TB2) / 2 assigned the value `origin`;
 # the ERS nominal is the mean of the rounds. Lengths in mm.
 name: external-field
 version: 1

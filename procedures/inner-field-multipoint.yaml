@@ -1,4 +1,4 @@
-# Inner field, method 1: multi-point positioning (domain.md §6). A tracker inside measures the
+# Inner field, method 1: multi-point positioning (docs/methods.md §6). A tracker inside measures the
 # calibrated outer ERS points through the openings; best fit locates it (RMS/max tolerances and
 # the containment check); it measures the inner ERS points N rounds. Lengths in mm.
 name: inner-field-multipoint

@@ -1,6 +1,6 @@
-# Inner field, method 2: two points + level from one station (domain.md §6). A levelled
+# Inner field, method 2: two points + level from one station (docs/methods.md §6). A levelled
 # tracker inside sees TB1 and TB2 through two openings and builds the assembly frame exactly as
-# outside (domain.md §4). Lengths in mm.
+# outside (docs/methods.md §4). Lengths in mm.
 name: inner-field-two-point-level
 version: 1
 title: Inner field, method 2 (two points + level, one station)

@@ -1,4 +1,4 @@
-# Inner field, method 3: two points + level from two chained stations (domain.md §6).
+# Inner field, method 3: two points + level from two chained stations (docs/methods.md §6).
 # Station A measures the inner ERS points and TB1; levelled station B measures the inner ERS
 # points and TB2. A is located in B by best fit on the inner ERS points, TB1 is carried into B,
 # then the frame is built at B as in method 2. Lengths in mm.

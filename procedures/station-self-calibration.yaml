@@ -1,5 +1,5 @@
 # Self-calibration of laser multilateration stations from their mutual distances
-# (domain.md §8; Hu et al. 2014). The stations measure each other (repeats allowed, each with a
+# (docs/methods.md §8; Hu et al. 2014). The stations measure each other (repeats allowed, each with a
 # sigma); the calibration puts M1 at the origin, M2 on +x, M3 in the xy plane (y > 0) and M4
 # above it (z > 0), with the rigorous covariance. Lengths in mm.
 name: station-self-calibration

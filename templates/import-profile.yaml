@@ -26,7 +26,7 @@ units: mm
 
 # Spherical readings only: angle unit (deg, gon or rad), horizontal angle direction seen from
 # above (ccw = counter-clockwise from +X, cw = clockwise), vertical angle convention
-# (zenith: 0 = up; elevation: 0 = horizontal). See docs: domain.md section 2.
+# (zenith: 0 = up; elevation: 0 = horizontal). See docs/methods.md §2.
 # angles: deg
 # hz: ccw
 # vertical: zenith

@@ -9,7 +9,7 @@ campaign: DEMO-SEED-HALL
 site: Seed hall (simulated), internal/external regional space
 operator: {id: demo, name: Demo Operator}
 # The instrument model (standard uncertainties, k = 1; docs/uncertainty.md) is written into
-# campaign.yaml and the noise is drawn from it: an AT901-class tracker (domain.md §10: 3 urad
+# campaign.yaml and the noise is drawn from it: an AT901-class tracker (docs/methods.md §10: 3 urad
 # angles, 7.5 um transverse, 5 um + 0.4 ppm distance) and a 0.5 arcsec level, both simulated
 # values chosen for the demo, not a datasheet.
 instrument: {model: Leica AT901 (simulated), serial: SIM-0001, sigma_hz_arcsec: 0.62,

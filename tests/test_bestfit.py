@@ -22,7 +22,7 @@ def angle_between(R1, R2):
 @given(seeds, st.integers(3, 12))
 @settings(max_examples=60, deadline=None)
 def test_rigid_motion_at_50m_recovered(seed, n):
-    # issue 2: a random rigid motion at 50 m scale is recovered to 1e-9 mm and 1e-12 rad
+    # a random rigid motion at 50 m scale is recovered to 1e-9 mm and 1e-12 rad
     rng = np.random.default_rng(seed)
     T = random_transform(rng)
     a = rng.uniform(-25000, 25000, (n, 3))
@@ -163,7 +163,7 @@ def test_scipy_align_vectors_rssd_case():
 
 
 def test_scipy_improper_rotation_issue_10444():
-    # Source: scipy test_align_vectors_improper_rotation (issue 10444): an exact proper rotation
+    # Source: scipy test_align_vectors_improper_rotation (scipy issue 10444): an exact proper rotation
     a = np.array([[0.89299824, -0.44372674, 0.0752378], [0.60221789, -0.47564102, -0.6411702]])
     b = np.array([[0.02386536, -0.82176463, 0.5693271], [-0.27654929, -0.95191427, -0.1318321]])
     R, rssd = rotation_fit(b, a)

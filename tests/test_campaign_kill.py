@@ -1,4 +1,4 @@
-"""Kill safety (issue 4, quality.md "Durability"): SIGKILL a real `fieldcal run` at random
+"""Kill safety (docs/records.md): SIGKILL a real `fieldcal run` at random
 moments; after each kill the store passes verify, every acknowledged import is there, and
 finishing the run gives the same results as an uninterrupted run."""
 

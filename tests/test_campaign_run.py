@@ -1,4 +1,4 @@
-"""The engine on simulated campaigns with known truth (issue 4)."""
+"""The engine on simulated campaigns with known truth (docs/step-kinds.md)."""
 
 import json
 

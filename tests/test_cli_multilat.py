@@ -1,4 +1,4 @@
-"""CLI: selfcal, multilaterate, layout compare/optimize (issue 6)."""
+"""CLI: selfcal, multilaterate, layout compare/optimize (docs/methods.md §8)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Broken recipes and manifests give file:line errors and exit 2 (issue 4)."""
+"""Broken recipes and manifests give file:line errors and exit 2 (docs/architecture.md, Errors and exit codes)."""
 
 import json
 from pathlib import Path

@@ -1,4 +1,4 @@
-"""Kill safety of the campaign store (quality.md, Durability: "the proof is a kill loop").
+"""Kill safety of the campaign store (docs/records.md: the proof is a kill loop).
 
 A real subprocess adds imports (and now and then a step run with a published field, or a
 supersession) in a loop, printing each acknowledged id after its call returned. We SIGKILL it

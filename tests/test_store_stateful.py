@@ -1,4 +1,4 @@
-"""Stateful property test of the campaign store (quality.md, Durability): every import
+"""Stateful property test of the campaign store (docs/records.md): every import
 comes back bit-exact after any sequence of operations and reopenings."""
 
 from __future__ import annotations

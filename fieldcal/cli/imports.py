@@ -1,4 +1,4 @@
-"""Import command: tracker exports to observations (issue 3)."""
+"""Import command: tracker exports to observations (docs/formats.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Multilateration commands: selfcal, layout compare/optimize, multilaterate (issue 6).
+"""Multilateration commands: selfcal, layout compare/optimize, multilaterate (docs/methods.md §8).
 
 The workflows are in fieldcal/multilat.py; a command parses its options, makes one library
 call and renders. Only typer and the standard library at module level: numpy, rich and the
@@ -37,7 +37,7 @@ def selfcal(
     """Self-calibrate n >= 4 multilateration stations from their mutual distances.
 
     Datum 3-2-1: M1 at the origin, M2 on +x, M3 in the xy plane (y > 0), M4 with z > 0,
-    stations taken in natural name order. n = 4: closed form (domain.md §8); more stations or
+    stations taken in natural name order. n = 4: closed form (docs/methods.md §8); more stations or
     repeated distances: weighted least squares. Uncertainty by the sequential propagation of
     the paper (eq. 5, n = 4 only), the rigorous one, and optionally Monte Carlo (--mc; with
     --mc-workers N split across N processes: reproducible for a given --seed and N).

@@ -1,4 +1,4 @@
-"""Best fit of a station to common points (domain.md §3).
+"""Best fit of a station to common points (docs/methods.md §3).
 
 Minimises ``sum_i w_i ||b_i - (s R a_i + t)||^2`` with ``a`` measured (station frame) and
 ``b`` nominal (target frame). Closed form after Arun 1987 / Horn 1987 / Umeyama 1991 with the
@@ -235,7 +235,7 @@ def fit(
     free     : free parameters, subset of ('tx','ty','tz','rx','ry','rz','s'); the others are
                locked at the values of ``initial`` (default identity)
     up       : gravity-up direction in the station frame; with it rx, ry are fixed by gravity
-               and only tx, ty, tz, rz (and s if free) are solved (domain.md §3, 4-DOF fit)
+               and only tx, ty, tz, rz (and s if free) are solved (docs/methods.md §3, 4-DOF fit)
     exclude  : names left out of the fit; they still get residuals
     """
     names, a, b, w = _check_inputs(names, measured, nominal, weights)

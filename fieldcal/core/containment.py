@@ -1,4 +1,4 @@
-"""Containment check (domain.md §3, Abbe principle).
+"""Containment check (docs/methods.md §3, Abbe principle).
 
 The ERS points used to locate a station should enclose the targets measured from it.
 For each target: inside the convex hull of the ERS points, or outside by how much (the

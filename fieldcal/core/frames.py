@@ -1,4 +1,4 @@
-"""The assembly frame from a level and two direction points (domain.md §4)."""
+"""The assembly frame from a level and two direction points (docs/methods.md §4)."""
 
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ def up_from_tilts(tilt_x_rad: float, tilt_y_rad: float) -> np.ndarray:
 
 
 def frame_from_level_and_points(up, tb1, tb2, m_assigned=DEFAULT_ORIGIN_MM) -> LevelFrame:
-    """domain.md §4: x along the horizontal projection of TB2 - TB1, z = up, y = z x x.
+    """docs/methods.md §4: x along the horizontal projection of TB2 - TB1, z = up, y = z x x.
 
     up  : (3,) gravity-up in the station frame (any length)
     tb1, tb2 : (3,) mm in the station frame

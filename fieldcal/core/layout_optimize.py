@@ -2,7 +2,7 @@
 
 Criteria (smaller is better, all at a given sigma_d):
 - ``variance-sum``: sigma_m^2 of the rigorous 3-2-1 datum covariance (paper eq. 8);
-- ``inner-trace``: trace of the inner-constraint (minimum-trace) covariance (domain.md §8);
+- ``inner-trace``: trace of the inner-constraint (minimum-trace) covariance (docs/methods.md §8);
 - ``volume``: the mean 3-D standard uncertainty sqrt(trace cov_T) of targets on a grid over
   a measurement volume, each target multilaterated by all stations (paper eq. 1), counting
   the stations' own calibration covariance (inner-constraint datum).

@@ -1,6 +1,6 @@
 """Target multilateration: a target from its distances to known stations (paper eq. 1).
 
-``|M_i - T|^2 = d_i^2`` for i = 1..n (domain.md §8). n = 3 is solved in closed form, with the
+``|M_i - T|^2 = d_i^2`` for i = 1..n (docs/methods.md §8). n = 3 is solved in closed form, with the
 mirror ambiguity about the stations' plane resolved by a stated side; n > 3 by weighted least
 squares (Gauss-Newton). The covariance combines the distance noise, ``(A^T W A)^-1``, and the
 stations' own (calibration) covariance carried through ``dT/dM``.

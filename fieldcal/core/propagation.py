@@ -1,4 +1,4 @@
-"""Uncertainty of a self-calibration, three ways (domain.md §8).
+"""Uncertainty of a self-calibration, three ways (docs/methods.md §8).
 
 - ``sequential``: the paper's eq. 5. Each unknown of the closed form (eq. 4) is propagated
   from the distances *and* the earlier unknowns it uses, the earlier unknowns being treated as

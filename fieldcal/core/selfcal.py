@@ -1,10 +1,10 @@
-"""Self-calibration of multilateration stations from their mutual distances (domain.md §8).
+"""Self-calibration of multilateration stations from their mutual distances (docs/methods.md §8).
 
 n >= 4 stations measure the distances between each other (repeats allowed, each with its
 own standard uncertainty). The station coordinates follow in the 3-2-1 datum: M1 at the
 origin, M2 on +x, M3 in the xy plane with y > 0, M4 with z > 0 (paper sec. 2.2, eq. 3).
 
-- n = 4, one distance per pair: the closed form of domain.md §8 (paper eq. 4), vectorised so
+- n = 4, one distance per pair: the closed form of docs/methods.md §8 (paper eq. 4), vectorised so
   that Monte Carlo can run millions of calibrations at once.
 - n > 4 or repeated distances: weighted least squares (Gauss-Newton) started from the closed
   form on M1..M4, further stations placed by multilateration (paper eq. 1).
@@ -131,7 +131,7 @@ def observations(records, *, sigma_default: float | None = None, order=None) -> 
 
 
 def closed_form_4(d: np.ndarray) -> np.ndarray:
-    """The 4-station closed form, vectorised (domain.md §8, paper eq. 4).
+    """The 4-station closed form, vectorised (docs/methods.md §8, paper eq. 4).
 
     d : (6, ...) float, mm, in the order d21, d31, d32, d41, d42, d43
     Returns (6, ...) the unknowns x2, x3, y3, x4, y4, z4 (NaN where a root is negative).
@@ -367,7 +367,7 @@ class SelfCalResult:
 
     @property
     def inner_trace(self) -> float:
-        """Trace of the minimum-trace (inner-constraint) covariance, mm^2 (domain.md §8)."""
+        """Trace of the minimum-trace (inner-constraint) covariance, mm^2 (docs/methods.md §8)."""
         return float(np.trace(self.free_covariance))
 
 
@@ -385,7 +385,7 @@ def _rigid_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 
 def calibrate(obs: DistanceObservations, *, reference: np.ndarray | None = None) -> SelfCalResult:
-    """Self-calibrate the stations from their mutual distances (domain.md §8).
+    """Self-calibrate the stations from their mutual distances (docs/methods.md §8).
 
     obs       : the distances; names[0..3] define the datum (M1..M4)
     reference : optional (n, 3) mm approximate/design coordinates for the free-network solution

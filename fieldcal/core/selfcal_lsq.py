@@ -1,4 +1,4 @@
-"""Weighted least squares of a self-calibration network (domain.md §8).
+"""Weighted least squares of a self-calibration network (docs/methods.md §8).
 
 Unknowns: all station coordinates; observations: station-to-station distances with their
 sigmas; datum 3-2-1 (x1 y1 z1, y2 z2, z3 fixed at zero). Gauss-Newton from the closed-form

@@ -1,6 +1,6 @@
 """Rigid and similarity transforms, ``T_target_from_source``.
 
-A transform maps ``p_target = s * R @ p_source + t`` (domain.md §2). Transforms are
+A transform maps ``p_target = s * R @ p_source + t`` (docs/methods.md §2). Transforms are
 immutable, compose with ``@`` (``T_C_from_A = T_C_from_B @ T_B_from_A``) and invert
 exactly (no re-fit).
 """

@@ -1,4 +1,4 @@
-"""Uncertainty of a tracker observation (domain.md §10) and simulated readings.
+"""Uncertainty of a tracker observation (docs/methods.md §10) and simulated readings.
 
 Standard uncertainties per reading: ``u_D = a_D + b_D * D`` and
 ``u_Hz = u_V = a_ang + b_ang / D`` (D in mm, angles in rad).
@@ -32,7 +32,7 @@ class TrackerNoise:
 
 
 # Leica AT901 class: MPE +/-(15 um + 6 um/m) transverse, ADM about +/-10 um;
-# standard uncertainty = MPE / 2 (domain.md §10).
+# standard uncertainty = MPE / 2 (docs/methods.md §10).
 AT901 = TrackerNoise(a_d_mm=0.005, b_d=0.4e-6, a_ang_rad=3.0e-6, b_ang_mm_rad=7.5e-3, name="Leica AT901 class")
 PERFECT = TrackerNoise(0.0, 0.0, 0.0, 0.0, name="noise-free")
 
@@ -47,7 +47,7 @@ def to_spherical(xyz):
 
 
 def from_spherical(hvd):
-    """(N, 3) Hz (ccw), V (zenith), D -> (N, 3) mm; domain.md §2."""
+    """(N, 3) Hz (ccw), V (zenith), D -> (N, 3) mm; docs/methods.md §2."""
     s = np.asarray(hvd, dtype=float).reshape(-1, 3)
     hz, v, d = s[:, 0], s[:, 1], s[:, 2]
     return np.column_stack([d * np.sin(v) * np.cos(hz), d * np.sin(v) * np.sin(hz), d * np.cos(v)])

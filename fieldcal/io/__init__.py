@@ -1,4 +1,4 @@
-"""Importers: tracker exports to observations with provenance (issue 3).
+"""Importers: tracker exports to observations with provenance (docs/formats.md).
 
     from fieldcal.io import read_export, ImportOptions
     result = read_export("out-r1.txt", ImportOptions(units="mm"))

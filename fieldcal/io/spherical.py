@@ -1,6 +1,6 @@
 """Spherical tracker readings (Hz, V or El, D) to Cartesian x y z in the station frame.
 
-Convention (domain.md §2): with zenith angle ``V`` (0 = up) and a counter-clockwise ``Hz``
+Convention (docs/methods.md §2): with zenith angle ``V`` (0 = up) and a counter-clockwise ``Hz``
 from +X seen from above::
 
     x = D sin V cos Hz,   y = D sin V sin Hz,   z = D cos V

@@ -1,7 +1,7 @@
 """Excel workbooks (.xlsx): a header row near the top, one sheet or all, sheets as rounds or
 stations; title rows (merged or not) above the header are skipped.
 
-Safety first (quality.md, "Bad input"): openpyxl must be using defusedxml, and the zip is
+Safety first (docs/formats.md, "What an import guarantees"): openpyxl must be using defusedxml, and the zip is
 checked for member count, total uncompressed size and compression ratio before openpyxl
 sees it. Workbooks are opened read-only with cached values (``data_only``), never formulas.
 """

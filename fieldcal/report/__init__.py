@@ -1,4 +1,4 @@
-"""Reports: the campaign store rendered as an .xlsx, signed and verified (quality.md).
+"""Reports: the campaign store rendered as an .xlsx, signed and verified (docs/report.md, docs/records.md).
 
     write_report(folder, out=None, template=None, signer=None, meaning=None, ...)
     demo_sign(folder) -> (report_path, sig_path, key_id)

@@ -1,4 +1,4 @@
-"""Signing a report: DSSE envelopes with in-toto Statement v1 payloads, Ed25519 (quality.md).
+"""Signing a report: DSSE envelopes with in-toto Statement v1 payloads, Ed25519 (docs/records.md).
 
 ``REPORT.xlsx.sig.json`` holds the signatures of one report, oldest first::
 

@@ -283,7 +283,7 @@ def _check_claims(n, pred, content_fn, res: SigResult, problems) -> None:
 
 def _check_sheet(content_fn, visible, problems) -> None:
     """Every signature the Signature sheet shows needs a valid signature behind it, and every
-    signature made at report time must be on the sheet (quality.md requirement 1)."""
+    signature made at report time must be on the sheet (docs/records.md, Signatures)."""
     try:
         rows = list(content_fn().signature_rows)
     except InputError:

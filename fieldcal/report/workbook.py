@@ -1,6 +1,6 @@
 """The report workbook: cell writing rules, styles, rendering and the atomic save.
 
-Rules every sheet follows (quality.md, "Formula injection"):
+Rules every sheet follows (docs/report.md; names from files are data, never formulas):
 
 - numbers are numeric cells with a number format (``MM`` for lengths); a non-finite number
   is written as the text ``"n/a"`` (Excel and Calc cannot hold NaN);

@@ -1,4 +1,4 @@
-"""Writers for simulated tracker exports, in the layouts real software writes (formats.md).
+"""Writers for simulated tracker exports, in the layouts real software writes (docs/formats.md).
 
 Each writer takes rounds of ``{point: (x, y, z)}`` in mm (station frame) and returns bytes.
 Text is written in full precision needed for micrometre work (6 decimals, i.e. nm).

@@ -1,4 +1,4 @@
-"""``consistency``: the inside/outside consistency of the inner fields (domain.md §7)."""
+"""``consistency``: the inside/outside consistency of the inner fields (docs/methods.md §7)."""
 
 from __future__ import annotations
 

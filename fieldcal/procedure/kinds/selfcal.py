@@ -34,7 +34,7 @@ def panel_title(values: dict) -> str:
 
 
 def run(ctx, step) -> StepOutput:
-    """Self-calibration (domain.md §8) with acceptance on the distance residuals."""
+    """Self-calibration (docs/methods.md §8) with acceptance on the distance residuals."""
     sigma_d = tol_mm(step["sigma_d"])
     tol = tol_mm(step["residual_tol"])
     records = [tuple(r) for r in ctx.values[step["distances"]]["records"]]

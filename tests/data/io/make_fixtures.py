@@ -1,4 +1,4 @@
-"""Writes the synthetic golden files in this folder (numbers invented; layouts as in formats.md).
+"""Writes the synthetic golden files in this folder (numbers invented; layouts as in docs/formats.md).
 
 Each scenario is ``NAME.<ext>`` plus ``NAME.expected.json``: the import options, then either
 the expected format/units/observations ``[station, round, point, x, y, z]`` in mm (and
