@@ -175,7 +175,8 @@ def test_yes_no():
 
 
 def test_tilt_units_never_assumed_and_range_checked():
-    from fieldcal.campaign.manifest import COMPENSATOR_RANGE_RAD, Level, tilt_rad
+    from fieldcal.campaign.manifest import Level
+    from fieldcal.procedure.kinds.level import COMPENSATOR_RANGE_RAD, tilt_rad
 
     # mm/m is a slope: angle = atan(slope); 0.5 mm/m = atan(5e-4) rad
     up, src = parse_level("0.5 -0.25 mm/m")

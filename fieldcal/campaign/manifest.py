@@ -28,41 +28,11 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from fieldcal.errors import RecipeError
 from fieldcal import yamlfile
+from fieldcal.procedure.kinds.level import tilt_rad
 
 MANIFEST = "campaign.yaml"
 STORE = "fieldcal.db"
 
-ANGLE_UNITS = {"rad": 1.0, "mrad": 1e-3, "urad": 1e-6, "deg": 3.141592653589793 / 180.0,
-               "arcsec": 3.141592653589793 / 648000.0, "gon": 3.141592653589793 / 200.0}
-# Tilt units: the angle units and mm/m, the slope electronic levels show (angle = atan(slope)).
-TILT_UNITS = tuple(ANGLE_UNITS) + ("mm/m",)
-# A tilt beyond this is refused (docs/operator.md, Tilt signs): larger than the working range of
-# trackers' built-in levels and of precision electronic levels; such a station is relevelled.
-COMPENSATOR_RANGE_RAD = 3e-3
-TILT_SIGNS = ("tilt_x and tilt_y are right-hand rotations of the station about its own x and y axes: "
-              "positive tilt_x raises the +Y side (z tips to -Y), positive tilt_y lowers the +X side "
-              "(z tips to +X)")
-
-
-def tilt_rad(value: float, unit: str | None, label: str = "tilt") -> float:
-    """One tilt reading in rad, from its value and unit (never assumed: None is refused), checked
-    against the compensator range. Raises ValueError with a one-line message."""
-    import math
-
-    if unit is None:
-        raise ValueError(f"{label} {value:g} has no unit: state it (one of {', '.join(TILT_UNITS)}); "
-                         "a tilt's unit is never assumed")
-    if unit not in TILT_UNITS:
-        raise ValueError(f"unknown tilt unit {unit!r}: use one of {', '.join(TILT_UNITS)}")
-    if not math.isfinite(value):
-        raise ValueError(f"{label} {value!r} is not a finite number")
-    rad = math.atan(value * 1e-3) if unit == "mm/m" else value * ANGLE_UNITS[unit]
-    if abs(rad) > COMPENSATOR_RANGE_RAD:
-        lim = COMPENSATOR_RANGE_RAD
-        raise ValueError(f"{label} = {value:g} {unit} ({rad * 1e3:.3g} mrad) is not a plausible level reading: "
-                         f"beyond the compensator range of {lim * 1e3:g} mrad ({math.degrees(lim) * 3600:.0f} "
-                         "arcsec); check the unit, or relevel the tracker")
-    return rad
 
 
 class _Strict(BaseModel):
@@ -229,21 +199,6 @@ def load_campaign(folder) -> Campaign:
             instrument_model(campaign, i, name)
     instrument_model(campaign)
     return campaign
-
-
-def level_up(data: StationData):
-    """(up, source) from a station's level entry, or None when none is given."""
-    from fieldcal.core.frames import up_from_tilts
-
-    if data.levelled:
-        return [0.0, 0.0, 1.0], "levelled station (tilt 0)"
-    if data.level is None:
-        return None
-    if data.level.up is not None:
-        return list(data.level.up), "up vector"
-    lv = data.level
-    up = up_from_tilts(tilt_rad(lv.tilt_x, lv.unit, "tilt_x"), tilt_rad(lv.tilt_y, lv.unit, "tilt_y"))
-    return up.tolist(), f"tilts x {data.level.tilt_x:g} y {data.level.tilt_y:g} {data.level.unit}"
 
 
 def instrument_model(campaign: Campaign, index: int | None = None, station: str | None = None):

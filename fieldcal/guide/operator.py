@@ -98,14 +98,14 @@ class GuidedOperator(MeasureActions):
                          hint="or: undo, status, help, quit")
 
     def level(self, ctx, step) -> dict:
-        from fieldcal.campaign.manifest import level_up
+        from fieldcal.procedure.kinds.level import level_of
 
         station = step["station"]
         key = f"guide/level/{ctx.procedure}/{station}"
         given = self.store.meta_get(key)
         if given:  # exactly the reading given before (so a resumed run reuses the step)
             return given
-        known = level_up(self._data(ctx, station))
+        known = level_of(self._data(ctx, station))
         if known and self._done(ctx, step):  # computed by fieldcal run from campaign.yaml: not asked again
             return {"up": known[0], "source": known[1]}
         self._enter(ctx, step)

@@ -247,12 +247,11 @@ def parse_level(text: str):
 
     Returns (up, source) with the same wording as campaign.yaml's level entries.
     """
-    from fieldcal.campaign.manifest import TILT_UNITS, tilt_rad
-    from fieldcal.core.frames import up_from_tilts
+    from fieldcal.procedure.kinds.level import LEVELLED, TILT_UNITS, up_from_reading
 
     t = text.strip().lower().split()
     if t in (["levelled"], ["leveled"], ["level"], ["0"], ["0", "0"]):
-        return [0.0, 0.0, 1.0], "levelled station (tilt 0)"
+        return [0.0, 0.0, 1.0], LEVELLED
     if t and t[0] == "up":
         if len(t) != 4:
             raise InputError("an up vector is 'up UX UY UZ' (three numbers)")
@@ -274,11 +273,9 @@ def parse_level(text: str):
         raise InputError(f"unknown angle unit {t[2]!r}", hint=f"use {', '.join(TILT_UNITS)}")
     tx, ty = (parse_number(v, "a tilt angle") for v in t[:2])
     try:
-        rx, ry = tilt_rad(tx, unit, "tilt_x"), tilt_rad(ty, unit, "tilt_y")
+        return up_from_reading(tx, ty, unit)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    up = up_from_tilts(rx, ry)
-    return up.tolist(), f"tilts x {tx:g} y {ty:g} {unit}"
 
 
 def path_completer(words=(), base=None):

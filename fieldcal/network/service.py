@@ -38,11 +38,11 @@ def _instrument(spec: NetworkFile, name: str, data, path, lines):
 
 
 def _station_spec(name: str, data, model, path, lines) -> StationSpec:
-    from fieldcal.campaign.manifest import level_up
+    from fieldcal.procedure.kinds.level import level_of
 
     if data.levelled:
         return station_spec(name, "levelled", model, data.range_scale)
-    lv = level_up(data)
+    lv = level_of(data)
     return station_spec(name, None if lv is None else lv[0], model, data.range_scale)
 
 

@@ -200,10 +200,10 @@ class BatchOperator:
         return {}
 
     def level(self, ctx, step) -> dict:
-        from fieldcal.campaign.manifest import level_up
+        from fieldcal.procedure.kinds.level import level_of
 
         data = self._data(ctx, step["station"])
-        lv = level_up(data)
+        lv = level_of(data)
         if lv is None:
             raise InputError(
                 f"station {step['station']} needs a level (the recipe says level: required)",

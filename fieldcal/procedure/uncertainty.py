@@ -273,10 +273,10 @@ def station_level(ctx, station: str):
     row = ctx.store.levels(ctx.procedure, station)
     if row is not None:
         return list(row.up), row.source
-    from fieldcal.campaign.manifest import level_up
+    from fieldcal.procedure.kinds.level import level_of
 
     data = ctx.campaign.manifest.procedures[ctx.index].stations.get(station)
-    return level_up(data) if data is not None else None
+    return level_of(data) if data is not None else None
 
 
 def level_check(ctx, station: str, measure_ref, field_name: str, names, free, excl) -> dict | None:
