@@ -111,7 +111,7 @@ def report_values(res, points) -> dict:
 
 def run(ctx, step) -> StepOutput:
     from fieldcal.core.network import Datum, Options, adjust
-    from fieldcal.network.service import network_of, shot_covariance, station_spec
+    from fieldcal.core.network.assemble import network_of, shot_covariance, station_spec
     from fieldcal.procedure.uncertainty import from_point_covariances
 
     model = _instrument(ctx, step)
