@@ -4,8 +4,11 @@ the store so that ``fieldcal run`` computes the same thing."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from fieldcal.errors import InputError
 from fieldcal.procedure import kinds
+from fieldcal.procedure.outcome import step_digest
 
 
 class RunStopped(Exception):
@@ -191,9 +194,5 @@ def _accept(ctx, step, sr, decision: dict, upstream: dict, actor: str):
     _audit_decision(ctx, step, decision, actor)
     ctx.store.record_step(ctx.procedure, step["id"], sr.outcome, message, ctx.digests[step["id"]], values, actor=actor)
     ctx.values[step["id"]] = values
-    from fieldcal.procedure.run import step_digest  # run imports this module
-
     upstream[step["id"]] = step_digest(values)
-    from dataclasses import replace
-
     return replace(sr, message=message)

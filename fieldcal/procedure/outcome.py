@@ -1,9 +1,13 @@
 """A step of a campaign and its outcome: what the engine reports after running it, what the
-campaign status lists and what the report reads. One record for all three."""
+campaign status lists and what the report reads (one record for all three), and the digest
+that decides whether a finished step is reused."""
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
+
+from fieldcal.store.audit import canonical_json
 
 
 @dataclass(frozen=True)
@@ -32,3 +36,13 @@ class StepOutcome:
             return cls(procedure, step["id"], step["kind"], step["title"], "pending", pending, **extra)
         return cls(procedure, step["id"], step["kind"], step["title"], latest.outcome, latest.message,
                    created_at=latest.created_at, result=latest.result, **extra)
+
+
+def step_digest(obj) -> str:
+    """SHA-256 of a step's inputs or values (the reuse digest kept with every step run).
+
+    Canonical JSON with non-ASCII text escaped and anything else JSON cannot encode as its
+    str(): the encoding every stored digest was made with, so it must never change (a
+    change would make every finished step of every campaign run again).
+    """
+    return hashlib.sha256(canonical_json(obj, ascii_only=True, default=str).encode("ascii")).hexdigest()

@@ -14,29 +14,17 @@ None (and an operator without the hook, like the batch operator) continues.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 
 from fieldcal import __version__
+from fieldcal.core.tolerance import is_failure, worst
 from fieldcal.errors import FieldcalError, InputError
 from fieldcal.procedure import kinds
 from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclude, _remeasure, _with_exclusions
-from fieldcal.core.tolerance import is_failure, worst
 from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
-from fieldcal.procedure.outcome import StepOutcome
-from fieldcal.store.audit import canonical_json
+from fieldcal.procedure.outcome import StepOutcome, step_digest
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
-
-
-def step_digest(obj) -> str:
-    """SHA-256 of a step's inputs or values (the reuse digest kept with every step run).
-
-    Canonical JSON with non-ASCII text escaped and anything else JSON cannot encode as its
-    str(): the encoding every stored digest was made with, so it must never change (a
-    change would make every finished step of every campaign run again).
-    """
-    return hashlib.sha256(canonical_json(obj, ascii_only=True, default=str).encode("ascii")).hexdigest()
 
 
 @dataclass
