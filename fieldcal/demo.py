@@ -10,7 +10,10 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+from fieldcal.campaign.service import run
 from fieldcal.errors import InputError
+from fieldcal.resources import shipped
+from fieldcal.sim.site import load_site, simulate
 
 MARKER = ".fieldcal-demo"
 
@@ -31,9 +34,6 @@ def prepare_folder(out) -> Path:
 
 def run_demo(out, seed: int | None = None):
     """Simulate the seed hall into ``out`` and run it. Returns (folder, RunReport)."""
-    from fieldcal.campaign.service import run
-    from fieldcal.resources import shipped
-    from fieldcal.sim.site import load_site, simulate
 
     folder = prepare_folder(out)
     site = load_site(shipped("templates", "site-seed-hall.yaml"))

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 from fieldcal.core.bestfit import FitResult, fit
 from fieldcal.core.tolerance import Tolerance
-from fieldcal.errors import GeometryError
+from fieldcal.errors import GeometryError, InputError
+from fieldcal.io.pointtable import load_point_table
 from fieldcal.points import match
 
 MAX_COORD_MM = 1e9  # 1000 km: larger coordinates are a unit or column mistake, not a structure
@@ -66,8 +67,6 @@ def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(),
                      read=None):
     """Best fit of two point tables. ``read``: import options for both files (fmt, units,
     round, station ...), passed to :func:`fieldcal.io.pointtable.load_point_table`."""
-    from fieldcal.errors import InputError
-    from fieldcal.io.pointtable import load_point_table
 
     read = dict(read or {})
     for name, tol in (("--rms-tol", rms_tol), ("--max-tol", max_tol)):

@@ -18,7 +18,14 @@ from fieldcal import __version__
 from fieldcal.core import layout as lay
 from fieldcal.core import propagation as pr
 from fieldcal.core import selfcal as sc
+from fieldcal.core.multilateration import locate
 from fieldcal.errors import GeometryError, InputError
+from fieldcal.io.distances import (
+    parse_box,
+    read_distances,
+    read_stations,
+    read_target_distances,
+)
 
 PROPAGATIONS = ("sequential", "rigorous", "both")
 PROPAGATION_LABEL = {
@@ -155,7 +162,6 @@ def self_calibrate(records, *, sigma_d: float, propagation: str = "both", order=
 def selfcal_file(path, *, sigma_d: float, propagation: str = "both", mc: int = 0,
                  seed: int | None = None, mc_workers: int = 1) -> SelfCalRun:
     """``fieldcal selfcal``: the distance table at ``path`` self-calibrated."""
-    from fieldcal.io.distances import read_distances
 
     _check_propagation(propagation)
     check_positive(sigma_d, "--sigma-d")
@@ -188,8 +194,6 @@ def multilaterate_files(stations, distances, *, sigma_d: float, side: str) -> tu
     """``fieldcal multilaterate``: every target of the distance table located (paper eq. 1).
 
     Returns ({target: position, sigma, covariance ...}, what the covariance comes from)."""
-    from fieldcal.core.multilateration import locate
-    from fieldcal.io.distances import read_stations, read_target_distances
 
     check_positive(sigma_d, "--sigma-d")
     side_v = parse_side(side)
@@ -229,7 +233,6 @@ def multilaterate_files(stations, distances, *, sigma_d: float, side: str) -> tu
 
 def load_layouts(names, x2=None, y3=None, z4=None, edge=None) -> list:
     """Standard layouts by name (sized by x2, y3, z4 or edge, mm) or station files."""
-    from fieldcal.io.distances import read_stations
 
     names = list(names) or ["tri-rectangular", "regular-tetrahedron"]
     tri_from = None
@@ -301,9 +304,9 @@ class LayoutOptimum:
 def optimize_layout(criterion: str, *, volume: str | None, bounds: str, min_spacing: float, stations: int,
                     sigma_d: float, starts: int, seed: int | None) -> LayoutOptimum:
     """``fieldcal layout optimize``: station positions optimised against ``criterion``."""
+    # lazy import: layout_optimize loads scipy.optimize; the selfcal step of every run imports this module
     from fieldcal.core.layout_optimize import CRITERIA
     from fieldcal.core.layout_optimize import optimize_layout as optimize
-    from fieldcal.io.distances import parse_box
 
     if criterion not in CRITERIA:
         raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}",

@@ -20,11 +20,19 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
 
 from fieldcal.errors import RecipeError
 from fieldcal import yamlfile
@@ -97,8 +105,6 @@ class Level(_Strict):
 
     @model_validator(mode="after")
     def _one_form(self):
-        import math
-
         tilts = self.tilt_x is not None or self.tilt_y is not None
         if self.up is not None:
             n = math.sqrt(sum(u * u for u in self.up))

@@ -3,16 +3,26 @@
 from __future__ import annotations
 
 import shutil
+import signal
+import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from fieldcal.campaign.manifest import MANIFEST, load_campaign
+from fieldcal.campaign.pool import run_pool
 from fieldcal.errors import FieldcalError, InputError, StoreError
+from fieldcal.fileio import clean_stale_temps
+from fieldcal.procedure.operator import BatchOperator
+from fieldcal.procedure.outcome import StepOutcome
+from fieldcal.procedure.run import plan, run_campaign
+from fieldcal.procedure.verdict import verdict
+from fieldcal.resources import shipped
+from fieldcal.store import Store, anchors
 
 
 def new_campaign(folder) -> Path:
     """Write a commented campaign.yaml template (from templates/) and an exports/ folder."""
-    from fieldcal.resources import shipped
 
     folder = Path(folder)
     target = folder / MANIFEST
@@ -25,8 +35,6 @@ def new_campaign(folder) -> Path:
 
 
 def open_store(campaign, create: bool, readonly: bool = False):
-    from fieldcal.store import Store
-
     return Store.open(campaign.store_path, create=create, readonly=readonly)
 
 
@@ -39,8 +47,6 @@ def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=
     One run per campaign at a time: a second run of the same folder waits for the first
     (an advisory lock on ``.fieldcal.lock``) and then finds its steps done.
     """
-    from fieldcal.procedure.operator import BatchOperator
-    from fieldcal.procedure.run import run_campaign
 
     campaign = load_campaign(folder)
     with campaign_lock(campaign.folder), open_store(campaign, create=True) as store:
@@ -75,7 +81,6 @@ def checkpoint(folder, signer) -> dict:
 
 def clean_temps(folder) -> list:
     """Temp files that killed writers left in the campaign folder and its reports/ (fileio)."""
-    from fieldcal.fileio import clean_stale_temps
     from fieldcal.report import REPORT_DIR
 
     folder = Path(folder)
@@ -96,7 +101,7 @@ class campaign_lock:
 
     def __enter__(self):
         try:
-            import fcntl
+            import fcntl  # POSIX only: imported where the lock is taken
         except ImportError:  # pragma: no cover - non-POSIX
             return self
         self.fh = open(self.path, "a+")
@@ -108,7 +113,6 @@ class campaign_lock:
                 self.fh = None
                 raise InputError("another fieldcal session or run is using this campaign",
                                  context=str(self.path.parent), hint="finish or quit the other session first") from None
-            import sys
 
             sys.stderr.write(f"waiting: another fieldcal run or guided session is using {self.path.parent} "
                              "(Ctrl-C to give up)\n")
@@ -125,8 +129,6 @@ class campaign_lock:
 def status(folder) -> tuple[object, list[StepOutcome], dict, object]:
     """Every step of the campaign with its latest outcome (pending when never run), the published
     fields {name: {point: [x, y, z] mm}} and the overall verdict (fieldcal.procedure.verdict)."""
-    from fieldcal.procedure.outcome import StepOutcome
-    from fieldcal.procedure.run import plan
 
     campaign = load_campaign(folder)
     plans = plan(campaign)
@@ -145,8 +147,6 @@ def status(folder) -> tuple[object, list[StepOutcome], dict, object]:
 
 
 def _verdict(rows):
-    from fieldcal.procedure.verdict import verdict
-
     return verdict((r.outcome, r.result) for r in rows)
 
 
@@ -166,7 +166,6 @@ def verify(folder, keyring=None) -> tuple[object, list[str], dict]:
     signed checkpoints, checked against ``keyring`` when given), the raw blobs and every
     record. ([] when fine.) Opens the store read-only."""
     from fieldcal.report.checkpoints import check_checkpoints
-    from fieldcal.store import anchors
 
     campaign = load_campaign(folder)
     if not campaign.store_path.exists() and not anchors.lost_history(campaign.store_path):
@@ -221,7 +220,6 @@ def batch_worker_state(report: BatchReport | None):
 
 def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
     """Run one campaign (and write its report) in a worker; never raises (a failure is a result)."""
-    import time
 
     report, signer = state
     t0 = time.perf_counter()
@@ -251,8 +249,6 @@ def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
 
 
 def _worker_died(folder: str, exitcode: int | None) -> BatchResult:
-    import signal
-
     how = f"exit code {exitcode}"
     if exitcode is not None and exitcode < 0:
         try:
@@ -280,7 +276,6 @@ def batch(folders, jobs: int = 1, on_done=None, report: BatchReport | None = Non
             if on_done:
                 on_done(r)
         return out
-    from fieldcal.campaign.pool import run_pool
 
     return run_pool(folders, jobs, run_one_for_batch, _worker_died, init=batch_worker_state,
                     init_args=(report,), on_done=on_done)

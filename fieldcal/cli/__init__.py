@@ -1,13 +1,15 @@
 """The fieldcal command line: a thin shell over the library.
 
-Only typer is imported at module level here and in every command module; numpy, scipy,
-openpyxl and the rest are imported inside the command functions, so ``fieldcal --help``
-and ``fieldcal --version`` stay fast.
+Only typer, fieldcal.errors and the standard library are imported at module level here and
+in every command module; the library, numpy, scipy, openpyxl and rich are imported inside the
+command functions, each with a comment saying so, so that ``fieldcal --help`` and
+``fieldcal --version`` stay fast (docs/architecture.md).
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import sys
 import time
@@ -79,7 +81,6 @@ def _split_example(text: str | None) -> tuple[str | None, str | None]:
     """Move the trailing 'Example: ...' paragraph of a help text into the epilog."""
     if not text or "Example:" not in text:
         return text, None
-    import inspect
 
     body = inspect.cleandoc(text)
     head, _, example = body.rpartition("Example:")

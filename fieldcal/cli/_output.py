@@ -7,6 +7,7 @@ import math
 import os
 import sys
 
+from fieldcal.errors import InputError
 
 PIPE_WIDTH = 4000  # columns when the output is not a terminal: tables at their full width
 
@@ -18,6 +19,7 @@ def console(stderr: bool = False):
     tables print at their natural width and long lines are not wrapped, so no identifier or
     number is split or ellipsised (docs/operator.md, Output that survives a pipe).
     """
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.console import Console
 
     stream = sys.stderr if stderr else sys.stdout
@@ -69,7 +71,6 @@ def outcome_style(outcome: str) -> str:
 
 def parse_floats(text: str, n: int, option: str) -> list[float]:
     """'1,2,3' -> [1.0, 2.0, 3.0]; a clear error naming the option otherwise."""
-    from fieldcal.errors import InputError
 
     parts = [p.strip() for p in text.split(",")]
     try:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from typing import List, Optional
 
 import typer
+
+from fieldcal.errors import InputError
 
 campaign_app = typer.Typer(help="Campaign folders: campaign.yaml and the fieldcal.db store.\n\n"
                            "Example: fieldcal campaign status HULL-3", no_args_is_help=True, rich_markup_mode=None)
@@ -22,6 +25,7 @@ def new_command(folder: str = typer.Argument(..., help="The campaign folder to c
 
     Example: fieldcal campaign new HULL-3
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import new_campaign
 
     path = new_campaign(folder)
@@ -38,11 +42,13 @@ def status_command(
 
     Example: fieldcal campaign status HULL-3
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import status
 
     campaign, rows, points, verdict = status(folder)
     fields = {k: len(v) for k, v in points.items()}
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.campaign.service import published_uncertainty
         from fieldcal.cli._output import print_json
 
@@ -51,8 +57,10 @@ def status_command(
                     "steps": [r.status_json() for r in rows], "verdict": verdict.text, "outcome": verdict.outcome,
                     "accepted_deviations": verdict.accepted, "coordinates": points})
         return
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console, outcome_style
 
     t = Table(title=f"Campaign {campaign.manifest.campaign}: {campaign.manifest.site}")
@@ -65,6 +73,7 @@ def status_command(
     out.print(t)
     out.print("fields: " + (", ".join(f"{k} ({v} points)" for k, v in fields.items()) or "none published yet"))
     if any(points.values()):
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli.render import render_fields
 
         render_fields(points, out)
@@ -87,11 +96,13 @@ def verify_command(
 
     Example: fieldcal campaign verify HULL-3 --keyring qa-keyring.yaml
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import verify
     from fieldcal.report.keyring import load_keyring
 
     campaign, problems, info = verify(folder, load_keyring(keyring) if keyring else None)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json({"campaign": campaign.manifest.campaign, "valid": not problems, "problems": problems, **info})
@@ -129,11 +140,13 @@ def checkpoint_command(
 
     Example: fieldcal campaign checkpoint HULL-3 --key jqi
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import checkpoint
     from fieldcal.cli.report import _signer
 
     stmt = checkpoint(folder, _signer(key, key_dir))
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         return print_json(stmt)
@@ -154,11 +167,13 @@ def accept_history_command(
 
     Example: fieldcal campaign accept-history HULL-3 --reason "disk failed, restored Monday's backup"
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import accept_history
     from fieldcal.report import _os_user
 
     detail = accept_history(folder, reason, _os_user())
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         return print_json({"accepted": bool(detail), **detail})
@@ -186,20 +201,24 @@ def run_command(
 
     Example: fieldcal run HULL-3 --json
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import run
     from fieldcal.procedure.run import outcome_exit_code
 
     signer = None
     if checkpoint_key is not None:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli.report import _signer
 
         signer = _signer(checkpoint_key, key_dir)
     report = run(folder, redo=tuple(redo or ()), checkpoint_signer=signer)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(report.to_json())
     else:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli import _closed_pipe
         from fieldcal.cli.render import render_run
 
@@ -234,10 +253,9 @@ def batch_command(
 
     Example: fieldcal batch campaigns/* --jobs 2 --report --sign jqi --meaning prepared
     """
-    import sys
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.campaign.service import BatchReport, batch
-    from fieldcal.errors import InputError
 
     opts = None
     if sign is not None or meaning is not None:
@@ -248,6 +266,7 @@ def batch_command(
     if report:
         passphrase = None
         if sign is not None:
+            # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
             from fieldcal.cli.report import _passphrase
             from fieldcal.report.keys import check_meaning, find_key
 
@@ -258,8 +277,10 @@ def batch_command(
     if not sys.stderr.isatty():
         results = batch(folders, jobs=jobs, report=opts)
     else:
+        # lazy import (start-up time): rich only when output is rendered for a person
         from rich.progress import Progress
 
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import console
 
         with Progress(console=console(stderr=True), transient=True, auto_refresh=False) as prog:
@@ -269,12 +290,15 @@ def batch_command(
                             on_done=lambda r: (prog.advance(task), prog.refresh()))
     bad = [r for r in results if r.outcome in ("fail", "error")]
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json({"campaigns": [r.__dict__ for r in results], "failed": len(bad), "total": len(results)})
     else:
+        # lazy import (start-up time): rich only when output is rendered for a person
         from rich.table import Table
 
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import console, outcome_style
 
         t = Table(title=f"Batch: {len(results)} campaigns, {len(bad)} failed")

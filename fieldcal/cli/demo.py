@@ -26,11 +26,15 @@ def demo_command(
 
     Example: fieldcal demo --out /tmp/demo && fieldcal campaign status /tmp/demo
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.demo import fixed_tolerance_risks, run_demo
     from fieldcal.procedure.run import outcome_exit_code
-    from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM, seed_method_summary
-
     from fieldcal.report import demo_sign
+    from fieldcal.seedhall import (
+        SEED_MAX_INCONSISTENCY_MM,
+        SEED_MAX_MEAN_DIFF_MM,
+        seed_method_summary,
+    )
 
     folder, report, used_seed = run_demo(out, seed)
     report_path, sig_path, key_id = demo_sign(folder)
@@ -38,6 +42,7 @@ def demo_command(
     max_all = max((max(v["max_diff"]) for m in cons.values() for v in m.values()), default=float("nan"))
     max_mean = max((max(v["abs_mean_diff"]) for m in cons.values() for v in m.values()), default=float("nan"))
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(dict(report.to_json(), folder=str(folder), seed=used_seed,
@@ -54,6 +59,7 @@ def demo_command(
                                  "seed_paper": {"max_inconsistency_mm": SEED_MAX_INCONSISTENCY_MM,
                                                 "max_mean_diff_mm": SEED_MAX_MEAN_DIFF_MM}}))
     else:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import console
         from fieldcal.cli.render import render_run
 
@@ -79,8 +85,10 @@ def demo_command(
 
 def _beside_seed(out, cons: dict) -> None:
     """Per method: this simulation's largest differences beside the seed's table 7."""
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.seedhall import seed_method_summary
 
     seed = seed_method_summary()

@@ -32,6 +32,7 @@ def fit_command(
 
     Example: fieldcal fit nominals.csv station3.csv --rms-tol 0.05 --max-tol 0.1
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import parse_floats, parse_names
     from fieldcal.fitting import fit_point_tables
 
@@ -43,6 +44,7 @@ def fit_command(
         read=read,
     )
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(result.to_json())
@@ -53,8 +55,10 @@ def fit_command(
 
 
 def render_fit(result) -> None:
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console, outcome_style
 
     fr = result.fit

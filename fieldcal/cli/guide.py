@@ -36,6 +36,7 @@ def guide_command(
 
     Example: fieldcal guide HULL-3 --watch /mnt/tracker/exports
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.guide.session import run_guide
 
     signer = None

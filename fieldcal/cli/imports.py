@@ -36,6 +36,7 @@ def import_command(
 
     Example: fieldcal import exports/out-r1.txt --json
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.io import ImportOptions, load_profile, parse_columns, read_exports
 
     base = load_profile(profile) if profile else ImportOptions()
@@ -44,12 +45,14 @@ def import_command(
                  columns=parse_columns(columns, "--columns") if columns else None)
     result = read_exports(files, base, **flags)
     if csv_out:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.io.csvout import write_points_csv
 
         many = len(result.round_numbers()) > 1 or len(result.station_names()) > 1
         write_points_csv(csv_out, result.names, result.xyz,
                          result.rounds if many else None, result.stations if many else None)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(to_json(result))
@@ -61,6 +64,7 @@ def import_command(
 
 def _sheet(result, i: int) -> str:
     """The sheet an observation came from (xlsx), else ''."""
+    # lazy import (start-up time): numpy stays off `fieldcal --help`
     import numpy as np
 
     k = int(result.file_index[i])
@@ -93,9 +97,11 @@ def to_json(result) -> dict:
 
 
 def render(result) -> None:
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
     from rich.text import Text
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console
 
     out = console()
@@ -124,6 +130,7 @@ def _summary(result, stderr: bool = False) -> None:
     if stderr:  # plain lines: --csv needs no rich console (start-up, docs/startup-and-import.md)
         sys.stderr.write("".join(line + "\n" for line in lines + warnings))
         return
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console
 
     out = console()

@@ -12,8 +12,6 @@ from typing import List, Optional
 
 import typer
 
-
-
 layout_app = typer.Typer(name="layout", help="Compare and optimise station layouts for self-calibration.\n\n"
                          "Example: fieldcal layout compare --edge 5000 --json",
                          no_args_is_help=True, add_completion=False, rich_markup_mode=None)
@@ -44,6 +42,7 @@ def selfcal(
 
     Example: fieldcal selfcal distances.csv --mc 100000 --json
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import print_json
     from fieldcal.cli.multilat_render import render_selfcal
     from fieldcal.multilat import selfcal_file
@@ -75,6 +74,7 @@ def multilaterate(
 
     Example: fieldcal multilaterate selfcal.json targets.csv --json
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import print_json
     from fieldcal.cli.multilat_render import render_targets
     from fieldcal.multilat import multilaterate_files, software
@@ -113,8 +113,13 @@ def layout_compare(
 
     Example: fieldcal layout compare --layout tri-rectangular --layout general --seed 1
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import print_json
-    from fieldcal.cli.multilat_render import PROPAGATION_LABEL, render_compare, study_json
+    from fieldcal.cli.multilat_render import (
+        PROPAGATION_LABEL,
+        render_compare,
+        study_json,
+    )
     from fieldcal.multilat import compare_layouts, software
 
     cmp = compare_layouts(layout or [], x2=x2, y3=y3, z4=z4, edge=edge, sigma_d=sigma_d, experiments=experiments,
@@ -151,6 +156,7 @@ def layout_optimize(
 
     Example: fieldcal layout optimize --criterion volume --volume 1000,1000,1000,4000,4000,4000 --json
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console, print_json
     from fieldcal.cli.multilat_render import render_optimize
     from fieldcal.multilat import optimize_layout, software

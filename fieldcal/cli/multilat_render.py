@@ -16,6 +16,7 @@ def _fmt(v: float, digits: int = 4) -> str:
 
 def _table(title: str, **kw):
     """A compact rich table (fits 80 columns where it can)."""
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich import box
     from rich.table import Table
 
@@ -23,6 +24,7 @@ def _table(title: str, **kw):
 
 
 def render_selfcal(obs, result, summaries, mcres, seed, resid, inner, warnings, free_network, sigma_d):
+    # lazy import (start-up time): numpy stays off `fieldcal --help`
     import numpy as np
 
     con = console()

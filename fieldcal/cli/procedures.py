@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import sys
 from typing import List
 
 import typer
+
+from fieldcal.errors import FieldcalError
 
 procedures_app = typer.Typer(help="Shipped procedure recipes.\n\nExample: fieldcal procedures list",
                              no_args_is_help=True, rich_markup_mode=None)
@@ -20,6 +23,7 @@ def list_command(as_json: bool = typer.Option(False, "--json", help="Print one J
 
     Example: fieldcal procedures list
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.procedure.load import load_recipe
     from fieldcal.resources import data_dir
 
@@ -29,12 +33,15 @@ def list_command(as_json: bool = typer.Option(False, "--json", help="Print one J
         rows.append({"name": r.name, "version": r.recipe.version, "title": r.recipe.title,
                      "stations": list(r.recipe.stations), "steps": len(r.recipe.steps), "sha256": r.sha256})
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json({"procedures": rows})
         return
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console
 
     t = Table(title="Shipped procedures")
@@ -54,13 +61,21 @@ def show_command(
 
     Example: fieldcal procedures show inner-field-two-station
     """
-    from fieldcal.procedure.load import load_recipe, parameter_values, resolve_path, resolve_value, resolved_steps
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.procedure.load import (
+        load_recipe,
+        parameter_values,
+        resolve_path,
+        resolve_value,
+        resolved_steps,
+    )
 
     loaded = load_recipe(resolve_path(name))
     params = parameter_values(loaded)
     steps = resolved_steps(loaded, params)
     rec = loaded.recipe
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json({"name": rec.name, "version": rec.version, "title": rec.title, "sha256": loaded.sha256,
@@ -70,9 +85,11 @@ def show_command(
                                      "instruction": s.instruction} for k, s in rec.stations.items()},
                     "steps": steps})
         return
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.panel import Panel
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console
 
     out = console()
@@ -107,7 +124,7 @@ def validate_command(
 
     Example: fieldcal procedures validate my-site-recipe.yaml
     """
-    from fieldcal.errors import FieldcalError
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.procedure.load import load_recipe
 
     results = []
@@ -118,12 +135,11 @@ def validate_command(
         except FieldcalError as exc:
             results.append({"file": f, "valid": False, "name": None, "problem": exc.one_line()})
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json({"valid": all(r["valid"] for r in results), "files": results})
     else:
-        import sys
-
         for r in results:
             if r["valid"]:
                 sys.stdout.write(f"ok: {r['file']} ({r['name']})\n")
@@ -139,6 +155,7 @@ def schema_command() -> None:
 
     Example: fieldcal procedures schema > recipe.schema.json
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import print_json
     from fieldcal.procedure.schema import json_schema
 

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import re
+
 
 def render_run(report, out=None) -> None:
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console, outcome_style
 
     out = out or console()
@@ -45,6 +49,7 @@ def _risk_words(report) -> str:
 
 
 def render_fields(fields: dict, out) -> None:
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
     if not any(fields.values()):
@@ -65,8 +70,10 @@ METHOD_LABELS = {"multipoint": "M1", "two-point-level": "M2", "two-station": "M3
 
 
 def render_consistency(consistency: dict, out) -> None:
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import outcome_style
 
     t = Table(title="Consistency, inside - outside (mm)")
@@ -85,6 +92,4 @@ def render_consistency(consistency: dict, out) -> None:
 
 
 def _natural(s: str):
-    import re
-
     return [int(x) if x.isdigit() else x for x in re.split(r"(\d+)", s)]

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import os
+import sys
 from typing import List, Optional
 
 import typer
+
+from fieldcal.errors import InputError
 
 PASSPHRASE_ENV = "FIELDCAL_PASSPHRASE"
 
@@ -23,10 +26,6 @@ def register(app: typer.Typer) -> None:
 
 
 def _passphrase(what: str, confirm: bool = False) -> str:
-    import sys
-
-    from fieldcal.errors import InputError
-
     env = os.environ.get(PASSPHRASE_ENV)
     if env is not None:
         return env
@@ -61,7 +60,7 @@ def report_command(
 
     Example: fieldcal report HULL-3 -o hull3.xlsx --sign jqi --meaning prepared
     """
-    from fieldcal.errors import InputError
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report import write_report
 
     signer = None
@@ -77,6 +76,7 @@ def report_command(
             "signature": str(res.sig_path) if res.sig_path else None, "key_id": res.key_id,
             "supersedes": res.supersedes, "verdict_text": res.verdict_text or res.verdict.upper()}
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         return print_json(info)
@@ -87,6 +87,7 @@ def report_command(
 
 
 def _signer(ref: str, key_dir):
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report.keys import find_key, load_signer
 
     info, _ = find_key(ref, key_dir)
@@ -111,6 +112,7 @@ def sign_command(
 
     Example: fieldcal sign HULL-3/reports/FC-1A2B3C4D5E6F7A8B.xlsx --key qa-lee --meaning approved
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report.signing import sign_report
     from fieldcal.report.verify import four_eyes_of
 
@@ -120,6 +122,7 @@ def sign_command(
     for w in warnings:
         _err(f"warning: {w}")
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         return print_json({"signature": str(sp), "key_id": signer.key_id, "name": signer.name,
@@ -144,12 +147,14 @@ def verify_command(
 
     Example: fieldcal verify HULL-3/reports/FC-1A2B3C4D5E6F7A8B.xlsx --keyring qa-keyring.yaml
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report.keyring import load_keyring
     from fieldcal.report.verify import verify_report
 
     ring = load_keyring(keyring) if keyring else None
     v = verify_report(report, ring, campaign)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(v.to_json())
@@ -183,8 +188,8 @@ def drop_unrecorded_command(
 
     Example: fieldcal drop-unrecorded HULL-3/reports/FC-1A2B3C4D5E6F7A8B.xlsx
     """
-    from fieldcal.report.signing import drop_unrecorded
     from fieldcal.report import _os_user
+    from fieldcal.report.signing import drop_unrecorded
 
     dropped = drop_unrecorded(report, campaign, _os_user(), reason)
     if as_json:
@@ -211,12 +216,14 @@ def keys_new_command(
 
     Example: fieldcal keys new --id jqi --name "Jane Q. Inspector" --meanings prepared
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report.keys import check_new_passphrase, new_key
 
     passphrase = _passphrase(f"the new key {id}", confirm=True)
     check_new_passphrase(passphrase)
     info = new_key(id, name, passphrase, meanings, dir)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         return print_json(_key_json(info))
@@ -239,10 +246,12 @@ def keys_list_command(
 
     Example: fieldcal keys list
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report.keys import key_folder, list_keys
 
     ks = list_keys(dir)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         return print_json({"folder": str(key_folder(dir)), "keys": [_key_json(k) for k in ks]})
@@ -261,6 +270,7 @@ def keys_export_command(
 
     Example: fieldcal keys export jqi > keyring.yaml
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.report.keys import export_keyring, find_key
 
     typer.echo(export_keyring([find_key(i, dir)[0] for i in ids]), nl=False)

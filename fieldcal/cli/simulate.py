@@ -6,6 +6,8 @@ from typing import Optional
 
 import typer
 
+from fieldcal.errors import InputError
+
 
 def register(app: typer.Typer) -> None:
     app.command("simulate")(simulate_command)
@@ -28,7 +30,7 @@ def simulate_command(
     Example: fieldcal simulate site.yaml --out HULL-SIM && fieldcal run HULL-SIM
     Example: fieldcal simulate site.yaml --runs 50
     """
-    from fieldcal.errors import InputError
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.sim.site import load_site, simulate
 
     if runs is not None:
@@ -43,6 +45,7 @@ def simulate_command(
     folder = simulate(load_site(site), out)
     files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file())
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json({"campaign": str(folder), "files": files})
@@ -51,16 +54,19 @@ def simulate_command(
 
 
 def _runs(site, runs: int, seed, as_json: bool) -> None:
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import console
     from fieldcal.sim.runs import simulate_runs
 
     err = console(stderr=True)
     res = simulate_runs(site, runs, seed, on_run=lambda k, s, o: err.print(f"run {k}/{runs} (seed {s}): {o}"))
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(res)
         return
+    # lazy import (start-up time): rich only when output is rendered for a person
     from rich.table import Table
 
     t = Table(title=f"{res['site']}: {runs} honest campaigns (seeds {res['seeds'][0]}-{res['seeds'][1]}); "

@@ -173,7 +173,9 @@ def _matrix_xyz(rx, ry, rz):
 
 def _locked_fit(a, b, w, free, initial: Transform, start: Transform):
     """Least squares over the free parameters; locked ones keep the values of ``initial``."""
-    from scipy.optimize import least_squares
+    from scipy.optimize import (
+        least_squares,  # lazy import: scipy only for fits with locked DOF
+    )
 
     p0_init = np.concatenate([initial.t, _euler_xyz(initial.R), [initial.scale]])
     p0_start = np.concatenate([start.t, _euler_xyz(start.R), [start.scale]])

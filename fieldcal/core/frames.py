@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fieldcal.core.transforms import Transform
+from fieldcal.core.transforms import Transform, rotation_about
 from fieldcal.errors import GeometryError
 
 DEFAULT_ORIGIN_MM = (3000.0, 0.0, 5000.0)  # the seed experiment's assigned M
@@ -38,7 +38,6 @@ def up_from_tilts(tilt_x_rad: float, tilt_y_rad: float) -> np.ndarray:
     tilt_y_rad : rotation of the station about its y axis relative to level
     Up is the station z axis rotated back by these tilts: u = Ry(-ty) Rx(-tx) (0, 0, 1).
     """
-    from fieldcal.core.transforms import rotation_about
 
     for v in (tilt_x_rad, tilt_y_rad):
         if not np.isfinite(v) or abs(v) > np.radians(10):

@@ -18,12 +18,20 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 
+from fieldcal.core.multilateration import locate
 from fieldcal.core.selfcal_lsq import (  # re-exported for callers of selfcal
-    DATUM_FIXED, batch_least_squares, design_matrix, free_index, gauss_newton,
-    inner_constraint_basis, to_inner_constraint)
+    DATUM_FIXED,
+    batch_least_squares,
+    design_matrix,
+    free_index,
+    gauss_newton,
+    inner_constraint_basis,
+    to_inner_constraint,
+)
 from fieldcal.errors import GeometryError, InputError
 
 __all__ = [
@@ -245,7 +253,6 @@ def datum_321(points: np.ndarray) -> tuple[np.ndarray, bool]:
 
 def _start(obs: DistanceObservations) -> np.ndarray:
     """Closed form on M1..M4 (weighted pair means), then place the rest by multilateration."""
-    from fieldcal.core.multilateration import locate  # local: multilateration imports nothing here
 
     n, names = obs.n_stations, obs.names
     if n < 4:
@@ -298,7 +305,6 @@ def _start(obs: DistanceObservations) -> np.ndarray:
 def _start_elsewhere(obs: DistanceObservations):
     """Start from another complete set of four stations, then move the result into the
     3-2-1 datum of M1..M4 (a network can be solvable without the M1..M4 pairs all measured)."""
-    from itertools import combinations
 
     n = obs.n_stations
     means = obs.pair_means()

@@ -115,13 +115,17 @@ class Transform:
         Upper-case sequences are intrinsic, lower-case extrinsic (scipy's convention).
         The seed paper uses intrinsic ZXY (alpha, beta, gamma).
         """
-        from scipy.spatial.transform import Rotation
+        from scipy.spatial.transform import (
+            Rotation,  # lazy import: scipy only where Euler angles are shown
+        )
 
         return seq, Rotation.from_matrix(self.R).as_euler(seq)
 
     @classmethod
     def from_euler(cls, seq: str, angles_rad, t=(0.0, 0.0, 0.0), scale: float = 1.0) -> "Transform":
-        from scipy.spatial.transform import Rotation
+        from scipy.spatial.transform import (
+            Rotation,  # lazy import: scipy only where Euler angles are shown
+        )
 
         return cls(Rotation.from_euler(seq, angles_rad).as_matrix(), t, scale)
 

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fieldcal.errors import InputError
+from fieldcal.io import read_export
+from fieldcal.store.audit import utc_now
 
 TYPED_FORMAT = "typed"
 
@@ -130,8 +132,6 @@ class Preview:
 
 
 def preview(path: Path, options, rename: dict) -> Preview:
-    from fieldcal.io import read_export
-
     result = read_export(str(path), options)
     raw = result.raw  # the bytes the importer read, kept bit-exact by the store
     names = list(dict.fromkeys(rename.get(n, n) for n in result.names))
@@ -223,7 +223,6 @@ def _is_number(t: str) -> bool:
 def store_typed(store, procedure: str, station: str, round_no: int, name: str, xyz: list[float], actor: str,
                 typed: str) -> int:
     """One typed point as an import of a synthetic raw "typed entry" file (provenance: typed by operator)."""
-    from fieldcal.store.audit import utc_now
 
     line = f"{name},{xyz[0]!r},{xyz[1]!r},{xyz[2]!r}"
     text = (f"# fieldcal typed entry: typed by operator {actor} at {utc_now()}\n"

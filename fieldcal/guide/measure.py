@@ -18,6 +18,7 @@ from __future__ import annotations
 from fieldcal.errors import FieldcalError, FormatError, InputError
 from fieldcal.guide import entry
 from fieldcal.guide.watch import sha256_of
+from fieldcal.procedure.operator import export_options, export_path, store_import
 
 MEASURE_HELP = ("Give the path of an export file (Tab completes), type a missed point as NAME X Y Z (mm), "
                 "or: undo (the last import of this station; at a station with none, the last import of "
@@ -60,7 +61,6 @@ class MeasureActions:
         after the last listed one imported, and from round k's own file when campaign.yaml lists
         one file per round (so a file given instead of a listed one does not leave the offer
         behind). None when round k's own file was taken back (undo, remeasure)."""
-        from fieldcal.procedure.operator import export_path
 
         history = self.store.imports(procedure=ctx.procedure, station=station, include_superseded=True)
         seen = {i.raw_sha256 for i in history}
@@ -173,8 +173,6 @@ class MeasureActions:
                               f"spelt otherwise: rename: for station {station} in campaign.yaml")
 
     def _import(self, ctx, step, path, tol):
-        from fieldcal.procedure.operator import export_options, store_import
-
         station, points = step["station"], list(step["points"])
         data = self._data(ctx, station)
         sha = sha256_of(path)

@@ -8,10 +8,26 @@ A finished step is not asked again: on a rerun the store already has its data.
 
 from __future__ import annotations
 
+from fieldcal.campaign.manifest import StationData
 from fieldcal.errors import InputError
 from fieldcal.guide import entry
-from fieldcal.guide.measure import MEASURE_HELP, MeasureActions, distances_key, rename_key
-from fieldcal.guide.prompts import WatchEvent, parse_choice, parse_level, parse_reason, path_completer
+from fieldcal.guide.measure import (
+    MEASURE_HELP,
+    MeasureActions,
+    distances_key,
+    rename_key,
+)
+from fieldcal.guide.prompts import (
+    WatchEvent,
+    parse_choice,
+    parse_level,
+    parse_reason,
+    path_completer,
+)
+from fieldcal.io.distances import read_distances
+from fieldcal.procedure.decisions import exclude_key, exclusions, measurement_steps
+from fieldcal.procedure.kinds.level import level_of
+from fieldcal.procedure.operator import export_path, rounds_from_store
 
 WHY = {
     "check": "the rounds from one station disagree: the tracker, its stand or a target moved, or a target "
@@ -71,8 +87,6 @@ class GuidedOperator(MeasureActions):
         return latest is not None and latest.outcome != "error"
 
     def _data(self, ctx, station: str):
-        from fieldcal.campaign.manifest import StationData
-
         data = self.campaign.manifest.procedures[ctx.index].stations.get(station) or StationData()
         extra = self.store.meta_get(rename_key(ctx.procedure, station)) or {}
         return data.model_copy(update={"rename": {**data.rename, **extra}}) if extra else data
@@ -98,8 +112,6 @@ class GuidedOperator(MeasureActions):
                          hint="or: undo, status, help, quit")
 
     def level(self, ctx, step) -> dict:
-        from fieldcal.procedure.kinds.level import level_of
-
         station = step["station"]
         key = f"guide/level/{ctx.procedure}/{station}"
         given = self.store.meta_get(key)
@@ -125,8 +137,6 @@ class GuidedOperator(MeasureActions):
         return reading
 
     def measurements(self, ctx, step, points, rounds) -> dict:
-        from fieldcal.procedure.operator import rounds_from_store
-
         station = step["station"]
         where = self.campaign.where("procedures", ctx.index, "stations", station)
         tol = entry.round_tolerance(self.steps_of.get(ctx.procedure, []), step["id"])
@@ -193,9 +203,6 @@ class GuidedOperator(MeasureActions):
         return True
 
     def distances(self, ctx, step) -> dict:
-        from fieldcal.io.distances import read_distances
-        from fieldcal.procedure.operator import export_path
-
         station = step["station"]
         key = distances_key(ctx.procedure, station)
         rel = self.store.meta_get(key)
@@ -233,8 +240,6 @@ class GuidedOperator(MeasureActions):
 
     # -- decisions ---------------------------------------------------------------------------
     def on_failure(self, ctx, step, report):
-        from fieldcal.procedure.decisions import exclude_key, exclusions, measurement_steps
-
         self._enter(ctx, step)
         steps = self.steps_of.get(ctx.procedure, [])
         options = {"s": "stop", "a": "accept"}
@@ -327,7 +332,11 @@ class GuidedOperator(MeasureActions):
 
     def _ask_remeasure(self, ctx, steps, step, behind, at):
         from fieldcal.guide.prompts import parse_yes_no
-        from fieldcal.procedure.decisions import exclude_key, exclusions, measurement_steps
+        from fieldcal.procedure.decisions import (
+            exclude_key,
+            exclusions,
+            measurement_steps,
+        )
 
         decision = {"action": "remeasure"}
         measures = [m for m in behind if m["kind"] == "measure"]

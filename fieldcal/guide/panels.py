@@ -8,7 +8,18 @@ Everything fits 80 columns.
 
 from __future__ import annotations
 
+import shutil
+import textwrap
+
+from rich import box
+from rich.console import Console
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
 from fieldcal.core.tolerance import judge_limit
+from fieldcal.procedure import kinds
+from fieldcal.procedure.load import resolve_value
 
 PENDING = "-"
 STYLE = {"pass": "green", "warn": "yellow", "fail": "bold red", "error": "bold red", "pending": "dim",
@@ -22,7 +33,6 @@ def judge(value: float, tol: float | None) -> str:
 
 class Screen:
     def __init__(self, plain: bool, file=None, wrap: bool = False) -> None:
-        from rich.console import Console
 
         self.plain = plain
         self.wrap = wrap  # plain on a terminal (NO_COLOR): wrap at word boundaries, not mid-word
@@ -50,33 +60,25 @@ class Screen:
         if self.plain:  # whole lines, unwrapped: for logs, grep and screen readers
             self._plain(text)
         else:
-            from rich.text import Text
 
             self.console.print(Text(text, style=STYLE.get(style, style)))
 
     def _plain(self, text: str) -> None:
         if self.wrap and len(text) > self._width():
-            import textwrap
-
             text = "\n".join(textwrap.fill(ln, self._width(), break_long_words=False, break_on_hyphens=False)
                              for ln in text.split("\n"))
         self.console.print(text, markup=False, highlight=False, soft_wrap=True)
 
     def _width(self) -> int:
-        import shutil
-
         return max(20, shutil.get_terminal_size((80, 24)).columns)
 
     def cell(self, text: str, outcome: str = ""):
         if self.plain or not outcome:
             return text
-        from rich.text import Text
 
         return Text(text, style=STYLE.get(outcome, ""))
 
     def table(self, columns: list[str], rows: list[list], title: str = "", right=()) -> None:
-        from rich import box
-        from rich.table import Table
 
         if title:
             self.say(title, "bold")
@@ -95,8 +97,6 @@ class Screen:
             for ln in lines:
                 self._plain(ln)
             return
-        from rich.panel import Panel
-        from rich.text import Text
 
         width = min(80, self.console.width)
         if len(title) > width - 6:
@@ -115,7 +115,6 @@ class Screen:
             lines.append(" ".join(str(text).split()))
         if spec is not None:
             sees = spec.sees if isinstance(spec.sees, list) else [spec.sees]
-            from fieldcal.procedure.load import resolve_value
 
             sees = resolve_value(list(sees), ctx.params, "", "sees")
             lines.append(f"Station {step['station']}: {spec.title}")
@@ -145,8 +144,6 @@ class Screen:
 
     # -- results -------------------------------------------------------------------------
     def result(self, pos: str, step, sr, values: dict) -> None:
-        from fieldcal.procedure import kinds
-
         kind = kinds.kind(step["kind"])
         if sr.reused:
             dev = values.get("deviation") or {}

@@ -12,6 +12,7 @@ it is acted on, and a refused answer again with the reason.
 
 from __future__ import annotations
 
+import getpass
 import glob
 import math
 import os
@@ -20,6 +21,7 @@ import signal
 import sys
 
 from fieldcal.errors import FieldcalError, InputError
+from fieldcal.procedure.kinds.level import LEVELLED, TILT_UNITS, up_from_reading
 
 QUIT = ("quit", "q", "exit")
 
@@ -59,7 +61,7 @@ class LineSource:
         self._partial = ""
         if self.tty:
             try:
-                import readline
+                import readline  # imported for line editing on a tty, where the platform has it
 
                 readline.set_completer_delims(" \t\n")
                 readline.parse_and_bind("tab: complete")
@@ -72,7 +74,6 @@ class LineSource:
 
     def read_secret(self, prompt: str) -> str:
         if self.tty:
-            import getpass
 
             try:
                 return getpass.getpass(prompt)
@@ -247,7 +248,6 @@ def parse_level(text: str):
 
     Returns (up, source) with the same wording as campaign.yaml's level entries.
     """
-    from fieldcal.procedure.kinds.level import LEVELLED, TILT_UNITS, up_from_reading
 
     t = text.strip().lower().split()
     if t in (["levelled"], ["leveled"], ["level"], ["0"], ["0", "0"]):

@@ -13,7 +13,27 @@ import signal
 import sys
 from dataclasses import dataclass
 
+from fieldcal.campaign.manifest import load_campaign
+from fieldcal.campaign.service import campaign_lock, open_store
 from fieldcal.errors import FieldcalError, InputError
+from fieldcal.guide.entry import station_state
+from fieldcal.guide.measure import Rewind
+from fieldcal.guide.operator import GuidedOperator
+from fieldcal.guide.panels import Screen
+from fieldcal.guide.prompts import (
+    EndOfInput,
+    LineSource,
+    Prompter,
+    QuitRequested,
+    ScriptedAnswerError,
+    parse_choice,
+    parse_yes_no,
+)
+from fieldcal.guide.watch import Watcher
+from fieldcal.procedure.decisions import exclude_key, exclusions
+from fieldcal.procedure.run import RunStopped, plan, run_campaign
+from fieldcal.report import keys, write_report
+from fieldcal.report.checkpoints import write_checkpoint
 
 
 @dataclass(frozen=True)
@@ -43,8 +63,6 @@ def last_stop(store) -> str | None:
 
 
 def resume_info(campaign, store, plans) -> ResumeInfo:
-    from fieldcal.guide.entry import station_state
-
     total = sum(len(steps) for _, _, steps in plans)
     done, nxt = 0, None
     for loaded, _, steps in plans:
@@ -91,14 +109,6 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None, checkpoint_si
     """Run a guided session on a campaign folder. Returns the exit code (0; 130 on Ctrl-C, 129
     when the terminal closed). With ``checkpoint_signer`` (a keys.Signer) the audit head is
     signed into the checkpoints when the session ends, however it ends (docs/records.md)."""
-    from fieldcal.campaign.manifest import load_campaign
-    from fieldcal.campaign.service import campaign_lock, open_store
-    from fieldcal.guide.measure import Rewind
-    from fieldcal.guide.operator import GuidedOperator
-    from fieldcal.guide.panels import Screen
-    from fieldcal.guide.prompts import EndOfInput, LineSource, Prompter, QuitRequested, ScriptedAnswerError
-    from fieldcal.guide.watch import Watcher
-    from fieldcal.procedure.run import RunStopped, plan, run_campaign
 
     campaign = load_campaign(folder)
     plans = plan(campaign)
@@ -182,7 +192,6 @@ def run_guide(folder, watch=None, plain: bool = False, stdin=None, checkpoint_si
 
 def _checkpoint(store, signer, screen) -> None:
     """Sign the audit head at the end of the session, as run --checkpoint-key does."""
-    from fieldcal.report.checkpoints import write_checkpoint
 
     stmt = write_checkpoint(store, signer)
     try:
@@ -225,8 +234,6 @@ def _at(where: dict) -> str:
 
 
 def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
-    from fieldcal.procedure.decisions import exclude_key, exclusions
-
     deviations, excluded = [], []
     carried: dict[str, list[str]] = {}
     for loaded, _, steps in plans:
@@ -248,15 +255,7 @@ def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
 
 
 def offer_report(campaign, prompter, screen, undo=None) -> None:
-    """Offer to write the report and sign it (fieldcal.report, when this version has it).
-    ``undo`` (the session's undo of its last import) is accepted at the first question."""
-    from fieldcal.guide.prompts import parse_yes_no
-
-    try:
-        from fieldcal.report import write_report
-    except ImportError:
-        screen.say("No report module in this version (fieldcal.report.write_report): no report written.", "warn")
-        return
+    """Offer to write the report and sign it ``undo`` (the session's undo of its last import) is accepted at the first question."""
 
     def parse(t):
         if undo is not None and t.strip().lower() == "undo":
@@ -283,12 +282,6 @@ def offer_report(campaign, prompter, screen, undo=None) -> None:
 
 def ask_signer(campaign, prompter, screen):
     """(Signer, meaning) when the operator signs now, else (None, None)."""
-    try:
-        from fieldcal.report import keys
-    except ImportError:
-        return None, None
-    from fieldcal.guide.prompts import parse_choice
-
     have = {k.id: k for k in keys.list_keys()}
     if not have:
         screen.say(f"No signing key in {keys.key_folder()}: the report is written unsigned "

@@ -5,6 +5,8 @@ Every error names ``file:line: step 'id': key: what is wrong``.
 
 from __future__ import annotations
 
+import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,6 +15,7 @@ from pydantic import ValidationError
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import kinds, yamlsrc
 from fieldcal.procedure.schema import recipe_model
+from fieldcal.resources import data_dir
 
 
 @dataclass(frozen=True)
@@ -36,7 +39,6 @@ class LoadedRecipe:
 
 def resolve_path(name_or_path: str, base_dir: Path | None = None) -> Path:
     """A shipped recipe name (``external-field``) or a path to a recipe file."""
-    from fieldcal.resources import data_dir
 
     def is_file(p: Path) -> bool:
         try:
@@ -141,7 +143,6 @@ _DOF = ("tx", "ty", "tz", "rx", "ry", "rz", "s")
 
 def check_parameter(name: str, spec, value, where: str, what: str):
     """Validate one parameter value against ``spec.type``; returns the value (numbers as float)."""
-    import math
 
     t = spec.type
 
@@ -158,7 +159,6 @@ def check_parameter(name: str, spec, value, where: str, what: str):
     if t == "points":
         if not isinstance(value, list) or not value or not all(isinstance(x, str) and x.strip() for x in value):
             raise bad("a list of point names such as [ERS1, ERS2]")
-        from collections import Counter
 
         dups = sorted(x for x, c in Counter(value).items() if c > 1)
         if dups:

@@ -10,6 +10,10 @@ from typing import Protocol
 
 from fieldcal.errors import InputError
 from fieldcal.fileio import read_input
+from fieldcal.io import ImportOptions, load_profile, read_export
+from fieldcal.io.distances import read_distances
+from fieldcal.io.sniff import VSTARS_ASSUMED, VSTARS_STORE_UNITS
+from fieldcal.procedure.kinds.level import level_of
 
 
 class Operator(Protocol):
@@ -31,7 +35,6 @@ class Operator(Protocol):
 
 def export_options(campaign_folder: Path, data):
     """The import options of a station's campaign.yaml entry (profile, format, units, sheet)."""
-    from fieldcal.io import ImportOptions, load_profile
 
     opts = load_profile(str(campaign_folder / data.profile)) if data.profile else ImportOptions()
     return opts.merged(format=data.format, units=data.units, sheet=data.sheet)
@@ -80,7 +83,6 @@ def import_export(store, campaign_folder: Path, rel_path: str, procedure: str, s
     (None when it was already there; ``dedupe=False`` imports them again). Bytes whose import
     was superseded (undone, remeasured) count as already there unless ``reimport``.
     """
-    from fieldcal.io import read_export
 
     path = listed_export(campaign_folder, rel_path, where, allow_outside)
     try:
@@ -127,7 +129,6 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
             "text": (f"sheet {o.source.sheet}: " if o.source.sheet else "") + _line_text(o),
             "time": o.time or None, "comment": o.comment or None,
         })
-    from fieldcal.io.sniff import VSTARS_ASSUMED, VSTARS_STORE_UNITS
 
     units = VSTARS_STORE_UNITS if VSTARS_ASSUMED in result.reason and result.units == "mm" else result.units
     sha = store.add_raw_file(filename, raw, actor=actor)
@@ -200,8 +201,6 @@ class BatchOperator:
         return {}
 
     def level(self, ctx, step) -> dict:
-        from fieldcal.procedure.kinds.level import level_of
-
         data = self._data(ctx, step["station"])
         lv = level_of(data)
         if lv is None:
@@ -272,7 +271,6 @@ class BatchOperator:
 
     def distances(self, ctx, step) -> dict:
         """The station-to-station distance table named by the station's ``distances:`` entry."""
-        from fieldcal.io.distances import read_distances
 
         station = step["station"]
         data = self._data(ctx, station)

@@ -65,7 +65,9 @@ def metrolog_xyz(points: dict, decimal_comma: bool = False) -> bytes:
 
 def workbook(rounds: list[dict], title: str) -> bytes:
     """An .xlsx with a merged title row, a header row and one sheet per round."""
-    from openpyxl import Workbook
+    from openpyxl import (
+        Workbook,  # lazy import: openpyxl only when a workbook export is simulated
+    )
 
     wb = Workbook()
     wb.remove(wb.active)

@@ -16,13 +16,14 @@ from typing import Literal, Optional
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from fieldcal import yamlfile
 from fieldcal.core.transforms import Transform
 from fieldcal.core.instrument import ARCSEC, InstrumentModel, is_unknown
 from fieldcal.core.transforms import rotation_aligning
 from fieldcal.core.uncertainty import draw_level, draw_readings
 from fieldcal.errors import InputError, RecipeError
-from fieldcal import yamlfile
 from fieldcal.fileio import atomic_write
+from fieldcal.procedure.load import load_recipe, resolve_path
 from fieldcal.sim import exports
 
 NOISE_MODELS = ("instrument", "AT901", "none")
@@ -179,7 +180,6 @@ def simulate(site: Site, out_dir) -> Path:
 
 def _check_stations(site: Site) -> None:
     """Every simulated station belongs to a listed procedure and is a station of its recipe."""
-    from fieldcal.procedure.load import load_recipe, resolve_path
 
     runs = [p.run for p in site.procedures]
     recipes = {}
