@@ -66,7 +66,7 @@ class PointSet:
         except ValueError:
             raise InputError(f"no point named {name!r}", context=self.source) from None
 
-    def subset(self, names) -> "PointSet":
+    def subset(self, names) -> PointSet:
         """The points named, in that order; missing names are an error listing all of them."""
         names = list(names)
         missing = [n for n in names if n not in self.names]
@@ -80,7 +80,7 @@ class PointSet:
         return {n: [float(v) for v in p] for n, p in zip(self.names, self.xyz)}
 
     @classmethod
-    def from_dict(cls, points: dict, frame: str = "", source: str = "") -> "PointSet":
+    def from_dict(cls, points: dict, frame: str = "", source: str = "") -> PointSet:
         names = tuple(points)
         xyz = np.array([points[n] for n in names], dtype=float).reshape(-1, 3)
         return cls(names, xyz, None, frame, source)

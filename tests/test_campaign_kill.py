@@ -3,7 +3,6 @@ moments; after each kill the store passes verify, every acknowledged import is t
 finishing the run gives the same results as an uninterrupted run."""
 
 import json
-import os
 import shutil
 import signal
 import subprocess

@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pytest
 
 from fieldcal import seedhall
 from fieldcal.cli import main

@@ -30,7 +30,8 @@ def test_needs_three_points():
 
 def test_distance_matches_a_brute_force_projection():
     # random hull, random exterior points: compare with a dense sampling of the hull surface
-    from hypothesis import given, settings, strategies as st
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
 
     @given(st.integers(0, 2**32 - 1))
     @settings(max_examples=25, deadline=None)

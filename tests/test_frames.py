@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fieldcal.core.frames import frame_from_level_and_points, up_from_tilts
 from fieldcal.core.transforms import Transform

@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from campaign_helpers import make_campaign, seed_site, with_station
 
 from fieldcal.campaign.service import run

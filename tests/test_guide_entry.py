@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from campaign_helpers import make_campaign, seed_site
 
 from fieldcal.store import Store

@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from fieldcal.core.instrument import (ARCSEC, SHIPPED_MODELS, InstrumentModel, UnknownInstrument,
-                                      is_unknown)
+from fieldcal.core.instrument import ARCSEC, SHIPPED_MODELS, InstrumentModel, UnknownInstrument, is_unknown
 from fieldcal.errors import FieldcalError
 
 

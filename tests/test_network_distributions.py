@@ -1,7 +1,8 @@
 """Standard-library quantiles used by the network statistics, against scipy.stats."""
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats as sps
 
 from fieldcal.core.network import distributions as d

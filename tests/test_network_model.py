@@ -2,10 +2,21 @@
 Cartesian station-frame coordinates to Hz, V, D (docs/network.md, "Model")."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from fieldcal.core.network.model import (LEVELLED, SIX_DOF, State, StationSpec, apply_station_step, exp_so3,
-                                         level_model, rot_z, shot_model, to_hvd)
+from fieldcal.core.network.model import (
+    LEVELLED,
+    SIX_DOF,
+    State,
+    StationSpec,
+    apply_station_step,
+    exp_so3,
+    level_model,
+    rot_z,
+    shot_model,
+    to_hvd,
+)
 from fieldcal.core.uncertainty import from_spherical
 
 

@@ -1,9 +1,6 @@
 """Broken recipes and manifests give file:line errors and exit 2 (docs/architecture.md, Errors and exit codes)."""
 
 import json
-from pathlib import Path
-
-import pytest
 
 from fieldcal.cli import main
 from fieldcal.resources import data_dir

@@ -70,7 +70,7 @@ exec(compile(CHILD, "<kill-child>", "exec"), _ns)
 make = _ns["make"]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _made(seed: int) -> tuple:
     return make(seed)
 

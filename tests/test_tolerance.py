@@ -1,9 +1,18 @@
 """The three-state rule and the outcome vocabulary: one definition (fieldcal/core/tolerance.py)."""
 
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from fieldcal.core.tolerance import (
-    OUTCOMES, VERDICTS, WARN_FRACTION, Tolerance, is_failure, judge, judge_limit, worst, worst_verdict,
+    OUTCOMES,
+    VERDICTS,
+    WARN_FRACTION,
+    Tolerance,
+    is_failure,
+    judge,
+    judge_limit,
+    worst,
+    worst_verdict,
 )
 from fieldcal.store import OUTCOMES as STORED_OUTCOMES
 

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fieldcal.core.transforms import Transform, check_rotation, rotation_aligning
 from fieldcal.errors import GeometryError, InputError

@@ -11,7 +11,7 @@ from typing import Literal
 
 import numpy as np
 
-from fieldcal.core.tolerance import judge, Tolerance
+from fieldcal.core.tolerance import Tolerance, judge
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, rounds_of, tol_mm, xyz
 
 KIND = "spacing"

@@ -48,7 +48,7 @@ class Helmert:
         out = P + (1.0 + self.s) * (X.reshape(-1, 3) - P) @ self.matrix().T + self.t
         return out.reshape(X.shape)
 
-    def at_epoch(self, dt, dr, ds: float, t0: float, epoch: float) -> "Helmert":
+    def at_epoch(self, dt, dr, ds: float, t0: float, epoch: float) -> Helmert:
         """Time-dependent Helmert (EPSG 1053/1056): each parameter p + rate * (epoch - t0), years."""
         k = float(epoch) - float(t0)
         return Helmert(
@@ -60,7 +60,7 @@ class Helmert:
             self.pivot,
         )
 
-    def with_convention(self, convention: str) -> "Helmert":
+    def with_convention(self, convention: str) -> Helmert:
         """The same transformation expressed in the other convention (rotations negated)."""
         if convention == self.convention:
             return self

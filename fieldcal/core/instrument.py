@@ -93,7 +93,7 @@ class InstrumentModel:
         states no sigma key (campaign.yaml files say ``model: Leica AT901``)."""
         return _from_mapping(mapping, where, None)
 
-    def overridden(self, mapping, where: str) -> "InstrumentModel":
+    def overridden(self, mapping, where: str) -> InstrumentModel:
         """This model with a station's override applied (a new ``model`` replaces it first)."""
         out = _from_mapping(mapping, where, self)
         if not out.stated:

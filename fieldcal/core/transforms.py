@@ -63,11 +63,11 @@ class Transform:
         object.__setattr__(self, "scale", float(self.scale))
 
     @classmethod
-    def identity(cls) -> "Transform":
+    def identity(cls) -> Transform:
         return cls(np.eye(3), np.zeros(3), 1.0)
 
     @classmethod
-    def from_matrix4(cls, M) -> "Transform":
+    def from_matrix4(cls, M) -> Transform:
         """From a 4x4 homogeneous matrix ``[[sR, t], [0, 0, 0, 1]]``."""
         M = np.asarray(M, dtype=float)
         if M.shape != (4, 4) or not np.all(np.isfinite(M)):
@@ -98,13 +98,13 @@ class Transform:
         arr = np.asarray(vectors, dtype=float)
         return (_as_points(arr) @ self.R.T).reshape(arr.shape)
 
-    def __matmul__(self, other: "Transform") -> "Transform":
+    def __matmul__(self, other: Transform) -> Transform:
         """``(self @ other)(p) == self(other(p))``."""
         if not isinstance(other, Transform):
             return NotImplemented
         return Transform(self.R @ other.R, self.scale * self.R @ other.t + self.t, self.scale * other.scale)
 
-    def inverse(self) -> "Transform":
+    def inverse(self) -> Transform:
         """Exact inverse: ``p_source = (1/s) R^T (p_target - t)``."""
         Rt = self.R.T
         return Transform(Rt, -(Rt @ self.t) / self.scale, 1.0 / self.scale)
@@ -122,7 +122,7 @@ class Transform:
         return seq, Rotation.from_matrix(self.R).as_euler(seq)
 
     @classmethod
-    def from_euler(cls, seq: str, angles_rad, t=(0.0, 0.0, 0.0), scale: float = 1.0) -> "Transform":
+    def from_euler(cls, seq: str, angles_rad, t=(0.0, 0.0, 0.0), scale: float = 1.0) -> Transform:
         from scipy.spatial.transform import (
             Rotation,  # lazy import: scipy only where Euler angles are shown
         )
@@ -139,7 +139,7 @@ class Transform:
         return {"rotation": self.R.tolist(), "translation": self.t.tolist(), "scale": self.scale}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Transform":
+    def from_dict(cls, d: dict) -> Transform:
         return cls(np.array(d["rotation"]), np.array(d["translation"]), float(d.get("scale", 1.0)))
 
 

@@ -90,7 +90,7 @@ def read_alignment_matrix(path: str) -> np.ndarray:
         if len(cells) != 4:
             raise FormatError(f"an alignment row has 4 numbers, found {len(cells)}", context=f"{tf.path}:{n}")
         out[r] = parse_column(cells, f"row {r + 1}",
-                              lambda i, n=n, line=line, sep=sep: "{}:{}:{}".format(tf.path, n, cell_at(line, sep, i)[0]),
+                              lambda i, n=n, line=line, sep=sep: f"{tf.path}:{n}:{cell_at(line, sep, i)[0]}",
                               decimal="thousands")
     if not np.allclose(out[3], [0, 0, 0, 1]):
         raise FormatError("the last row of an alignment matrix must be 0 0 0 1", context=f"{tf.path}:{rows[3][0]}")

@@ -53,7 +53,7 @@ class ImportOptions:
     default_units: str | None = None  # used for plain point tables when nothing is stated
     profile: str = ""
 
-    def merged(self, **flags) -> "ImportOptions":
+    def merged(self, **flags) -> ImportOptions:
         """These options with every flag that is not None replacing the profile's value."""
         return replace(self, **{k: v for k, v in flags.items() if v is not None})
 

@@ -29,7 +29,7 @@ class StepOutcome:
                 "outcome": self.outcome, "message": self.message, "when": self.created_at}
 
     @classmethod
-    def of(cls, procedure: str, step: dict, latest=None, *, pending: str = "", spec: bool = False) -> "StepOutcome":
+    def of(cls, procedure: str, step: dict, latest=None, *, pending: str = "", spec: bool = False) -> StepOutcome:
         """A recipe step with its latest stored run (a store StepRun), or pending when none."""
         extra = {"spec": step} if spec else {}
         if latest is None:

@@ -11,7 +11,14 @@ from __future__ import annotations
 
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import kinds
-from fieldcal.procedure.load import LoadedRecipe, check_semantics, load_recipe, parameter_values, resolve_path, resolved_steps
+from fieldcal.procedure.load import (
+    LoadedRecipe,
+    check_semantics,
+    load_recipe,
+    parameter_values,
+    resolve_path,
+    resolved_steps,
+)
 
 SHARED = ("origin", "direction_points", "outer_ers", "inner_ers", "check_points")
 

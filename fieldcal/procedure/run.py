@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from fieldcal import __version__
-from fieldcal.core.tolerance import is_failure, worst
+from fieldcal.core.tolerance import is_failure
 from fieldcal.errors import FieldcalError, InputError
 from fieldcal.procedure import kinds
 from fieldcal.procedure.decisions import RunStopped, _accept, _decision, _exclude, _remeasure, _with_exclusions

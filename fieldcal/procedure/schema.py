@@ -12,8 +12,8 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import Field
 
 from fieldcal.procedure import kinds
-from fieldcal.procedure.kinds._base import Names, Strict as _Strict
-
+from fieldcal.procedure.kinds._base import Names
+from fieldcal.procedure.kinds._base import Strict as _Strict
 
 ParamType = Literal["points", "number", "length", "integer", "vector3", "choices"]
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fieldcal.core.instrument import InstrumentModel, SHIPPED_MODELS
+from fieldcal.core.instrument import SHIPPED_MODELS, InstrumentModel
 from fieldcal.core.network import LEVEL_OBSERVED, LEVELLED, SIX_DOF, Datum, Distances, Network, Shots, StationSpec
 from fieldcal.core.network.model import exp_so3, hvd_jacobian, rot_z, to_hvd
 from fieldcal.core.uncertainty import from_spherical

@@ -15,7 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 from fieldcal.errors import StoreError
@@ -40,7 +40,7 @@ def utc_now(whole_seconds: bool = False) -> str:
     """The one clock: UTC time as ISO-8601 with a 'Z', with microseconds
     (2024-05-01T12:00:00.123456Z: the store, the audit trail) or in whole seconds
     (2024-05-01T12:00:00Z: signatures and keys)."""
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     return now.strftime("%Y-%m-%dT%H:%M:%SZ" if whole_seconds else "%Y-%m-%dT%H:%M:%S.%fZ")
 
 

@@ -93,7 +93,7 @@ class State:
     scale: np.ndarray
     specs: list = field(repr=False, default_factory=list)
 
-    def copy(self) -> "State":
+    def copy(self) -> State:
         return State(self.points.copy(), self.c.copy(), self.R.copy(), self.theta.copy(), self.R_lev.copy(),
                      self.scale.copy(), self.specs)
 

@@ -49,7 +49,7 @@ class Distances:
         return len(self.i)
 
     @classmethod
-    def empty(cls) -> "Distances":
+    def empty(cls) -> Distances:
         z = np.zeros(0)
         return cls(z.astype(int), z.astype(int), z, z, [])
 

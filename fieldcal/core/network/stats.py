@@ -19,8 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from fieldcal.core.network import distributions as dist
 
+from fieldcal.core.network import distributions as dist
 from fieldcal.core.network.normal import Block, Covariance, hat_blocks, influence
 
 K95_3D = float(np.sqrt(dist.chi2_isf(0.05, 3)))     # sqrt of the 95 % quantile of chi2(3)

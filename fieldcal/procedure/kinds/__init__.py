@@ -73,7 +73,7 @@ class Kind:
         return out
 
     @classmethod
-    def of(cls, module: ModuleType) -> "Kind":
+    def of(cls, module: ModuleType) -> Kind:
         name = module.KIND
         model = module.Step
         tag = get_args(model.model_fields["kind"].annotation)

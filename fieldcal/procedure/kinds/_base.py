@@ -45,7 +45,7 @@ class Publish:
         return {"field": self.field, "points": self.points, "provenance": self.provenance}
 
     @classmethod
-    def from_json(cls, d: dict) -> "Publish":
+    def from_json(cls, d: dict) -> Publish:
         return cls(d["field"], d["points"], d["provenance"])
 
 

@@ -10,7 +10,18 @@ from pydantic import Field
 from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.procedure.kinds._base import (
-    ALL_DOF, Names, Num, StepModel, StepOutput, as_float, dof_of, excluded, fit_summary, rounds_of, tol_mm, worst,
+    ALL_DOF,
+    Names,
+    Num,
+    StepModel,
+    StepOutput,
+    as_float,
+    dof_of,
+    excluded,
+    fit_summary,
+    rounds_of,
+    tol_mm,
+    worst,
     xyz,
 )
 

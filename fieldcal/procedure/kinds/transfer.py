@@ -10,8 +10,20 @@ from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import (
-    ALL_DOF, Names, Num, StepModel, StepOutput, dof_of, excluded, fit_rule, fit_summary, ill_conditioned, rounds_of,
-    tol_mm, worst, xyz,
+    ALL_DOF,
+    Names,
+    Num,
+    StepModel,
+    StepOutput,
+    dof_of,
+    excluded,
+    fit_rule,
+    fit_summary,
+    ill_conditioned,
+    rounds_of,
+    tol_mm,
+    worst,
+    xyz,
 )
 
 KIND = "transfer"

@@ -28,16 +28,16 @@ def crlf(text: str) -> bytes:
 
 # SpatialAnalyzer, comma + two spaces, Collection/Group/Point, names with spaces, hyphen, '*'
 put("sa_cartesian.txt", (
-    "// SpatialAnalyzer SA 2022.2.0624.7 ( x64 )  \n"
-    "// Points Relative to Coordinate Frame 'Frames::Station 1 (instrument)'\n"
-    "// AXES = CARTESIAN: X,  Y,  Z (mm)\n"
-    "// Collection,  Group,  Point,  X,  Y,  Z\n\n"
-    "BAY 2,  ERS round 1,  ERS1,  -1200.500000,  300.250000,  -45.125000\n"
-    "BAY 2,  ERS round 1,  ERS 2 - upper,  1500.000000,  -2200.750000,  12.000000\n"
-    "BAY 2,  ERS round 1,  ERS3*,  0.125000,  4100.000000,  -1300.000000\n"
-    "BAY 2,  ERS round 2,  ERS1,  -1200.510000,  300.240000,  -45.130000\n"
-    "BAY 2,  ERS round 2,  ERS 2 - upper,  1500.010000,  -2200.760000,  12.010000\n"
-).encode(), {"options": {}, "format": "sa", "units": "mm", "frame": "Frames::Station 1 (instrument)",
+    b"// SpatialAnalyzer SA 2022.2.0624.7 ( x64 )  \n"
+    b"// Points Relative to Coordinate Frame 'Frames::Station 1 (instrument)'\n"
+    b"// AXES = CARTESIAN: X,  Y,  Z (mm)\n"
+    b"// Collection,  Group,  Point,  X,  Y,  Z\n\n"
+    b"BAY 2,  ERS round 1,  ERS1,  -1200.500000,  300.250000,  -45.125000\n"
+    b"BAY 2,  ERS round 1,  ERS 2 - upper,  1500.000000,  -2200.750000,  12.000000\n"
+    b"BAY 2,  ERS round 1,  ERS3*,  0.125000,  4100.000000,  -1300.000000\n"
+    b"BAY 2,  ERS round 2,  ERS1,  -1200.510000,  300.240000,  -45.130000\n"
+    b"BAY 2,  ERS round 2,  ERS 2 - upper,  1500.010000,  -2200.760000,  12.010000\n"
+), {"options": {}, "format": "sa", "units": "mm", "frame": "Frames::Station 1 (instrument)",
             "observations": [
                 ["Frames::Station 1 (instrument)", 1, "ERS1", -1200.5, 300.25, -45.125],
                 ["Frames::Station 1 (instrument)", 1, "ERS 2 - upper", 1500.0, -2200.75, 12.0],
@@ -110,8 +110,8 @@ put("xyz_point.xyz", crlf("P1;-201.357;-2960.481;88.120;;;;\nP2;1144.902;-2519.3
                       ["xyz_point", 1, "P2", 1144.902, -2519.3, 76.405]]})
 
 # Generic CSV: Point,X,Y,Z header with units, extra columns, comments, blank lines, CR only
-put("csv_header_m.csv", ("# exported by site tool\r\rPoint,X (m),Y (m),Z (m),Temp,Comment\r"
-                         "% another comment\rT1,1.5,-2.25,0.001,20.1,first\r ;comment\rT2, 3 , 4 ,5,20.2,\r").encode(),
+put("csv_header_m.csv", (b"# exported by site tool\r\rPoint,X (m),Y (m),Z (m),Temp,Comment\r"
+                         b"% another comment\rT1,1.5,-2.25,0.001,20.1,first\r ;comment\rT2, 3 , 4 ,5,20.2,\r"),
     {"options": {}, "format": "csv", "units": "m",
      "observations": [["csv_header_m", 1, "T1", 1500.0, -2250.0, 1.0], ["csv_header_m", 1, "T2", 3000.0, 4000.0, 5000.0]]})
 
