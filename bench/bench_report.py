@@ -102,7 +102,7 @@ def main() -> None:
         for name, folder, target in (("demo", demo, 0.5), ("obs_10000", big, 5.0)):
             xlsx = tmp / f"{name}.xlsx"
             render_to(folder, xlsx)  # warm imports
-            rep = best(lambda: render_to(folder, xlsx), args.repeat)
+            rep = best(lambda folder=folder, xlsx=xlsx: render_to(folder, xlsx), args.repeat)
             t = time.perf_counter()
             subprocess.run([str(exe), "report", str(folder), "-o", str(tmp / f"{name}-cli.xlsx")],
                            check=True, capture_output=True, env=dict(os.environ, NO_COLOR="1"))

@@ -86,7 +86,8 @@ def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(),
         raise GeometryError(
             f"{len(common)} point name(s) in common between {measured_path} and {nominals_path}"
             f" ({', '.join(common) or 'none'}): a best fit needs at least 3",
-            hint=f"names only in measured: {', '.join(only_meas) or '-'}; only in nominals: {', '.join(only_nom) or '-'}",
+            hint=f"names only in measured: {', '.join(only_meas) or '-'}; "
+                 f"only in nominals: {', '.join(only_nom) or '-'}",
         )
     result = fit(
         common,

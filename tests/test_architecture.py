@@ -86,7 +86,8 @@ def violations(graph: dict[str, list[tuple[str, int]]]) -> list[str]:
                 if not internal and top not in STDLIB | {"numpy", "scipy"}:
                     refuse(mod, line, target, "core imports only numpy, scipy and the standard library")
             if pkg == "fieldcal.store":
-                if internal and target != "fieldcal" and package_of(target) not in ("fieldcal.store", "fieldcal.errors"):
+                allowed = ("fieldcal", "fieldcal.store", "fieldcal.errors")
+                if internal and target != "fieldcal" and package_of(target) not in allowed:
                     refuse(mod, line, target, "store imports only fieldcal.errors and the version")
                 if not internal and top not in STDLIB:
                     refuse(mod, line, target, "store imports only the standard library")

@@ -28,8 +28,8 @@ def test_noise_free_campaign_recovers_truth_exactly(tmp_path, capsys):
     for field in ("inner/multipoint", "inner/two-point-level", "inner/two-station"):
         for n, p in INNER.items():
             assert np.abs(np.array(out["fields"][field][n]) - p).max() < 5e-6, (field, n)  # exports carry 1e-6 mm
-    for m, pts in out["consistency"].items():
-        for p, v in pts.items():
+    for pts in out["consistency"].values():
+        for v in pts.values():
             assert max(map(abs, v["mean_diff"])) < 5e-6 and max(v["max_diff"]) < 5e-6
 
 

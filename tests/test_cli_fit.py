@@ -11,7 +11,8 @@ NOMINAL = {"ERS1": (2021.43, -1560.37, 3483.62), "ERS2": (1771.01, 1498.50, 3498
 
 
 def write(path, rows, header=None):
-    lines = ([header] if header else []) + [f"{n},{float(x)!r},{float(y)!r},{float(z)!r}" for n, (x, y, z) in rows.items()]
+    body = [f"{n},{float(x)!r},{float(y)!r},{float(z)!r}" for n, (x, y, z) in rows.items()]
+    lines = ([header] if header else []) + body
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return str(path)
 

@@ -187,7 +187,7 @@ def test_layout_compare_json(run):
                        "--mc", 5000, "--seed", 4, "--json")
     assert rc == 0, err
     doc = json.loads(out)
-    names = [l["name"] for l in doc["layouts"]]
+    names = [lay["name"] for lay in doc["layouts"]]
     assert names == ["tri-rectangular", "general"]
     tri = doc["layouts"][0]
     assert tri["designed"]["y3"] == pytest.approx(3700) and tri["designed"]["z4"] == pytest.approx(3000)

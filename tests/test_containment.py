@@ -8,7 +8,8 @@ CUBE = np.array([[x, y, z] for x in (0, 1000) for y in (0, 1000) for z in (0, 10
 
 
 def test_inside_and_outside_distances_in_3d():
-    res = check([f"E{i}" for i in range(8)], CUBE, ["in", "face", "edge"], [[500, 500, 500], [1200, 500, 500], [1300, 1400, 500]])
+    targets = [[500, 500, 500], [1200, 500, 500], [1300, 1400, 500]]
+    res = check([f"E{i}" for i in range(8)], CUBE, ["in", "face", "edge"], targets)
     got = {c.point: c for c in res}
     assert got["in"].inside and got["in"].outside_mm == 0.0
     assert not got["face"].inside and got["face"].outside_mm == pytest.approx(200.0, abs=1e-3)

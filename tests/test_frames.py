@@ -17,7 +17,8 @@ def test_frame_recovers_assembly_frame(seed):
     tb1_a = m + [-2500.0, 0.0, rng.uniform(-50, 50)]
     tb2_a = 2 * m - tb1_a  # M is the midpoint
     tb2_a[2] = 2 * m[2] - tb1_a[2]
-    T_station_from_assembly = Transform.from_euler("ZXY", [rng.uniform(-3, 3), 0.003, -0.002], rng.uniform(-9000, 9000, 3))
+    t_mm = rng.uniform(-9000, 9000, 3)
+    T_station_from_assembly = Transform.from_euler("ZXY", [rng.uniform(-3, 3), 0.003, -0.002], t_mm)
     up_station = T_station_from_assembly.apply_vectors([0, 0, 1.0])
     tb1 = T_station_from_assembly.apply(tb1_a)
     tb2 = T_station_from_assembly.apply(tb2_a)

@@ -126,7 +126,8 @@ def test_units_are_asked_once_per_station(camp):
         entries = st.audit_entries()
         acts = [(e.action, e.detail.get("answer")) for e in entries if e.action in ("guide_answer", "import")]
         # every answer is in the trail before what it caused (the import)
-        assert acts.index(("guide_answer", "r1.csv")) < acts.index(("guide_answer", "mm")) < acts.index(("import", None))
+        order = [acts.index(a) for a in (("guide_answer", "r1.csv"), ("guide_answer", "mm"), ("import", None))]
+        assert order == sorted(order)
 
 
 def test_rounds_fill_in_order_and_the_completing_import_is_shown(camp, tmp_path):

@@ -37,7 +37,8 @@ def test_published_cases(conv, exact, t, r, s, inp, out, tol):
 def test_exact_matrix_differs_from_small_angle_on_kms_case():
     # PROJ KMStrans2: the small-angle matrix is ~2e-5 m off (the oracle's negative test)
     t, r, s = [-81.0703, -89.3603, -115.7526], np.array([-0.48488, -0.02436, -0.41321]) * ARCSEC, -0.540645e-6
-    inp, out = [3494994.3012, 1056601.9725, 5212382.1666], np.array([3494909.84026368, 1056506.78938633, 5212265.66699761])
+    inp = [3494994.3012, 1056601.9725, 5212382.1666]
+    out = np.array([3494909.84026368, 1056506.78938633, 5212265.66699761])
     assert np.linalg.norm(Helmert(t, r, s, "cf", False).apply(inp) - out) > 1e-5
     assert np.linalg.norm(Helmert(t, r, s, "cf", True).apply(inp) - out) < 1e-7
 
@@ -63,7 +64,8 @@ def test_time_dependent_cases():
     assert np.linalg.norm(h.apply(inp) - [3370658.18087, 711877.4275, 5349787.12648]) < 1e-4
     # EPSG 1053 example (ITRF2008 -> GDA94): the published output is itself 12/9/3 mm off;
     # compare with the straightforward evaluation the oracle records.
-    base = Helmert([-0.08468, -0.01942, 0.03201], np.array([0.0004254, -0.0022578, -0.0024015]) * ARCSEC, 0.00971e-6, "pv")
+    rot = np.array([0.0004254, -0.0022578, -0.0024015]) * ARCSEC
+    base = Helmert([-0.08468, -0.01942, 0.03201], rot, 0.00971e-6, "pv")
     h = base.at_epoch([0.00142, 0.00134, 0.0009], np.array([-0.0015461, -0.001182, -0.0011551]) * ARCSEC,
                       0.000109e-6, t0=1994.0, epoch=2013.9)
     out = h.apply([-3789470.702, 4841770.411, -1690893.95])
@@ -71,7 +73,8 @@ def test_time_dependent_cases():
     # GDA2020 Technical Manual: ITRF2014@2018 -> GDA2020, exact, rotation rates only
     base = Helmert([0, 0, 0], [0, 0, 0], 0.0, "cf", True)
     h = base.at_epoch([0, 0, 0], np.array([0.00150379, 0.00118346, 0.00120716]) * ARCSEC, 0.0, t0=2020.0, epoch=2018.0)
-    assert np.linalg.norm(h.apply([-4052052.6588, 4212835.9938, -2545104.6946]) - [-4052052.7373, 4212835.9835, -2545104.5867]) < 4e-5
+    got = h.apply([-4052052.6588, 4212835.9938, -2545104.6946])
+    assert np.linalg.norm(got - [-4052052.7373, 4212835.9835, -2545104.5867]) < 4e-5
 
 
 @pytest.mark.parametrize("conv", ["pv", "cf"])

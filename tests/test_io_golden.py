@@ -51,7 +51,7 @@ def test_golden(path):
         np.testing.assert_allclose(result.sigma, expected["sigma"], rtol=1e-12)
     assert result.files[0].raw == path.read_bytes()
     for o in result.observations:
-        for name, prov in o.values:
+        for _name, prov in o.values:
             assert prov.sha256 == result.sha256 and prov.line == o.source.line and prov.text
 
 

@@ -19,7 +19,8 @@ def shipped_files(kind):
 def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".hypothesis", ".pytest_cache", "build", "dist"))
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info",
+                                                             ".hypothesis", ".pytest_cache", "build", "dist"))
     wheels = tmp / "wheels"
     res = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(wheels), str(src)],
                          capture_output=True, text=True, timeout=600)
@@ -29,7 +30,8 @@ def installed(tmp_path_factory):
         pytest.fail(res.stderr)
     (wheel,) = wheels.glob("fieldcal-*.whl")
     target = tmp / "site"
-    res = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), str(wheel)],
+    res = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
+                          str(wheel)],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     return target
@@ -44,7 +46,8 @@ def test_wheel_carries_procedures_and_templates(installed, tmp_path):
         "    print(k, d, sorted(p.relative_to(d).as_posix() for p in d.rglob('*') if p.is_file()))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(installed))
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=60)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, env=env,
+                         timeout=60)
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert lines[0].startswith(str(installed))  # the installed copy, not the source tree
@@ -52,5 +55,6 @@ def test_wheel_carries_procedures_and_templates(installed, tmp_path):
         name, folder, listing = line.split(" ", 2)
         assert folder.startswith(str(installed)) and "_data" in folder
         assert eval(listing) == shipped_files(kind)
-    res = subprocess.run([sys.executable, "-m", "fieldcal", "--version"], capture_output=True, text=True, cwd=tmp_path, env=env, timeout=60)
+    res = subprocess.run([sys.executable, "-m", "fieldcal", "--version"], capture_output=True, text=True, cwd=tmp_path,
+                         env=env, timeout=60)
     assert res.returncode == 0 and res.stdout.startswith("fieldcal ")

@@ -32,7 +32,8 @@ def line_of(text, needle):
 
 
 def test_unknown_key_names_line_and_step(tmp_path, capsys):
-    text = GOOD.replace("    points: [$direction_points, $outer_ers]\n", "    points: [$direction_points, $outer_ers]\n    colour: red\n")
+    text = GOOD.replace("    points: [$direction_points, $outer_ers]\n",
+                        "    points: [$direction_points, $outer_ers]\n    colour: red\n")
     rc, err = validate(write(tmp_path, text), capsys)
     assert rc == 2
     assert f"r.yaml:{line_of(text, 'colour: red')}: step 'measure-out': colour: unknown key" in err

@@ -149,7 +149,7 @@ class StoreMachine(RuleBasedStateMachine):
     @invariant()
     def current_fields(self):
         want = {}
-        for fid, name, rid, pts in self.published:
+        for _fid, name, rid, pts in self.published:
             if not self.runs[rid]:
                 want[name] = pts
         got = {n: {p: [bits(v) for v in vs] for p, vs in pts.items()}

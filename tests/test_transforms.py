@@ -30,9 +30,9 @@ def test_inverse_and_compose_are_exact(seed):
     p = rng.uniform(-50000, 50000, (20, 3))
     assert np.allclose(A.inverse().apply(A.apply(p)), p, atol=1e-8)
     assert np.allclose((A @ B).apply(p), A.apply(B.apply(p)), atol=1e-8)
-    I = (A @ A.inverse()).matrix4()
-    assert np.allclose(I[:3, :3], np.eye(3), atol=1e-14)
-    assert np.allclose(I[:3, 3], 0.0, atol=1e-9)  # mm at 50 m: a few ulp of 5e4
+    ident = (A @ A.inverse()).matrix4()
+    assert np.allclose(ident[:3, :3], np.eye(3), atol=1e-14)
+    assert np.allclose(ident[:3, 3], 0.0, atol=1e-9)  # mm at 50 m: a few ulp of 5e4
 
 
 def test_matrix4_round_trip_and_scale():

@@ -17,11 +17,14 @@ def register(app: typer.Typer) -> None:
 def import_command(
     files: List[str] = typer.Argument(..., help="Export files; several files are rounds in the order given."),
     fmt: str = typer.Option("auto", "--format", help="auto|sa|faro|xyz|csv|xlsx|spherical."),
-    profile: Optional[str] = typer.Option(None, "--profile", help="Import profile: a preset (sa, faro, metrolog, csv, xlsx, spherical, vstars) or a YAML file."),
-    units: Optional[str] = typer.Option(None, "--units", help="Length unit of the file when it does not state one: mm|m|in."),
+    profile: Optional[str] = typer.Option(None, "--profile", help="Import profile: a preset (sa, faro, metrolog, "
+                                          "csv, xlsx, spherical, vstars) or a YAML file."),
+    units: Optional[str] = typer.Option(None, "--units",
+                                        help="Length unit of the file when it does not state one: mm|m|in."),
     angles: Optional[str] = typer.Option(None, "--angles", help="Angle unit of spherical readings: deg|gon|rad."),
     hz: Optional[str] = typer.Option(None, "--hz", help="Horizontal angle direction seen from above: ccw|cw."),
-    vertical: Optional[str] = typer.Option(None, "--vertical", help="Vertical angle: zenith (0 = up) or elevation (0 = level)."),
+    vertical: Optional[str] = typer.Option(None, "--vertical",
+                                           help="Vertical angle: zenith (0 = up) or elevation (0 = level)."),
     columns: Optional[str] = typer.Option(None, "--columns", help="Column map, e.g. name,x,y,z,skip,sx,sy,sz."),
     sheet: Optional[str] = typer.Option(None, "--sheet", help="Excel: read only this sheet."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),

@@ -84,7 +84,8 @@ def render_targets(out, note, side):
     for tgt, r in out.items():
         res = ", ".join(f"{k} {v:+.4f}" for k, v in r["residuals"].items())
         side_note = f"; mirror solution chosen by side {side}" if r["mirror_resolved_by_side"] else ""
-        con.print(f"{tgt}: dof {r['dof']}, s0 {_fmt(r['s0'], 3)}{side_note}; residuals (computed - observed, mm): {res}",
+        con.print(f"{tgt}: dof {r['dof']}, s0 {_fmt(r['s0'], 3)}{side_note}; "
+                  f"residuals (computed - observed, mm): {res}",
                   markup=False)
 
 

@@ -107,7 +107,8 @@ def show_command(
         out.print(Panel(f"{s.instruction.strip()}\n\nmust see: {', '.join(sees)}\nlevel: {s.level}",
                         title=f"station {k}: {s.title}", expand=False))
     for i, s in enumerate(steps, start=1):
-        detail = {k: v for k, v in s.items() if k not in ("id", "kind", "title", "instruction") and v not in (None, [], "")}
+        detail = {k: v for k, v in s.items()
+                  if k not in ("id", "kind", "title", "instruction") and v not in (None, [], "")}
         body = (s["instruction"].strip() + "\n" if s.get("instruction") else "") + \
             "\n".join(f"{k}: {', '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in detail.items())
         out.print(Panel(body, title=f"{i}. {s['title']}  ({s['kind']} · {s['id']})", expand=False))

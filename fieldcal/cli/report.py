@@ -50,7 +50,8 @@ def report_command(
     meaning: Optional[str] = typer.Option(None, "--meaning", help="prepared, reviewed or approved (with --sign)."),
     supersedes: Optional[str] = typer.Option(None, "--supersedes", help="Report id this amended report replaces."),
     reason: Optional[str] = typer.Option(None, "--reason", help="Why (required with --supersedes)."),
-    key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys (default: the user's config folder)."),
+    key_dir: Optional[str] = typer.Option(None, "--key-dir",
+                                          help="Folder of the keys (default: the user's config folder)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Write the campaign's report as an .xlsx rendered from the store: summary and decision

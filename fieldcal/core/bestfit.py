@@ -195,7 +195,8 @@ def _locked_fit(a, b, w, free, initial: Transform, start: Transform):
 
     best = None
     for x0 in (p0_start[mask], p0_init[mask]):
-        sol = least_squares(resid, x0, method="lm" if mask.sum() <= 3 * len(a) else "trf", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+        sol = least_squares(resid, x0, method="lm" if mask.sum() <= 3 * len(a) else "trf", xtol=1e-15, ftol=1e-15,
+                            gtol=1e-15)
         if best is None or sol.cost < best.cost:
             best = sol
     p = unpack(best.x)

@@ -115,7 +115,8 @@ def estimate(source, target, convention: str = "pv", exact: bool = False, iterat
             h = 1e-7
             dp = np.zeros(3)
             dp[k] = h
-            dR = (rotation_matrix(p[3:6] + dp, convention, exact) - rotation_matrix(p[3:6] - dp, convention, exact)) / (2 * h)
+            r_plus = rotation_matrix(p[3:6] + dp, convention, exact)
+            dR = (r_plus - rotation_matrix(p[3:6] - dp, convention, exact)) / (2 * h)
             J[:, 3 + k] = ((1.0 + p[6]) * A @ dR.T).ravel()
         J[:, 6] = (A @ R.T).ravel()
         step, *_ = np.linalg.lstsq(J, res, rcond=None)

@@ -216,6 +216,6 @@ def verdicts(studies) -> list[Verdict]:
 def compare(layouts, sigma_d: float, *, experiments: int = 3, calibrations: int = 10,
             mc_n: int = 200_000, rng: np.random.Generator):
     """The paper's comparison for several layouts: (studies, verdicts)."""
-    studies = [study(l, sigma_d, experiments=experiments, calibrations=calibrations, mc_n=mc_n, rng=rng)
-               for l in layouts]
+    studies = [study(lay, sigma_d, experiments=experiments, calibrations=calibrations, mc_n=mc_n, rng=rng)
+               for lay in layouts]
     return studies, verdicts(studies)

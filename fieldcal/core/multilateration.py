@@ -134,7 +134,7 @@ def locate(stations, distances, sigma, *, station_covariance=None, side=None, x0
     w = 1.0 / sig**2
     it = 0
     if n > 3:
-        for it in range(1, max_iter + 1):
+        for it in range(1, max_iter + 1):  # noqa: B007 - the iteration count is reported after the loop
             diff = x - st
             dist = np.linalg.norm(diff, axis=1)
             a = diff / dist[:, None]

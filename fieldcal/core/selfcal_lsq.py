@@ -57,7 +57,7 @@ def gauss_newton(x0: np.ndarray, obs, *, max_iter: int = 50):
     scale = max(float(np.max(obs.d)), 1.0)
     dist, a = design_matrix(x, obs.i, obs.j)
     cost = float(np.sum(w * (obs.d - dist) ** 2))
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 - the iteration count is reported after the loop
         af = a[:, free]
         normal = af.T @ (w[:, None] * af)
         ev = np.linalg.eigvalsh(normal)

@@ -167,7 +167,8 @@ class GuidedOperator(MeasureActions):
             default = self._next_export(ctx, station, k, rounds)
             try:
                 notes = self._ask(f"Round {k}: export file, NAME X Y Z, undo",
-                                  lambda t: self._act(ctx, step, state, t, tol), default=default, watch=True,
+                                  lambda t, state=state: self._act(ctx, step, state, t, tol), default=default,
+                                  watch=True,
                                   completer=path_completer(("undo", "status", "quit", "help"), self.campaign.folder),
                                   help=MEASURE_HELP)
             except WatchEvent as ev:
@@ -217,7 +218,8 @@ class GuidedOperator(MeasureActions):
                     raise InputError(f"no such file: {t}")
                 read_distances(str(export_path(self.campaign.folder, t)))
                 return t
-            rel = self._ask("Distance table", parse, default=default, completer=path_completer((), self.campaign.folder))
+            rel = self._ask("Distance table", parse, default=default,
+                            completer=path_completer((), self.campaign.folder))
             self.store.meta_set(key, rel, actor=self.actor)
         path = export_path(self.campaign.folder, rel)
         sha = self.store.add_raw_file(path.name, path.read_bytes(), actor=self.actor)

@@ -79,7 +79,9 @@ def _step_error(exc: ValidationError, name: str, lines: dict, data: dict) -> Rec
     what = ""
     if len(loc) >= 2 and loc[0] == "steps" and isinstance(loc[1], int):
         steps = data.get("steps") or []
-        sid = steps[loc[1]].get("id", f"#{loc[1] + 1}") if loc[1] < len(steps) and isinstance(steps[loc[1]], dict) else f"#{loc[1] + 1}"
+        sid = f"#{loc[1] + 1}"
+        if loc[1] < len(steps) and isinstance(steps[loc[1]], dict):
+            sid = steps[loc[1]].get("id", sid)
         what = f"step '{sid}': "
         # drop ('steps', i, <kind tag>) from the key shown
         err = exc.errors()[0]
@@ -266,7 +268,8 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
         where = loaded.where(i, "id")
         check_resolved_types(loaded, i, rec.steps[i], step)
         if sid in seen:
-            raise RecipeError(f"step '{sid}': id: duplicate id (first on line {loaded.step_line(seen[sid])})", context=where)
+            raise RecipeError(f"step '{sid}': id: duplicate id (first on line {loaded.step_line(seen[sid])})",
+                              context=where)
         if "station" in step and step["station"] not in rec.stations:
             raise RecipeError(
                 f"step '{sid}': station: {step['station']!r} is not a station of this recipe"
@@ -285,7 +288,8 @@ def check_semantics(loaded: LoadedRecipe, params: dict | None = None) -> None:
                         context=loaded.where(i, key),
                     )
                 if ref not in seen:
-                    raise RecipeError(f"step '{sid}': {key}: no step '{ref}' before this one", context=loaded.where(i, key))
+                    raise RecipeError(f"step '{sid}': {key}: no step '{ref}' before this one",
+                                      context=loaded.where(i, key))
                 ref_kind = steps[seen[ref]]["kind"]
                 if ref_kind not in ref_kinds:
                     raise RecipeError(

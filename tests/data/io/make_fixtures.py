@@ -88,7 +88,8 @@ put("sa_noheader_mm.txt", b"HULL,  outer,  ERS1,  1.5,  2.5,  3.5\nHULL,  outer,
      "observations": [["sa_noheader_mm", 1, "ERS1", 1.5, 2.5, 3.5], ["sa_noheader_mm", 1, "ERS2", 4.5, 5.5, 6.5]]})
 
 # FARO CAM2: BOM, TAB, CRLF, padded cells, thousands separators, blank i j k, two stations
-hdr = "Enabled\tFeature\tID\tx       \ty         \tz         \ti\tj\tk\tDev From Fit\tDevice Position  \tProbe\tDevice Name"
+hdr = ("Enabled\tFeature\tID\tx       \ty         \tz         \ti\tj\tk\tDev From Fit\tDevice Position  "
+       "\tProbe\tDevice Name")
 rows = [("F1", "1 ", "612.3307", "1,987.0412", "-2,305.6621", "Device Position 1"),
         ("F1", "2 ", "-1,000.0000", "0.5000", "12,345.6789", "Device Position 1"),
         ("F1", "1 ", "612.3400", "1,987.0500", "-2,305.6700", "Device Position 2")]
@@ -113,10 +114,12 @@ put("xyz_point.xyz", crlf("P1;-201.357;-2960.481;88.120;;;;\nP2;1144.902;-2519.3
 put("csv_header_m.csv", (b"# exported by site tool\r\rPoint,X (m),Y (m),Z (m),Temp,Comment\r"
                          b"% another comment\rT1,1.5,-2.25,0.001,20.1,first\r ;comment\rT2, 3 , 4 ,5,20.2,\r"),
     {"options": {}, "format": "csv", "units": "m",
-     "observations": [["csv_header_m", 1, "T1", 1500.0, -2250.0, 1.0], ["csv_header_m", 1, "T2", 3000.0, 4000.0, 5000.0]]})
+     "observations": [["csv_header_m", 1, "T1", 1500.0, -2250.0, 1.0],
+                      ["csv_header_m", 1, "T2", 3000.0, 4000.0, 5000.0]]})
 
 # TSV with sigma columns -> per-point uncertainties
-put("tsv_sigma.tsv", b"name\tx\ty\tz\tsigma_x\tsigma_y\tsigma_z\nA\t1\t2\t3\t0.01\t0.02\t0.03\nB\t4\t5\t6\t0.04\t0.05\t0.06\n",
+put("tsv_sigma.tsv",
+    b"name\tx\ty\tz\tsigma_x\tsigma_y\tsigma_z\nA\t1\t2\t3\t0.01\t0.02\t0.03\nB\t4\t5\t6\t0.04\t0.05\t0.06\n",
     {"options": {"units": "mm"}, "format": "csv", "units": "mm",
      "observations": [["tsv_sigma", 1, "A", 1, 2, 3], ["tsv_sigma", 1, "B", 4, 5, 6]],
      "sigma": [[0.01, 0.02, 0.03], [0.04, 0.05, 0.06]]})
@@ -130,7 +133,8 @@ put("csv_columnmap.csv", b"1,ERS1,10.5,20.5,30.5\n2,ERS2,11.5,21.5,31.5\n",
 # Names that look like formulas stay text; repeated names are rounds in file order
 put("csv_rounds_formula_names.csv", b"name,x,y,z\n=SUM(A1),1,2,3\n+1,4,5,6\n-2,7,8,9\n@x,1,1,1\n=SUM(A1),1.1,2.1,3.1\n",
     {"options": {"units": "mm"}, "format": "csv", "units": "mm",
-     "observations": [["csv_rounds_formula_names", 1, "=SUM(A1)", 1, 2, 3], ["csv_rounds_formula_names", 1, "+1", 4, 5, 6],
+     "observations": [["csv_rounds_formula_names", 1, "=SUM(A1)", 1, 2, 3],
+                      ["csv_rounds_formula_names", 1, "+1", 4, 5, 6],
                       ["csv_rounds_formula_names", 1, "-2", 7, 8, 9], ["csv_rounds_formula_names", 1, "@x", 1, 1, 1],
                       ["csv_rounds_formula_names", 2, "=SUM(A1)", 1.1, 2.1, 3.1]]})
 
@@ -164,19 +168,23 @@ put("spherical_gon_el_cw.txt", ("name Hz El D\n" + "".join(
      "observations": [["spherical_gon_el_cw", 1, n] + sph_xyz(h, v - 60, d, math.pi / 200, cw=True, elevation=True)
                       for n, h, v, d in readings]})
 put("spherical_no_angles.csv", b"name,Hz,V,D\nR1,10,80,5000\n",
-    {"options": {"units": "mm", "hz": "ccw"}, "error": "spherical_no_angles.csv: the angle unit of the spherical readings is not stated"})
+    {"options": {"units": "mm", "hz": "ccw"},
+     "error": "spherical_no_angles.csv: the angle unit of the spherical readings is not stated"})
 
 # Errors: exact one-line messages
 put("bad_cell.csv", b"name,x,y,z\nP1,1,2,3\nP2,4,1O.5,6\n",
     {"options": {"units": "mm"}, "error": "bad_cell.csv:3:3: expected a number for 'y', found '1O.5'"})
 put("bad_cell_semicolon.txt", b"P1;1;2;3\nP2;4;12,3.4;5\n",
-    {"options": {"units": "mm", "format": "csv"}, "error": "bad_cell_semicolon.txt:2:3: expected a number for 'y', found '12,3.4'"})
+    {"options": {"units": "mm", "format": "csv"},
+     "error": "bad_cell_semicolon.txt:2:3: expected a number for 'y', found '12,3.4'"})
 put("empty.csv", b"", {"options": {"units": "mm"}, "error": "empty.csv: no points in the file: it is empty"})
 put("only_comments.csv", b"# nothing\n\n// here\n", {"options": {"units": "mm", "format": "csv"},
                                                   "error": "only_comments.csv: no points in the file: no data rows"})
 put("missing_column.csv", b"name,x,y,z\nP1,1,2,3\nP2,4,5\n",
-    {"options": {"units": "mm"}, "error": "missing_column.csv:3: expected 4 columns (name, x, y, z), found 3: missing z"})
-put("no_units.csv", b"name,x,y,z\nP1,1,2,3\n", {"options": {}, "error": "no_units.csv: the file does not state its units"})
+    {"options": {"units": "mm"},
+     "error": "missing_column.csv:3: expected 4 columns (name, x, y, z), found 3: missing z"})
+put("no_units.csv", b"name,x,y,z\nP1,1,2,3\n",
+    {"options": {}, "error": "no_units.csv: the file does not state its units"})
 put("duplicate_in_round.csv", b"name,x,y,z,round\nP1,1,2,3,1\nP1,1,2,3,1\n",
     {"options": {"units": "mm"}, "error": "duplicate_in_round.csv:3: point 'P1' appears twice in round 1"})
 put("ambiguous.txt", b"A,  1.0,  2.0,  3.0\nB,  4.0,  5.0,  6.0\n",
