@@ -140,7 +140,8 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
             out.extend(map(str.strip, get(role)))
         for role, out in nums.items():
             col = index[role] + 1
-            where = (lambda i, nb=numbers, col=col: f"{tf.path}:{nb[i]}:{col}")
+            def where(i, nb=numbers, col=col):
+                return f"{tf.path}:{nb[i]}:{col}"
             out.append(parse_column(get(role), role, where, decimal="point" if role == "round" else decimal,
                                     optional=role in SIGMA_ROLES, plain=plain))
         line_parts.append(numbers)

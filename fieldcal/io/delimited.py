@@ -113,7 +113,7 @@ def csv_layout(tf: TextFile, opts: ImportOptions) -> tuple[Layout, str]:
     if not sample:
         raise FormatError("no points in the file: no data rows", context=tf.path,
                           hint="is the file empty or all comments?")
-    sep = SEPARATORS[opts.separator] if opts.separator else sniff_separator([l for _, l in sample])
+    sep = SEPARATORS[opts.separator] if opts.separator else sniff_separator([line for _, line in sample])
     first_no, first = sample[0]
     cells = split_cells(first, sep)
     head = None if opts.header == "no" else header_layout(cells)
@@ -125,7 +125,8 @@ def csv_layout(tf: TextFile, opts: ImportOptions) -> tuple[Layout, str]:
         return Layout(sep, opts.columns, start, "auto"), "column map"
     if head is not None:
         roles, lunit, aunit = head
-        return Layout(sep, roles, first_no + 1, "auto", lunit, aunit), f"header row {', '.join(r for r in roles if r != 'skip')}"
+        shown = ", ".join(r for r in roles if r != "skip")
+        return Layout(sep, roles, first_no + 1, "auto", lunit, aunit), f"header row {shown}"
     n = len(cells)
     roles = ("name", "x", "y", "z") + ("skip",) * (n - 4)
     return Layout(sep, roles, first_no, "auto"), f"no header, {n} columns read as name,x,y,z"

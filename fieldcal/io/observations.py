@@ -277,6 +277,7 @@ def build_result(fmt: str, units: str, reason: str, parts, warnings=(), frame: s
     return ImportResult(
         format=fmt, units=units, reason=reason, files=tuple(files), names=tuple(names),
         xyz=cat([t.xyz for t in tables], (0, 3)), sigma=sig, stations=tuple(stations),
-        rounds=cat(rounds, (0,)).astype(np.int64), lines=cat([np.asarray(t.lines) for t in tables], (0,)).astype(np.int64),
+        rounds=cat(rounds, (0,)).astype(np.int64),
+        lines=cat([np.asarray(t.lines) for t in tables], (0,)).astype(np.int64),
         file_index=cat([np.full(len(t.names), k) for k, t in enumerate(tables)], (0,)).astype(np.int64),
         warnings=tuple(warnings), frame=frame, tables=tuple(tables))

@@ -2,7 +2,8 @@
 
 Each format scores the head of the file: 3 for a vendor signature (a CAM2 header row, an SA
 ``//`` AXES header), 2 for a clear layout (``name;x;y;z;;;;`` rows, a ``name,x,y,z`` header,
-V-STARS rows), 1 for a layout it could read. The best score wins; a tie at the top stops the import and asks for --format.
+V-STARS rows), 1 for a layout it could read. The best score wins; a tie at the top stops the import and
+asks for --format.
 """
 
 from __future__ import annotations
