@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from fieldcal.cli._output import console
-from fieldcal.multilat import PROPAGATION_LABEL  # noqa: F401  (re-exported for the commands)
+from fieldcal.core.selfcal_run import PROPAGATION_LABEL
 
 
 def _fmt(v: float, digits: int = 4) -> str:

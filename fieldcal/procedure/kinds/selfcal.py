@@ -8,9 +8,9 @@ import numpy as np
 
 from fieldcal.core import layout as lay
 from fieldcal.core.selfcal import calibrate
+from fieldcal.core.selfcal_run import self_calibrate
 from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
-from fieldcal.multilat import self_calibrate
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
 
 KIND = "selfcal"
