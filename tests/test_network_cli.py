@@ -145,7 +145,7 @@ def _gama_obs(path):
     ns = {"g": "http://www.gnu.org/software/gama/gama-local"}
     root = ET.parse(path).getroot()
     obs = {}
-    for o in root.iter("{%s}obs" % ns["g"]):
+    for o in root.iter(f"{{{ns['g']}}}obs"):
         for e in o:
             obs[(o.get("from"), e.get("to"), e.tag.split("}")[1])] = (float(e.get("val")), float(e.get("stdev")))
     return root, obs
@@ -214,7 +214,8 @@ def test_every_datum_kind_reads_from_network_yaml(example, capsys, datum):
     assert rc == 0
     assert out["datum"]["kind"] == datum.split("-")[0]
     if datum == "fixed":
-        assert out["points"]["P01"]["xyz"] == free["points"]["P01"]["xyz"] and out["points"]["P01"]["sigma"] == [0, 0, 0]
+        assert out["points"]["P01"]["xyz"] == free["points"]["P01"]["xyz"]
+        assert out["points"]["P01"]["sigma"] == [0, 0, 0]
     if datum == "station":
         assert out["stations"]["ST2"]["position"] == [0.0, 0.0, 0.0] and out["sigma0"] == pytest.approx(free["sigma0"])
     if datum == "free-all":

@@ -83,7 +83,6 @@ class Transformed:
 
 def full_columns(net: Network, lay: Layout):
     """Station slots and S-side points in a column space that includes the held slots."""
-    m = len(net.stations)
     cols_full = lay.station_cols.copy()
     extra = lay.n_s
     for i, k in lay.held:

@@ -194,7 +194,7 @@ def hat_blocks(blk: Block, cov: Covariance) -> np.ndarray:
             Qps = -cov.Z[pi[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]]
             X = Jp @ Qps @ np.transpose(Js, (0, 2, 1))
             H += X + np.transpose(X, (0, 2, 1))
-    for a, (ca, Ja) in enumerate(S):
+    for ca, Ja in S:
         for cb, Jb in S:
             Qab = cov.Qss[ca[:, :, None], cb[:, None, :]]
             H += Ja @ Qab @ np.transpose(Jb, (0, 2, 1))
