@@ -31,14 +31,17 @@ def adjust_command(
 
     Example: fieldcal adjust templates/network/network.yaml --csv out
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.network.service import run_adjust
 
     out = run_adjust(network, alpha=alpha, snoop=not no_snoop, csv_dir=csv_dir)
     if as_json:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
         print_json(out.json)
     else:
+        # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import console
         from fieldcal.network.report import render
 
@@ -56,6 +59,7 @@ def export_gama_command(
 
     Example: fieldcal export gama templates/network/network.yaml -o net.xml
     """
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.network.gama import export_gama
 
     summary = export_gama(network, output)

@@ -25,9 +25,9 @@ from typing import Any, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fieldcal import yamlfile
 from fieldcal.campaign.manifest import StationData
 from fieldcal.errors import RecipeError
-from fieldcal import yamlfile
 
 
 class _Strict(BaseModel):

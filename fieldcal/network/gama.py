@@ -19,6 +19,8 @@ import numpy as np
 
 from fieldcal.core.network import LEVELLED, Options, adjust
 from fieldcal.errors import InputError
+from fieldcal.fileio import atomic_write
+from fieldcal.network.service import load_network
 
 GON = 200.0 / np.pi
 CC = GON * 1e4
@@ -91,9 +93,6 @@ def gama_xml(net, xyz_mm: np.ndarray, c_mm: np.ndarray, where: str = "") -> str:
 
 
 def export_gama(path: str, output: str) -> str:
-    from fieldcal.io.csvout import atomic_write
-    from fieldcal.network.service import load_network
-
     loaded = load_network(path)
     net = loaded.network
     gama_xml(net, np.zeros((len(net.point_names), 3)), np.zeros((len(net.stations), 3)), path)   # refuse early

@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import sys
 
 import numpy as np
 
@@ -17,6 +18,8 @@ from fieldcal.core.instrument import ARCSEC
 from fieldcal.core.network import LEVELLED
 from fieldcal.core.network.problem import rotation_defect
 from fieldcal.core.network.stats import K95_3D
+from fieldcal.fileio import atomic_write
+from fieldcal.io.csvout import safe_cell
 
 ANGLE_KINDS = ("hz", "v", "level_x", "level_y")
 
@@ -159,8 +162,6 @@ def to_json(res, loaded) -> dict:
 
 
 def _csv_text(header, rows) -> bytes:
-    from fieldcal.io.csvout import safe_cell
-
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
@@ -172,7 +173,6 @@ def _csv_text(header, rows) -> bytes:
 
 def write_csv(res, folder: str) -> list[str]:
     """points.csv, stations.csv, observations.csv in ``folder`` (created), atomically."""
-    from fieldcal.io.csvout import atomic_write
 
     os.makedirs(folder, exist_ok=True)
     pts = point_rows(res)
@@ -201,7 +201,6 @@ def write_csv(res, folder: str) -> list[str]:
 def render(out, top: int = 20, console=None) -> None:
     """Rich tables on ``console`` (default stdout); wide enough that nothing is cut when piped.
     The CLI passes its own console, which turns a closed pipe into a quiet exit 0."""
-    import sys
 
     from rich.console import Console
     from rich.table import Table

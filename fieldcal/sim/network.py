@@ -6,6 +6,7 @@ Stations stand on a grid in a hall at instrument height; every point is shot (Hz
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,7 +97,6 @@ def write_example(folder, seed: int = 4, n_stations: int = 4, n_points: int = 12
     ST1, ST2: spherical readings (name,hz,v,d; gon, ccw, zenith, metres); the others Cartesian
     station-frame tables (name,x,y,z in mm); one scale bar table (from,to,distance,sigma in mm).
     """
-    import os
 
     net, truth = simulate_network(n_stations, n_points, seed=seed, hall_mm=(16000.0, 8000.0, 3000.0), distances=2,
                                   sigma_dist_mm=0.005)

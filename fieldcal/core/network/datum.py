@@ -16,7 +16,7 @@ import numpy as np
 
 from fieldcal.core.bestfit import fit
 from fieldcal.core.network.blocks import Layout
-from fieldcal.core.network.model import LEVELLED, State
+from fieldcal.core.network.model import LEVELLED, State, skew
 from fieldcal.core.network.normal import Covariance, Factor
 from fieldcal.core.network.problem import Network, rotation_defect
 from fieldcal.errors import GeometryError, InputError
@@ -65,7 +65,6 @@ def _g_point(p: np.ndarray, rot: int) -> np.ndarray:
     G = np.zeros((n, 3, 3 + rot))
     G[:, :, :3] = np.eye(3)
     if rot == 3:
-        from fieldcal.core.network.model import skew
 
         G[:, :, 3:] = -skew(p)
     else:

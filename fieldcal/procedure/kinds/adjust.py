@@ -15,9 +15,13 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from fieldcal.core.instrument import ARCSEC
+from fieldcal.core.instrument import ARCSEC, InstrumentModel
+from fieldcal.core.network import Datum, Options, adjust
+from fieldcal.core.network.assemble import network_of, shot_covariance, station_spec
 from fieldcal.errors import InputError
+from fieldcal.network.report import outlier_rows, point_rows, station_rows
 from fieldcal.procedure.kinds._base import Names, Num, Publish, StepModel, StepOutput, as_float
+from fieldcal.procedure.uncertainty import from_point_covariances
 
 KIND = "adjust"
 REFS = {"measure": ("measure",), "levels": ("level",)}
@@ -73,8 +77,6 @@ def rule(spec: dict, result: dict) -> tuple:
 
 
 def _instrument(ctx, step):
-    from fieldcal.core.instrument import InstrumentModel
-
     name = step.get("model") or (ctx.campaign.manifest.instrument.model if ctx.campaign is not None else None)
     over = {}
     for key in _SIGMA_KEYS:
@@ -91,7 +93,6 @@ def report_values(res, points) -> dict:
     """What the report's network sheet shows beside the summary (docs/report.md): the 95 %
     ellipsoid semi-axes per point, the stations' sigmas, the named outliers, and per shot still used its range (m),
     zenith angle V (deg) and residuals (Hz, V arcsec; D mm), by fieldcal.network.report's rows."""
-    from fieldcal.network.report import outlier_rows, point_rows, station_rows
 
     ell = {r["name"]: r["ellipsoid_95"] for r in point_rows(res) if r["name"] in set(points)}
     act = np.flatnonzero(res.active)
@@ -110,10 +111,6 @@ def report_values(res, points) -> dict:
 
 
 def run(ctx, step) -> StepOutput:
-    from fieldcal.core.network import Datum, Options, adjust
-    from fieldcal.core.network.assemble import network_of, shot_covariance, station_spec
-    from fieldcal.procedure.uncertainty import from_point_covariances
-
     model = _instrument(ctx, step)
     ups = {ctx.values[s]["station"]: ctx.values[s]["up"] for s in step.get("levels") or []}
     stations, seen = [], set()
