@@ -9,6 +9,7 @@ line, headers like ``x (m)``) are converted to mm as usual.
 from __future__ import annotations
 
 from fieldcal.errors import FormatError
+from fieldcal.io import ImportOptions, load_profile, read_export
 
 
 def load_point_table(path: str, fmt: str = "auto", units: str | None = None, *, default_units: str | None = "mm",
@@ -23,7 +24,6 @@ def load_point_table(path: str, fmt: str = "auto", units: str | None = None, *, 
     round, station: which observations; a file holding several rounds (or stations) needs them
     flags         : further :class:`fieldcal.io.ImportOptions` fields (columns, angles, hz ...)
     """
-    from fieldcal.io import ImportOptions, load_profile, read_export
 
     base = load_profile(profile) if profile else ImportOptions()
     opts = base.merged(format=None if fmt == "auto" and base.format != "auto" else fmt, units=units,

@@ -18,7 +18,7 @@ from fieldcal.errors import FormatError
 from fieldcal.io.columns import Layout, read_table
 from fieldcal.io.delimited import stem
 from fieldcal.io.profiles import ImportOptions, angle_factor, unit_factor
-from fieldcal.io.spherical import cylindrical_to_xyz
+from fieldcal.io.spherical import ANGLES_HINT, cylindrical_to_xyz
 from fieldcal.io.text import TextFile, data_lines, is_comment
 
 _AXES = re.compile(r"AXES\s*=\s*(\w+)\s*:\s*(.*?)\s*\(([^)]*)\)\s*$", re.I)
@@ -108,7 +108,6 @@ def read_sa(tf: TextFile, opts: ImportOptions):
     units = info["units"][0] if info["units"] else None
     angles = info["units"][1] if len(info["units"]) > 1 else None
     if system in ("CYLINDRICAL", "SPHERICAL") and angles is None and opts.angles is None:
-        from fieldcal.io.spherical import ANGLES_HINT
         raise FormatError(f"the {system.lower()} AXES line states no angle unit", context=tf.path, hint=ANGLES_HINT)
     layout = Layout("," if comma else None, roles, first[0], "auto", units, angles, _splitter(roles, comma))
     station = opts.station or info["frame"] or stem(tf.path)

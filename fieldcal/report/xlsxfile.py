@@ -52,7 +52,7 @@ def check_zip(path) -> None:
 
 def defused() -> None:
     try:
-        import defusedxml  # noqa: F401
+        import defusedxml  # noqa: F401  (a presence check: openpyxl parses with it when installed)
     except ImportError:
         raise InputError("defusedxml is not installed: fieldcal will not parse xlsx XML "
                          "without it", hint="pip install defusedxml") from None
@@ -61,7 +61,7 @@ def defused() -> None:
 def read_cells(path) -> dict[str, list[list]]:
     """Every sheet's values (rows of values, trailing empties kept as None): for tests."""
     check_zip(path)
-    from openpyxl import load_workbook
+    from openpyxl import load_workbook  # lazy import: openpyxl only where a workbook is read
 
     wb = load_workbook(str(path), read_only=True)
     try:
