@@ -292,7 +292,8 @@ def test_piped_session_signs_with_the_passphrase_from_the_environment(pristine, 
 
     folder = tmp_path / "done"
     shutil.copytree(pristine, folder)
-    assert subprocess.run(EXE + ["run", str(folder)], capture_output=True, env=env(tmp_path), timeout=300).returncode == 0
+    done = subprocess.run(EXE + ["run", str(folder)], capture_output=True, env=env(tmp_path), timeout=300)
+    assert done.returncode == 0
     keys.new_key("demo", "Demo Operator", "correct horse battery", key_dir=tmp_path / "cfg" / "fieldcal" / "keys")
     e = {**env(tmp_path), "FIELDCAL_PASSPHRASE": "correct horse battery"}
     # all steps done: write the report (y), sign it (y), key and meaning by default; no passphrase line

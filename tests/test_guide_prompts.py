@@ -21,7 +21,8 @@ def test_level_forms_match_campaign_yaml_wording():
     assert parse_level("2 3 arcsec")[1] == "tilts x 2 y 3 arcsec"
     assert parse_level("up 0 0 2")[1] == "up vector"
     for bad, msg in [("1", "two tilt angles"), ("a b", "not a number"), ("1 2 parsec", "unknown angle unit"),
-                     ("2 0 deg", "compensator range"), ("1 2", "no unit"), ("4.03 0 mrad", "compensator range"), ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
+                     ("2 0 deg", "compensator range"), ("1 2", "no unit"), ("4.03 0 mrad", "compensator range"),
+                     ("up 1 0 0", "more than 5 degrees"), ("nan 0", "finite")]:
         with pytest.raises(InputError, match=msg):
             parse_level(bad)
 

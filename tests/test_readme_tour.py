@@ -49,7 +49,8 @@ def test_readme_tour_runs_as_written(tmp_path):
     for cmd in tour_commands():
         p = subprocess.run(["bash", "-c", cmd], cwd=tmp_path, env=env, capture_output=True, text=True,
                            stdin=subprocess.DEVNULL)
-        assert p.returncode == 0, f"README command failed ({p.returncode}): {cmd}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
+        assert p.returncode == 0, (f"README command failed ({p.returncode}): {cmd}\n{p.stdout[-2000:]}\n"
+                                   f"{p.stderr[-2000:]}")
         if cmd.startswith("fieldcal verify"):
             assert "NOT VALID" not in p.stdout and ": VALID" in p.stdout
     assert (tmp_path / "hull3.xlsx.sig.json").is_file()

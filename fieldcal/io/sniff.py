@@ -20,7 +20,8 @@ _NUMBER = re.compile(r"\s*[+-]?(?:\d+(?:[.,]\d*)?|[.,]\d+)(?:[eE][+-]?\d+)?\s*")
 XLSX_REASON = "Excel workbook: .xlsx zip container"
 # A V-STARS bundle CSV states no units; V-STARS writes millimetres unless the project was set up
 # otherwise. The assumption is said in the import summary and kept with the import in the store.
-VSTARS_ASSUMED = "units not stated in the file: mm assumed (V-STARS bundles are in mm; --units or units: to say otherwise)"
+VSTARS_ASSUMED = ("units not stated in the file: mm assumed (V-STARS bundles are in mm; --units or units: "
+                  "to say otherwise)")
 VSTARS_STORE_UNITS = "mm (assumed: a V-STARS bundle states no units)"
 
 
