@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from fieldcal.core.bestfit import FitResult, fit
+from fieldcal.core.conditioning import of_fit
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import GeometryError, InputError
 from fieldcal.io.pointtable import load_point_table
@@ -98,7 +99,6 @@ def fit_point_tables(nominals_path, measured_path, *, free, up=None, exclude=(),
         exclude=exclude,
         tolerance=Tolerance(rms_tol, max_tol),
     )
-    from fieldcal.core.conditioning import of_fit
 
     # the points that use the fit: the measured ones not fitted (excluded, or without a nominal)
     targets = [n for n in common if n in set(exclude)] + list(only_meas)

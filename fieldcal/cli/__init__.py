@@ -8,6 +8,7 @@ command functions, each with a comment saying so, so that ``fieldcal --help`` an
 
 from __future__ import annotations
 
+import errno
 import importlib
 import inspect
 import os
@@ -243,7 +244,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _is_broken_pipe(exc: BaseException) -> bool:
     """A closed pipe, possibly wrapped (rich and click re-raise OSError EPIPE)."""
-    import errno
 
     while exc is not None:
         if isinstance(exc, BrokenPipeError) or (isinstance(exc, OSError) and exc.errno == errno.EPIPE):

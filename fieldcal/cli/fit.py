@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import typer
@@ -84,7 +85,6 @@ def render_fit(result) -> None:
             style=None if row["used"] else "dim",
         )
     out.print(table)
-    import math
 
     T = fr.transform
     seq, ang = T.euler("ZYX")

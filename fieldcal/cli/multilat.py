@@ -120,6 +120,8 @@ def layout_compare(
         render_compare,
         study_json,
     )
+
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.multilat import compare_layouts, software
 
     cmp = compare_layouts(layout or [], x2=x2, y3=y3, z4=z4, edge=edge, sigma_d=sigma_d, experiments=experiments,

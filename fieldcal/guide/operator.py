@@ -22,6 +22,7 @@ from fieldcal.guide.prompts import (
     parse_choice,
     parse_level,
     parse_reason,
+    parse_yes_no,
     path_completer,
 )
 from fieldcal.io.distances import read_distances
@@ -178,7 +179,6 @@ class GuidedOperator(MeasureActions):
     def _offer_round_remeasure(self, ctx, step, state, tol) -> bool:
         """Rounds complete but a round deviates beyond the tolerance: offer to measure that round
         again while the tracker is still at the station. True when its import(s) were taken back."""
-        from fieldcal.guide.prompts import parse_yes_no
 
         dev = state.deviations()
         if tol is None or not dev:
@@ -333,13 +333,6 @@ class GuidedOperator(MeasureActions):
         return measures[-1]
 
     def _ask_remeasure(self, ctx, steps, step, behind, at):
-        from fieldcal.guide.prompts import parse_yes_no
-        from fieldcal.procedure.decisions import (
-            exclude_key,
-            exclusions,
-            measurement_steps,
-        )
-
         decision = {"action": "remeasure"}
         measures = [m for m in behind if m["kind"] == "measure"]
         if at is not None and len(measures) > 1:

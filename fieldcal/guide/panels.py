@@ -9,6 +9,7 @@ Everything fits 80 columns.
 from __future__ import annotations
 
 import shutil
+import sys
 import textwrap
 
 from rich import box
@@ -33,10 +34,8 @@ def judge(value: float, tol: float | None) -> str:
 
 class Screen:
     def __init__(self, plain: bool, file=None, wrap: bool = False) -> None:
-
         self.plain = plain
         self.wrap = wrap  # plain on a terminal (NO_COLOR): wrap at word boundaries, not mid-word
-        import sys
 
         stream = file if file is not None else sys.stdout
         try:
@@ -79,7 +78,6 @@ class Screen:
         return Text(text, style=STYLE.get(outcome, ""))
 
     def table(self, columns: list[str], rows: list[list], title: str = "", right=()) -> None:
-
         if title:
             self.say(title, "bold")
         t = Table(box=None if self.plain else box.SIMPLE_HEAD, pad_edge=False, show_edge=False, expand=False)

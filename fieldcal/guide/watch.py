@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import time
 from pathlib import Path
 
 from fieldcal.errors import InputError
@@ -27,8 +28,6 @@ class Watcher:
     """``poll()`` returns the files that became ready since the last poll, by name."""
 
     def __init__(self, folder, settle: float = SETTLE_S, clock=None) -> None:
-        import time
-
         self.folder = Path(folder)
         self.settle = float(settle)
         self.clock = clock or time.monotonic

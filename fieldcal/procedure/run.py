@@ -25,6 +25,7 @@ from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
 from fieldcal.procedure.outcome import StepOutcome, step_digest
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
+from fieldcal.procedure.verdict import Verdict, verdict
 
 
 @dataclass
@@ -41,7 +42,6 @@ class RunReport:
     @property
     def verdict(self):
         """The overall verdict (fieldcal.procedure.verdict): accepted deviations set aside and counted."""
-        from fieldcal.procedure.verdict import Verdict, verdict
 
         if not self.steps:
             return Verdict("pass")

@@ -14,6 +14,7 @@ from typing import Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from fieldcal.core.conditioning import of_fit
 from fieldcal.core.tolerance import WARN_FRACTION, worst  # noqa: F401  (re-exported for kind modules)
 from fieldcal.errors import InputError
 
@@ -100,7 +101,6 @@ def fit_summary(r, round_no: int) -> dict:
 def ill_conditioned(res, nominal_xyz, targets, targets_station_xyz, tol, worst_so_far):
     """The worse of ``worst_so_far`` and this fit's conditioning when its geometry leaves the
     targets ill-determined (fieldcal.core.conditioning, docs/operator.md), else ``worst_so_far``."""
-    from fieldcal.core.conditioning import of_fit
 
     c = of_fit(res, nominal_xyz, targets, targets_station_xyz)
     if not c.warns(tol.max_mm):

@@ -7,7 +7,7 @@ from typing import Literal
 import numpy as np
 
 from fieldcal.core import layout as lay
-from fieldcal.core.selfcal import calibrate
+from fieldcal.core.selfcal import NO_REDUNDANCY, calibrate
 from fieldcal.core.selfcal_run import self_calibrate
 from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
@@ -56,7 +56,6 @@ def run(ctx, step) -> StepOutput:
     msg = (f"{len(res.names)} stations by {res.method}, dof {res.dof}; largest |residual| {worst_res:.4f} mm "
            f"(tolerance {tol:g} mm); sigma_m^2 rigorous {vsum['rigorous']:.3g} mm^2")
     if res.dof == 0:
-        from fieldcal.core.selfcal import NO_REDUNDANCY
 
         msg += f"; {NO_REDUNDANCY} (measure more distances, or a fifth station)"
     if "sequential" in vsum and vsum["rigorous"] > 0:
