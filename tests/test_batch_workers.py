@@ -13,8 +13,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
-
 from campaign_helpers import make_campaign, seed_site
+
 from fieldcal.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -77,7 +77,7 @@ def test_batch_sign_needs_report_and_meaning(campaigns, capsys):
 def test_a_killed_worker_costs_only_its_campaign(campaigns, monkeypatch):
     # the workers are forked: they inherit this patched run, which SIGKILLs its own process
     # on the marked campaign (the test's hook; fieldcal has none)
-    from fieldcal.campaign import service
+    from fieldcal.app import batch as service
 
     _, folders = campaigns
     marked = str(folders[1])
@@ -97,7 +97,7 @@ def test_a_killed_worker_costs_only_its_campaign(campaigns, monkeypatch):
 
 DRIVER = textwrap.dedent("""
     import os, sys, threading
-    from fieldcal.campaign import service
+    from fieldcal.app import batch as service
 
     fd = int(sys.argv[1])
 

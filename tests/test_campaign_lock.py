@@ -12,7 +12,7 @@ import sys
 import pytest
 from campaign_helpers import make_campaign, seed_site
 
-from fieldcal.campaign import service
+from fieldcal.app import batch as batch_service
 from fieldcal.campaign.service import campaign_lock, run
 from fieldcal.cli import main
 from fieldcal.errors import InputError
@@ -84,13 +84,13 @@ def test_batch_jobs_1_runs_in_this_process_in_order_and_survives_a_failure(tmp_p
     bad.mkdir()
     (bad / "campaign.yaml").write_text("campaign: X\nnot valid: [\n")
     calls = []
-    real = service.run_one_for_batch
+    real = batch_service.run_one_for_batch
 
     def recording(folder, *args, **kwargs):
         calls.append((folder, os.getpid()))
         return real(folder, *args, **kwargs)
 
-    monkeypatch.setattr(service, "run_one_for_batch", recording)
+    monkeypatch.setattr(batch_service, "run_one_for_batch", recording)
     rc = main(["batch", str(good), str(bad), str(good), "--jobs", "1", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 1

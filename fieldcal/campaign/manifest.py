@@ -34,13 +34,10 @@ from pydantic import (
     model_validator,
 )
 
-from fieldcal.errors import RecipeError
 from fieldcal import yamlfile
+from fieldcal.campaign.folder import MANIFEST, STORE
+from fieldcal.errors import RecipeError
 from fieldcal.procedure.kinds.level import tilt_rad
-
-MANIFEST = "campaign.yaml"
-STORE = "fieldcal.db"
-
 
 
 class _Strict(BaseModel):

@@ -1,17 +1,16 @@
-"""Campaign operations the CLI calls: new, run, status, verify, batch."""
+"""Campaign operations: new, run, status, verify, and the lock that keeps one run per campaign.
+
+Reprocessing many campaigns (``fieldcal batch``) is fieldcal/app/batch.py."""
 
 from __future__ import annotations
 
 import shutil
-import signal
 import sys
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-from fieldcal.campaign.manifest import MANIFEST, load_campaign
-from fieldcal.campaign.pool import run_pool
-from fieldcal.errors import FieldcalError, InputError, StoreError
+from fieldcal.campaign.folder import MANIFEST, REPORT_DIR
+from fieldcal.campaign.manifest import load_campaign
+from fieldcal.errors import InputError, StoreError
 from fieldcal.fileio import clean_stale_temps
 from fieldcal.procedure.operator import BatchOperator
 from fieldcal.procedure.outcome import StepOutcome
@@ -81,8 +80,6 @@ def checkpoint(folder, signer) -> dict:
 
 def clean_temps(folder) -> list:
     """Temp files that killed writers left in the campaign folder and its reports/ (fileio)."""
-    from fieldcal.report import REPORT_DIR
-
     folder = Path(folder)
     return clean_stale_temps(folder) + clean_stale_temps(folder / REPORT_DIR)
 
@@ -183,99 +180,3 @@ def verify(folder, keyring=None) -> tuple[object, list[str], dict]:
     info["head_file"] = None if head is None else {"seq": head.seq, "hash": head.hash, "at": head.at}
     info["checkpoints"] = cps
     return campaign, problems + cp_problems, info
-
-
-@dataclass(frozen=True)
-class BatchResult:
-    folder: str
-    campaign: str
-    outcome: str  # pass | warn | fail | error
-    message: str
-    seconds: float
-    report: str | None = None      # with --report: the .xlsx written (DIR/reports/REPORT-ID.xlsx)
-    report_id: str | None = None
-    signature: str | None = None   # with --sign: REPORT.xlsx.sig.json
-
-
-@dataclass(frozen=True)
-class BatchReport:
-    """``batch --report``: write each campaign's report after its run, signed when ``sign``
-    names a key (``meaning`` prepared/reviewed/approved); the passphrase unlocks it once per
-    worker, never per campaign."""
-
-    sign: str | None = None
-    meaning: str | None = None
-    key_dir: str | None = None
-    passphrase: str | None = field(default=None, repr=False)
-
-
-def batch_worker_state(report: BatchReport | None):
-    """Once per worker: (report options, the unlocked signer or None)."""
-    if report is None or report.sign is None:
-        return report, None
-    from fieldcal.report.keys import load_signer
-
-    return report, load_signer(report.sign, report.passphrase or "", report.key_dir)
-
-
-def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
-    """Run one campaign (and write its report) in a worker; never raises (a failure is a result)."""
-
-    report, signer = state
-    t0 = time.perf_counter()
-    name = ""
-    try:
-        rep = run(folder)
-        name = rep.campaign
-        n_bad = sum(1 for s in rep.steps if s.outcome in ("fail", "error"))
-        msg = f"{len(rep.steps)} steps, {n_bad} failed" if n_bad else f"{len(rep.steps)} steps"
-        extra = {}
-        if report is not None:
-            from fieldcal.report import write_report
-
-            try:
-                res = write_report(folder, None, None, signer, report.meaning if signer else None)
-            except FieldcalError as exc:  # the run stands; the report is what failed
-                return BatchResult(folder, name, "error", f"{msg}; report not written: {exc.one_line()}",
-                                   time.perf_counter() - t0)
-            extra = {"report": str(res.path), "report_id": res.report_id,
-                     "signature": str(res.sig_path) if res.sig_path else None}
-            msg += f"; report signed ({report.meaning})" if res.sig_path else "; report written"
-        return BatchResult(folder, rep.campaign, rep.outcome, msg, time.perf_counter() - t0, **extra)
-    except FieldcalError as exc:
-        return BatchResult(folder, name, "error", exc.one_line(), time.perf_counter() - t0)
-    except Exception as exc:  # noqa: BLE001 - one campaign's crash never stops the others
-        return BatchResult(folder, name, "error", f"internal error: {type(exc).__name__}: {exc}", time.perf_counter() - t0)
-
-
-def _worker_died(folder: str, exitcode: int | None) -> BatchResult:
-    how = f"exit code {exitcode}"
-    if exitcode is not None and exitcode < 0:
-        try:
-            how = signal.Signals(-exitcode).name
-        except ValueError:
-            how = f"signal {-exitcode}"
-    return BatchResult(folder, "", "error", f"the worker running this campaign died ({how}); what the store "
-                       f"acknowledged is kept: rerun it with fieldcal run {folder}", 0.0)
-
-
-def batch(folders, jobs: int = 1, on_done=None, report: BatchReport | None = None) -> list[BatchResult]:
-    """Reprocess many campaigns, ``jobs`` at a time (processes); results in input order.
-
-    With ``report`` each campaign's report is written (and signed) by the worker that ran it.
-    A worker that dies (a signal) costs only its campaign, reported as an error; workers end
-    when this process ends (fieldcal.campaign.pool).
-    """
-    folders = [str(f) for f in folders]
-    if jobs <= 1 or len(folders) <= 1:
-        state = batch_worker_state(report)
-        out = []
-        for f in folders:
-            r = run_one_for_batch(f, state)
-            out.append(r)
-            if on_done:
-                on_done(r)
-        return out
-
-    return run_pool(folders, jobs, run_one_for_batch, _worker_died, init=batch_worker_state,
-                    init_args=(report,), on_done=on_done)

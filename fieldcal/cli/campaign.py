@@ -255,7 +255,7 @@ def batch_command(
     """
 
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import BatchReport, batch
+    from fieldcal.app.batch import BatchReport, batch
 
     opts = None
     if sign is not None or meaning is not None:

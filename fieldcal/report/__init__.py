@@ -3,7 +3,8 @@
     write_report(folder, out=None, template=None, signer=None, meaning=None, ...)
     demo_sign(folder) -> (report_path, sig_path, key_id)
 
-Only the standard library is imported here; openpyxl and cryptography load on use.
+Only the standard library and the campaign folder's names are imported here; openpyxl and
+cryptography load on use.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-REPORT_DIR = "reports"
+from fieldcal.campaign.folder import REPORT_DIR
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,2 @@
+"""Application services: the workflows the commands call, above the campaign, report and network
+packages (docs/architecture.md)."""
