@@ -75,7 +75,7 @@ def main() -> None:
     fc = [exe] if exe else [sys.executable, "-m", "fieldcal"]
     heavy = subprocess.run(
         [sys.executable, "-c", "import sys; from fieldcal.cli import main; main(['run', '--help']);"
-         "print('\\n'.join(m for m in %r if m in sys.modules))" % (HEAVY,)],
+         f"print('\\n'.join(m for m in {HEAVY!r} if m in sys.modules))"],
         capture_output=True, text=True, env=env()).stdout.split("\n")
     paths = command_paths([sys.executable])
     if args.quick:

@@ -84,6 +84,7 @@ def demo(tmp: Path, fc: list[str], repeat: int) -> dict:
 
 def scaled(tmp: Path, fc: list[str], points_per_station: int) -> dict:
     from bigsite import big_site
+
     from fieldcal.sim.site import simulate
 
     folder = simulate(big_site(points_per_station), tmp / f"big{points_per_station}")

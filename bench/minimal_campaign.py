@@ -168,7 +168,8 @@ class Checks:
 
 
 def campaign(folder: Path) -> dict:
-    man = yaml.load((folder / "campaign.yaml").read_text(encoding="utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    man = yaml.load((folder / "campaign.yaml").read_text(encoding="utf-8"), Loader=loader)
     procs = {p["run"]: p for p in man["procedures"]}
     ck = Checks()
     observations = []
@@ -234,7 +235,7 @@ def campaign(folder: Path) -> dict:
         out_rounds.append(xyz(r, p["check_points"]) @ R.T + t)
         ck.contained(nominal, out_rounds[-1])
     ck.average(out_rounds, 0.10)
-    O = np.stack(out_rounds)
+    outside = np.stack(out_rounds)
     consistency = {}
     for m in p["methods"]:
         fld = fields["inner/" + m]
@@ -243,9 +244,9 @@ def campaign(folder: Path) -> dict:
         for k, r in enumerate(ri, start=1):
             R, t = ck.fit(f"consistency {m}", k, xyz(r, p["inner_ers"]), nominal, p)
             in_rounds.append(xyz(r, p["check_points"]) @ R.T + t)
-        I = np.stack(in_rounds)
-        mean_diff = I.mean(axis=0) - O.mean(axis=0)
-        both = np.concatenate([O, I])
+        inside = np.stack(in_rounds)
+        mean_diff = inside.mean(axis=0) - outside.mean(axis=0)
+        both = np.concatenate([outside, inside])
         max_diff = both.max(axis=0) - both.min(axis=0)
         ok = (np.abs(mean_diff) <= p["mean_tol_mm"]) & (max_diff <= p["all_tol_mm"])
         ck.outcomes.append("pass" if ok.all() else "fail")

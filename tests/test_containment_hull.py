@@ -11,7 +11,8 @@ from itertools import combinations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fieldcal.core import containment
 from fieldcal.core.containment import PLANAR_RATIO, _point_triangle_distance, check

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from fieldcal.errors import FormatError
 from fieldcal.io import ImportOptions, read_export
 from fieldcal.io.csvout import points_csv, safe_cell
-from fieldcal.io.text import parse_number, parse_column
+from fieldcal.io.text import parse_column, parse_number
 
 CELLS = st.lists(st.text(alphabet="0123456789,.-+eE \t", min_size=0, max_size=12), min_size=1, max_size=6)
 

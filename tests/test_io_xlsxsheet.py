@@ -163,9 +163,12 @@ CELL_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
                         st.sampled_from(["", " ", "P1", "1.5", "1,5", "abc", "  7 "]))
 
 
+NAMES = st.one_of(st.sampled_from(["A", "B", 7, 8.0, None, ""]), st.text(alphabet="ab1 ,.", max_size=3))
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                 HealthCheck.function_scoped_fixture])
-@given(rows=st.lists(st.tuples(st.one_of(st.sampled_from(["A", "B", 7, 8.0, None, ""]), st.text(alphabet="ab1 ,.", max_size=3)),
+@given(rows=st.lists(st.tuples(NAMES,
                                CELL_VALUES, CELL_VALUES, CELL_VALUES, CELL_VALUES), min_size=1, max_size=5))
 def test_bulk_columns_equal_the_row_by_row_reading(tmp_path, monkeypatch, rows):
     from fieldcal.errors import FieldcalError

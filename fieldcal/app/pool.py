@@ -142,7 +142,7 @@ def run_pool(items: list, jobs: int, work: Callable[[Any, Any], Any], died: Call
                         lost += 1
                         if lost > 2 * jobs:
                             raise RuntimeError("batch workers keep dying before they start "
-                                               f"(exit code {proc.exitcode})")
+                                               f"(exit code {proc.exitcode})") from None
                     if todo and len(live) < jobs:
                         spawn()
                     continue
@@ -153,7 +153,7 @@ def run_pool(items: list, jobs: int, work: Callable[[Any, Any], Any], died: Call
                 give(conn)
         completed = True
     finally:
-        for conn, (proc, _) in list(live.items()):
+        for conn in list(live):
             try:
                 conn.send(None)
             except OSError:

@@ -240,7 +240,8 @@ def batch_command(
                                        "key id); needs --report and --meaning. The passphrase comes from "
                                        "FIELDCAL_PASSPHRASE or is asked once."),
     meaning: Optional[str] = typer.Option(None, "--meaning", help="prepared, reviewed or approved (with --sign)."),
-    key_dir: Optional[str] = typer.Option(None, "--key-dir", help="Folder of the keys (default: the user's config folder)."),
+    key_dir: Optional[str] = typer.Option(None, "--key-dir",
+                                          help="Folder of the keys (default: the user's config folder)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
 ) -> None:
     """Reprocess many campaigns; one campaign's failure never stops the others.

@@ -29,7 +29,8 @@ def selfcal(
     mc_workers: int = typer.Option(1, "--mc-workers", min=1, max=64, help="Processes for a 4-station "
                                    "Monte Carlo, each with its own stream from the seed (SeedSequence.spawn): "
                                    "a seed reproduces its result for the same number of workers."),
-    free_network: bool = typer.Option(False, "--free-network", help="Also give the free-network (minimum-trace) solution."),
+    free_network: bool = typer.Option(False, "--free-network",
+                                      help="Also give the free-network (minimum-trace) solution."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Self-calibrate n >= 4 multilateration stations from their mutual distances.
@@ -63,7 +64,8 @@ def multilaterate(
     stations: Path = typer.Argument(..., help="Stations: CSV name,x,y,z[,sx,sy,sz], layout YAML or selfcal JSON."),
     distances: Path = typer.Argument(..., help="CSV [target,]station,distance[,sigma] in mm."),
     sigma_d: float = typer.Option(0.01, "--sigma-d", help="Sigma (mm) for rows without a sigma."),
-    side: str = typer.Option("+z", "--side", help="Side of the stations' plane for 3 (or coplanar) stations: +z, -z, +x ... or x,y,z."),
+    side: str = typer.Option("+z", "--side",
+                             help="Side of the stations' plane for 3 (or coplanar) stations: +z, -z, +x ... or x,y,z."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Locate targets from their distances to known stations (paper eq. 1).
@@ -91,7 +93,8 @@ def multilaterate(
 
 @layout_app.command("compare")
 def layout_compare(
-    layout: Optional[List[str]] = typer.Option(None, "--layout", help="tri-rectangular, regular-tetrahedron, general or a YAML FILE; repeat."),
+    layout: Optional[List[str]] = typer.Option(None, "--layout", help="tri-rectangular, regular-tetrahedron, general "
+                                               "or a YAML FILE; repeat."),
     x2: Optional[float] = typer.Option(None, "--x2", help="Tri-rectangular M2 x (mm)."),
     y3: Optional[float] = typer.Option(None, "--y3", help="Tri-rectangular M3 y (mm)."),
     z4: Optional[float] = typer.Option(None, "--z4", help="Tri-rectangular M4 z (mm)."),
@@ -141,7 +144,8 @@ def layout_compare(
 @layout_app.command("optimize")
 def layout_optimize(
     criterion: str = typer.Option(..., "--criterion", help="variance-sum, inner-trace or volume."),
-    volume: Optional[str] = typer.Option(None, "--volume", help="Measurement volume xmin,ymin,zmin,xmax,ymax,zmax (mm)."),
+    volume: Optional[str] = typer.Option(None, "--volume",
+                                         help="Measurement volume xmin,ymin,zmin,xmax,ymax,zmax (mm)."),
     bounds: str = typer.Option("0,0,0,5000,5000,5000", "--bounds", help="Box the stations must stay in (mm)."),
     min_spacing: float = typer.Option(500.0, "--min-spacing", help="Least distance between stations (mm)."),
     stations: int = typer.Option(4, "--stations", help="Number of stations."),

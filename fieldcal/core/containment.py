@@ -16,6 +16,7 @@ C(n, 4) cost (docs/performance.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+
 import numpy as np
 
 from fieldcal.errors import GeometryError

@@ -138,8 +138,8 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
         def numbers_fit(lay):
             return all(numeric_cell(c) for f, c in zip(lay, header) if f in numeric)
 
-        fit = ([l for l in layouts if len(l) == n0 and numbers_fit(l)]
-               or [l for l in layouts if len(l) <= n0 and numbers_fit(l)])
+        fit = ([lay for lay in layouts if len(lay) == n0 and numbers_fit(lay)]
+               or [lay for lay in layouts if len(lay) <= n0 and numbers_fit(lay)])
         if not fit:
             raise FormatError(f"expected columns {', '.join(layouts[-1])}, found {n0} cells",
                               context=f"{path}:{lines[0][0]}")
@@ -149,10 +149,10 @@ def read_rows(path: str, layouts: list[tuple[str, ...]], required: set[str],
         fields = []
         for col, cell in enumerate(header, 1):
             where = f"{path}:{lines[0][0]}:{col}"
-            name, unit = _header_field(cell, {f for l in layouts for f in l})
+            name, unit = _header_field(cell, {f for lay in layouts for f in lay})
             if name is None and cell:
                 raise FormatError(f"unknown column '{cell}'", context=where,
-                                  hint="columns: " + ", ".join(sorted({f for l in layouts for f in l})))
+                                  hint="columns: " + ", ".join(sorted({f for lay in layouts for f in lay})))
             fields.append(name)
             if unit:
                 scale[name] = unit_factor(unit, where)

@@ -54,7 +54,8 @@ def check_zip(raw: bytes, path: str) -> None:
                           context=path)
     for info in infos:
         if info.file_size > 1_000_000 and info.file_size > MAX_RATIO * max(info.compress_size, 1):
-            raise FormatError(f"zip member {info.filename!r} is compressed {info.file_size / max(info.compress_size, 1):.0f}:1 "
+            ratio = info.file_size / max(info.compress_size, 1)
+            raise FormatError(f"zip member {info.filename!r} is compressed {ratio:.0f}:1 "
                               f"(limit {MAX_RATIO:.0f}:1): refusing a possible zip bomb", context=path)
 
 

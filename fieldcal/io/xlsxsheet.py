@@ -187,7 +187,7 @@ class Book:
         if _BODY_RE.fullmatch(body) is None:
             raise Unsupported("sheet XML outside the simple form")
         if self.date_styles and re.search(
-                r' s="(?:%s)"' % "|".join(map(str, sorted(self.date_styles))), body):
+                r' s="(?:{})"'.format("|".join(map(str, sorted(self.date_styles)))), body):
             raise Unsupported("date-formatted cells: openpyxl turns them into dates")
         return self._rows(body)
 

@@ -30,8 +30,8 @@ class Keyring:
 
 
 def load_keyring(path) -> Keyring:
-    from fieldcal.errors import InputError
     from fieldcal import yamlfile
+    from fieldcal.errors import InputError
 
     p = Path(path)
     try:
