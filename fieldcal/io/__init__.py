@@ -13,13 +13,17 @@ The file bytes are read once; nothing from a file is imported if any cell is bad
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import fields, replace
 
 import numpy as np
 
 from fieldcal.errors import FieldcalError, FormatError, InputError
+from fieldcal.io import delimited, faro, sa, sniff, text
+from fieldcal.io.faro import read_alignment_matrix as _read
 from fieldcal.io.observations import ImportResult, Observation, Provenance, Source, SourceFile, Table, build_result
 from fieldcal.io.profiles import FORMATS, PRESETS, ImportOptions, check, load_profile, parse_columns
+from fieldcal.io.xlsx import read_xlsx
 
 __all__ = [
     "FORMATS", "PRESETS", "ImportOptions", "ImportResult", "Observation", "Provenance", "Source",
@@ -33,7 +37,6 @@ LARGE_SPAN_MM = 500_000.0
 
 def read_alignment_matrix(path: str) -> np.ndarray:
     """FARO CAM2 alignment export as a (4, 4) array (rotation, translation in mm)."""
-    from fieldcal.io.faro import read_alignment_matrix as _read
 
     return _read(path)
 
@@ -47,8 +50,6 @@ def _fill(opts: ImportOptions, preset: ImportOptions) -> ImportOptions:
 
 
 def _read_one(path: str, opts: ImportOptions):
-    from fieldcal.io import sniff, text
-
     raw = text.read_bytes(path)
     if not raw or raw.isspace():  # (not raw.strip(): that copies the whole file)
         raise FormatError("no points in the file: it is empty", context=str(path), hint="export the points again")
@@ -69,7 +70,6 @@ def _read_one(path: str, opts: ImportOptions):
         opts = _fill(opts, PRESETS[_PRESET_FOR[fmt]])
     opts = replace(opts, format=fmt)
     if fmt == "xlsx":
-        from fieldcal.io.xlsx import read_xlsx
 
         table, units, reason = read_xlsx(raw, str(path), opts)
     else:
@@ -84,16 +84,13 @@ def _read_one(path: str, opts: ImportOptions):
 def _sha(raw: bytes, tf) -> str:
     if tf is not None:
         return tf.sha256
-    import hashlib
 
     return hashlib.sha256(raw).hexdigest()
 
 
 def _reader(fmt: str):
-    from fieldcal.io import delimited, faro, sa, spherical
-
     return {"sa": sa.read_sa, "faro": faro.read_faro, "xyz": delimited.read_xyz, "csv": delimited.read_csv,
-            "spherical": spherical.read_spherical}[fmt]
+            "spherical": delimited.read_spherical}[fmt]
 
 
 def read_export(path: str, options: ImportOptions | None = None, **flags) -> ImportResult:

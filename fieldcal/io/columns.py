@@ -18,8 +18,8 @@ import numpy as np
 from fieldcal.errors import FormatError, InputError
 from fieldcal.io import spherical
 from fieldcal.io.observations import Table
-from fieldcal.io.profiles import ImportOptions, unit_factor
-from fieldcal.io.text import TextFile, is_comment, parse_column, split_cells
+from fieldcal.io.profiles import ImportOptions, unit_factor, units_hint
+from fieldcal.io.text import TextFile, choose_decimal, is_comment, parse_column, split_cells
 
 CHUNK_CHARS = 1 << 20
 _FIRST = slice(0, 1)
@@ -132,8 +132,6 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
         get = _cells(lines, layout, width, needed, index, tf.path, numbers, block)
         plain = block.isascii() and "_" not in block  # (numbers: one test per chunk, not per column)
         if decimal == "auto":
-            from fieldcal.io.delimited import choose_decimal
-
             sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
             decimal = choose_decimal(sample, layout.sep, opts.decimal, tf.path)
         for role, out in texts.items():
@@ -165,8 +163,6 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
                          hint="drop --units (or units: in the profile); the file's own unit wins")
     units = opts.units or layout.units or opts.default_units
     if units is None:
-        from fieldcal.io.delimited import units_hint
-
         raise InputError("the file does not state its units", context=tf.path, hint=units_hint())
     factor = unit_factor(units, tf.path)
     n = len(names)

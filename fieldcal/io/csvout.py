@@ -10,19 +10,16 @@ from __future__ import annotations
 import csv
 import io
 
+import numpy as np
+
+from fieldcal.fileio import atomic_write
+
 FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
 
 
 def safe_cell(text: str) -> str:
     """``text`` with the OWASP prefix when a spreadsheet would read it as a formula."""
     return "'" + text if text.startswith(FORMULA_PREFIXES) else text
-
-
-def atomic_write(path: str, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temp file in the same folder, fsync and rename."""
-    from fieldcal.fileio import atomic_write as _write
-
-    _write(path, data)
 
 
 def _text_column(cells) -> list[str]:
@@ -55,7 +52,6 @@ def points_csv(names, xyz_mm, rounds=None, stations=None) -> str:
 
     Built a column at a time from Python floats (not a row list of numpy scalars): the writer
     of a 200,000-row import costs about as much as the csv module's own loop."""
-    import numpy as np
 
     cols = [_text_column(names)]
     cols += [list(map(repr, c)) for c in np.asarray(xyz_mm, dtype=float).reshape(-1, 3).T.tolist()]

@@ -1,5 +1,6 @@
-"""Delimited text: generic CSV/TSV (header detection or a column map, sigma columns) and
-Metrolog-style ``name;x;y;z;;;;`` files (decimal comma where the file uses one).
+"""Delimited text: generic CSV/TSV (header detection or a column map, sigma columns), spherical
+readings (Hz, V or El, D; their conventions in fieldcal/io/spherical.py) and Metrolog-style
+``name;x;y;z;;;;`` files (decimal comma where the file uses one).
 
 Header cells are matched against a vocabulary (``name``/``Point``, ``X (mm)``, ``sigma_x``,
 ``Hz``, ``V``/``El``, ``D`` ...); a unit in brackets sets the file's unit. The reading itself
@@ -9,12 +10,13 @@ is done by :func:`fieldcal.io.columns.read_table`.
 from __future__ import annotations
 
 import os
-import re
+from dataclasses import replace
 
 from fieldcal.errors import FormatError, InputError
 from fieldcal.io.columns import Layout, read_table
 from fieldcal.io.observations import Table
 from fieldcal.io.profiles import SEPARATORS, ImportOptions, split_unit
+from fieldcal.io.spherical import ANGLES_HINT, HZ_HINT, implausible_vertical, vertical_convention
 from fieldcal.io.text import TextFile, data_lines, split_cells
 
 ROLES = {
@@ -79,21 +81,6 @@ def sniff_separator(lines: list[str]) -> str | None:
                       hint="give the layout: --columns name,x,y,z and a profile with separator:")
 
 
-def choose_decimal(cells: list[str], sep: str | None, wanted: str, context: str) -> str:
-    if wanted == "comma" and sep == ",":
-        raise InputError("a decimal comma cannot be read from a comma-separated file", context=context)
-    if wanted != "auto":
-        return wanted
-    if sep == ",":
-        return "point"
-    joined = "".join(cells)
-    return "comma" if re.search(r"\d,\d", joined) and "." not in joined else "point"
-
-
-def units_hint() -> str:
-    return "state the units: --units mm|m|in, a profile with units:, or a header like 'x (mm)'"
-
-
 def sample_lines(tf: TextFile, count: int = 20) -> list[tuple[int, str]]:
     out = []
     for item in data_lines(tf):
@@ -148,3 +135,29 @@ def read_xyz(tf: TextFile, opts: ImportOptions) -> tuple[Table, str, str]:
     layout = Layout(";", cols, start, "auto")
     table, units = read_table(tf, layout, opts, opts.station or stem(tf.path))
     return table, units, "name;x;y;z rows"
+
+
+def read_spherical(tf, opts: ImportOptions):
+    """A delimited file of readings: header with Hz, V|El, D (or --columns name,hz,v,d)."""
+    try:
+        layout, why = csv_layout(tf, opts)
+    except FormatError:
+        raise
+    if "hz" not in layout.columns:
+        if opts.columns is None and "x" not in layout.columns:
+            layout = Layout(layout.sep, ("name", "hz", "v", "d"), layout.start, "auto")
+            why = "no header, columns read as name,hz,v,d"
+        else:
+            raise FormatError("spherical readings need Hz, V (or El) and D columns", context=tf.path,
+                              hint="name them in the header or with --columns name,hz,v,d")
+    if (opts.angles or layout.angles) is None:
+        raise InputError("the angle unit of the spherical readings is not stated", context=tf.path,
+                         hint=ANGLES_HINT)
+    if opts.hz is None:
+        raise InputError("the horizontal angle direction is not stated", context=tf.path, hint=HZ_HINT)
+    vertical, said = vertical_convention(tf, layout, why, opts.vertical)
+    table, units = read_table(tf, layout, opts.merged(vertical=vertical), opts.station or stem(tf.path))
+    warn = implausible_vertical(table.xyz, vertical)
+    if warn:
+        table = replace(table, warnings=table.warnings + (f"{tf.path}: {warn}",))
+    return table, units, f"{why}; vertical angle: {vertical} ({said})"

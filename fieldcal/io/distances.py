@@ -14,15 +14,18 @@ TAB or runs of spaces. Lengths in mm unless the header says otherwise (``distanc
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import re
 from dataclasses import dataclass
 
-from fieldcal.errors import FormatError, InputError
-from fieldcal.io.delimited import choose_decimal
+from fieldcal.errors import FormatError, InputError, RecipeError
+from fieldcal.io import xlsxsheet
 from fieldcal.io.profiles import split_unit, unit_factor
-from fieldcal.io.text import is_comment, is_number, load, parse_number, split_cells
+from fieldcal.io.text import choose_decimal, is_comment, is_number, load, parse_number, read_bytes, split_cells
+from fieldcal.io.xlsx import check_zip, require_defusedxml
+from fieldcal.io.xlsx_check import check_workbook
 
 _NUM = re.compile(r"^[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?$")
 
@@ -42,16 +45,11 @@ ALIASES = {
 def _text_lines(path: str) -> list[str]:
     """The table's lines: a delimited text file, or the first sheet of an .xlsx workbook
     (read safely: defusedxml, zip bounds, read-only), its rows joined with ';'."""
-    from fieldcal.io.text import read_bytes
 
     raw = read_bytes(path)
     if raw[:4] != b"PK\x03\x04":
         return load(path).text.split("\n")
-    import io
 
-    from fieldcal.io import xlsxsheet
-    from fieldcal.io.xlsx import check_zip, require_defusedxml
-    from fieldcal.io.xlsx_check import check_workbook
 
     check_zip(raw, path)
 
@@ -73,7 +71,7 @@ def _text_lines(path: str) -> list[str]:
     except xlsxsheet.Unsupported:
         pass
     require_defusedxml()
-    from openpyxl import load_workbook
+    from openpyxl import load_workbook  # lazy import: openpyxl only for a distance table in .xlsx
 
     try:
         wb = load_workbook(io.BytesIO(raw), read_only=True, data_only=True)
@@ -294,9 +292,8 @@ def _xyz(value, where: str, scale: float) -> list:
 
 
 def _stations_yaml(path: str) -> StationFile:
+    # lazy import (start-up time): PyYAML only when a station layout is YAML
     from fieldcal import yamlfile
-    from fieldcal.errors import RecipeError
-    from fieldcal.io.text import read_bytes
 
     try:
         doc, _, _ = yamlfile.load_bytes(read_bytes(path), path)

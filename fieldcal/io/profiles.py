@@ -11,7 +11,8 @@ import math
 import re
 from dataclasses import dataclass, fields, replace
 
-from fieldcal.errors import InputError
+from fieldcal.errors import InputError, RecipeError
+from fieldcal.io.text import read_bytes
 
 FORMATS = ("auto", "sa", "faro", "xyz", "csv", "xlsx", "spherical")
 # The one table of length units every reader accepts (exports, profiles, --units, distance and
@@ -138,9 +139,8 @@ def load_profile(name_or_path: str) -> ImportOptions:
     """A preset by name (sa, faro, metrolog, csv, xlsx, spherical, vstars) or a YAML profile."""
     if name_or_path in PRESETS:
         return PRESETS[name_or_path]
+    # lazy import (start-up time): PyYAML only when a profile file is read, not for a preset
     from fieldcal import yamlfile
-    from fieldcal.errors import RecipeError
-    from fieldcal.io.text import read_bytes
 
     raw = read_bytes(name_or_path)
     try:
@@ -173,3 +173,7 @@ def load_profile(name_or_path: str) -> ImportOptions:
 
 def units_label(factor: float) -> str:
     return CANONICAL_UNITS.get(factor, f"{factor:g} mm")
+
+
+def units_hint() -> str:
+    return "state the units: --units mm|m|in, a profile with units:, or a header like 'x (mm)'"

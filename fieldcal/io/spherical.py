@@ -12,10 +12,13 @@ the profile or the flags must state them.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from fieldcal.errors import InputError
 from fieldcal.io.profiles import ImportOptions, angle_factor
+from fieldcal.io.text import split_cells
 
 ANGLES_HINT = "state the angle unit: --angles deg|gon|rad (or angles: in the import profile)"
 VERTICAL_HINT = ("state it: --vertical zenith|elevation (or vertical: in the import profile), or name the "
@@ -81,46 +84,10 @@ def cylindrical_to_xyz(r_mm, theta_rad, z_mm) -> np.ndarray:
     return np.column_stack([r * np.cos(t), r * np.sin(t), np.asarray(z_mm, dtype=float)])
 
 
-def read_spherical(tf, opts: ImportOptions):
-    """A delimited file of readings: header with Hz, V|El, D (or --columns name,hz,v,d)."""
-    from fieldcal.errors import FormatError
-    from fieldcal.io.columns import Layout, read_table
-    from fieldcal.io.delimited import csv_layout, stem
-
-    try:
-        layout, why = csv_layout(tf, opts)
-    except FormatError:
-        raise
-    if "hz" not in layout.columns:
-        if opts.columns is None and "x" not in layout.columns:
-            layout = Layout(layout.sep, ("name", "hz", "v", "d"), layout.start, "auto")
-            why = "no header, columns read as name,hz,v,d"
-        else:
-            raise FormatError("spherical readings need Hz, V (or El) and D columns", context=tf.path,
-                              hint="name them in the header or with --columns name,hz,v,d")
-    if (opts.angles or layout.angles) is None:
-        raise InputError("the angle unit of the spherical readings is not stated", context=tf.path,
-                         hint=ANGLES_HINT)
-    if opts.hz is None:
-        raise InputError("the horizontal angle direction is not stated", context=tf.path, hint=HZ_HINT)
-    vertical, said = vertical_convention(tf, layout, why, opts.vertical)
-    table, units = read_table(tf, layout, opts.merged(vertical=vertical), opts.station or stem(tf.path))
-    warn = implausible_vertical(table.xyz, vertical)
-    if warn:
-        from dataclasses import replace
-
-        table = replace(table, warnings=table.warnings + (f"{tf.path}: {warn}",))
-    return table, units, f"{why}; vertical angle: {vertical} ({said})"
-
-
 def vertical_convention(tf, layout, why: str, stated: str | None) -> tuple[str, str]:
     """The vertical-angle convention (zenith | elevation) and what decided it: the header name
     when it is unambiguous (Zenith, Elevation, El), else the profile or --vertical; a column map
     (--columns name,hz,v,d or ...,el,...) names it by its role. Never guessed."""
-    import re
-
-    from fieldcal.io.text import split_cells
-
     role = "v" if "v" in layout.columns else "el"
     header = None
     if why.startswith("header row") and layout.start > 1:

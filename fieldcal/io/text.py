@@ -8,6 +8,7 @@ exact ``file:line:col`` and the text found there.
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import math
 import re
@@ -102,7 +103,6 @@ def split_cells(line: str, sep: str | None) -> list[str]:
     if sep is None:
         return line.split()
     if '"' in line and len(sep) == 1:
-        import csv
 
         try:
             return next(csv.reader([line], delimiter=sep, skipinitialspace=True, strict=True))
@@ -214,3 +214,16 @@ def _number_hint(s: str, decimal: str) -> str:
         return ("thousands separators are read only in FARO CAM2 files; a decimal comma only with ';', TAB or "
                 "space separators, used throughout the file or set by 'decimal: comma' in the profile")
     return "fix the cell or map the columns with --columns"
+
+
+def choose_decimal(cells: list[str], sep: str | None, wanted: str, context: str) -> str:
+    """The decimal mark of a file's numbers: as wanted (point | comma), or for ``auto`` a comma
+    only when the separator is not one and the cells show ``digit,digit`` and no ``.``."""
+    if wanted == "comma" and sep == ",":
+        raise InputError("a decimal comma cannot be read from a comma-separated file", context=context)
+    if wanted != "auto":
+        return wanted
+    if sep == ",":
+        return "point"
+    joined = "".join(cells)
+    return "comma" if re.search(r"\d,\d", joined) and "." not in joined else "point"

@@ -14,9 +14,10 @@ import zipfile
 import numpy as np
 
 from fieldcal.errors import FormatError, InputError
-from fieldcal.io.delimited import header_layout, units_hint
+from fieldcal.io import xlsxsheet
+from fieldcal.io.delimited import header_layout, stem
 from fieldcal.io.observations import Table
-from fieldcal.io.profiles import ImportOptions, unit_factor
+from fieldcal.io.profiles import ImportOptions, unit_factor, units_hint
 from fieldcal.io.text import parse_column
 from fieldcal.io.xlsx_check import check_workbook
 
@@ -29,8 +30,8 @@ HEADER_SEARCH_ROWS = 30
 def require_defusedxml() -> None:
     """Refuse to open workbooks unless openpyxl parses XML through defusedxml."""
     try:
-        import defusedxml  # noqa: F401
-        import openpyxl.xml
+        import defusedxml  # noqa: F401  (a presence check, at the first workbook)
+        import openpyxl.xml  # lazy import: openpyxl only when a workbook is read
     except ImportError:
         raise InputError("Excel import needs the defusedxml package", hint="pip install defusedxml") from None
     if not getattr(openpyxl.xml, "DEFUSEDXML", False):
@@ -100,7 +101,6 @@ def _sheets(raw: bytes, path: str, opts: ImportOptions):
     The sheet XML is read directly (fieldcal.io.xlsxsheet) when it has the simple form every
     common writer produces; any other workbook is read by openpyxl (docs/startup-and-import.md).
     """
-    from fieldcal.io import xlsxsheet
 
     try:
         book = xlsxsheet.open_book(raw)
@@ -112,7 +112,7 @@ def _sheets(raw: bytes, path: str, opts: ImportOptions):
     except xlsxsheet.Unsupported:
         pass
     require_defusedxml()
-    import openpyxl
+    import openpyxl  # lazy import: openpyxl only for sheets the direct reader leaves to it
 
     try:
         wb = openpyxl.load_workbook(io.BytesIO(raw), read_only=True, data_only=True)
@@ -267,6 +267,4 @@ def _row_by_row(data, index, sheet: str, path: str, opts: ImportOptions):
 
 
 def _stem(path: str) -> str:
-    from fieldcal.io.delimited import stem
-
     return stem(path)

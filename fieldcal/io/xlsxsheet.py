@@ -94,7 +94,7 @@ _COLUMNS = {a + b: column_index(a + b) for a in ("", *map(chr, range(65, 91))) f
 
 
 def _xml(zf: zipfile.ZipFile, name: str):
-    from defusedxml import ElementTree
+    from defusedxml import ElementTree  # lazy import: defusedxml only when a sheet is parsed
 
     try:
         data = zf.read(name)
@@ -238,7 +238,7 @@ def open_book(raw: bytes) -> Book:
     """The workbook's sheets (in workbook order) and shared strings; the zip must already
     have passed :func:`fieldcal.io.xlsx.check_zip`."""
     try:
-        import defusedxml.ElementTree  # noqa: F401
+        import defusedxml.ElementTree  # noqa: F401  (a presence check)
     except ImportError:
         raise InputError("Excel import needs the defusedxml package", hint="pip install defusedxml") from None
     try:
