@@ -6,6 +6,7 @@ before reading, read in bounded chunks (docs/records.md, hostile input)."""
 from __future__ import annotations
 
 import os
+import re
 import stat
 import tempfile
 from pathlib import Path
@@ -63,7 +64,7 @@ TEMP_PREFIX, TEMP_SUFFIX = ".", ".tmp"  # atomic_write's temp names: .NAME.XXXXX
 def _lock(fd: int, wait: bool = True) -> bool:
     """An exclusive flock on ``fd`` (POSIX; elsewhere always True)."""
     try:
-        import fcntl
+        import fcntl  # POSIX only: imported where the lock is taken
     except ImportError:  # pragma: no cover - non-POSIX
         return True
     try:
@@ -80,10 +81,9 @@ def clean_stale_temps(folder) -> list[Path]:
     lock when the writer dies; so a temp file whose lock can be taken has no live writer
     (docs/performance.md). Only atomic_write's names (.NAME.XXXXXXXX.tmp) are considered.
     """
-    import re
 
     try:
-        import fcntl  # noqa: F401
+        import fcntl  # noqa: F401  (POSIX only: a presence check)
     except ImportError:  # pragma: no cover - no flock: a live writer cannot be told from a dead one
         return []
     pattern = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp$")

@@ -9,11 +9,14 @@ exits when the parent pid changes (other POSIX systems). See docs/performance.md
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
+import pickle
 import signal
 import sys
 import threading
 from collections import deque
+from multiprocessing.connection import wait
 from typing import Any, Callable
 
 PR_SET_PDEATHSIG = 1
@@ -24,7 +27,7 @@ def die_with_parent(parent_pid: int) -> None:
     """Make this process end when ``parent_pid`` (its parent) ends."""
     if sys.platform.startswith("linux"):
         try:
-            import ctypes
+            import ctypes  # Linux only: prctl(PR_SET_PDEATHSIG)
 
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
@@ -65,7 +68,6 @@ def _worker(conn, parent_pid: int, init: Callable | None, init_args: tuple, work
 
 def _portable(exc: BaseException) -> BaseException:
     """The exception itself when it pickles, else a RuntimeError with its text."""
-    import pickle
 
     try:
         pickle.loads(pickle.dumps(exc))
@@ -83,8 +85,6 @@ def run_pool(items: list, jobs: int, work: Callable[[Any, Any], Any], died: Call
     dies while it holds an item (a signal, os._exit) yields ``died(item, exitcode)`` for that
     item (exitcode -9 for SIGKILL) and is replaced. ``work`` must not raise.
     """
-    import multiprocessing as mp
-    from multiprocessing.connection import wait
 
     ctx = mp.get_context("fork")
     me = os.getpid()

@@ -16,6 +16,7 @@ C(n, 4) cost (docs/performance.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 
@@ -129,7 +130,6 @@ def _facets_small(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     face give several overlapping triangles of that face, which changes neither test. No
     facets: the points are collinear (in the plane).
     """
-    from itertools import combinations
 
     m, dim = H.shape
     simp = np.array(list(combinations(range(m), dim)))
@@ -157,7 +157,7 @@ def _facets(H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(simplices, equations) of the hull of H: numpy for a few points, qhull beyond."""
     if len(H) <= SMALL_HULL:
         return _facets_small(H)
-    from scipy.spatial import ConvexHull, QhullError
+    from scipy.spatial import ConvexHull, QhullError  # lazy import: scipy only for larger hulls
 
     try:
         hull = ConvexHull(H)

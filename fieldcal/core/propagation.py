@@ -186,7 +186,7 @@ def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.
 
 
 def _monte_carlo_split(model, x, s, n, chunk, coverage, seed, workers) -> MonteCarloResult:
-    import multiprocessing as mp
+    import multiprocessing as mp  # lazy import (start-up time): only a split Monte Carlo needs it
 
     if seed is None:
         raise InputError("a Monte Carlo split across processes needs a seed")
