@@ -14,7 +14,6 @@ failures (docs/records.md); the first few are listed with their exception.
 from __future__ import annotations
 
 import argparse
-import base64
 import io
 import json
 import os

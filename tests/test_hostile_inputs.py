@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from campaign_helpers import make_campaign, seed_site
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from campaign_helpers import make_campaign, seed_site
 from fieldcal.errors import FieldcalError, InputError
 
 
@@ -203,9 +203,9 @@ def test_mutated_manifests_never_crash(template, tmp_path, edits):
         assert exc.exit_code == 2 and str(folder) in str(exc), exc
 
 
-DISTANCES = ("from,to,distance,sigma\nM1,M2,4000.0000,0.01\nM1,M3,3807.8866,0.01\n"
-             "M1,M4,3550.3521,0.01\nM2,M3,4301.1626,0.01\nM2,M4,3553.8711,0.01\n"
-             "M3,M4,3584.6897,0.01\n").encode()
+DISTANCES = (b"from,to,distance,sigma\nM1,M2,4000.0000,0.01\nM1,M3,3807.8866,0.01\n"
+             b"M1,M4,3550.3521,0.01\nM2,M3,4301.1626,0.01\nM2,M4,3553.8711,0.01\n"
+             b"M3,M4,3584.6897,0.01\n")
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -15,8 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fieldcal.errors import IntegrityError, StoreError
-from fieldcal.store import Store
-from fieldcal.store import anchors
+from fieldcal.store import Store, anchors
 from fieldcal.store.migrations import LATEST
 
 LEGACY = Path(__file__).parent / "data" / "store" / "legacy-v1.db"  # written by fieldcal 1 (schema 1)

@@ -181,7 +181,8 @@ class ImportResult:
         idx = self._groups().get((station, int(round)))
         if not idx:
             raise InputError(f"no observations for station {station!r} round {round}",
-                             context=self._files_text(), hint=f"rounds present: {', '.join(map(str, self.rounds_of(station)))}")
+                             context=self._files_text(),
+                             hint=f"rounds present: {', '.join(map(str, self.rounds_of(station)))}")
         sig = None
         if self.sigma is not None and not np.isnan(self.sigma[idx]).any():
             sig = self.sigma[idx]

@@ -57,7 +57,8 @@ def resolve_path(name_or_path: str, base_dir: Path | None = None) -> Path:
     if is_file(shipped):
         return shipped
     have = ", ".join(sorted(p.stem for p in data_dir("procedures").glob("*.yaml")))
-    raise RecipeError(f"no recipe {name_or_path[:80]!r}", hint=f"shipped recipes: {have}; or give a path to a .yaml file")
+    raise RecipeError(f"no recipe {name_or_path[:80]!r}",
+                      hint=f"shipped recipes: {have}; or give a path to a .yaml file")
 
 
 def load_recipe(path) -> LoadedRecipe:

@@ -31,7 +31,7 @@ import json
 import os
 import re
 from dataclasses import dataclass
-from datetime import date, datetime, timezone
+from datetime import UTC, date, datetime
 from pathlib import Path
 
 from fieldcal.errors import InputError, SignatureError
@@ -442,8 +442,8 @@ def parse_time(v, where: str) -> datetime | None:
             raise SignatureError(f"expected a UTC ISO-8601 time such as 2024-05-01T12:00:00Z, "
                                  f"got {v!r}", context=where) from None
     if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=timezone.utc)
+        dt = dt.replace(tzinfo=UTC)
     try:
-        return dt.astimezone(timezone.utc)
+        return dt.astimezone(UTC)
     except OverflowError:
         raise SignatureError(f"time {v!r} is out of range", context=where) from None

@@ -14,7 +14,7 @@ import base64
 import binascii
 import json
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from fieldcal.errors import InputError, SignatureError
@@ -114,7 +114,7 @@ def _check_key(n, pred, keyid, body, sig, keyring, res: SigResult, problems) -> 
         at = parse_time(pred["signed_at"], "signed_at")
     except SignatureError:
         return bad(f"signed_at {pred['signed_at']!r} is not a UTC time")
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     if (at - now).total_seconds() > CLOCK_SKEW_S:
         bad(f"dated in the future: signed_at {pred['signed_at']} is more than "
             f"{CLOCK_SKEW_S // 60} minutes after this computer's clock ({now:%Y-%m-%dT%H:%M:%SZ})")

@@ -21,9 +21,8 @@ from typing import Iterator, Self
 
 from fieldcal import __version__
 from fieldcal.errors import IntegrityError, StoreError
-from fieldcal.store import anchors
+from fieldcal.store import anchors, migrations
 from fieldcal.store import audit as au
-from fieldcal.store import migrations
 from fieldcal.store import records as rec
 from fieldcal.store.audit import AuditEntry
 
