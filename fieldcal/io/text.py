@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fieldcal.errors import FormatError, InputError
+from fieldcal.fileio import read_input
 
 COMMENT_PREFIXES = ("//", "#", ";", "%")
 MAX_TEXT_BYTES = 2_000_000_000
@@ -59,7 +60,6 @@ class TextFile:
 
 def read_bytes(path: str) -> bytes:
     """The file's bytes, with a clear error for a missing, unreadable, special or huge file."""
-    from fieldcal.fileio import read_input
 
     return read_input(path, MAX_TEXT_BYTES)
 

@@ -16,6 +16,8 @@ import io
 import posixpath
 import re
 import zipfile
+import zlib
+from datetime import datetime
 from xml.etree.ElementTree import ParseError
 
 from fieldcal.errors import FormatError, InputError
@@ -40,7 +42,7 @@ def _col_number(letters: str) -> int:
 
 def _sheet_names(zf: zipfile.ZipFile, path: str) -> dict[str, str]:
     """zip member -> sheet name, from the workbook and its relationships (best effort)."""
-    from defusedxml import ElementTree as ET
+    from defusedxml import ElementTree as ET  # lazy import: defusedxml only when a workbook is checked
 
     try:
         wb = ET.fromstring(zf.read("xl/workbook.xml"))
@@ -79,7 +81,7 @@ def check_members(raw: bytes, path: str) -> None:
 def check_workbook(raw: bytes, path: str) -> None:
     """Every check of the module docstring; FormatError naming ``file[sheet]!cell``."""
     try:
-        from defusedxml import ElementTree as ET
+        from defusedxml import ElementTree as ET  # a presence check, and the parser
     except ImportError:
         raise InputError("Excel import needs the defusedxml package", hint="pip install defusedxml") from None
 
@@ -110,13 +112,11 @@ def check_workbook(raw: bytes, path: str) -> None:
 
 
 def zlib_error():
-    import zlib
-
     return zlib.error
 
 
 def _shared_count(zf: zipfile.ZipFile) -> int | None:
-    from defusedxml import ElementTree as ET
+    from defusedxml import ElementTree as ET  # lazy import: defusedxml only when a workbook is checked
 
     try:
         with zf.open("xl/sharedStrings.xml") as fh:
@@ -181,7 +181,6 @@ def _check_value(t: str | None, text: str, where: str, n_shared: int | None) -> 
             raise FormatError(f"a shared-string cell points to {shown!r}, outside the workbook's "
                               "string table", context=where)
     elif t == "d":
-        from datetime import datetime
 
         try:
             datetime.fromisoformat(text.strip().replace("Z", "+00:00"))

@@ -6,6 +6,7 @@ Every error names ``file:line: step 'id': key: what is wrong``.
 from __future__ import annotations
 
 import math
+import typing
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -227,8 +228,6 @@ def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> Non
     """What the schema leaves open until parameters are substituted: a key typed "a number
     or a $parameter" (or "a list or a $parameter") must hold a number (a list) once
     resolved, so ``rounds: three`` fails here and not in the middle of a run."""
-    import math
-    import typing
 
     for key, f in type(model).model_fields.items():
         args = typing.get_args(f.annotation)

@@ -16,6 +16,7 @@ from typing import Any
 
 from fieldcal import __version__
 from fieldcal.errors import IntegrityError, StoreError
+from fieldcal.store import anchors
 from fieldcal.store import audit as au
 from fieldcal.store import records as rec
 from fieldcal.store.connection import Connection
@@ -277,7 +278,6 @@ class Store(Connection):
             held = {e.hash for e in self._audit_entries(c)}
         detail = {"reason": reason, "problems": lost}
         self.audit(actor, "history_accepted", detail)
-        from fieldcal.store import anchors
 
         with anchors.locked(self.path):
             detail["retired"] = anchors.retire(self.path, lambda rec: rec["statement"]["head"] in held,

@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import sqlite3
+import sys
 import urllib.parse
 from contextlib import contextmanager
 from pathlib import Path
@@ -272,7 +273,6 @@ class Connection:
                     return
                 anchors.write_head(self._head_of, anchors.Head(row[0], row[1], row[2]))
         except (OSError, sqlite3.Error) as exc:
-            import sys
 
             sys.stderr.write(f"warning: {self._head_of}: cannot update the head file ({exc}); "
                              "the records are committed\n")
