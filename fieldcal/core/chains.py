@@ -164,7 +164,7 @@ def mean(parts: Sequence[Linear]) -> Linear:
 def spherical_jacobian(p_station) -> np.ndarray:
     """(N, 3, 3): d(x, y, z)/d(Hz, V, D) at Cartesian points (station frame, mm).
 
-    Hz counter-clockwise from +x, V the zenith angle (docs/uncertainty.md, domain.md §2).
+    Hz counter-clockwise from +x, V the zenith angle (docs/uncertainty.md, docs/methods.md §2).
     """
     p = np.asarray(p_station, dtype=float).reshape(-1, 3)
     d = np.linalg.norm(p, axis=1)
@@ -236,7 +236,7 @@ def from_covariance(value, cov, source: str) -> Linear:
 # --------------------------------------------------------------------------- chain blocks
 
 def level_frame_points(up: Linear, tb1: Linear, tb2: Linear, points: Sequence[Linear], origin) -> list[Linear]:
-    """Points in the assembly frame built from a level and TB1/TB2 (domain.md §4), one round."""
+    """Points in the assembly frame built from a level and TB1/TB2 (docs/methods.md §4), one round."""
     origin = np.asarray(origin, dtype=float)
     n = len(points)
     inp = stack([up, tb1, tb2, *points])

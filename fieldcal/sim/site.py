@@ -27,7 +27,7 @@ from fieldcal.procedure.load import load_recipe, resolve_path
 from fieldcal.sim import exports
 
 NOISE_MODELS = ("instrument", "AT901", "none")
-# The former built-in AT901-class noise (domain.md §10), as instrument-model keys; used when a
+# The former built-in AT901-class noise (docs/methods.md §10), as instrument-model keys; used when a
 # site says noise: {model: AT901} and its instrument states no model of its own.
 AT901_KEYS = {"sigma_hz_arcsec": 3.0e-6 / ARCSEC, "sigma_v_arcsec": 3.0e-6 / ARCSEC, "sigma_transverse_mm": 0.0075,
               "sigma_d_mm": 0.005, "sigma_d_ppm": 0.4}
