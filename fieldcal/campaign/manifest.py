@@ -38,6 +38,7 @@ from fieldcal import yamlfile
 from fieldcal.campaign.folder import MANIFEST, STORE
 from fieldcal.errors import RecipeError
 from fieldcal.procedure.kinds.level import tilt_rad
+from fieldcal.procedure.uncertainty import instrument_model
 
 
 class _Strict(BaseModel):
@@ -202,20 +203,3 @@ def load_campaign(folder) -> Campaign:
             instrument_model(campaign, i, name)
     instrument_model(campaign)
     return campaign
-
-
-def instrument_model(campaign: Campaign, index: int | None = None, station: str | None = None):
-    """The instrument model of a campaign, or of one station of its procedure ``index`` (the
-    station's ``instrument:`` overrides the campaign's). An UnknownInstrument when the model is
-    not shipped and no sigma is stated (then no uncertainty is stated)."""
-    from fieldcal.core.instrument import InstrumentModel
-
-    man = campaign.manifest
-    model = InstrumentModel.from_mapping(man.instrument.mapping(), campaign.where("instrument"))
-    if index is None or station is None:
-        return model
-    data = man.procedures[index].stations.get(station)
-    if data is None or data.instrument is None:
-        return model
-    return model.overridden(data.instrument.mapping(),
-                            campaign.where("procedures", index, "stations", station, "instrument"))

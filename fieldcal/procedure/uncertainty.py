@@ -20,8 +20,22 @@ import numpy as np
 
 from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
-from fieldcal.core.instrument import is_unknown
+from fieldcal.core.instrument import InstrumentModel, is_unknown
 
+
+def instrument_model(campaign, index: int | None = None, station: str | None = None):
+    """The instrument model of a campaign, or of one station of its procedure ``index`` (the
+    station's ``instrument:`` overrides the campaign's). An UnknownInstrument when the model is
+    not shipped and no sigma is stated (then no uncertainty is stated)."""
+    man = campaign.manifest
+    model = InstrumentModel.from_mapping(man.instrument.mapping(), campaign.where("instrument"))
+    if index is None or station is None:
+        return model
+    data = man.procedures[index].stations.get(station)
+    if data is None or data.instrument is None:
+        return model
+    return model.overridden(data.instrument.mapping(),
+                            campaign.where("procedures", index, "stations", station, "instrument"))
 
 
 class NotPropagated(Exception):
@@ -30,8 +44,6 @@ class NotPropagated(Exception):
 
 def station_model(ctx, station: str | None):
     """The instrument model of a station of this procedure (None: the campaign's)."""
-    from fieldcal.campaign.manifest import instrument_model
-
     return instrument_model(ctx.campaign, ctx.index, station)
 
 
