@@ -60,7 +60,8 @@ def test_en_and_method_agreement_in_the_consistency_check(tmp_path):
 
 def test_method_agreement_names_the_method_that_disagrees(tmp_path):
     # method 2's station says levelled: true but is 15 arcsec off level: its field tilts
-    site = with_station(seed_site(seed=21), "inner-field-two-point-level", "IN", rotation_zxy_deg=[-20.0, 15 / 3600, 0.0])
+    site = with_station(seed_site(seed=21), "inner-field-two-point-level", "IN",
+                        rotation_zxy_deg=[-20.0, 15 / 3600, 0.0])
     report = run(make_campaign(tmp_path, site, "tilted"))
     bad = {pair for pair, r in report.method_agreement.items() if r["joint"]["outcome"] == "fail"}
     assert bad == {"two-point-level - multipoint", "two-station - two-point-level"}

@@ -66,8 +66,8 @@ def test_guarded_decision_rule_on_the_consistency_means(tmp_path):
     assert guarded.risk["decision_rule"] == "guarded"
     values = guarded.details["consistency-check"]["consistency"]
     assert "decision rule guarded (ISO 14253-1)" in values["rule"]
-    for m, res in values["methods"].items():
-        for p, row in res["points"].items():
+    for res in values["methods"].values():
+        for row in res["points"].values():
             for d, U, dec in zip(row["abs_mean_diff"], row["U_mean_diff"], row["outcome_mean_axes"]):
                 assert dec == ("pass" if d + U <= 0.03 else "fail" if d - U > 0.03 else "inconclusive")
     decisions = {dec for res in values["methods"].values() for row in res["points"].values()

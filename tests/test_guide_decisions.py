@@ -138,7 +138,8 @@ def test_guided_exclusion_with_reason(bumped, tmp_path):
     assert "Round 2 is over the tolerance at ERS1: remeasure it now, at station IN? (Y/n) [y]: n" in out
     assert "FAILED: inner-field-multipoint: Locate the inside station" in out
     assert "Why it matters: the station cannot be placed on the field" in out
-    assert re.search(r"Evidence: ERS1 has a residual of 0\.3\d{3} mm in the fit of round 2 \(max tolerance 0.1 mm\)", out)
+    assert re.search(r"Evidence: ERS1 has a residual of 0\.3\d{3} mm in the fit of round 2 \(max tolerance 0.1 mm\)",
+                     out)
     assert re.search(r"suggested: ERS1, because ERS1 has a residual of 0\.3\d{3} mm", out)
     assert re.search(r"(PASS|WARN): locate-in: located on external.*excluded: ERS1", out)
     assert "Stopped at inner-field-multipoint" not in out
@@ -218,7 +219,8 @@ def test_method3_remeasure_at_the_failed_station_keeps_a_and_asks_again_about_th
     r = _guide(folder, answers, tmp_path)
     assert r.returncode == 0, r.stderr
     out = r.stdout
-    assert re.search(r"suggested: ERS5, because round 3 of ERS5 at station B deviates 0\.[12]\d{3} mm from its mean", out)
+    assert re.search(r"suggested: ERS5, because round 3 of ERS5 at station B deviates 0\.[12]\d{3} mm from its mean",
+                     out)
     assert "[r]emeasure at station B (new rounds there; other stations kept)" in out
     assert "Remeasure at which station (A/B) [B]: " in out
     assert "ERS5 is excluded from transfer-a-to-b (ERS5 knocked in round 3): the new rounds may make" in out

@@ -12,7 +12,8 @@ def register(app: typer.Typer) -> None:
 
 
 def demo_command(
-    out: str = typer.Option("fieldcal-demo", "--out", help="Folder for the demo campaign (a previous demo there is replaced)."),
+    out: str = typer.Option("fieldcal-demo", "--out",
+                            help="Folder for the demo campaign (a previous demo there is replaced)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of the simulated tracker noise (default: a new "
                                        "random one, printed, so that a run can be repeated)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object on stdout."),
@@ -51,7 +52,8 @@ def demo_command(
                         report={"path": str(report_path), "signature": str(sig_path), "key_id": key_id,
                                 "keyring": str(folder / "keyring.yaml"), "demo_key": True},
                         summary={"max_inconsistency_mm": max_all, "max_mean_diff_mm": max_mean,
-                                 "per_method_mm": {m: {"max_abs_mean_diff": max(max(v["abs_mean_diff"]) for v in p.values()),
+                                 "per_method_mm": {m: {"max_abs_mean_diff":
+                                                           max(max(v["abs_mean_diff"]) for v in p.values()),
                                                        "max_mutual_diff": max(max(v["max_diff"]) for v in p.values())}
                                                    for m, p in cons.items()},
                                  "seed_paper_per_method_mm": {m: {"max_abs_mean_diff": a, "max_mutual_diff": b}

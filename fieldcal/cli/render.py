@@ -42,7 +42,8 @@ def _risk_words(report) -> str:
         return ""
     worst = max(risk["tolerances"].items(), key=lambda kv: kv[1]["false_fail"])
     s = (f" (decision rule {risk['decision_rule']}; an honest campaign with this instrument and geometry fails "
-         f"{100 * risk['campaign_false_fail']:.1f} % of the time; largest: {worst[0]} {100 * worst[1]['false_fail']:.1f} %")
+         f"{100 * risk['campaign_false_fail']:.1f} % of the time; "
+         f"largest: {worst[0]} {100 * worst[1]['false_fail']:.1f} %")
     if risk.get("not_stated"):
         s += f"; {len(risk['not_stated'])} tolerance(s) without a stated risk"
     return s + ")"

@@ -66,7 +66,7 @@ class Linear:
     def sigma(self) -> np.ndarray:
         return np.sqrt(np.clip(np.diag(self.cov()), 0.0, None))
 
-    def part(self, rows) -> "Linear":
+    def part(self, rows) -> Linear:
         """The sub-vector ``value[rows]`` with its sensitivities."""
         idx = np.asarray(rows, dtype=int)
         return Linear(self.value[idx], {k: m[idx] for k, m in self.sens.items()})
@@ -75,7 +75,7 @@ class Linear:
         return {"value": self.value.tolist(), "sens": {k: m.tolist() for k, m in self.sens.items()}}
 
     @classmethod
-    def from_json(cls, d: dict) -> "Linear":
+    def from_json(cls, d: dict) -> Linear:
         return cls(np.array(d["value"], dtype=float), {k: np.array(m, dtype=float) for k, m in d["sens"].items()})
 
 
@@ -331,7 +331,8 @@ def fitted_field(rounds: Sequence[Mapping[str, Linear]], nominal: Mapping[str, L
 
 
 def two_station_field(up_b: Linear, rounds_a: Sequence[Mapping[str, Linear]], rounds_b: Sequence[Mapping[str, Linear]],
-                      common: Sequence[str], tb1: str, tb2: str, names: Sequence[str], origin, **fit_kw) -> dict[str, Linear]:
+                      common: Sequence[str], tb1: str, tb2: str, names: Sequence[str], origin,
+                      **fit_kw) -> dict[str, Linear]:
     """Method 3: per round A located in B on ``common``, TB1 carried into B, the level frame at
     B from up_b, TB1 (carried) and TB2, the points ``names`` of B transformed; then the mean."""
     per_round = []

@@ -318,7 +318,7 @@ def level_check(ctx, station: str, measure_ref, field_name: str, names, free, ex
             inp = ch.stack([*(r[n] for n in names), *(nominal[n] for n in names), up_lin])
             n3 = 3 * len(names)
 
-            def fn(x):
+            def fn(x, n3=n3):
                 res = fit(names, x[:n3].reshape(-1, 3), x[n3:2 * n3].reshape(-1, 3), free=free, exclude=excl)
                 q = res.transform.R @ (x[2 * n3:] / np.linalg.norm(x[2 * n3:]))
                 return q[:2]
@@ -371,7 +371,7 @@ def fit_errors(ctx, rounds_a, nominal_of, names, free, excl, up=None) -> ch.Line
         inp = ch.stack(parts)
         n3 = 3 * len(names)
 
-        def fn(x):
+        def fn(x, n3=n3):
             u = x[2 * n3:] if up is not None else None
             return fit(names, x[:n3].reshape(-1, 3), x[n3:2 * n3].reshape(-1, 3), up=u, free=free,
                        exclude=excl).residuals.reshape(-1)

@@ -54,6 +54,7 @@ def simulate_runs(site, runs: int, seed: int | None = None, on_run=None) -> dict
     fail_rate = failed / runs
     return {"site": site.campaign, "runs": runs, "seeds": [first, first + runs - 1], "steps": out_steps,
             "campaign_pass_fraction": 1 - fail_rate, "campaigns_failed": failed,
-            "observed_false_fail": fail_rate, "sampling_error": float(np.sqrt(max(fail_rate * (1 - fail_rate), 1e-12) / runs)),
+            "observed_false_fail": fail_rate,
+            "sampling_error": float(np.sqrt(max(fail_rate * (1 - fail_rate), 1e-12) / runs)),
             "stated_campaign_false_fail": float(np.mean(stated)) if stated else None,
             "note": "honest campaigns: noise drawn from the site's instrument model; a step passes on pass or warn"}

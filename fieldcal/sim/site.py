@@ -17,9 +17,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from fieldcal import yamlfile
-from fieldcal.core.transforms import Transform
 from fieldcal.core.instrument import ARCSEC, InstrumentModel, is_unknown
-from fieldcal.core.transforms import rotation_aligning
+from fieldcal.core.transforms import Transform, rotation_aligning
 from fieldcal.core.uncertainty import draw_level, draw_readings
 from fieldcal.errors import InputError, RecipeError
 from fieldcal.fileio import atomic_write
@@ -163,7 +162,8 @@ def simulate(site: Site, out_dir) -> Path:
             entry["level"] = {"up": [float(u) for u in reported_up]}
         by_proc.setdefault(st.procedure, {})[st.station] = entry
     for proc in site.procedures:
-        manifest_procs.append({"run": proc.run, "parameters": dict(proc.parameters), "stations": by_proc.get(proc.run, {})})
+        manifest_procs.append({"run": proc.run, "parameters": dict(proc.parameters),
+                               "stations": by_proc.get(proc.run, {})})
     manifest = {
         "campaign": site.campaign,
         "site": site.site,

@@ -62,7 +62,8 @@ def run(ctx, step) -> StepOutput:
     bad = [f"{n} {'xyz'[a]} (round {worst_round[i, a]})" for i, n in enumerate(names) for a in range(3)
            if dev[i, a] > tol]
     msg = f"{len(names)} points, mean of {len(rounds)} rounds; max |deviation from mean| {worst_dev:.4f} mm " \
-          f"(tolerance {tol:.4g} mm per axis; {risk.words(tol_risk)})" + (f"; over tolerance: {', '.join(bad)}" if bad else "")
+          f"(tolerance {tol:.4g} mm per axis; {risk.words(tol_risk)})" \
+        + (f"; over tolerance: {', '.join(bad)}" if bad else "")
     return StepOutput(outcome, msg, {
         "points": dict(zip(names, mean.tolist())),
         "max_dev": dict(zip(names, dev.tolist())),

@@ -100,7 +100,8 @@ def run(ctx, step) -> StepOutput:
     outcome = worst(*outcomes, *(["warn"] if outside or ill else []),
                     *([level_check["outcome"]] if level_check else []))
     msg = f"located on {step['field']} ({', '.join(names)}): RMS max {max(f['rms'] for f in fits):.4f} mm, " \
-          f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}; {risk.words(tol_risk)}"
+          f"max |e| {max(f['max'] for f in fits):.4f} mm over {len(fits)} round(s); {tol.rule()}; " \
+          f"{risk.words(tol_risk)}"
     if ill:
         msg += f"; {ill.text()}"
     if outside:

@@ -107,7 +107,7 @@ def layout_verdict(res, sigma_d: float) -> dict:
             f"{'%.0f %% above' % (100 * (ratio - 1)) if ratio > 1 else '%.0f %% below' % (100 * (1 - ratio))} "
             f"the {best} of the same mean edge ({others[best]['inner_trace_mm2']:.3g} mm^2)")
     return {"available": True, "mean_edge_mm": edge, "this": this, "standard": others, "best_standard": best,
-            "ratio_to_best": ratio, "text": text, "criterion": "rigorous, sigma_d = %g mm" % sigma_d}
+            "ratio_to_best": ratio, "text": text, "criterion": f"rigorous, sigma_d = {sigma_d:g} mm"}
 
 
 def linear(chain, step, values) -> dict:
