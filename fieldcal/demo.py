@@ -7,6 +7,7 @@ external field, the inner field by the three methods, and the consistency check.
 
 from __future__ import annotations
 
+import secrets
 import shutil
 from pathlib import Path
 
@@ -38,7 +39,6 @@ def run_demo(out, seed: int | None = None):
     folder = prepare_folder(out)
     site = load_site(shipped("templates", "site-seed-hall.yaml"))
     if seed is None:  # no hand-picked seed: every demo is a fresh honest campaign (docs/uncertainty.md)
-        import secrets
 
         seed = secrets.randbelow(2**31)
     site = site.model_copy(update={"seed": seed})

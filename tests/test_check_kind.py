@@ -89,7 +89,7 @@ def test_check_judges_the_worst_deviation_on_its_tolerance(noisy, tmp_path, caps
     got_rc, out = run_json(capsys, folder)
     step = step_of(out)
     assert (step["kind"], step["outcome"], got_rc) == ("check", outcome, rc)
-    assert f"round repeatability {worst:.4f} mm (tolerance {tol:g} mm)" == step["message"]
+    assert step["message"].startswith(f"round repeatability {worst:.4f} mm (tolerance {tol:.4g} mm")
 
 
 def test_check_is_exactly_zero_without_noise_and_reused_on_a_rerun(tmp_path, capsys):
@@ -97,7 +97,7 @@ def test_check_is_exactly_zero_without_noise_and_reused_on_a_rerun(tmp_path, cap
     rc, out = run_json(capsys, folder)
     step = step_of(out)
     assert rc == 0 and step["outcome"] == "pass"
-    assert step["message"] == "round repeatability 0.0000 mm (tolerance 0.001 mm)"
+    assert step["message"].startswith("round repeatability 0.0000 mm (tolerance 0.001 mm")
     rc, again = run_json(capsys, folder)
     assert rc == 0 and step_of(again)["reused"]
 

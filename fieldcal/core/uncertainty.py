@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fieldcal.core.transforms import rotation_about
+
 
 @dataclass(frozen=True)
 class TrackerNoise:
@@ -86,7 +88,6 @@ def draw_level(up, model, rng: np.random.Generator):
     e2 = np.cross(u, e1)
     w = s * rng.standard_normal(2)
     # rotate u by the small rotation vector w0 e1 + w1 e2 (exact, not linearised)
-    from fieldcal.core.transforms import rotation_about
 
     axis = w[0] * e1 + w[1] * e2
     ang = float(np.linalg.norm(axis))

@@ -15,6 +15,7 @@ from pydantic import ValidationError
 
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import kinds, yamlsrc
+from fieldcal.procedure.risk import auto_false_fail, is_auto
 from fieldcal.procedure.schema import recipe_model
 from fieldcal.resources import data_dir
 
@@ -184,7 +185,6 @@ def check_parameter(name: str, spec, value, where: str, what: str):
             raise bad("three numbers [x, y, z] in mm")
         return [number(v) for v in value]
     if t == "length" and "tol" in name and isinstance(value, str):
-        from fieldcal.procedure.risk import auto_false_fail, is_auto
 
         if not is_auto(value):
             raise bad("a tolerance > 0 mm, or auto (or auto 0.5%: the limit from the instrument model at that "
@@ -216,8 +216,6 @@ def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
 
 def _auto_keys(step: dict) -> tuple[str, ...]:
     """The keys of a step kind whose tolerance may be ``auto`` (the kind module's AUTO_KEYS)."""
-    from fieldcal.procedure import kinds
-    from fieldcal.procedure.risk import is_auto
 
     k = kinds.get(step.get("kind"))
     keys = tuple(getattr(k.module, "AUTO_KEYS", ())) if k is not None else ()

@@ -23,6 +23,7 @@ import numpy as np
 
 from fieldcal.core import chains as ch
 from fieldcal.errors import InputError
+from fieldcal.procedure import uncertainty as uq
 
 DEFAULT_FALSE_FAIL = 0.01
 WARN_RISK = 0.05
@@ -105,7 +106,6 @@ def campaign_risk(ps) -> float:
 
 def round_tolerance(ctx, step, key: str, names, frame: bool, check_number) -> tuple[float, dict]:
     """(limit mm, risk statement) of a round-repeatability tolerance (numeric or auto)."""
-    from fieldcal.procedure import uncertainty as uq
 
     value = step[key]
     auto = is_auto(value)
@@ -140,7 +140,6 @@ def _recipe_default(ctx, step, key: str) -> float | None:
 
 def fit_tolerance(ctx, step, kind: str, names, free, excl, rms_tol: float, max_tol: float) -> dict:
     """The false-fail probability of a best fit's RMS and max tolerances over all its rounds."""
-    from fieldcal.procedure import uncertainty as uq
 
     try:
         q = uq.locate_errors(ctx, step, names, free, excl) if kind == "locate" else \

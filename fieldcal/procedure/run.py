@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from fieldcal import __version__
+from fieldcal.core.instrument import is_unknown
 from fieldcal.core.tolerance import is_failure
 from fieldcal.errors import FieldcalError, InputError
 from fieldcal.procedure import kinds
@@ -25,6 +26,8 @@ from fieldcal.procedure.kinds._base import PUBLISH_KEY, Publish
 from fieldcal.procedure.load import LoadedRecipe
 from fieldcal.procedure.outcome import StepOutcome, step_digest
 from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campaign))
+from fieldcal.procedure.risk import campaign_risk as combine
+from fieldcal.procedure.uncertainty import public, station_level, station_model
 from fieldcal.procedure.verdict import Verdict, verdict
 
 
@@ -161,7 +164,6 @@ def run_campaign(campaign, store, operator, redo=(), on_step=None) -> RunReport:
 def campaign_risk(details: dict) -> dict:
     """Each stated tolerance's false-fail probability (PROCEDURE:STEP[:METHOD]) and the campaign's
     overall risk, 1 - prod(1 - p) (docs/uncertainty.md); tolerances without a stated risk listed."""
-    from fieldcal.procedure.risk import campaign_risk as combine
 
     per, unstated = {}, []
     for proc, steps in details.items():
@@ -191,7 +193,6 @@ def _level_risk(lc: dict) -> dict:
 
 def field_uncertainties(store, fields) -> dict:
     """{FIELD: {POINT: {cov, sigma}}} for the published fields that state an uncertainty."""
-    from fieldcal.procedure.uncertainty import public
 
     out = {}
     for name in fields:
@@ -205,8 +206,6 @@ def _uncertainty_inputs(ctx, step, field_names) -> dict:
     """What a step's uncertainty statements depend on beyond its values (docs/uncertainty.md):
     the instrument model of its station, the stated uncertainty of the fields it reads and the
     level readings of the stations it fits; empty when none (the digest is then as before)."""
-    from fieldcal.core.instrument import is_unknown
-    from fieldcal.procedure.uncertainty import station_level, station_model
 
     out = {}
     stations = [None, *ctx.campaign.manifest.procedures[ctx.index].stations]

@@ -21,6 +21,8 @@ import numpy as np
 from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.instrument import InstrumentModel, is_unknown
+from fieldcal.procedure import kinds, risk
+from fieldcal.procedure.kinds.level import level_of
 
 
 def instrument_model(campaign, index: int | None = None, station: str | None = None):
@@ -59,7 +61,6 @@ class Chain:
         if spec is None:
             raise NotPropagated(f"step {sid!r} was not run in this session")
         if sid not in self.memo:
-            from fieldcal.procedure import kinds
 
             linear = getattr(kinds.kind(spec["kind"]).module, "linear", None)
             if linear is None:
@@ -189,7 +190,6 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
         pts[n] = {"u_out": o.sigma().tolist(), "u_in": i.sigma().tolist(), "En": e,
                   "outcome_en_axes": ["pass" if x <= EN_LIMIT else "fail" for x in e],
                   "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
-    from fieldcal.procedure import risk
 
     # both tolerances from one sample: the mean differences and all 2N individual values per point
     values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
@@ -285,7 +285,6 @@ def station_level(ctx, station: str):
     row = ctx.store.levels(ctx.procedure, station)
     if row is not None:
         return list(row.up), row.source
-    from fieldcal.procedure.kinds.level import level_of
 
     data = ctx.campaign.manifest.procedures[ctx.index].stations.get(station)
     return level_of(data) if data is not None else None

@@ -6,10 +6,13 @@ from typing import Literal
 
 import numpy as np
 
+from fieldcal.core import chains as ch
 from fieldcal.core.tolerance import judge_limit
 from fieldcal.core.transforms import Transform
 from fieldcal.errors import InputError
+from fieldcal.procedure import risk
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
+from fieldcal.procedure.uncertainty import NotPropagated
 
 KIND = "average"
 AUTO_KEYS = ("round_tol",)  # the tolerance may be auto (docs/uncertainty.md)
@@ -45,8 +48,6 @@ def panel_title(values: dict) -> str:
 
 
 def run(ctx, step) -> StepOutput:
-    from fieldcal.procedure import risk
-
     names = list(step["points"])
     tol, tol_risk = risk.round_tolerance(ctx, step, "round_tol", names, True, tol_mm)
     transforms = [Transform.from_dict(d) for d in ctx.values[step["transforms"]]["transforms"]]
@@ -77,8 +78,6 @@ def run(ctx, step) -> StepOutput:
 
 def linear(chain, step, values) -> dict:
     """The mean of rounds to first order, checked to reproduce the step's own values."""
-    from fieldcal.core import chains as ch
-    from fieldcal.procedure.uncertainty import NotPropagated
 
     names = list(step["points"])
     tf = chain.step(step["transforms"])

@@ -7,6 +7,7 @@ from typing import Literal
 import numpy as np
 
 from fieldcal.core.tolerance import judge_limit
+from fieldcal.procedure import risk
 from fieldcal.procedure.kinds._base import Num, StepModel, StepOutput, round_tol_rule, rounds_of, tol_mm, xyz
 
 KIND = "check"
@@ -28,8 +29,6 @@ def rule(spec: dict, result: dict) -> tuple:
 
 
 def run(ctx, step) -> StepOutput:
-    from fieldcal.procedure import risk
-
     rounds = rounds_of(ctx, step["measure"])
     names = sorted(set.intersection(*(set(r) for r in rounds)))
     tol, tol_risk = risk.round_tolerance(ctx, step, "tol", names, False, tol_mm)

@@ -9,6 +9,7 @@ from pydantic import Field
 
 from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
+from fieldcal.procedure import uncertainty as uq
 from fieldcal.procedure.kinds._base import (
     ALL_DOF,
     Names,
@@ -108,8 +109,6 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
 
 
 def run(ctx, step) -> StepOutput:
-    from fieldcal.procedure import uncertainty as uq
-
     mean_tol, all_tol = tol_mm(step["mean_tol"]), tol_mm(step["all_tol"])
     fit_tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
     ref, checks = list(step["reference"]), list(step["check_points"])

@@ -6,6 +6,7 @@ from typing import Literal, Union
 
 import numpy as np
 
+from fieldcal.core import chains as ch
 from fieldcal.core.frames import frame_from_level_and_points
 from fieldcal.procedure.kinds._base import Names, StepModel, StepOutput, rounds_of
 
@@ -48,7 +49,6 @@ def run(ctx, step) -> StepOutput:
 
 def linear(chain, step, values) -> dict:
     """Per round, points carried into the level frame to first order (docs/uncertainty.md)."""
-    from fieldcal.core import chains as ch
 
     up = chain.step(step["level"])["up"]
     tb1, tb2 = step["direction_points"]

@@ -7,6 +7,7 @@ from typing import Literal
 
 import numpy as np
 
+from fieldcal.core import chains as ch
 from fieldcal.core.frames import up_from_tilts
 from fieldcal.procedure.kinds._base import StepModel, StepOutput
 
@@ -88,7 +89,6 @@ def run(ctx, step) -> StepOutput:
 
 def linear(chain, step, values) -> dict:
     """The level reading to first order: two tilt errors of sigma_level (docs/uncertainty.md)."""
-    from fieldcal.core import chains as ch
 
     station = step["station"]
     return {"up": ch.level(chain.model(station), values["up"], f"{chain.ctx.procedure}/{station}/level")}

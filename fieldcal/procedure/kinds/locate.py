@@ -6,10 +6,13 @@ from typing import Literal
 
 from pydantic import Field
 
+from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.containment import check as containment_check
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import InputError
+from fieldcal.procedure import risk
+from fieldcal.procedure import uncertainty as uq
 from fieldcal.procedure.kinds._base import (
     ALL_DOF,
     Names,
@@ -26,6 +29,7 @@ from fieldcal.procedure.kinds._base import (
     worst,
     xyz,
 )
+from fieldcal.procedure.uncertainty import field_linear
 
 KIND = "locate"
 REFS = {"measure": ("measure",), "level": ("level",)}
@@ -88,8 +92,6 @@ def run(ctx, step) -> StepOutput:
                                        res.transform.apply(xyz(r, targets))):
                 if not c.inside:
                     outside[c.point] = max(outside.get(c.point, 0.0), c.outside_mm)
-    from fieldcal.procedure import risk
-    from fieldcal.procedure import uncertainty as uq
 
     level_check = None
     if not step.get("level"):  # a level the fit did not use is checked against the field's vertical
@@ -120,8 +122,6 @@ def run(ctx, step) -> StepOutput:
 
 def linear(chain, step, values) -> dict:
     """Per round, points carried by the best fit on the field to first order (docs/uncertainty.md)."""
-    from fieldcal.core import chains as ch
-    from fieldcal.procedure.uncertainty import field_linear
 
     nominal = field_linear(chain.ctx, step["field"])
     names = list(step["points"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Literal, Union
 
+from fieldcal.core import chains as ch
 from fieldcal.procedure.kinds._base import Names, StepModel, StepOutput
 
 KIND = "measure"
@@ -44,7 +45,6 @@ def run(ctx, step) -> StepOutput:
 
 def linear(chain, step, values) -> dict:
     """The rounds to first order: every shot its own source (docs/uncertainty.md)."""
-    from fieldcal.core import chains as ch
 
     station = step["station"]
     model = chain.model(station)

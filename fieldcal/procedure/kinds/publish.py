@@ -9,6 +9,7 @@ from __future__ import annotations
 from typing import Literal
 
 from fieldcal.procedure.kinds._base import Publish, StepModel, StepOutput
+from fieldcal.procedure.uncertainty import published_uncertainty, words
 
 KIND = "publish"
 REFS = {"source": ("average", "selfcal")}
@@ -43,7 +44,6 @@ def run(ctx, step) -> StepOutput:
         if keep:
             inputs[sid] = keep
     src_outcome = src.get("acceptance", "pass")
-    from fieldcal.procedure.uncertainty import published_uncertainty, words
 
     unc = published_uncertainty(ctx, step["source"])
     publish = Publish(step["field"], src["points"], {

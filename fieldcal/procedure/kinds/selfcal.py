@@ -6,12 +6,14 @@ from typing import Literal
 
 import numpy as np
 
+from fieldcal.core import chains as ch
 from fieldcal.core import layout as lay
 from fieldcal.core.selfcal import NO_REDUNDANCY, calibrate
 from fieldcal.core.selfcal_run import self_calibrate
 from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
+from fieldcal.procedure.uncertainty import NotPropagated
 
 KIND = "selfcal"
 REFS = {"distances": ("distances",)}
@@ -112,8 +114,6 @@ def layout_verdict(res, sigma_d: float) -> dict:
 
 def linear(chain, step, values) -> dict:
     """The station coordinates with the adjustment's rigorous covariance (3-2-1 datum)."""
-    from fieldcal.core import chains as ch
-    from fieldcal.procedure.uncertainty import NotPropagated
 
     extra = values.get("provenance_extra") or {}
     names, cov = extra.get("stations_order"), extra.get("covariance_mm2")

@@ -6,9 +6,11 @@ from typing import Literal
 
 from pydantic import Field
 
+from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.errors import InputError
+from fieldcal.procedure import risk
 from fieldcal.procedure.kinds._base import (
     ALL_DOF,
     Names,
@@ -74,7 +76,6 @@ def run(ctx, step) -> StepOutput:
         outcomes.append(res.outcome)
         out_rounds.append(dict(zip(carry, res.transform.apply(xyz(a, carry)).tolist())))
         ill = ill_conditioned(res, xyz(b, common), carry, xyz(a, carry) if carry else [], tol, ill)
-    from fieldcal.procedure import risk
 
     tol_risk = risk.fit_tolerance(ctx, step, "transfer", common, dof_of(step), excl, tol.rms_mm, tol.max_mm)
     return StepOutput(
@@ -89,7 +90,6 @@ def run(ctx, step) -> StepOutput:
 
 def linear(chain, step, values) -> dict:
     """The carried points per round to first order (docs/uncertainty.md)."""
-    from fieldcal.core import chains as ch
 
     common, carry = list(step["common"]), list(step["carry"])
     excl = list(values.get("excluded") or ())
