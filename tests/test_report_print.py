@@ -18,9 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from openpyxl import load_workbook
-
 from campaign_helpers import make_campaign, seed_site, with_station
+from openpyxl import load_workbook
 
 from fieldcal.campaign.service import run
 from fieldcal.procedure.operator import BatchOperator

@@ -8,8 +8,7 @@ import math
 from dataclasses import replace
 from typing import Iterable
 
-from fieldcal.report.layout import (CELL, CELL_WRAP, LINE_PT, PLAIN, Print, Styles, lines_needed,
-                                    page_setup)
+from fieldcal.report.layout import CELL, CELL_WRAP, LINE_PT, PLAIN, Print, Styles, lines_needed, page_setup
 from fieldcal.report.workbook import MM, Sheet, clean_text, safe_title, with_fmt
 
 
@@ -178,7 +177,7 @@ class _Rows:
             if value is None or value == "":
                 parts.append(f'<c r="{ref}"{s_attr}/>')
             elif kind == "n":
-                txt = "%.16g" % value  # openpyxl's safe_string
+                txt = f"{value:.16g}"  # openpyxl's safe_string
                 parts.append(f'<c r="{ref}"{s_attr} t="n"><v>{txt}</v></c>')
                 add(r, c, "n", repr(float(txt)))
             else:

@@ -17,7 +17,8 @@ CHART_ROWS = 28  # rows a chart covers (12 cm high; rows are 12.8-15 pt), one ch
 
 def _ref(title: str, c1: int, r1: int, c2: int, r2: int):
     from openpyxl.chart import Reference
-    from openpyxl.utils import get_column_letter as L, quote_sheetname
+    from openpyxl.utils import get_column_letter as L
+    from openpyxl.utils import quote_sheetname
 
     return Reference(range_string=f"{quote_sheetname(title)}!${L(c1)}${r1}:${L(c2)}${r2}")
 

@@ -26,8 +26,8 @@ import zipfile
 from dataclasses import dataclass, field
 
 from fieldcal.errors import InputError
-from fieldcal.store.audit import canonical_json
 from fieldcal.report.xlsxfile import check_zip, defused, file_sha256, read_cells  # noqa: F401
+from fieldcal.store.audit import canonical_json
 
 ALGORITHM = "fieldcal-cells/v1"
 
@@ -159,7 +159,7 @@ class CellSink:
         # == json.dumps([title, coord, type, value], separators=(",", ":"),
         #               ensure_ascii=False), built without the generic encoder
         js = ("true" if val else "false") if val is True or val is False else _js(val)
-        self.h.update(f'[{self.title_js},"{_coord(row, col)}","{typ}",{js}]\n'.encode("utf-8"))
+        self.h.update(f'[{self.title_js},"{_coord(row, col)}","{typ}",{js}]\n'.encode())
         if self.sig is not None:
             if row != self._row:
                 self._row, self._first = row, None

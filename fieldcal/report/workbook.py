@@ -20,9 +20,24 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable
 
-from fieldcal.report.layout import (BOLD, CAPTION, CELL, HEAD, LABEL, LINE_PT, PAGE_HEIGHT_PT,
-                                    PAGE_WIDTH, PLAIN, ROW_PT, TITLE, WRAP, Print, Style,
-                                    lines_needed, outcome_fill)
+from fieldcal.report.layout import (
+    BOLD,
+    CAPTION,
+    CELL,
+    HEAD,
+    LABEL,
+    LINE_PT,
+    PAGE_HEIGHT_PT,
+    PAGE_WIDTH,
+    PLAIN,
+    ROW_PT,
+    TITLE,
+    WRAP,
+    Print,
+    Style,
+    lines_needed,
+    outcome_fill,
+)
 
 MM = '0.0000" mm"'
 MM_COORD = '0.000" mm"'
