@@ -12,8 +12,8 @@ import argparse
 import json
 import time
 
+from fieldcal.app.simulated_runs import simulate_runs
 from fieldcal.resources import shipped
-from fieldcal.sim.runs import simulate_runs
 from fieldcal.sim.site import load_site
 
 

@@ -80,7 +80,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--big", type=int, default=210_000, help="observations of the big case (0: skip)")
     args = ap.parse_args()
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
     from fieldcal.report import keys, render_to, write_report
     from fieldcal.report.digest import content_digest
     from fieldcal.report.keyring import load_keyring

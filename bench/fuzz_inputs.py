@@ -132,7 +132,7 @@ class Seeds:
         self.key_dir = kd
         self.keyfile = (kd / "fz.key.json").read_bytes()
         self.keyring = keys.export_keyring(keys.list_keys(kd)).encode()
-        from fieldcal.campaign.service import run
+        from fieldcal.app.campaigns import run
 
         run(camp)
         signer = keys.load_signer("fz", "pw", kd)

@@ -141,7 +141,7 @@ def test_workers_end_when_the_batch_parent_is_killed(campaigns):
 def test_killed_writers_temp_files_are_cleaned_on_the_next_run(campaigns):
     import fcntl
 
-    from fieldcal.campaign import service
+    from fieldcal.app import campaigns as service
 
     _, folders = campaigns
     reports = folders[2] / "reports"

@@ -1,6 +1,6 @@
 """One run per campaign at a time: a second `fieldcal run` waits for the campaign lock and then
 finds its steps done; a guided session refuses instead of waiting; and `batch --jobs 1` runs the
-campaigns one after another in this process (docs/architecture.md, campaign/service.py)."""
+campaigns one after another in this process (docs/architecture.md, fieldcal/app/campaigns.py)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 from campaign_helpers import make_campaign, seed_site
 
 from fieldcal.app import batch as batch_service
-from fieldcal.campaign.service import campaign_lock, run
+from fieldcal.app.campaigns import campaign_lock, run
 from fieldcal.cli import main
 from fieldcal.errors import InputError
 from fieldcal.procedure.run import outcome_exit_code

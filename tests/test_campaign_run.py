@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from fieldcal import seedhall
+from fieldcal.app import seedhall
 from fieldcal.cli import main
 from fieldcal.sim.site import NoiseSpec
 from tests.campaign_helpers import make_campaign, seed_site, with_station

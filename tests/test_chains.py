@@ -12,13 +12,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from fieldcal.app.seedhall import CHECK_POINTS_MM, DIRECTION_POINTS_MM, INNER_ERS_MM, ORIGIN_M_MM, OUTER_ERS_MM
 from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.frames import frame_from_level_and_points
 from fieldcal.core.instrument import ARCSEC, SHIPPED_MODELS
 from fieldcal.core.transforms import Transform
 from fieldcal.core.uncertainty import draw_level, draw_readings
-from fieldcal.seedhall import CHECK_POINTS_MM, DIRECTION_POINTS_MM, INNER_ERS_MM, ORIGIN_M_MM, OUTER_ERS_MM
 
 MODEL = replace(SHIPPED_MODELS["leica-at500"], sigma_level_rad=1.0 * ARCSEC)
 TRUTH = {**DIRECTION_POINTS_MM, **OUTER_ERS_MM, **INNER_ERS_MM, **CHECK_POINTS_MM}

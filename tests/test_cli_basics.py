@@ -63,12 +63,12 @@ def test_usage_error_exit_2(capsys):
 
 
 def test_internal_error_goes_to_crash_log(monkeypatch, tmp_path, capsys):
-    import fieldcal.fitting
+    import fieldcal.app.fitting
 
     def boom(*a, **k):
         raise ZeroDivisionError("synthetic")
 
-    monkeypatch.setattr(fieldcal.fitting, "fit_point_tables", boom)
+    monkeypatch.setattr(fieldcal.app.fitting, "fit_point_tables", boom)
     monkeypatch.setenv("FIELDCAL_CRASH_DIR", str(tmp_path))
     rc = main(["fit", "a.csv", "b.csv"])
     err = capsys.readouterr().err
@@ -109,7 +109,7 @@ def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
 
 def test_seed_table7_summary_matches_the_paper_headlines():
     # Yu et al. 2017: means within 0.10 mm, at most 0.14 mm among all measurements (table 7)
-    from fieldcal.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM, seed_method_summary
+    from fieldcal.app.seedhall import SEED_MAX_INCONSISTENCY_MM, SEED_MAX_MEAN_DIFF_MM, seed_method_summary
 
     s = seed_method_summary()
     assert max(a for a, _ in s.values()) == SEED_MAX_MEAN_DIFF_MM

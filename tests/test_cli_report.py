@@ -15,7 +15,7 @@ from fieldcal.cli import main
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     folder, _, _ = run_demo(tmp_path_factory.mktemp("cli") / "demo", 6)
     return folder

@@ -4,7 +4,7 @@ station's level checked against the vertical of the field it is located on."""
 import numpy as np
 import pytest
 
-from fieldcal.campaign.service import run
+from fieldcal.app.campaigns import run
 from tests.campaign_helpers import make_campaign, seed_site, with_station
 
 

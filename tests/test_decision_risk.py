@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 
+from fieldcal.app.simulated_runs import simulate_runs
 from fieldcal.cli import main
-from fieldcal.sim.runs import simulate_runs
 from tests.campaign_helpers import seed_site
 
 
@@ -49,7 +49,7 @@ def test_the_demo_passes_as_often_as_it_says():
 def test_guarded_decision_rule_on_the_consistency_means(tmp_path):
     import yaml
 
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
     from tests.campaign_helpers import make_campaign
 
     site = seed_site(seed=21)

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from campaign_helpers import make_campaign, seed_site, with_station
 
-from fieldcal.campaign.service import run
+from fieldcal.app.campaigns import run
 from fieldcal.procedure.operator import BatchOperator, import_export
 from fieldcal.store import Store
 

@@ -39,7 +39,7 @@ def set_first_export(folder: Path, value: str, **top) -> None:
 
 
 def run_err(folder) -> InputError:
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
     from fieldcal.store import Store
 
     with pytest.raises(InputError) as err:
@@ -101,7 +101,7 @@ def test_symlink_leaving_the_folder_is_refused(camp, tmp_path):
 
 
 def test_outside_export_allowed_by_the_manifest(camp, tmp_path):
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
 
     p = camp / "campaign.yaml"
     doc = yaml.safe_load(p.read_text())

@@ -21,7 +21,7 @@ import pytest
 from campaign_helpers import make_campaign, seed_site, with_station
 from openpyxl import load_workbook
 
-from fieldcal.campaign.service import run
+from fieldcal.app.campaigns import run
 from fieldcal.procedure.operator import BatchOperator
 from fieldcal.report import render_to, write_report
 from fieldcal.report.digest import content_digest, read_cells
@@ -57,7 +57,7 @@ def qa(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> Path:
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     folder, _, _ = run_demo(tmp_path_factory.mktemp("print") / "demo")
     return folder

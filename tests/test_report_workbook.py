@@ -22,7 +22,7 @@ EVIL = '=HYPERLINK("http://evil.example/x","click")'
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     folder, report, _ = run_demo(tmp_path_factory.mktemp("rep") / "demo", 6)
     (folder / "outcome.txt").write_text(report.outcome)

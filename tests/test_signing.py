@@ -22,7 +22,7 @@ from fieldcal.report.verify import verify_report
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     root = tmp_path_factory.mktemp("sign")
     folder, _, _ = run_demo(root / "demo", 6)
@@ -194,7 +194,7 @@ def test_missing_signature(env, copy):
 
 
 def test_campaign_mismatch(env, copy, tmp_path):
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     other, _, _ = run_demo(tmp_path / "other", seed=99)
     v, probs = check(copy, env, campaign=other)
@@ -219,7 +219,7 @@ def test_signatures_accumulate_and_are_audited(env, copy, tmp_path):
 
 
 def test_sign_refuses_another_campaign(env, copy, tmp_path):
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     other, _, _ = run_demo(tmp_path / "o", seed=7)
     with pytest.raises(SignatureError, match="not a report this campaign wrote"):

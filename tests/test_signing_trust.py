@@ -23,7 +23,7 @@ from fieldcal.store import Store
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory):
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     root = tmp_path_factory.mktemp("trust")
     folder, _, _ = run_demo(root / "demo")
@@ -249,7 +249,7 @@ def test_altered_store_is_refused_by_run_report_sign_and_verify(base, camp, caps
 
 
 def test_signing_writes_a_checkpoint_that_anchors_the_head(base, camp):
-    from fieldcal.campaign.service import verify
+    from fieldcal.app.campaigns import verify
     from fieldcal.store import anchors
 
     folder, report = camp
@@ -276,7 +276,7 @@ def test_signing_writes_a_checkpoint_that_anchors_the_head(base, camp):
 
 
 def test_checkpoint_by_a_key_outside_the_keyring(base, camp, tmp_path):
-    from fieldcal.campaign.service import checkpoint, verify
+    from fieldcal.app.campaigns import checkpoint, verify
 
     folder, _ = camp
     eve = keys.new_key("eve", "Eve", "pw", ("prepared",), tmp_path / "ek")

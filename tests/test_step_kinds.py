@@ -12,7 +12,7 @@ import json
 import pytest
 import yaml
 
-from fieldcal import seedhall
+from fieldcal.app import seedhall
 from fieldcal.cli import main
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import kinds

@@ -5,8 +5,8 @@ from the truth averages 3 (chi-square with 3 degrees of freedom), within its sam
 
 import numpy as np
 
-from fieldcal import seedhall
-from fieldcal.campaign.service import run
+from fieldcal.app import seedhall
+from fieldcal.app.campaigns import run
 from tests.campaign_helpers import make_campaign, seed_site
 
 TRUTH = {**seedhall.OUTER_ERS_MM, **seedhall.INNER_ERS_MM}

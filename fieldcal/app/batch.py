@@ -9,8 +9,8 @@ import signal
 import time
 from dataclasses import dataclass, field
 
+from fieldcal.app.campaigns import run
 from fieldcal.app.pool import run_pool
-from fieldcal.campaign.service import run
 from fieldcal.errors import FieldcalError
 from fieldcal.report import write_report
 from fieldcal.report.keys import load_signer

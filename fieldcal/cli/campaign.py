@@ -26,7 +26,7 @@ def new_command(folder: str = typer.Argument(..., help="The campaign folder to c
     Example: fieldcal campaign new HULL-3
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import new_campaign
+    from fieldcal.app.campaigns import new_campaign
 
     path = new_campaign(folder)
     typer.echo(f"wrote {path}; edit it, put the exports in {path.parent / 'exports'}, then: fieldcal run {folder}")
@@ -43,13 +43,13 @@ def status_command(
     Example: fieldcal campaign status HULL-3
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import status
+    from fieldcal.app.campaigns import status
 
     campaign, rows, points, verdict = status(folder)
     fields = {k: len(v) for k, v in points.items()}
     if as_json:
         # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-        from fieldcal.campaign.service import published_uncertainty
+        from fieldcal.app.campaigns import published_uncertainty
         from fieldcal.cli._output import print_json
 
         print_json({"campaign": campaign.manifest.campaign, "fields": fields,
@@ -97,7 +97,7 @@ def verify_command(
     Example: fieldcal campaign verify HULL-3 --keyring qa-keyring.yaml
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import verify
+    from fieldcal.app.campaigns import verify
     from fieldcal.report.keyring import load_keyring
 
     campaign, problems, info = verify(folder, load_keyring(keyring) if keyring else None)
@@ -141,7 +141,7 @@ def checkpoint_command(
     Example: fieldcal campaign checkpoint HULL-3 --key jqi
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import checkpoint
+    from fieldcal.app.campaigns import checkpoint
     from fieldcal.cli.report import _signer
 
     stmt = checkpoint(folder, _signer(key, key_dir))
@@ -168,7 +168,7 @@ def accept_history_command(
     Example: fieldcal campaign accept-history HULL-3 --reason "disk failed, restored Monday's backup"
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import accept_history
+    from fieldcal.app.campaigns import accept_history
     from fieldcal.report import _os_user
 
     detail = accept_history(folder, reason, _os_user())
@@ -202,7 +202,7 @@ def run_command(
     Example: fieldcal run HULL-3 --json
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
     from fieldcal.procedure.run import outcome_exit_code
 
     signer = None

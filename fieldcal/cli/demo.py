@@ -28,14 +28,14 @@ def demo_command(
     Example: fieldcal demo --out /tmp/demo && fieldcal campaign status /tmp/demo
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.demo import fixed_tolerance_risks, run_demo
-    from fieldcal.procedure.run import outcome_exit_code
-    from fieldcal.report import demo_sign
-    from fieldcal.seedhall import (
+    from fieldcal.app.demo import fixed_tolerance_risks, run_demo
+    from fieldcal.app.seedhall import (
         SEED_MAX_INCONSISTENCY_MM,
         SEED_MAX_MEAN_DIFF_MM,
         seed_method_summary,
     )
+    from fieldcal.procedure.run import outcome_exit_code
+    from fieldcal.report import demo_sign
 
     folder, report, used_seed = run_demo(out, seed)
     report_path, sig_path, key_id = demo_sign(folder)
@@ -91,7 +91,7 @@ def _beside_seed(out, cons: dict) -> None:
     from rich.table import Table
 
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.seedhall import seed_method_summary
+    from fieldcal.app.seedhall import seed_method_summary
 
     seed = seed_method_summary()
     t = Table(title="Consistency per method beside the seed paper (Yu et al. 2017, table 7), mm")

@@ -41,8 +41,8 @@ def fit_command(
     Example: fieldcal fit nominals.csv station3.csv --rms-tol 0.05 --max-tol 0.1
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.app.fitting import fit_point_tables
     from fieldcal.cli._output import parse_floats, parse_names
-    from fieldcal.fitting import fit_point_tables
 
     free = parse_names(dof)
     up_vec = parse_floats(up, 3, "--up") if up else None

@@ -1,6 +1,6 @@
 """Multilateration commands: selfcal, layout compare/optimize, multilaterate (docs/methods.md §8).
 
-The workflows are in fieldcal/multilat.py; a command parses its options, makes one library
+The workflows are in fieldcal/app/multilat.py; a command parses its options, makes one library
 call and renders. Only typer and the standard library at module level: numpy, rich and the
 library are imported inside the commands so that ``fieldcal --help`` stays fast.
 """
@@ -44,9 +44,9 @@ def selfcal(
     Example: fieldcal selfcal distances.csv --mc 100000 --json
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.app.multilat import selfcal_file
     from fieldcal.cli._output import print_json
     from fieldcal.cli.multilat_render import render_selfcal
-    from fieldcal.multilat import selfcal_file
 
     run = selfcal_file(distances, sigma_d=sigma_d, propagation=propagation, mc=mc, seed=seed,
                        mc_workers=mc_workers)
@@ -77,9 +77,9 @@ def multilaterate(
     Example: fieldcal multilaterate selfcal.json targets.csv --json
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.app.multilat import multilaterate_files, software
     from fieldcal.cli._output import print_json
     from fieldcal.cli.multilat_render import render_targets
-    from fieldcal.multilat import multilaterate_files, software
 
     out, note = multilaterate_files(stations, distances, sigma_d=sigma_d, side=side)
     if as_json:
@@ -117,15 +117,14 @@ def layout_compare(
     Example: fieldcal layout compare --layout tri-rectangular --layout general --seed 1
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.app.multilat import compare_layouts, software
     from fieldcal.cli._output import print_json
     from fieldcal.cli.multilat_render import (
         PROPAGATION_LABEL,
         render_compare,
         study_json,
     )
-
-    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.multilat import compare_layouts, software
 
     cmp = compare_layouts(layout or [], x2=x2, y3=y3, z4=z4, edge=edge, sigma_d=sigma_d, experiments=experiments,
                           calibrations=calibrations, mc=mc, seed=seed)
@@ -163,9 +162,9 @@ def layout_optimize(
     Example: fieldcal layout optimize --criterion volume --volume 1000,1000,1000,4000,4000,4000 --json
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.app.multilat import optimize_layout, software
     from fieldcal.cli._output import console, print_json
     from fieldcal.cli.multilat_render import render_optimize
-    from fieldcal.multilat import optimize_layout, software
 
     with console(stderr=True).status("optimising the layout ..."):
         opt = optimize_layout(criterion, volume=volume, bounds=bounds, min_spacing=min_spacing, stations=stations,

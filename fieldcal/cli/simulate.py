@@ -55,8 +55,8 @@ def simulate_command(
 
 def _runs(site, runs: int, seed, as_json: bool) -> None:
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
+    from fieldcal.app.simulated_runs import simulate_runs
     from fieldcal.cli._output import console
-    from fieldcal.sim.runs import simulate_runs
 
     err = console(stderr=True)
     res = simulate_runs(site, runs, seed, on_run=lambda k, s, o: err.print(f"run {k}/{runs} (seed {s}): {o}"))

@@ -1,5 +1,5 @@
 """A self-calibration with its propagated uncertainties: the one workflow that both the
-``fieldcal selfcal`` command (fieldcal/multilat.py) and the ``selfcal`` recipe step use
+``fieldcal selfcal`` command (fieldcal/app/multilat.py) and the ``selfcal`` recipe step use
 (docs/methods.md §8). Lengths in mm, variances in mm^2.
 """
 

@@ -13,8 +13,8 @@ import signal
 import sys
 from dataclasses import dataclass
 
+from fieldcal.app.campaigns import campaign_lock, open_store
 from fieldcal.campaign.manifest import load_campaign
-from fieldcal.campaign.service import campaign_lock, open_store
 from fieldcal.errors import FieldcalError, InputError
 from fieldcal.guide.entry import station_state
 from fieldcal.guide.measure import Rewind

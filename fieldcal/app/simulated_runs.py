@@ -19,7 +19,7 @@ MAX_RUNS = 10000
 
 
 def simulate_runs(site, runs: int, seed: int | None = None, on_run=None) -> dict:
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
     from fieldcal.sim.site import simulate
 
     if not 1 <= runs <= MAX_RUNS:

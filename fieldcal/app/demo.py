@@ -11,7 +11,7 @@ import secrets
 import shutil
 from pathlib import Path
 
-from fieldcal.campaign.service import run
+from fieldcal.app.campaigns import run
 from fieldcal.errors import InputError
 from fieldcal.resources import shipped
 from fieldcal.sim.site import load_site, simulate
