@@ -154,9 +154,9 @@ def test_vstars_states_its_mm_assumption(tmp_path, capsys):
     assert rc == 0 and "units not stated in the file: mm assumed" in out["reason"]
     rc = main(["import", str(DATA / "vstars_bundle.csv"), "--units", "mm", "--json"])
     assert "assumed" not in json.loads(capsys.readouterr().out)["reason"]
+    from fieldcal.campaign.batch_operator import store_import
     from fieldcal.io import read_export
     from fieldcal.io.sniff import VSTARS_STORE_UNITS
-    from fieldcal.procedure.operator import store_import
     from fieldcal.store import Store
 
     raw = (DATA / "vstars_bundle.csv").read_bytes()

@@ -17,7 +17,7 @@ import pytest
 from campaign_helpers import make_campaign, seed_site, with_station
 
 from fieldcal.app.campaigns import run
-from fieldcal.procedure.operator import BatchOperator, import_export
+from fieldcal.campaign.batch_operator import BatchOperator, import_export
 from fieldcal.store import Store
 
 EXE = [sys.executable, "-m", "fieldcal"]

@@ -22,7 +22,7 @@ from campaign_helpers import make_campaign, seed_site, with_station
 from openpyxl import load_workbook
 
 from fieldcal.app.campaigns import run
-from fieldcal.procedure.operator import BatchOperator
+from fieldcal.campaign.batch_operator import BatchOperator
 from fieldcal.report import render_to, write_report
 from fieldcal.report.digest import content_digest, read_cells
 from fieldcal.report.layout import PAGE_WIDTH

@@ -8,11 +8,11 @@ import shutil
 import sys
 from pathlib import Path
 
+from fieldcal.campaign.batch_operator import BatchOperator
 from fieldcal.campaign.folder import MANIFEST, REPORT_DIR
 from fieldcal.campaign.manifest import load_campaign
 from fieldcal.errors import InputError, StoreError
 from fieldcal.fileio import clean_stale_temps
-from fieldcal.procedure.operator import BatchOperator
 from fieldcal.procedure.outcome import StepOutcome
 from fieldcal.procedure.run import plan, run_campaign
 from fieldcal.procedure.verdict import verdict

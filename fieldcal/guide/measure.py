@@ -15,10 +15,10 @@ there on run again.
 
 from __future__ import annotations
 
+from fieldcal.campaign.batch_operator import export_options, export_path, store_import
 from fieldcal.errors import FieldcalError, FormatError, InputError
 from fieldcal.guide import entry
 from fieldcal.guide.watch import sha256_of
-from fieldcal.procedure.operator import export_options, export_path, store_import
 
 MEASURE_HELP = ("Give the path of an export file (Tab completes), type a missed point as NAME X Y Z (mm), "
                 "or: undo (the last import of this station; at a station with none, the last import of "

@@ -8,6 +8,7 @@ A finished step is not asked again: on a rerun the store already has its data.
 
 from __future__ import annotations
 
+from fieldcal.campaign.batch_operator import export_path, rounds_from_store
 from fieldcal.campaign.manifest import StationData
 from fieldcal.errors import InputError
 from fieldcal.guide import entry
@@ -28,7 +29,6 @@ from fieldcal.guide.prompts import (
 from fieldcal.io.distances import read_distances
 from fieldcal.procedure.decisions import exclude_key, exclusions, measurement_steps
 from fieldcal.procedure.kinds.level import level_of
-from fieldcal.procedure.operator import export_path, rounds_from_store
 
 WHY = {
     "check": "the rounds from one station disagree: the tracker, its stand or a target moved, or a target "

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fieldcal.campaign.batch_operator import export_options, export_path
 from fieldcal.core.instrument import InstrumentModel
 from fieldcal.core.network import (
     Adjustment,
@@ -31,7 +32,6 @@ from fieldcal.io.pointtable import load_point_table
 from fieldcal.network.config import NetworkFile, load_network_file, where
 from fieldcal.network.report import to_json, write_csv
 from fieldcal.procedure.kinds.level import level_of
-from fieldcal.procedure.operator import export_options, export_path
 
 
 @dataclass

@@ -15,6 +15,7 @@ None (and an operator without the hook, like the batch operator) continues.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from fieldcal import __version__
 from fieldcal.core.instrument import is_unknown
@@ -29,6 +30,26 @@ from fieldcal.procedure.plan import plan  # noqa: F401  (re-exported: plan(campa
 from fieldcal.procedure.risk import campaign_risk as combine
 from fieldcal.procedure.uncertainty import public, station_level, station_model
 from fieldcal.procedure.verdict import Verdict, verdict
+
+
+class Operator(Protocol):
+    """Where a run gets its data: the batch operator reads campaign.yaml and its exports
+    (fieldcal/campaign/batch_operator.py), the guided one asks a person (fieldcal/guide/operator.py)."""
+
+    actor: str
+
+    def station(self, ctx, step) -> dict: ...
+
+    def level(self, ctx, step) -> dict: ...
+
+    def measurements(self, ctx, step, points: list[str], rounds: int) -> dict: ...
+
+    def distances(self, ctx, step) -> dict: ...
+
+    def show(self, ctx, step, report) -> None: ...
+
+    # optional: on_failure(ctx, step, report) -> dict | None, a decision after a failed step
+    # (see fieldcal.procedure.run); reset(ctx, step) when a measurement step is redone.
 
 
 @dataclass

@@ -1,12 +1,13 @@
-"""The operator interface: where a run gets its data. Batch reads campaign.yaml and exports;
-the guided session (its own module) asks a person. Both feed the same engine."""
+"""The batch operator: a run's data from campaign.yaml and the exports it lists, imported into
+the store (one transaction per file) and read back by round. The guided operator
+(fieldcal/guide/operator.py) shares the import helpers; both answer the engine's Operator
+interface (fieldcal/procedure/run.py)."""
 
 from __future__ import annotations
 
 import hashlib
 import os
 from pathlib import Path
-from typing import Protocol
 
 from fieldcal.errors import InputError
 from fieldcal.fileio import read_input
@@ -14,23 +15,6 @@ from fieldcal.io import ImportOptions, load_profile, read_export
 from fieldcal.io.distances import read_distances
 from fieldcal.io.sniff import VSTARS_ASSUMED, VSTARS_STORE_UNITS
 from fieldcal.procedure.kinds.level import level_of
-
-
-class Operator(Protocol):
-    actor: str
-
-    def station(self, ctx, step) -> dict: ...
-
-    def level(self, ctx, step) -> dict: ...
-
-    def measurements(self, ctx, step, points: list[str], rounds: int) -> dict: ...
-
-    def distances(self, ctx, step) -> dict: ...
-
-    def show(self, ctx, step, report) -> None: ...
-
-    # optional: on_failure(ctx, step, report) -> dict | None, a decision after a failed step
-    # (see fieldcal.procedure.run); reset(ctx, step) when a measurement step is redone.
 
 
 def export_options(campaign_folder: Path, data):
