@@ -72,7 +72,7 @@ class ObservationSource:
 
     def __iter__(self):
         from fieldcal.store import Store
-        from fieldcal.store import records as rec
+        from fieldcal.store import rows as rec
 
         if not self.count:
             return

@@ -8,10 +8,10 @@
 """
 
 from fieldcal.store.audit import GENESIS, AuditEntry, canonical_json, digest
-from fieldcal.store.campaign import OUTCOMES, Store
 from fieldcal.store.connection import BUSY_TIMEOUT_S, DB_FILENAME
 from fieldcal.store.migrations import LATEST as SCHEMA_VERSION
-from fieldcal.store.records import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
+from fieldcal.store.rows import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
+from fieldcal.store.store import OUTCOMES, Store
 
 __all__ = ["Store", "ImportRow", "ObservationRow", "StepRun", "LevelRow", "FieldRow",
            "AuditEntry", "DB_FILENAME", "BUSY_TIMEOUT_S", "SCHEMA_VERSION", "OUTCOMES",

@@ -24,7 +24,7 @@ from fieldcal import __version__
 from fieldcal.errors import IntegrityError, StoreError
 from fieldcal.store import anchors, migrations
 from fieldcal.store import audit as au
-from fieldcal.store import records as rec
+from fieldcal.store import rows as rec
 from fieldcal.store.audit import AuditEntry
 
 DB_FILENAME = "fieldcal.db"

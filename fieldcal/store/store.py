@@ -18,9 +18,9 @@ from fieldcal import __version__
 from fieldcal.errors import IntegrityError, StoreError
 from fieldcal.store import anchors
 from fieldcal.store import audit as au
-from fieldcal.store import records as rec
+from fieldcal.store import rows as rec
 from fieldcal.store.connection import Connection
-from fieldcal.store.records import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
+from fieldcal.store.rows import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
 
 OUTCOMES = ("pass", "warn", "fail", "error")  # as the CHECK in migrations; the vocabulary is core/tolerance.OUTCOMES
 
