@@ -82,7 +82,7 @@ def main() -> None:
     args = ap.parse_args()
     from fieldcal.app.demo import run_demo
     from fieldcal.report import keys, render_to, write_report
-    from fieldcal.report.digest import content_digest
+    from fieldcal.report.contents import content_digest
     from fieldcal.report.keyring import load_keyring
     from fieldcal.report.verify import verify_report
 

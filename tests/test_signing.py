@@ -70,7 +70,7 @@ def edit_envelope(path, fn):
 
 
 def test_valid_report_verifies_and_shows_the_signature(env, copy):
-    from fieldcal.report.digest import read_cells
+    from fieldcal.report.contents import read_cells
 
     v, probs = check(copy, env, campaign=env["folder"])
     assert v.valid, probs

@@ -93,7 +93,7 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
                  supersedes=None, reason=None, actor=None) -> ReportResult:
     """Write the report of the campaign in ``folder``; with ``signer`` (a keys.Signer) the
     Signature sheet shows the signature and those exact bytes are signed at once."""
-    from fieldcal.report import digest, signing
+    from fieldcal.report import contents, signing
     from fieldcal.report.keys import check_meaning
     from fieldcal.store.audit import utc_now, whole_seconds
 
@@ -113,7 +113,7 @@ def write_report(folder, out=None, template=None, signer=None, meaning=None,
         except Exception:
             path.unlink(missing_ok=True)  # not left behind as if it had been written
             raise
-    sha = digest.file_sha256(path)
+    sha = contents.file_sha256(path)
     detail = {"report_id": data.report_id, "file": path.name, "sha256": sha,
               "content_sha256": content.sha256, "basis_head": data.basis_head,
               "verdict": data.verdict, "supersedes": supersedes, "reason": reason,

@@ -35,7 +35,7 @@ class Book:
         ``keep_open`` return its row writer, for more rows (:meth:`stream`)."""
         from openpyxl.worksheet.pagebreak import Break
 
-        from fieldcal.report.digest import CellSink
+        from fieldcal.report.contents import CellSink
 
         ws = sh.ws
         self._prepare(ws, sh.col_widths, replace(sh.print, repeat_rows=sh.repeat))
@@ -114,7 +114,7 @@ class Book:
             part += 1
 
     def content(self):
-        from fieldcal.report.digest import content_of
+        from fieldcal.report.contents import content_of
 
         return content_of(self.sinks)
 

@@ -157,13 +157,13 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
     before the file is written: it commits the audit entry, so a signature in the file is
     always one the campaign recorded (a kill in between leaves a recorded signature the file
     lacks, which ``verify --campaign`` names; the signer signs again)."""
-    from fieldcal.report import digest
+    from fieldcal.report import contents
     from fieldcal.report.keys import check_meaning
 
     report = Path(report)
     check_meaning(signer.meanings, meaning, signer.key_id)
-    sha256 = sha256 or digest.file_sha256(report)
-    content = content or digest.content_digest(report)
+    sha256 = sha256 or contents.file_sha256(report)
+    content = content or contents.content_digest(report)
     fields = content.signature_fields
     if not fields.get("Report id"):
         raise InputError("this workbook has no fieldcal Signature sheet with a report id",
@@ -218,15 +218,15 @@ def check_approval(meaning: str, verdict, reason, where: str) -> None:
 def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, reason=None):
     """``fieldcal sign``: a detached signature over an existing report, recorded in the
     campaign's audit trail. Returns (sig_path, statement predicate)."""
-    from fieldcal.report import digest
+    from fieldcal.report import contents
     from fieldcal.store import Store
 
     report = Path(report)
     if supersedes is not None and not (reason or "").strip():
         raise InputError("a signature naming a superseded report needs a reason",
                          hint="add --reason TEXT")
-    sha = digest.file_sha256(report)
-    content = digest.content_digest(report)
+    sha = contents.file_sha256(report)
+    content = contents.content_digest(report)
     fields = content.signature_fields
     shown = fields.get("Supersedes")
     if supersedes is None and shown not in (None, "none"):
@@ -271,7 +271,7 @@ def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str 
     is itself recorded ("signature_dropped", what was removed and why) before the file is
     rewritten. Returns the dropped envelopes' descriptions ([] when all are recorded)."""
     from fieldcal.campaign.manifest import STORE
-    from fieldcal.report import digest
+    from fieldcal.report import contents
     from fieldcal.report.verify import _recorded
     from fieldcal.store import Store
 
@@ -280,7 +280,7 @@ def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str 
     if not sp.exists():
         raise InputError("this report has no signature file", context=str(sp))
     folder = find_campaign(report, campaign)
-    sha = digest.file_sha256(report)
+    sha = contents.file_sha256(report)
     with Store.open(folder / STORE) as st, sig_lock(report):
         st.require_intact()
         doc = read_sig_file(sp)

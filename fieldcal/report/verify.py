@@ -18,7 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from fieldcal.errors import InputError, SignatureError
-from fieldcal.report import digest
+from fieldcal.report import contents
 from fieldcal.report.signing import PAYLOAD_TYPE, PREDICATE_TYPE, STATEMENT_TYPE, pae, read_sig_file, sig_path_for
 
 
@@ -153,7 +153,7 @@ def _check_file(stmt, n, sha, content_fn, res: SigResult, problems) -> None:
                         f"{theirs} ({stmt['subject'][0].get('name')}), this file is report "
                         f"{mine or 'without a report id'}")
     else:
-        sheets = digest.changed_sheets(signed.get("sheets") or {}, content.sheets)
+        sheets = contents.changed_sheets(signed.get("sheets") or {}, content.sheets)
         problems.append(f"signature {n}: content altered: cells changed on sheet(s) "
                         f"{', '.join(sheets) or '?'} since signing")
 
@@ -164,7 +164,7 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
     report = Path(report)
     if not report.is_file():
         raise InputError("report not found", context=str(report))
-    out = Verification(str(report), digest.file_sha256(report))
+    out = Verification(str(report), contents.file_sha256(report))
     sp = sig_path_for(report)
     try:
         doc = read_sig_file(sp)
@@ -180,7 +180,7 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
 
     def content():
         if not cache:
-            cache.append(digest.content_digest(report))
+            cache.append(contents.content_digest(report))
         return cache[0]
 
     heads = []

@@ -317,7 +317,7 @@ def render(data, branding, signatures: list[dict] | None = None):
     in this order: Summary, the field sheets, Consistency, Self-calibration, Network adjustment,
     Fits, Imports,
     Observations (more sheets past Excel's row limit), Audit, Signature (docs/report.md)."""
-    from fieldcal.report import network_sheet, records, sheets
+    from fieldcal.report import network_sheet, record_sheets, sheets
     from fieldcal.report.book import Book
 
     sigs = signatures or []
@@ -325,7 +325,7 @@ def render(data, branding, signatures: list[dict] | None = None):
                  "signed": ("SIGNED when written: " + ", ".join(
                      f"{s['meaning']} by {s['name']}" for s in sigs)) if sigs else
                  "UNSIGNED when written (see fieldcal verify)"})
-    obs_titles = (records.observation_sheet_titles(data.n_observations, MAX_SHEET_ROWS)
+    obs_titles = (record_sheets.observation_sheet_titles(data.n_observations, MAX_SHEET_ROWS)
                   if data.n_observations else [])
 
     def one(name: str, fn, *args, orientation: str = "landscape") -> None:
@@ -342,14 +342,14 @@ def render(data, branding, signatures: list[dict] | None = None):
         one("Self-calibration", sheets.selfcal, orientation="portrait")
     if network_sheet.has_network(data):
         one("Network adjustment", network_sheet.network)
-    if records.has_fits(data):
-        one("Fits", records.fits)
+    if record_sheets.has_fits(data):
+        one("Fits", record_sheets.fits)
     if data.imports:
-        one("Imports", records.imports)
+        one("Imports", record_sheets.imports)
     if data.n_observations:
-        records.observations(book, data, MAX_SHEET_ROWS)
-    records.audit(book, data, MAX_SHEET_ROWS)
-    one("Signature", records.signature, sigs, orientation="portrait")
+        record_sheets.observations(book, data, MAX_SHEET_ROWS)
+    record_sheets.audit(book, data, MAX_SHEET_ROWS)
+    one("Signature", record_sheets.signature, sigs, orientation="portrait")
     props = book.wb.properties
     props.creator = f"fieldcal {data.tool_version}"
     props.title = clean_text(f"fieldcal report {data.report_id} ({data.campaign})")
