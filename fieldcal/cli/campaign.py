@@ -169,7 +169,7 @@ def accept_history_command(
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.app.campaigns import accept_history
-    from fieldcal.report import _os_user
+    from fieldcal.report.writer import _os_user
 
     detail = accept_history(folder, reason, _os_user())
     if as_json:

@@ -189,8 +189,8 @@ def drop_unrecorded_command(
 
     Example: fieldcal drop-unrecorded HULL-3/reports/FC-1A2B3C4D5E6F7A8B.xlsx
     """
-    from fieldcal.report import _os_user
     from fieldcal.report.signing import drop_unrecorded
+    from fieldcal.report.writer import _os_user
 
     dropped = drop_unrecorded(report, campaign, _os_user(), reason)
     if as_json:
