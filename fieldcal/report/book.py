@@ -5,9 +5,11 @@ it is stored."""
 from __future__ import annotations
 
 import math
+from copy import copy
 from dataclasses import replace
 from typing import Iterable
 
+from fieldcal.report.contents import CellSink, content_of
 from fieldcal.report.layout import CELL, CELL_WRAP, LINE_PT, PLAIN, Print, Styles, lines_needed, page_setup
 from fieldcal.report.workbook import MM, Sheet, clean_text, safe_title, with_fmt
 
@@ -35,7 +37,6 @@ class Book:
         ``keep_open`` return its row writer, for more rows (:meth:`stream`)."""
         from openpyxl.worksheet.pagebreak import Break
 
-        from fieldcal.report.contents import CellSink
 
         ws = sh.ws
         self._prepare(ws, sh.col_widths, replace(sh.print, repeat_rows=sh.repeat))
@@ -114,8 +115,6 @@ class Book:
             part += 1
 
     def content(self):
-        from fieldcal.report.contents import content_of
-
         return content_of(self.sinks)
 
 
@@ -189,8 +188,6 @@ class _Rows:
         self.g.send("".join(parts))
 
     def _cells(self, r: int, row: dict | None, height: float | None) -> None:
-        from copy import copy
-
         from openpyxl.cell import WriteOnlyCell
         from openpyxl.compat.strings import safe_string
 

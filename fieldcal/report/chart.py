@@ -93,7 +93,8 @@ def add_scatter(sh: Sheet, anchor_row: int, title: str, x_title: str, y_title: s
     from openpyxl.chart.data_source import StrRef
     from openpyxl.chart.series import SeriesLabel
     from openpyxl.chart.shapes import GraphicalProperties
-    from openpyxl.utils import get_column_letter as L, quote_sheetname
+    from openpyxl.utils import get_column_letter as L
+    from openpyxl.utils import quote_sheetname
 
     chart = ScatterChart()
     chart.title = title

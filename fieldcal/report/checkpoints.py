@@ -20,8 +20,9 @@ import binascii
 import json
 import os
 
+from fieldcal.report.keys import key_id_of
 from fieldcal.store import anchors
-from fieldcal.store.audit import canonical_json
+from fieldcal.store.audit import canonical_json, utc_now
 
 CHECKPOINT_FORMAT = "fieldcal-checkpoint/v1"
 PREFIX = b"fieldcal-checkpoint/v1\n"
@@ -31,7 +32,6 @@ def write_checkpoint(store, signer) -> dict:
     """Append a checkpoint of ``store``'s current audit head, signed by ``signer``."""
     from cryptography.hazmat.primitives import serialization as ser
 
-    from fieldcal.store.audit import utc_now
 
     entries = store.audit_entries()
     if not entries:
@@ -61,7 +61,6 @@ def check_checkpoints(db, keyring=None) -> tuple[list[str], list[dict]]:
     from cryptography.exceptions import InvalidSignature
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
-    from fieldcal.report.keys import key_id_of
 
     recs, problems = anchors.read_checkpoints(db)
     seen = []

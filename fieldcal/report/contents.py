@@ -24,6 +24,7 @@ import hashlib
 import json.encoder
 import zipfile
 from dataclasses import dataclass, field
+from xml.parsers import expat
 
 from fieldcal.errors import InputError
 from fieldcal.report.xlsxfile import check_zip, defused, file_sha256, read_cells  # noqa: F401
@@ -257,8 +258,6 @@ def _value(cell: dict, strings: list[str]):
 
 
 def _digest_zip(zf: zipfile.ZipFile) -> Content:
-    from xml.parsers import expat
-
     sheets_list, strings = _sheets_and_strings(zf)
     sinks = []
     for title, part in sheets_list:

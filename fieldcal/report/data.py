@@ -22,11 +22,19 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fieldcal import __version__
+from fieldcal.campaign.manifest import instrument_model, load_campaign
+from fieldcal.core.instrument import is_unknown
 from fieldcal.core.tolerance import worst_verdict
 from fieldcal.errors import InputError, StoreError
 from fieldcal.procedure import kinds
+from fieldcal.procedure.decisions import exclusions
 from fieldcal.procedure.outcome import StepOutcome
 from fieldcal.procedure.plan import plan
+from fieldcal.procedure.run import campaign_risk, field_uncertainties
+from fieldcal.procedure.verdict import verdict
+from fieldcal.store import Store
+from fieldcal.store import rows as rec
+from fieldcal.store.anchors import lost_history
 from fieldcal.store.audit import canonical_json
 
 REPORT_ACTIONS = ("report_written", "report_signed", "signature_dropped")
@@ -71,9 +79,6 @@ class ObservationSource:
         return self.count
 
     def __iter__(self):
-        from fieldcal.store import Store
-        from fieldcal.store import rows as rec
-
         if not self.count:
             return
         where, args = rec.filters(False)
@@ -161,22 +166,17 @@ def _verdict(outcomes: list[str]) -> str:
 def _verdict_of(steps: list):
     """The overall verdict of (outcome, values) pairs, by the one rule in fieldcal.procedure.verdict
     (accepted deviations set aside and counted)."""
-    from fieldcal.procedure.verdict import verdict
 
     return verdict(steps)
 
 
 def gather(folder, supersedes: str | None = None, reason: str | None = None) -> ReportData:
     """Everything the report shows, from ``folder``'s campaign.yaml and fieldcal.db."""
-    from fieldcal.campaign.manifest import load_campaign
-    from fieldcal.procedure.run import campaign_risk, field_uncertainties
-    from fieldcal.store import Store
 
     campaign = load_campaign(folder)
     man = campaign.manifest
     if supersedes is not None and not (reason or "").strip():
         raise InputError("an amended report needs a reason", hint="add --reason TEXT")
-    from fieldcal.store.anchors import lost_history
 
     if not campaign.store_path.exists() and not lost_history(campaign.store_path):
         raise StoreError("no campaign store yet", context=str(campaign.store_path),
@@ -249,8 +249,6 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
 def _unstated(provenance: dict, uncertainty: dict, campaign) -> dict:
     """Why each published field without a stated uncertainty has none: the campaign's unknown
     instrument model, else its publish step's note (docs/uncertainty.md)."""
-    from fieldcal.campaign.manifest import instrument_model
-    from fieldcal.core.instrument import is_unknown
 
     unknown = is_unknown(instrument_model(campaign))
     out = {}
@@ -281,7 +279,6 @@ def _file_sha256(path) -> str:
 def _decisions(st, steps: list[StepOutcome], entries: list) -> list[Decision]:
     """Exclusions, accepted deviations and superseded (remeasured) imports, in step order;
     who and when from their audit entries."""
-    from fieldcal.procedure.decisions import exclusions
 
     said = {}
     for e in entries:

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-from fieldcal.errors import RecipeError, SignatureError
+from fieldcal import yamlfile
+from fieldcal.errors import InputError, RecipeError, SignatureError
 from fieldcal.report.keys import ID_RE, KEY_ID_RE, KeyInfo, key_id_of, parse_meanings, parse_time
 
 FIELDS = ("id", "name", "key_id", "public_key", "meanings", "valid_from", "valid_until",
@@ -30,9 +31,6 @@ class Keyring:
 
 
 def load_keyring(path) -> Keyring:
-    from fieldcal import yamlfile
-    from fieldcal.errors import InputError
-
     p = Path(path)
     try:
         data, lines = yamlfile.load(p)

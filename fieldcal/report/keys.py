@@ -35,6 +35,8 @@ from datetime import UTC, date, datetime
 from pathlib import Path
 
 from fieldcal.errors import InputError, SignatureError
+from fieldcal.fileio import read_input
+from fieldcal.store.audit import utc_now
 
 MEANINGS = ("prepared", "reviewed", "approved")
 KEY_FORMAT = "fieldcal-key/v1"
@@ -113,7 +115,6 @@ def new_key(id: str, name: str, passphrase: str, meanings=MEANINGS, key_dir=None
     from cryptography.hazmat.primitives import serialization as ser
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    from fieldcal.store.audit import utc_now
 
     if not isinstance(id, str) or not ID_RE.match(id):
         raise InputError(f"key name {id!r}: use letters, digits, '.', '_' or '-' (up to 64)")
@@ -152,8 +153,6 @@ def _info(doc: dict, path: str) -> KeyInfo:
 
 
 def _read_key_file(path: Path) -> dict:
-    from fieldcal.fileio import read_input
-
     try:
         doc = json.loads(read_input(path, MAX_KEY_FILE_BYTES).decode("utf-8"))
     except InputError as exc:
@@ -410,7 +409,7 @@ def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
 
 def export_keyring(infos, comment: str = "") -> str:
     """A keyring (YAML text) trusting ``infos`` from their creation on."""
-    from fieldcal import yamlfile
+    from fieldcal import yamlfile  # lazy import (start-up time): PyYAML only when a keyring is written
 
     keys = [{"id": k.id, "name": k.name, "key_id": k.key_id,
              "public_key": base64.b64encode(k.public_key).decode(), "meanings": list(k.meanings),

@@ -5,12 +5,14 @@ row helpers are in workbook.Sheet and the print set-up in layout (docs/report.md
 from __future__ import annotations
 
 from fieldcal.core.tolerance import WARN_FRACTION, judge_limit
-from fieldcal.report import stated
-from fieldcal.report.layout import VERDICT_FILLS, Style
-from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
-
+from fieldcal.errors import InputError
+from fieldcal.procedure import kinds
 from fieldcal.procedure.verdict import RULE as VERDICT_RULE  # the one verdict rule
 from fieldcal.procedure.verdict import accepted, deviation_of
+from fieldcal.report import stated
+from fieldcal.report.chart import add_charts
+from fieldcal.report.layout import VERDICT_FILLS, Style
+from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 AXES = ("x", "y", "z")
 NOT_JUDGED = "recorded, not judged"
@@ -31,7 +33,6 @@ def _g(v) -> str:
 def rule_of(step) -> tuple[str, float | None, float | None, str]:
     """(what is compared, tolerance 1 mm, tolerance 2 mm, the decision rule) of a step: the
     step kind's own rule (fieldcal/procedure/kinds), else the rule recorded with its result."""
-    from fieldcal.procedure import kinds
 
     kind = kinds.get(step.kind)
     ruled = kind.rule(step.spec, step.result) if kind is not None else None
@@ -227,8 +228,6 @@ def consistency_summary(sh: Sheet, data) -> None:
 
 
 def _logo(sh: Sheet, path) -> None:
-    from fieldcal.errors import InputError
-
     try:
         from openpyxl.drawing.image import Image
         img = Image(str(path))
@@ -310,7 +309,6 @@ CONS_WIDTHS = (18, 9, 14, 14, 14, 14, 14, 14, 14, 17)  # landscape: 142 units
 def consistency(sh: Sheet, data) -> None:
     """Tables 5-7: the check points from outside, from inside per method, their differences;
     the charts with their tolerance lines."""
-    from fieldcal.report.chart import add_charts
 
     sh.widths(*CONS_WIDTHS)
     sh.title("Consistency check: inside vs outside (tables 5-7)")

@@ -25,8 +25,13 @@ from pathlib import Path
 from typing import Iterator
 
 from fieldcal import __version__
+from fieldcal.campaign.folder import MANIFEST, STORE
 from fieldcal.errors import InputError, SignatureError
-from fieldcal.fileio import atomic_write
+from fieldcal.fileio import atomic_write, read_input
+from fieldcal.report import contents
+from fieldcal.report.checkpoints import write_checkpoint
+from fieldcal.report.keys import check_meaning
+from fieldcal.store import Store
 from fieldcal.store.audit import canonical_json, utc_now
 
 SIG_FORMAT = "fieldcal-signatures/v1"
@@ -76,8 +81,6 @@ def envelope(stmt: dict, signer) -> dict:
 
 
 def read_sig_file(path) -> dict:
-    from fieldcal.fileio import read_input
-
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(str(p))
@@ -157,8 +160,6 @@ def add_signature(report, signer, meaning: str, content=None, sha256: str | None
     before the file is written: it commits the audit entry, so a signature in the file is
     always one the campaign recorded (a kill in between leaves a recorded signature the file
     lacks, which ``verify --campaign`` names; the signer signs again)."""
-    from fieldcal.report import contents
-    from fieldcal.report.keys import check_meaning
 
     report = Path(report)
     check_meaning(signer.meanings, meaning, signer.key_id)
@@ -196,7 +197,6 @@ def audit_detail(report_id, path, sha, signer, meaning, signed_at, supersedes, r
 def find_campaign(report, explicit=None) -> Path:
     """The campaign folder of a report: ``explicit``, else the nearest folder above the
     report holding campaign.yaml and fieldcal.db."""
-    from fieldcal.campaign.manifest import MANIFEST, STORE
 
     if explicit is not None:
         return Path(explicit)
@@ -218,8 +218,6 @@ def check_approval(meaning: str, verdict, reason, where: str) -> None:
 def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, reason=None):
     """``fieldcal sign``: a detached signature over an existing report, recorded in the
     campaign's audit trail. Returns (sig_path, statement predicate)."""
-    from fieldcal.report import contents
-    from fieldcal.store import Store
 
     report = Path(report)
     if supersedes is not None and not (reason or "").strip():
@@ -238,7 +236,6 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
         raise InputError(f"the report supersedes nothing, so a signature cannot say it supersedes {supersedes}",
                          context=str(report), hint="write the amended report with fieldcal report --supersedes ID")
     folder = find_campaign(report, campaign)
-    from fieldcal.campaign.manifest import STORE
 
     with Store.open(folder / STORE) as st:
         st.require_intact()  # never sign on the strength of an altered store
@@ -258,7 +255,6 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
                                signer.id, "report_signed", audit_detail(
                                    fields.get("Report id"), report, sha, signer, meaning,
                                    signed_at, supersedes, reason, False, env)))
-        from fieldcal.report.checkpoints import write_checkpoint
 
         write_checkpoint(st, signer)
     return sp, {"report_id": fields.get("Report id"), "signed_at": signed_at,
@@ -270,10 +266,7 @@ def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str 
     (left by an interrupted signing of an older fieldcal, or made outside it); the removal
     is itself recorded ("signature_dropped", what was removed and why) before the file is
     rewritten. Returns the dropped envelopes' descriptions ([] when all are recorded)."""
-    from fieldcal.campaign.manifest import STORE
-    from fieldcal.report import contents
-    from fieldcal.report.verify import _recorded
-    from fieldcal.store import Store
+    from fieldcal.report.verify import _recorded  # imported here: verify imports this module
 
     report = Path(report)
     sp = sig_path_for(report)

@@ -14,7 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fieldcal import yamlfile
 from fieldcal.errors import InputError, RecipeError
+from fieldcal.resources import shipped
 
 KEYS = ("company", "title", "logo", "cover_fields", "footer")
 DEFAULT_TITLE = "Laser-tracker accuracy field report"
@@ -40,8 +42,6 @@ def _text(v, where: str, key: str) -> str:
 
 def load_branding(path=None) -> Branding:
     """The branding of ``path``, or of the shipped template when ``path`` is None."""
-    from fieldcal import yamlfile
-    from fieldcal.resources import shipped
 
     p = Path(path) if path is not None else shipped("templates", "report-template.yaml")
     try:

@@ -12,14 +12,18 @@ from __future__ import annotations
 
 import base64
 import binascii
+import hashlib
 import json
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
+from fieldcal.campaign.folder import STORE
 from fieldcal.errors import InputError, SignatureError
 from fieldcal.report import contents
+from fieldcal.report.keys import parse_time
 from fieldcal.report.signing import PAYLOAD_TYPE, PREDICATE_TYPE, STATEMENT_TYPE, pae, read_sig_file, sig_path_for
+from fieldcal.store import Store
 
 
 @dataclass
@@ -87,7 +91,6 @@ def _check_key(n, pred, keyid, body, sig, keyring, res: SigResult, problems) -> 
     from cryptography.exceptions import InvalidSignature
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
-    from fieldcal.report.keys import parse_time
 
     label = f"signature {n} ({res.meaning} by {res.name}, key {keyid})"
 
@@ -241,8 +244,6 @@ def four_eyes(predicates: list[dict]) -> list[str]:
 
 def four_eyes_of(sig_path) -> list[str]:
     """four_eyes() over the statements in a signature file (read, not verified: sign uses it)."""
-    import base64
-    import json
 
     preds = []
     for env in read_sig_file(sig_path)["envelopes"]:
@@ -256,7 +257,6 @@ def four_eyes_of(sig_path) -> list[str]:
 def _check_claims(n, pred, content_fn, res: SigResult, problems) -> None:
     """What the signed statement says must agree with the report it is attached to: its
     supersedes, and a signing time not before the report's own data (no backdating)."""
-    from fieldcal.report.keys import parse_time
 
     try:
         fields = content_fn().signature_fields
@@ -318,10 +318,7 @@ def _recorded(entry_detail: dict, sha, keyid, pred, body_sha: str) -> bool:
 def _check_campaign(folder, heads, file_sha, problems, notes) -> None:
     """Against the campaign's store (checked intact first): every signature must be one the
     audit trail records, and every signature it records for these bytes must be there."""
-    import hashlib
 
-    from fieldcal.campaign.manifest import STORE
-    from fieldcal.store import Store
 
     with Store.open(Path(folder) / STORE, readonly=True) as st, st.snapshot():
         st.require_intact()

@@ -15,11 +15,13 @@ over ``path``. How it prints: layout.py and docs/report.md.
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable
 
+from fieldcal.fileio import atomic_write
 from fieldcal.report.layout import (
     BOLD,
     CAPTION,
@@ -317,6 +319,7 @@ def render(data, branding, signatures: list[dict] | None = None):
     in this order: Summary, the field sheets, Consistency, Self-calibration, Network adjustment,
     Fits, Imports,
     Observations (more sheets past Excel's row limit), Audit, Signature (docs/report.md)."""
+    # imported here: the sheet modules build on this module's cells and styles (a module cycle)
     from fieldcal.report import network_sheet, record_sheets, sheets
     from fieldcal.report.book import Book
 
@@ -363,9 +366,7 @@ def save(book, path) -> Path:
 
     The workbook is zipped in memory first: zipped straight into the temp file, a full disk
     would leave openpyxl's half-written zip to fail again, noisily, when it is collected."""
-    import io
 
-    from fieldcal.fileio import atomic_write
 
     buf = io.BytesIO()
     getattr(book, "wb", book).save(buf)
