@@ -14,8 +14,9 @@ from fieldcal.campaign.manifest import load_campaign
 from fieldcal.errors import InputError, StoreError
 from fieldcal.fileio import clean_stale_temps
 from fieldcal.procedure.outcome import StepOutcome
-from fieldcal.procedure.run import plan, run_campaign
+from fieldcal.procedure.run import field_uncertainties, plan, run_campaign
 from fieldcal.procedure.verdict import verdict
+from fieldcal.report.checkpoints import check_checkpoints, write_checkpoint
 from fieldcal.resources import shipped
 from fieldcal.store import Store, anchors
 
@@ -56,7 +57,6 @@ def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=
             return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
         finally:
             if checkpoint_signer is not None:
-                from fieldcal.report.checkpoints import write_checkpoint
 
                 write_checkpoint(store, checkpoint_signer)
 
@@ -70,7 +70,6 @@ def accept_history(folder, reason: str, actor: str) -> dict:
 
 def checkpoint(folder, signer) -> dict:
     """Sign the campaign's current audit head into its checkpoints (the store checked first)."""
-    from fieldcal.report.checkpoints import write_checkpoint
 
     campaign = load_campaign(folder)
     with open_store(campaign, create=False) as store:
@@ -149,7 +148,6 @@ def _verdict(rows):
 
 def published_uncertainty(folder) -> dict:
     """{FIELD: {POINT: {cov, sigma}}} of the published fields that state one (docs/uncertainty.md)."""
-    from fieldcal.procedure.run import field_uncertainties
 
     campaign = load_campaign(folder)
     if not campaign.store_path.exists():
@@ -162,7 +160,6 @@ def verify(folder, keyring=None) -> tuple[object, list[str], dict]:
     """integrity_check, foreign keys, the schema, the audit chain and its anchors (head file,
     signed checkpoints, checked against ``keyring`` when given), the raw blobs and every
     record. ([] when fine.) Opens the store read-only."""
-    from fieldcal.report.checkpoints import check_checkpoints
 
     campaign = load_campaign(folder)
     if not campaign.store_path.exists() and not anchors.lost_history(campaign.store_path):

@@ -13,15 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
+from fieldcal.app.campaigns import run
 from fieldcal.errors import InputError
+from fieldcal.sim.site import simulate
 
 MAX_RUNS = 10000
 
 
 def simulate_runs(site, runs: int, seed: int | None = None, on_run=None) -> dict:
-    from fieldcal.app.campaigns import run
-    from fieldcal.sim.site import simulate
-
     if not 1 <= runs <= MAX_RUNS:
         raise InputError(f"--runs {runs}: give 1 to {MAX_RUNS} runs")
     first = site.seed if seed is None else seed
