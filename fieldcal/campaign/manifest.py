@@ -60,12 +60,10 @@ class Person(_Strict):
     name: Text
 
 
-class Instrument(_Strict):
-    """The campaign's tracker: model and serial, and its uncertainty model (docs/uncertainty.md):
-    ``model`` a shipped model name, or the sigma_* keys (standard uncertainties, k = 1)."""
+class _InstrumentModel(_Strict):
+    """The uncertainty model of a tracker (docs/uncertainty.md): ``model`` a shipped model
+    name, or the sigma_* keys (standard uncertainties, k = 1)."""
 
-    model: Text
-    serial: Text
     sigma_hz_arcsec: Optional[float] = None
     sigma_v_arcsec: Optional[float] = None
     sigma_transverse_mm: Optional[float] = None
@@ -77,20 +75,18 @@ class Instrument(_Strict):
         return {k: v for k, v in self.model_dump().items() if v is not None}
 
 
-class StationInstrument(_Strict):
+class Instrument(_InstrumentModel):
+    """The campaign's tracker: model and serial, and its uncertainty model."""
+
+    model: Text
+    serial: Text
+
+
+class StationInstrument(_InstrumentModel):
     """A station's own instrument (overrides the campaign's): any of the same keys."""
 
     model: Optional[Text] = None
     serial: Optional[Text] = None
-    sigma_hz_arcsec: Optional[float] = None
-    sigma_v_arcsec: Optional[float] = None
-    sigma_transverse_mm: Optional[float] = None
-    sigma_d_mm: Optional[float] = None
-    sigma_d_ppm: Optional[float] = None
-    sigma_level_arcsec: Optional[float] = None
-
-    def mapping(self) -> dict:
-        return {k: v for k, v in self.model_dump().items() if v is not None}
 
 
 class Level(_Strict):

@@ -22,6 +22,7 @@ from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.instrument import InstrumentModel, is_unknown
 from fieldcal.procedure import kinds, risk
+from fieldcal.procedure.kinds._base import merge_rounds
 from fieldcal.procedure.kinds.level import level_of
 
 
@@ -70,14 +71,7 @@ class Chain:
 
     def rounds(self, refs) -> list[dict]:
         refs = refs if isinstance(refs, list) else [refs]
-        lists = [self.step(r)["rounds"] for r in refs]
-        merged = []
-        for per_round in zip(*lists):
-            m: dict = {}
-            for d in per_round:
-                m.update(d)
-            merged.append(m)
-        return merged
+        return merge_rounds([self.step(r)["rounds"] for r in refs])
 
     def model(self, station: str):
         model = station_model(self.ctx, station)

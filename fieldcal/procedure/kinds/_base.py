@@ -70,6 +70,11 @@ def rounds_of(ctx, refs) -> list[dict]:
     n = {len(x) for x in lists}
     if len(n) != 1:
         raise InputError(f"steps {', '.join(refs)} have different numbers of rounds ({sorted(n)})")
+    return merge_rounds(lists)
+
+
+def merge_rounds(lists) -> list[dict]:
+    """Round k of the result holds the points of round k of every list ({point: value} each)."""
     merged = []
     for per_round in zip(*lists):
         m: dict = {}
