@@ -106,6 +106,7 @@ def _legacy_doc(key, iterations=None):
     """A key file as fieldcal wrote it before scrypt sealing (PKCS#8 PBES2 PEM); with
     ``iterations`` the PBKDF2 count rewritten (the ciphertext left as is)."""
     import base64
+
     from cryptography.hazmat.primitives import serialization as ser
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 

@@ -13,12 +13,11 @@ import numpy as np
 import pytest
 from openpyxl import load_workbook
 from scipy.stats import chi2
+from test_network_recipe import _campaign as network_campaign
 
 from fieldcal.campaign.service import published_uncertainty
 from fieldcal.cli import main
 from fieldcal.report import render_to
-
-from test_network_recipe import _campaign as network_campaign
 
 
 @pytest.fixture(scope="module")
@@ -224,10 +223,10 @@ def test_network_sheet_prints_legibly_with_its_charts(network, tmp_path):
 
 
 def test_summary_shows_the_level_against_the_fields_vertical(tmp_path):
-    from fieldcal.campaign.service import run
+    from campaign_helpers import make_campaign
     from test_consistency_uncertainty import method_one_site
 
-    from campaign_helpers import make_campaign
+    from fieldcal.campaign.service import run
 
     # 10 arcsec off level at the outside station, which says levelled: true (caught inside)
     folder = make_campaign(tmp_path, method_one_site(out_tilt_deg=10 / 3600), "bad")

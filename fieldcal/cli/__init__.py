@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return _closed_pipe()
-    except SystemExit as exc:
+    except SystemExit:
         # typer turns an EPIPE from echo into sys.exit(1) after wrapping sys.stdout: that is a
         # closed pipe (``fieldcal verify R | head -1``), not a failed check
         if type(sys.stdout).__name__ == "PacifyFlushWrapper":

@@ -13,8 +13,10 @@ def register(app: typer.Typer) -> None:
 
 def guide_command(
     folder: str = typer.Argument(..., help="The campaign folder (campaign.yaml inside)."),
-    watch: Optional[str] = typer.Option(None, "--watch", help="Import export files as the tracker software drops them in this folder."),
-    plain: bool = typer.Option(False, "--plain", help="Line-by-line output, no colour or panels (also with NO_COLOR or without a tty)."),
+    watch: Optional[str] = typer.Option(None, "--watch",
+                                        help="Import export files as the tracker software drops them in this folder."),
+    plain: bool = typer.Option(False, "--plain",
+                               help="Line-by-line output, no colour or panels (also with NO_COLOR or without a tty)."),
     checkpoint_key: Optional[str] = typer.Option(None, "--checkpoint-key", help="When the session ends, sign "
                                                  "the audit head with this key (the operator's) into "
                                                  "fieldcal.db.checkpoints."),

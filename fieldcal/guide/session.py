@@ -255,7 +255,8 @@ def _decisions(store, plans, report) -> tuple[list[str], list[str]]:
 
 
 def offer_report(campaign, prompter, screen, undo=None) -> None:
-    """Offer to write the report and sign it ``undo`` (the session's undo of its last import) is accepted at the first question."""
+    """Offer to write the report and sign it. ``undo`` (the session's undo of its last import)
+    is accepted at the first question."""
 
     def parse(t):
         if undo is not None and t.strip().lower() == "undo":

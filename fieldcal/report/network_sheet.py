@@ -10,6 +10,7 @@ the report's values were stored shows its summary and points only, and says so.
 from __future__ import annotations
 
 from fieldcal.report.chart import add_scatter
+from fieldcal.report.sheets import mark
 from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 NET_WIDTHS = (22, 12, 14, 14, 14, 11, 11, 11, 10, 10, 8)  # landscape: 137 units
@@ -29,8 +30,6 @@ def network(sh: Sheet, data) -> None:
 
 
 def _one(sh: Sheet, s) -> None:
-    from fieldcal.report.sheets import mark
-
     res = s.result
     g = res.get("global_test") or {}
     sh.kv("Procedure / step", f"{s.procedure} / {s.id}")

@@ -18,8 +18,8 @@ import numpy as np
 from fieldcal.core.instrument import ARCSEC, InstrumentModel
 from fieldcal.core.network import Datum, Options, adjust
 from fieldcal.core.network.assemble import network_of, shot_covariance, station_spec
+from fieldcal.core.network.results import outlier_rows, point_rows, station_rows
 from fieldcal.errors import InputError
-from fieldcal.network.report import outlier_rows, point_rows, station_rows
 from fieldcal.procedure.kinds._base import Names, Num, Publish, StepModel, StepOutput, as_float
 from fieldcal.procedure.uncertainty import from_point_covariances
 
