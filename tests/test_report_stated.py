@@ -15,14 +15,14 @@ from openpyxl import load_workbook
 from scipy.stats import chi2
 from test_network_recipe import _campaign as network_campaign
 
-from fieldcal.campaign.service import published_uncertainty
+from fieldcal.app.campaigns import published_uncertainty
 from fieldcal.cli import main
 from fieldcal.report import render_to
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory) -> Path:
-    from fieldcal.demo import run_demo
+    from fieldcal.app.demo import run_demo
 
     folder, report, _ = run_demo(tmp_path_factory.mktemp("stated") / "demo", 11)
     (folder / "risk.json").write_text(json.dumps(report.risk))
@@ -150,7 +150,7 @@ def test_unknown_instrument_says_not_stated(demo, tmp_path):
         del lines[i + 1]
     lines = [ln.replace("round_tol_mm: auto", "round_tol_mm: 0.1") for ln in lines]  # auto needs a model
     cy.write_text("\n".join(lines) + "\n")
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
 
     run(folder)
     _, path = render_to(folder, tmp_path / "u.xlsx")
@@ -226,7 +226,7 @@ def test_summary_shows_the_level_against_the_fields_vertical(tmp_path):
     from campaign_helpers import make_campaign
     from test_consistency_uncertainty import method_one_site
 
-    from fieldcal.campaign.service import run
+    from fieldcal.app.campaigns import run
 
     # 10 arcsec off level at the outside station, which says levelled: true (caught inside)
     folder = make_campaign(tmp_path, method_one_site(out_tilt_deg=10 / 3600), "bad")
