@@ -180,6 +180,7 @@ class BatchOperator:
     """Data from campaign.yaml and its exports; no prompts."""
 
     actor = "batch"
+    group_writes = True  # nobody is waiting on a batch step's single records (procedure/run.py)
 
     def __init__(self, campaign, store) -> None:
         self.campaign = campaign

@@ -242,6 +242,23 @@ def _uncertainty_inputs(ctx, step, field_names) -> dict:
 
 
 def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
+    # a batch step's records (its imports, its run, its field) are committed together before
+    # the step is shown: one sync instead of one per record (docs/performance.md). A guided
+    # operator's data is committed as it is entered, so it is not grouped.
+    if getattr(operator, "group_writes", False):
+        with store.write_group():
+            values, d, sr = _step_records(ctx, kind, step, upstream, store, operator)
+    else:
+        values, d, sr = _step_records(ctx, kind, step, upstream, store, operator)
+    ctx.values[step["id"]] = values
+    ctx.steps[step["id"]] = step
+    ctx.digests[step["id"]] = d
+    upstream[step["id"]] = step_digest(values)
+    operator.show(ctx, step, sr)
+    return sr
+
+
+def _step_records(ctx, kind, step, upstream, store, operator):
     refs = kind.refs_of(step)
     inputs = {"recipe": ctx.recipe_sha256, "step": step, "upstream": {r: upstream.get(r) for r in refs}}
     read = list(kind.fields_read(step))
@@ -277,13 +294,7 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
         current = store.field_provenance(publish.field) or {}
         if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
             store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
-    ctx.values[step["id"]] = values
-    ctx.steps[step["id"]] = step
-    ctx.digests[step["id"]] = d
-    upstream[step["id"]] = step_digest(values)
-    sr = StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
-    operator.show(ctx, step, sr)
-    return sr
+    return values, d, StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
 
 
 def _apply_redo(store, plans, redo, actor) -> None:

@@ -4,7 +4,7 @@ Raw export files (bit-exact BLOBs keyed by SHA-256), imports and their observati
 provenance, station levels, step runs with outcome, published fields with provenance,
 campaign properties and the hash-chained audit trail. Every write is committed in its own
 BEGIN IMMEDIATE transaction, with its audit entry, before the call returns, so a SIGKILL at
-any moment loses no acknowledged record. Nothing is updated or deleted (triggers):
+any moment loses no acknowledged record (inside ``write_group()``, when the group ends). Nothing is updated or deleted (triggers):
 corrections are superseding rows with a reason.
 """
 

@@ -4,8 +4,8 @@
 from one thread. Opening runs ``PRAGMA quick_check``, switches to WAL with
 synchronous=FULL and foreign keys on, and migrates the schema (read-only opening does none
 of that). Each write is one BEGIN IMMEDIATE transaction that appends its own audit entry and
-is committed before the call returns; the head file beside the store then moves forward
-(anchors.py). ``Store`` (campaign.py) builds the domain API on top. docs/records.md.
+is committed before the call returns (or, inside ``write_group()``, with the group); the
+head file beside the store then moves forward (anchors.py). ``Store`` (campaign.py) builds the domain API on top. docs/records.md.
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ class Connection:
         self.readonly = False
         self._head_of: Path | None = path  # the store whose head file commits update
         self._new_head: tuple[int, str] | None = None
+        self._grouped = False  # inside write_group(): writes share one transaction
 
     @classmethod
     def open(cls, path: str | os.PathLike, create: bool = False,
@@ -227,10 +228,16 @@ class Connection:
 
     @contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
-        """One BEGIN IMMEDIATE transaction; committed on success, rolled back otherwise."""
+        """One BEGIN IMMEDIATE transaction; committed on success, rolled back otherwise.
+
+        Inside ``write_group()`` it is a savepoint of the group's transaction instead: rolled
+        back alone when it fails, committed with the group."""
         c = self._c()
         if self.readonly:
             raise StoreError("the store was opened read-only", context=str(self.path))
+        if self._grouped:
+            yield from self._savepoint(c)
+            return
         try:
             c.execute("BEGIN IMMEDIATE")
         except sqlite3.Error as exc:
@@ -248,6 +255,50 @@ class Connection:
             raise
         if self._new_head is not None:
             self._update_head()
+
+    def _savepoint(self, c: sqlite3.Connection) -> Iterator[sqlite3.Connection]:
+        try:
+            if not c.in_transaction:  # the group's first write opens its transaction
+                c.execute("BEGIN IMMEDIATE")
+            c.execute("SAVEPOINT fieldcal_write")
+        except sqlite3.Error as exc:
+            raise self._err(exc) from exc
+        try:
+            yield c
+            c.execute("RELEASE fieldcal_write")
+        except BaseException as exc:
+            c.execute("ROLLBACK TO fieldcal_write")
+            c.execute("RELEASE fieldcal_write")
+            if isinstance(exc, _DB_ERRORS):
+                raise self._err(exc) from exc
+            raise
+
+    @contextmanager
+    def write_group(self) -> Iterator[None]:
+        """Commit the writes made inside as one transaction (one sync, one head-file update)
+        instead of one each: for work nobody is told about until the group ends (a batch
+        step: docs/performance.md). Each write is still all-or-nothing; when the block
+        raises, the writes that succeeded are committed before the exception goes on, as
+        separate transactions would have been. Nested groups join the outer one."""
+        if self._grouped:
+            yield
+            return
+        c = self._c()
+        self._grouped = True
+        try:
+            yield
+        finally:
+            self._grouped = False
+            if c.in_transaction:
+                try:
+                    c.execute("COMMIT")
+                except _DB_ERRORS as exc:
+                    self._new_head = None
+                    if c.in_transaction:
+                        c.execute("ROLLBACK")
+                    raise self._err(exc) from exc
+                if self._new_head is not None:
+                    self._update_head()
 
     def _update_head(self) -> None:
         """Move the head file forward to the chain's head, after a commit (anchors.py).
