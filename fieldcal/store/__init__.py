@@ -7,12 +7,34 @@
         problems = st.verify()          # [] when the store is sound
 """
 
-from fieldcal.store.audit import GENESIS, AuditEntry, canonical_json, digest
-from fieldcal.store.campaign import OUTCOMES, Store
-from fieldcal.store.connection import BUSY_TIMEOUT_S, DB_FILENAME
-from fieldcal.store.migrations import LATEST as SCHEMA_VERSION
-from fieldcal.store.records import FieldRow, ImportRow, LevelRow, ObservationRow, StepRun
+# The names below load on first use (PEP 562), so that a module needing only
+# fieldcal.store.audit (the report digest, hence `fieldcal verify REPORT`) does not import
+# sqlite3, the schema and the store classes: docs/startup-and-import.md.
+_EXPORTS = {
+    "GENESIS": "audit", "AuditEntry": "audit", "canonical_json": "audit", "digest": "audit",
+    "OUTCOMES": "campaign", "Store": "campaign",
+    "BUSY_TIMEOUT_S": "connection", "DB_FILENAME": "connection",
+    "SCHEMA_VERSION": "migrations",
+    "FieldRow": "records", "ImportRow": "records", "LevelRow": "records",
+    "ObservationRow": "records", "StepRun": "records",
+}
 
 __all__ = ["Store", "ImportRow", "ObservationRow", "StepRun", "LevelRow", "FieldRow",
            "AuditEntry", "DB_FILENAME", "BUSY_TIMEOUT_S", "SCHEMA_VERSION", "OUTCOMES",
            "GENESIS", "canonical_json", "digest"]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'fieldcal.store' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"fieldcal.store.{module}"),
+                    "LATEST" if name == "SCHEMA_VERSION" else name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
