@@ -203,18 +203,21 @@ def load_bytes(raw: bytes, name: str):
     return copy.deepcopy(data), dict(lines), sha
 
 
-def load_with_sha(path):
-    """``(data, lines, sha256)`` of a YAML file; errors name the file."""
-    p = Path(path)
+def read_bytes(path) -> bytes:
+    """The bytes of a YAML file; errors name the file."""
     try:
-        raw = p.read_bytes()
+        return Path(path).read_bytes()
     except FileNotFoundError:
         raise RecipeError("file not found", context=str(path)) from None
     except IsADirectoryError:
         raise RecipeError("is a directory, not a YAML file", context=str(path)) from None
     except OSError as exc:
         raise RecipeError(f"cannot read: {exc.strerror}", context=str(path)) from None
-    return load_bytes(raw, str(path))
+
+
+def load_with_sha(path):
+    """``(data, lines, sha256)`` of a YAML file; errors name the file."""
+    return load_bytes(read_bytes(path), str(path))
 
 
 def load(path) -> tuple[object, dict]:

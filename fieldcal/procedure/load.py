@@ -5,11 +5,13 @@ Every error names ``file:line: step 'id': key: what is wrong``.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from pydantic import ValidationError
 
+from fieldcal import yamlfile
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import kinds, yamlsrc
 from fieldcal.procedure.schema import recipe_model
@@ -58,9 +60,30 @@ def resolve_path(name_or_path: str, base_dir: Path | None = None) -> Path:
     raise RecipeError(f"no recipe {name_or_path[:80]!r}", hint=f"shipped recipes: {have}; or give a path to a .yaml file")
 
 
+# Loaded recipes kept per process by (path, SHA-256 of the bytes, kinds registry version): a
+# batch worker plans every campaign twice (its run and its report) from the same shipped
+# recipes, and validating them is most of planning (docs/performance.md). A LoadedRecipe is
+# never changed after loading; a changed file has other bytes and is loaded afresh.
+_loaded: dict[tuple, LoadedRecipe] = {}
+_LOADED_MAX = 64
+
+
 def load_recipe(path) -> LoadedRecipe:
     path = Path(path)
-    data, lines, sha256 = yamlsrc.load_with_sha(path)
+    raw = yamlfile.read_bytes(path)
+    key = (str(path), hashlib.sha256(raw).hexdigest(), kinds.version())
+    hit = _loaded.get(key)
+    if hit is not None:
+        return hit
+    loaded = _load_recipe(path, raw)
+    if len(_loaded) >= _LOADED_MAX:
+        _loaded.pop(next(iter(_loaded)))
+    _loaded[key] = loaded
+    return loaded
+
+
+def _load_recipe(path: Path, raw: bytes) -> LoadedRecipe:
+    data, lines, sha256 = yamlfile.load_bytes(raw, str(path))
     if not isinstance(data, dict):
         raise RecipeError("a recipe is a YAML mapping (name, version, title, stations, steps)", context=f"{path}:1")
     try:
