@@ -30,8 +30,14 @@ def open_store(campaign, create: bool, readonly: bool = False):
     return Store.open(campaign.store_path, create=create, readonly=readonly)
 
 
-def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=None):
+def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=None,
+        one_transaction: bool = False):
     """Run a campaign end to end (resumable). Returns the RunReport.
+
+    ``one_transaction`` (batch, where nothing is shown until the campaign is done) commits
+    the whole run's records together: one sync and one head-file update per campaign
+    instead of one per step (docs/performance.md). Killed part-way, such a run leaves the
+    store as it was before it, and the rerun does the whole run.
 
     With ``checkpoint_signer`` (a keys.Signer) the audit head is signed into the checkpoints
     beside the store at the end, also when the run stops on an error (docs/records.md).
@@ -48,6 +54,9 @@ def run(folder, redo=(), operator_factory=None, on_step=None, checkpoint_signer=
         store.require_intact()  # never recompute from an altered store (docs/records.md)
         operator = (operator_factory or BatchOperator)(campaign, store)
         try:
+            if one_transaction:
+                with store.write_group():
+                    return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
             return run_campaign(campaign, store, operator, redo=redo, on_step=on_step)
         finally:
             if checkpoint_signer is not None:
@@ -227,7 +236,7 @@ def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
     t0 = time.perf_counter()
     name = ""
     try:
-        rep = run(folder)
+        rep = run(folder, one_transaction=True)
         name = rep.campaign
         n_bad = sum(1 for s in rep.steps if s.outcome in ("fail", "error"))
         msg = f"{len(rep.steps)} steps, {n_bad} failed" if n_bad else f"{len(rep.steps)} steps"
