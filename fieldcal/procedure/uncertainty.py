@@ -250,11 +250,20 @@ def method_agreement(ctx, methods, names) -> dict:
     return out
 
 
+def _chi2_ppf(p: float, dof: int) -> float:
+    """scipy.stats.chi2.ppf(p, dof), computed as scipy computes it (2 gammaincinv(dof/2, p)),
+    so the numbers are the same bits: importing scipy.stats costs a fresh `fieldcal run` about
+    0.5 s of CPU, scipy.special a fraction of it (docs/performance.md)."""
+    if not dof > 0:
+        return float("nan")  # as chi2.ppf outside its support
+    from scipy.special import gammaincinv
+
+    return float(2 * gammaincinv(dof / 2, p))
+
+
 def _joint_difference(ctx, a: str, b: str, names) -> dict:
     """All points of two fields at once: the squared Mahalanobis distance of their differences
     (correlations through shared sources kept) against chi-square at 1 - AGREEMENT_FALSE_FAIL."""
-    from scipy.stats import chi2
-
     try:
         la, lb = field_linear(ctx, "inner/" + a), field_linear(ctx, "inner/" + b)
     except NotPropagated as exc:
@@ -263,7 +272,7 @@ def _joint_difference(ctx, a: str, b: str, names) -> dict:
     C = d.cov()
     d2 = float(d.value @ np.linalg.lstsq(C, d.value, rcond=None)[0])
     dof = int(np.linalg.matrix_rank(C))
-    limit = float(chi2.ppf(1 - AGREEMENT_FALSE_FAIL, dof))
+    limit = _chi2_ppf(1 - AGREEMENT_FALSE_FAIL, dof)
     return {"stated": True, "d2": d2, "dof": dof, "limit": limit, "false_fail": AGREEMENT_FALSE_FAIL,
             "outcome": "pass" if d2 <= limit else "fail"}
 
@@ -288,13 +297,11 @@ def level_check(ctx, station: str, measure_ref, field_name: str, names, free, ex
     over the rounds; it fails when its squared Mahalanobis distance exceeds the chi-square
     (2 degrees of freedom) quantile at 1 - LEVEL_FALSE_FAIL; the limit is quoted as an angle.
     """
-    from scipy.stats import chi2
-
     lv = station_level(ctx, station)
     if lv is None:
         return None
     up, source = lv
-    k2 = float(chi2.ppf(1 - LEVEL_FALSE_FAIL, 2))
+    k2 = _chi2_ppf(1 - LEVEL_FALSE_FAIL, 2)
     names = list(names)
     try:
         chain = Chain(ctx)
