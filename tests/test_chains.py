@@ -11,6 +11,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
@@ -194,3 +196,20 @@ def test_linear_algebra_of_sources():
     assert np.allclose(back.cov(), s.cov())
     q = ch.from_covariance([0.0, 0.0], [[4.0, 1.0], [1.0, 2.0]], "f")
     assert np.allclose(q.cov(), [[4.0, 1.0], [1.0, 2.0]])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3),
+       st.floats(0.0, 3.0))
+def test_rotvec_log_map_matches_scipy(axis, angle):
+    # the numpy log map equals scipy's as_rotvec for angles below pi, down to micro-radians
+    from scipy.spatial.transform import Rotation
+
+    from fieldcal.core.chains import _rotvec
+
+    ax = np.asarray(axis)
+    assume(np.linalg.norm(ax) > 1e-3)
+    for a in (angle, angle * 1e-6, angle * 1e-12):
+        w = ax / np.linalg.norm(ax) * a
+        R = Rotation.from_rotvec(w).as_matrix()
+        assert np.allclose(_rotvec(R), Rotation.from_matrix(R).as_rotvec(), rtol=1e-9, atol=1e-15)

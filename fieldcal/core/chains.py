@@ -249,9 +249,16 @@ def level_frame_points(up: Linear, tb1: Linear, tb2: Linear, points: Sequence[Li
 
 
 def _rotvec(R) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
+    """Rotation vector (rad) of a rotation matrix: the SO(3) log map, for angles below pi.
 
-    return Rotation.from_matrix(R).as_rotvec()
+    Used on R R0^T, a rotation within micro-radians of the identity, where it is exact to
+    rounding; numpy only, so a run does not import scipy.spatial (about 0.3 s) for it.
+    """
+    R = np.asarray(R, dtype=float)
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(a) axis
+    s = float(np.linalg.norm(v))
+    a = float(np.arctan2(s, 0.5 * (np.trace(R) - 1.0)))
+    return v * (a / s) if s > 1e-300 else v
 
 
 def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets: Sequence[Linear],
@@ -267,21 +274,40 @@ def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets
     parts = [*measured, *nominal, *targets] + ([up] if up is not None else [])
     inp = stack(parts)
     names = list(names)
+    x = inp.value
+    k_t = 6 * n  # first column of the targets in the stacked input
+    cols_fit = np.r_[0:k_t, k_t + 3 * m:len(x)]  # the columns the fit itself depends on
     R0 = {}
 
-    def solve(x):
-        a = x[: 3 * n].reshape(n, 3)
-        b = x[3 * n: 6 * n].reshape(n, 3)
-        tg = x[6 * n: 6 * n + 3 * m].reshape(m, 3)
-        u = x[6 * n + 3 * m:] if up is not None else None
-        res = fit(names, a, b, up=u, **fit_kw)
-        T = res.transform
+    def pose(xf):
+        """(tx, ty, tz, wx, wy, wz, scale) of the fit of these inputs, and its transform."""
+        a = xf[: 3 * n].reshape(n, 3)
+        b = xf[3 * n: 6 * n].reshape(n, 3)
+        u = xf[6 * n:] if up is not None else None
+        T = fit(names, a, b, up=u, **fit_kw).transform
         if "R" not in R0:
             R0["R"] = T.R.copy()
-        w = _rotvec(T.R @ R0["R"].T)
-        return np.concatenate([T.apply(tg).reshape(-1), T.t, w])
+        return np.concatenate([T.t, _rotvec(T.R @ R0["R"].T), [T.scale]]), T
 
-    out = propagate(solve, inp)
+    xf = x[cols_fit]
+    p0, T = pose(xf)  # the solution; fixes R0, so the rotation vector is zero here
+    tg = x[k_t: k_t + 3 * m].reshape(m, 3)
+    value = np.concatenate([T.apply(tg).reshape(-1), p0[:6]])
+    if not inp.sens:
+        out = Linear(value)
+    else:
+        # The targets enter linearly (y = s R tg + t): only the fit is differenced; with
+        # R = Exp(w) R0 at w = 0, dy/dw = -[s R tg]x (docs/uncertainty.md).
+        Jp = jacobian(lambda z: pose(z)[0], xf)  # (7, fit inputs)
+        J = np.zeros((3 * m + 6, len(x)))
+        sR = T.scale * T.R
+        for i in range(m):
+            q = sR @ tg[i]
+            skew = np.array([[0.0, -q[2], q[1]], [q[2], 0.0, -q[0]], [-q[1], q[0], 0.0]])
+            J[3 * i: 3 * i + 3, cols_fit] = Jp[0:3] - skew @ Jp[3:6] + np.outer(T.R @ tg[i], Jp[6])
+            J[3 * i: 3 * i + 3, k_t + 3 * i: k_t + 3 * i + 3] = sR
+        J[3 * m:, cols_fit] = Jp[:6]
+        out = Linear(value, {key: J @ mm for key, mm in inp.sens.items()})
     k = 3 * m
     return split(out.part(range(k))), out.part(range(k, k + 6))
 
