@@ -54,7 +54,7 @@ def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
     t0 = time.perf_counter()
     name = ""
     try:
-        rep = run(folder)
+        rep = run(folder, one_transaction=True)
         name = rep.campaign
         n_bad = sum(1 for s in rep.steps if s.outcome in ("fail", "error"))
         msg = f"{len(rep.steps)} steps, {n_bad} failed" if n_bad else f"{len(rep.steps)} steps"
