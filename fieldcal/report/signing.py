@@ -261,13 +261,22 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
                 "supersedes": supersedes}
 
 
+def is_recorded(entry_detail: dict, sha, keyid, pred, body_sha: str) -> bool:
+    """Whether a report_signed audit entry records this very signature: by the digest of
+    the signed statement (entries since it was recorded), else by subject, key, time and
+    meaning (older entries), so another claim made later with the same key never matches."""
+    d = entry_detail
+    if d.get("statement_sha256"):
+        return d["statement_sha256"] == body_sha
+    return (d.get("sha256"), d.get("key_id"), d.get("signed_at"), d.get("meaning")) == \
+        (sha, keyid, pred.get("signed_at"), pred.get("meaning"))
+
+
 def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str | None = None):
     """Remove from REPORT.sig.json every envelope the campaign's audit trail does not record
     (left by an interrupted signing of an older fieldcal, or made outside it); the removal
     is itself recorded ("signature_dropped", what was removed and why) before the file is
     rewritten. Returns the dropped envelopes' descriptions ([] when all are recorded)."""
-    from fieldcal.report.verify import _recorded  # imported here: verify imports this module
-
     report = Path(report)
     sp = sig_path_for(report)
     if not sp.exists():
@@ -288,7 +297,7 @@ def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str 
             except (KeyError, IndexError, TypeError, ValueError, AttributeError, RecursionError):
                 pred, keyid, subj = {}, "", None
             bsha = body_sha256(env) if isinstance(env, dict) else None
-            if subj == sha and bsha and any(_recorded(d, sha, keyid, pred, bsha) for d in signed):
+            if subj == sha and bsha and any(is_recorded(d, sha, keyid, pred, bsha) for d in signed):
                 keep.append(env)
                 continue
             dropped.append({"n": n, "statement_sha256": bsha, "key_id": keyid,

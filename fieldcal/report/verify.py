@@ -22,7 +22,15 @@ from fieldcal.campaign.folder import STORE
 from fieldcal.errors import InputError, SignatureError
 from fieldcal.report import contents
 from fieldcal.report.keys import parse_time
-from fieldcal.report.signing import PAYLOAD_TYPE, PREDICATE_TYPE, STATEMENT_TYPE, pae, read_sig_file, sig_path_for
+from fieldcal.report.signing import (
+    PAYLOAD_TYPE,
+    PREDICATE_TYPE,
+    STATEMENT_TYPE,
+    is_recorded,
+    pae,
+    read_sig_file,
+    sig_path_for,
+)
 from fieldcal.store import Store
 
 
@@ -304,17 +312,6 @@ def _check_sheet(content_fn, visible, problems) -> None:
                         "but not shown on the Signature sheet")
 
 
-def _recorded(entry_detail: dict, sha, keyid, pred, body_sha: str) -> bool:
-    """Whether a report_signed audit entry records this very signature: by the digest of
-    the signed statement (entries since it was recorded), else by subject, key, time and
-    meaning (older entries), so another claim made later with the same key never matches."""
-    d = entry_detail
-    if d.get("statement_sha256"):
-        return d["statement_sha256"] == body_sha
-    return (d.get("sha256"), d.get("key_id"), d.get("signed_at"), d.get("meaning")) == \
-        (sha, keyid, pred.get("signed_at"), pred.get("meaning"))
-
-
 def _check_campaign(folder, heads, file_sha, problems, notes) -> None:
     """Against the campaign's store (checked intact first): every signature must be one the
     audit trail records, and every signature it records for these bytes must be there."""
@@ -332,7 +329,7 @@ def _check_campaign(folder, heads, file_sha, problems, notes) -> None:
             sha = stmt["subject"][0]["digest"].get("sha256")
             body_sha = hashlib.sha256(body).hexdigest()
             hit = [e for e in signed if e.detail.get("sha256") == sha and
-                   _recorded(e.detail, sha, keyid, stmt["predicate"], body_sha)]
+                   is_recorded(e.detail, sha, keyid, stmt["predicate"], body_sha)]
             matched.update(e.seq for e in hit)
             if sha not in written:
                 res.valid = False
