@@ -1,4 +1,4 @@
-"""The report workbook: cell writing rules, styles, rendering and the atomic save.
+"""The report workbook: cell writing rules, styles and the atomic save.
 
 Rules every sheet follows (docs/report.md; names from files are data, never formulas):
 
@@ -7,9 +7,9 @@ Rules every sheet follows (docs/report.md; names from files are data, never form
 - every text is a string cell, whatever it starts with: a point named ``=HYPERLINK(...)``
   stays text; control characters openpyxl cannot store are shown as ``\\xNN``.
 
-``render(data, branding, signatures)`` builds the workbook (write-only: sheets are written out
-as they are finished, big ones streamed) and its content digest as it writes;
-``save(book, path)`` writes it to a temp file in the same folder, fsyncs it and renames it
+``compose.render(data, branding, signatures)`` builds the workbook from the sheet modules
+(write-only: sheets are written out as they are finished, big ones streamed) and its content
+digest as it writes; ``save(book, path)`` writes it to a temp file in the same folder, fsyncs it and renames it
 over ``path``. How it prints: layout.py and docs/report.md.
 """
 
@@ -312,52 +312,6 @@ def safe_title(name: str, taken: set[str]) -> str:
         k += 1
     taken.add(t)
     return t
-
-
-def render(data, branding, signatures: list[dict] | None = None):
-    """The report of ``data`` (ReportData) as a write-only Book; only the sheets that apply,
-    in this order: Summary, the field sheets, Consistency, Self-calibration, Network adjustment,
-    Fits, Imports,
-    Observations (more sheets past Excel's row limit), Audit, Signature (docs/report.md)."""
-    # imported here: the sheet modules build on this module's cells and styles (a module cycle)
-    from fieldcal.report import network_sheet, record_sheets, sheets
-    from fieldcal.report.book import Book
-
-    sigs = signatures or []
-    book = Book({"report_id": data.report_id, "campaign": data.campaign,
-                 "signed": ("SIGNED when written: " + ", ".join(
-                     f"{s['meaning']} by {s['name']}" for s in sigs)) if sigs else
-                 "UNSIGNED when written (see fieldcal verify)"})
-    obs_titles = (record_sheets.observation_sheet_titles(data.n_observations, MAX_SHEET_ROWS)
-                  if data.n_observations else [])
-
-    def one(name: str, fn, *args, orientation: str = "landscape") -> None:
-        sh = book.sheet(name, Print(orientation))
-        fn(sh, data, *args)
-        book.write(sh)
-
-    one("Summary", sheets.summary, branding, sigs, obs_titles)
-    for name, title in sheets.field_sheets(data):
-        one(title, sheets.field_sheet, name, orientation="portrait")
-    if sheets.has_consistency(data):
-        one("Consistency", sheets.consistency)
-    if any(s.kind == "selfcal" and s.result.get("points") for s in data.steps):
-        one("Self-calibration", sheets.selfcal, orientation="portrait")
-    if network_sheet.has_network(data):
-        one("Network adjustment", network_sheet.network)
-    if record_sheets.has_fits(data):
-        one("Fits", record_sheets.fits)
-    if data.imports:
-        one("Imports", record_sheets.imports)
-    if data.n_observations:
-        record_sheets.observations(book, data, MAX_SHEET_ROWS)
-    record_sheets.audit(book, data, MAX_SHEET_ROWS)
-    one("Signature", record_sheets.signature, sigs, orientation="portrait")
-    props = book.wb.properties
-    props.creator = f"fieldcal {data.tool_version}"
-    props.title = clean_text(f"fieldcal report {data.report_id} ({data.campaign})")
-    props.identifier = data.report_id
-    return book
 
 
 def save(book, path) -> Path:

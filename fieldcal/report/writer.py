@@ -21,11 +21,12 @@ from fieldcal.errors import InputError
 from fieldcal.fileio import atomic_write
 from fieldcal.report import contents, keys, signing
 from fieldcal.report.checkpoints import write_checkpoint
+from fieldcal.report.compose import render
 from fieldcal.report.data import gather, report_id_for
 from fieldcal.report.keys import check_meaning
 from fieldcal.report.signing import sig_path_for
 from fieldcal.report.template import load_branding
-from fieldcal.report.workbook import render, save
+from fieldcal.report.workbook import save
 from fieldcal.store import Store
 from fieldcal.store.audit import canonical_json, utc_now, whole_seconds
 
