@@ -1,5 +1,6 @@
 """Library entry for multilateration: self-calibration of the stations from their mutual
-distances, locating targets from known stations, and the layout studies (docs/methods.md §8).
+distances, locating targets from known stations, and the layout studies (docs/methods.md §8;
+the layout optimiser is fieldcal/app/layout.py).
 
 The commands (fieldcal/cli/multilat.py) call these functions; they only parse options and
 render. The self-calibration itself, which the ``selfcal`` recipe step shares, is
@@ -21,7 +22,7 @@ from fieldcal.core import propagation as pr
 from fieldcal.core.multilateration import locate
 from fieldcal.core.selfcal_run import SelfCalRun, check_propagation, rng_of, self_calibrate
 from fieldcal.errors import GeometryError, InputError
-from fieldcal.io.distances import parse_box, read_distances, read_stations, read_target_distances
+from fieldcal.io.distances import read_distances, read_stations, read_target_distances
 
 
 def software() -> str:
@@ -165,33 +166,3 @@ def compare_layouts(names, *, x2=None, y3=None, z4=None, edge=None, sigma_d: flo
             for w in pr.disagreements(s.summaries["sequential"], s.summaries["rigorous"], s.layout.names):
                 notes.append(f"{s.layout.name}: {w}")
     return LayoutComparison(studies, verdicts, notes, seed)
-
-
-@dataclass(frozen=True)
-class LayoutOptimum:
-    result: object        # layout_optimize result
-    names: list
-    bounds: list
-    volume: list | None
-    seed: int
-
-
-def optimize_layout(criterion: str, *, volume: str | None, bounds: str, min_spacing: float, stations: int,
-                    sigma_d: float, starts: int, seed: int | None) -> LayoutOptimum:
-    """``fieldcal layout optimize``: station positions optimised against ``criterion``."""
-    # lazy import: layout_optimize loads scipy.optimize; the selfcal step of every run imports this module
-    from fieldcal.core.layout_optimize import CRITERIA
-    from fieldcal.core.layout_optimize import optimize_layout as optimize
-
-    if criterion not in CRITERIA:
-        raise InputError(f"--criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}",
-                         context="--criterion")
-    check_positive(sigma_d, "--sigma-d")
-    if min_spacing < 0 or starts < 1 or stations < 4:
-        raise InputError("need --min-spacing >= 0, --starts >= 1 and --stations >= 4")
-    box = parse_box(bounds, "--bounds")
-    vol = parse_box(volume, "--volume") if volume else None
-    rng, seed = rng_of(seed)
-    res = optimize(criterion, n_stations=stations, bounds=box, volume=vol,
-                   min_spacing=min_spacing, sigma_d=sigma_d, starts=starts, rng=rng)
-    return LayoutOptimum(res, [f"M{k + 1}" for k in range(stations)], box, vol, seed)

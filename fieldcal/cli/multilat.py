@@ -162,7 +162,8 @@ def layout_optimize(
     Example: fieldcal layout optimize --criterion volume --volume 1000,1000,1000,4000,4000,4000 --json
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.app.multilat import optimize_layout, software
+    from fieldcal.app.layout import optimize_layout
+    from fieldcal.app.multilat import software
     from fieldcal.cli._output import console, print_json
     from fieldcal.cli.multilat_render import render_optimize
 
