@@ -23,28 +23,14 @@ How (see docs/formats.md, "YAML files"):
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 from pathlib import Path
-
-import yaml
-from yaml.constructor import SafeConstructor
-from yaml.events import (
-    AliasEvent,
-    DocumentStartEvent,
-    MappingEndEvent,
-    MappingStartEvent,
-    ScalarEvent,
-    SequenceEndEvent,
-    SequenceStartEvent,
-    StreamEndEvent,
-)
-from yaml.nodes import MappingNode, ScalarNode, SequenceNode
-from yaml.resolver import Resolver
+from types import SimpleNamespace
 
 from fieldcal.errors import RecipeError
 
-_Loader = getattr(yaml, "CSafeLoader", None) or yaml.SafeLoader
-WITH_LIBYAML = _Loader is not yaml.SafeLoader
+_Loader = None  # PyYAML's loader class; None: libyaml's (yaml.CSafeLoader) when built with it, else yaml.SafeLoader
 MAX_DEPTH = 64
 MAX_BYTES = 16 * 1024 * 1024
 _CACHE_MAX = 64
@@ -52,8 +38,44 @@ _cache: dict[str, tuple[object, dict]] = {}
 _MERGE = "tag:yaml.org,2002:merge"
 
 
-class _Constructor(SafeConstructor):
-    """PyYAML's safe constructor, fed with nodes built by :func:`_compose`."""
+@functools.cache
+def _pyyaml() -> SimpleNamespace:
+    """PyYAML's pieces used here, imported with the first YAML text read or written."""
+    # lazy import (start-up time): PyYAML costs about 60 ms of CPU (docs/startup-and-import.md);
+    # importing this module costs nothing, so a module that reads YAML only on a rare path (an
+    # import profile, a station layout, a keyring) imports it at its top all the same
+    import yaml
+    from yaml.constructor import SafeConstructor
+    from yaml.events import (
+        AliasEvent,
+        DocumentStartEvent,
+        MappingEndEvent,
+        MappingStartEvent,
+        ScalarEvent,
+        SequenceEndEvent,
+        SequenceStartEvent,
+        StreamEndEvent,
+    )
+    from yaml.nodes import MappingNode, ScalarNode, SequenceNode
+    from yaml.resolver import Resolver
+
+    class Constructor(SafeConstructor):
+        """PyYAML's safe constructor, fed with nodes built by :func:`_compose`."""
+
+    class PlainDumper(yaml.SafeDumper):
+        """Writes a value shared by two places twice, never as an anchor and alias (which
+        :func:`load` refuses)."""
+
+        def ignore_aliases(self, data) -> bool:
+            return True
+
+    return SimpleNamespace(
+        yaml=yaml, Loader=getattr(yaml, "CSafeLoader", None) or yaml.SafeLoader,
+        Constructor=Constructor, PlainDumper=PlainDumper, Resolver=Resolver,
+        MappingNode=MappingNode, ScalarNode=ScalarNode, SequenceNode=SequenceNode,
+        AliasEvent=AliasEvent, DocumentStartEvent=DocumentStartEvent, MappingEndEvent=MappingEndEvent,
+        MappingStartEvent=MappingStartEvent, ScalarEvent=ScalarEvent, SequenceEndEvent=SequenceEndEvent,
+        SequenceStartEvent=SequenceStartEvent, StreamEndEvent=StreamEndEvent)
 
 
 def _where(name: str, mark) -> str:
@@ -79,8 +101,10 @@ def _compose(events, name: str):
 
     Returns ``(node, lines)`` or ``(None, {})`` for an empty document.
     """
-    resolver = Resolver()
-    constructor = _Constructor()
+    y = _pyyaml()
+    ScalarNode, SequenceNode, MappingNode = y.ScalarNode, y.SequenceNode, y.MappingNode
+    resolver = y.Resolver()
+    constructor = y.Constructor()
     lines: dict[tuple, int] = {}
     # stack entries: [node, path, pending_key_or_None, seen_keys, next_index]
     stack: list[list] = []
@@ -122,16 +146,16 @@ def _compose(events, name: str):
         return path + (key,)
 
     for event in events:
-        if isinstance(event, ScalarEvent):
+        if isinstance(event, y.ScalarEvent):
             tag = event.tag
             if tag is None or tag == "!":
                 tag = resolver.resolve(ScalarNode, event.value, event.implicit)
             attach(ScalarNode(tag, event.value, event.start_mark, event.end_mark, style=event.style),
                    event.start_mark)
-        elif isinstance(event, (SequenceStartEvent, MappingStartEvent)):
+        elif isinstance(event, (y.SequenceStartEvent, y.MappingStartEvent)):
             if len(stack) >= MAX_DEPTH:
                 raise _fail(f"nested deeper than {MAX_DEPTH} levels", name, event.start_mark)
-            seq = isinstance(event, SequenceStartEvent)
+            seq = isinstance(event, y.SequenceStartEvent)
             tag = event.tag
             if tag is None or tag == "!":
                 tag = resolver.resolve(SequenceNode if seq else MappingNode, None, event.implicit)
@@ -141,26 +165,27 @@ def _compose(events, name: str):
             if path is None:  # attach refused it as a key already; unreachable
                 raise _fail("a mapping or list cannot be a key", name, event.start_mark)
             stack.append([node, path, None, {}, 0])
-        elif isinstance(event, (SequenceEndEvent, MappingEndEvent)):
+        elif isinstance(event, (y.SequenceEndEvent, y.MappingEndEvent)):
             node = stack.pop()[0]
             node.end_mark = event.end_mark
-        elif isinstance(event, AliasEvent):
+        elif isinstance(event, y.AliasEvent):
             raise _fail(f"aliases (*{event.anchor}) are not allowed: write the value out",
                         name, event.start_mark)
-        elif isinstance(event, DocumentStartEvent):
+        elif isinstance(event, y.DocumentStartEvent):
             documents += 1
             if documents > 1:
                 raise _fail("more than one document ('---') in the file", name, event.start_mark)
-        elif isinstance(event, StreamEndEvent):
+        elif isinstance(event, y.StreamEndEvent):
             break
     return root, lines
 
 
 def load_text(text: str, name: str):
     """Parse YAML text; returns ``(data, lines)``. Every refusal names ``name:line:col``."""
+    y = _pyyaml()
     loader = None
     try:
-        loader = _Loader(text)
+        loader = (_Loader or y.Loader)(text)
 
         def events():
             while loader.check_event():
@@ -168,16 +193,16 @@ def load_text(text: str, name: str):
         node, lines = _compose(events(), name)
         if node is None:
             return None, {}
-        data = _Constructor().construct_document(node)
-    except yaml.MarkedYAMLError as exc:
+        data = y.Constructor().construct_document(node)
+    except y.yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         raise RecipeError(f"not valid YAML: {exc.problem or exc.context}",
                           context=_where(name, mark)) from None
-    except yaml.reader.ReaderError as exc:
+    except y.yaml.reader.ReaderError as exc:
         line = text.count("\n", 0, exc.position) + 1
         raise RecipeError(f"not valid YAML: character #x{exc.character:04x} is not allowed",
                           context=f"{name}:{line}") from None
-    except yaml.YAMLError as exc:
+    except y.yaml.YAMLError as exc:
         raise RecipeError(f"not valid YAML: {' '.join(str(exc).split())}", context=name) from None
     except RecursionError:  # not reachable within MAX_DEPTH; kept so nothing escapes as a crash
         raise RecipeError("not valid YAML: nested too deeply", context=name) from None
@@ -232,17 +257,10 @@ def load(path) -> tuple[object, dict]:
     return data, lines
 
 
-class _PlainDumper(yaml.SafeDumper):
-    """Writes a value shared by two places twice, never as an anchor and alias (which
-    :func:`load` refuses)."""
-
-    def ignore_aliases(self, data) -> bool:
-        return True
-
-
 def dump(data, **options) -> str:
     """YAML text of ``data`` that :func:`load` reads back: safe types only, no aliases."""
-    return yaml.dump(data, Dumper=_PlainDumper, **options)
+    y = _pyyaml()
+    return y.yaml.dump(data, Dumper=y.PlainDumper, **options)
 
 
 def line_of(lines: dict, loc) -> int | None:

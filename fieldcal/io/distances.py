@@ -20,6 +20,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from fieldcal import yamlfile
 from fieldcal.errors import FormatError, InputError, RecipeError
 from fieldcal.io import xlsxsheet
 from fieldcal.io.profiles import split_unit, unit_factor
@@ -292,9 +293,6 @@ def _xyz(value, where: str, scale: float) -> list:
 
 
 def _stations_yaml(path: str) -> StationFile:
-    # lazy import (start-up time): PyYAML only when a station layout is YAML
-    from fieldcal import yamlfile
-
     try:
         doc, _, _ = yamlfile.load_bytes(read_bytes(path), path)
     except RecipeError as exc:

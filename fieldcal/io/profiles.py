@@ -11,6 +11,7 @@ import math
 import re
 from dataclasses import dataclass, fields, replace
 
+from fieldcal import yamlfile
 from fieldcal.errors import InputError, RecipeError
 from fieldcal.io.text import read_bytes
 
@@ -139,9 +140,6 @@ def load_profile(name_or_path: str) -> ImportOptions:
     """A preset by name (sa, faro, metrolog, csv, xlsx, spherical, vstars) or a YAML profile."""
     if name_or_path in PRESETS:
         return PRESETS[name_or_path]
-    # lazy import (start-up time): PyYAML only when a profile file is read, not for a preset
-    from fieldcal import yamlfile
-
     raw = read_bytes(name_or_path)
     try:
         data, key_lines, _ = yamlfile.load_bytes(raw, name_or_path)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from datetime import UTC, date, datetime
 from pathlib import Path
 
+from fieldcal import yamlfile
 from fieldcal.errors import InputError, SignatureError
 from fieldcal.fileio import read_input
 from fieldcal.store.audit import utc_now
@@ -409,8 +410,6 @@ def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
 
 def export_keyring(infos, comment: str = "") -> str:
     """A keyring (YAML text) trusting ``infos`` from their creation on."""
-    from fieldcal import yamlfile  # lazy import (start-up time): PyYAML only when a keyring is written
-
     keys = [{"id": k.id, "name": k.name, "key_id": k.key_id,
              "public_key": base64.b64encode(k.public_key).decode(), "meanings": list(k.meanings),
              "valid_from": k.valid_from, "valid_until": k.valid_until,
