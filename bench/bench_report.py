@@ -81,10 +81,11 @@ def main() -> None:
     ap.add_argument("--big", type=int, default=210_000, help="observations of the big case (0: skip)")
     args = ap.parse_args()
     from fieldcal.app.demo import run_demo
-    from fieldcal.report import keys, render_to, write_report
+    from fieldcal.report import keys
     from fieldcal.report.contents import content_digest
     from fieldcal.report.keyring import load_keyring
     from fieldcal.report.verify import verify_report
+    from fieldcal.report.writer import render_to, write_report
 
     tmp = Path(tempfile.mkdtemp(prefix="fieldcal-bench-report-"))
     out: dict = {"bench": "report", "repeat": args.repeat}

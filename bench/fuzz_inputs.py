@@ -100,7 +100,8 @@ class Seeds:
     """Valid inputs of every family, made once in a temporary folder."""
 
     def __init__(self, tmp: Path) -> None:
-        from fieldcal.report import keys, write_report
+        from fieldcal.report import keys
+        from fieldcal.report.writer import write_report
         from fieldcal.resources import shipped
         from fieldcal.sim.site import load_site, simulate
 

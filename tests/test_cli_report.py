@@ -117,7 +117,7 @@ def test_verify_without_signature(capsys, cfg, demo, tmp_path):
 def test_demo_sign(demo, tmp_path, capsys):
     import shutil
 
-    from fieldcal.report import demo_sign
+    from fieldcal.report.writer import demo_sign
 
     folder = tmp_path / "d"
     shutil.copytree(demo, folder)

@@ -262,7 +262,7 @@ def test_an_accepted_deviation_carries_and_the_verdict_says_so(m3_bumped, tmp_pa
     from openpyxl import load_workbook
 
     from fieldcal.procedure.verdict import RULE
-    from fieldcal.report import write_report
+    from fieldcal.report.writer import write_report
 
     res = write_report(folder, tmp_path / "r.xlsx")
     assert res.verdict == "warn" and res.verdict_text == "WARN with 1 accepted deviation"

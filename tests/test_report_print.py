@@ -23,9 +23,9 @@ from openpyxl import load_workbook
 
 from fieldcal.app.campaigns import run
 from fieldcal.campaign.batch_operator import BatchOperator
-from fieldcal.report import render_to, write_report
 from fieldcal.report.contents import content_digest, read_cells
 from fieldcal.report.layout import PAGE_WIDTH
+from fieldcal.report.writer import render_to, write_report
 
 EXCLUDE_REASON = "ERS1 knocked during round 2 (log entry 17)"
 ACCEPT_REASON = "see NCR-1234: station B on a soft floor, QA informed"

@@ -17,7 +17,7 @@ from test_network_recipe import _campaign as network_campaign
 
 from fieldcal.app.campaigns import published_uncertainty
 from fieldcal.cli import main
-from fieldcal.report import render_to
+from fieldcal.report.writer import render_to
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,8 @@ import pytest
 from openpyxl import load_workbook
 
 from fieldcal.errors import InputError
-from fieldcal.report import render_to, write_report
 from fieldcal.report.contents import content_digest, read_cells
+from fieldcal.report.writer import render_to, write_report
 
 SHEETS = ["Summary", "External field", "Inner multipoint", "Inner two-point-level",
           "Inner two-station", "Consistency", "Fits", "Imports", "Observations", "Audit",

@@ -14,10 +14,11 @@ import pytest
 import yaml
 
 from fieldcal.errors import FieldcalError, InputError, SignatureError
-from fieldcal.report import keys, write_report
+from fieldcal.report import keys
 from fieldcal.report.keyring import load_keyring
 from fieldcal.report.signing import sig_path_for, sign_report
 from fieldcal.report.verify import verify_report
+from fieldcal.report.writer import write_report
 
 
 @pytest.fixture(scope="module")
@@ -324,7 +325,7 @@ def test_backdated_signature_is_detected(env, copy):
 
 
 def test_signed_report_is_not_replaced_and_supersedes_must_exist(env, copy):
-    from fieldcal.report import write_report as wr
+    from fieldcal.report.writer import write_report as wr
 
     with pytest.raises(InputError, match="this report is signed"):
         wr(env["folder"], copy)

@@ -14,10 +14,11 @@ import sqlite3
 import pytest
 
 from fieldcal.errors import IntegrityError, SignatureError
-from fieldcal.report import keys, write_report
+from fieldcal.report import keys
 from fieldcal.report.keyring import load_keyring
 from fieldcal.report.signing import add_signature, drop_unrecorded, sig_path_for, sign_report
 from fieldcal.report.verify import verify_report
+from fieldcal.report.writer import write_report
 from fieldcal.store import Store
 
 

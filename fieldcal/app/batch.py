@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from fieldcal.app.campaigns import run
 from fieldcal.app.pool import run_pool
 from fieldcal.errors import FieldcalError
-from fieldcal.report import write_report
 from fieldcal.report.keys import load_signer
+from fieldcal.report.writer import write_report
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ def demo_command(
         seed_method_summary,
     )
     from fieldcal.procedure.run import outcome_exit_code
-    from fieldcal.report import demo_sign
+    from fieldcal.report.writer import demo_sign
 
     folder, report, used_seed = run_demo(out, seed)
     report_path, sig_path, key_id = demo_sign(folder)

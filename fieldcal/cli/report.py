@@ -62,7 +62,7 @@ def report_command(
     Example: fieldcal report HULL-3 -o hull3.xlsx --sign jqi --meaning prepared
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.report import write_report
+    from fieldcal.report.writer import write_report
 
     signer = None
     if sign is not None:

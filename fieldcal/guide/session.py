@@ -32,8 +32,9 @@ from fieldcal.guide.prompts import (
 from fieldcal.guide.watch import Watcher
 from fieldcal.procedure.decisions import exclude_key, exclusions
 from fieldcal.procedure.run import RunStopped, plan, run_campaign
-from fieldcal.report import keys, write_report
+from fieldcal.report import keys
 from fieldcal.report.checkpoints import write_checkpoint
+from fieldcal.report.writer import write_report
 
 
 @dataclass(frozen=True)
