@@ -21,7 +21,7 @@ import numpy as np
 from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.instrument import InstrumentModel, is_unknown
-from fieldcal.procedure import kinds, risk
+from fieldcal.procedure import kinds
 from fieldcal.procedure.kinds._base import merge_rounds
 from fieldcal.procedure.kinds.level import level_of
 
@@ -155,49 +155,6 @@ def en(diff, u1, u2) -> list[float]:
     U = 2.0 * np.sqrt(np.asarray(u1, dtype=float) ** 2 + np.asarray(u2, dtype=float) ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(U > 0, d / np.where(U > 0, U, 1.0), np.inf).tolist()
-
-
-def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
-    """Per check point of one method: sigma outside and inside (k = 1), En per axis and its
-    outcome, and the sigma of the difference with the correlations kept (the shared field)."""
-    try:
-        chain = Chain(ctx)
-        outside = chain.step(step["outside"])
-        out_pts, out_rounds = outside["points"], outside["per_round"]
-        nominal = field_linear(ctx, "inner/" + method)
-        in_rounds = []
-        for r in chain.rounds(step["inside"]):
-            pts_k, _ = ch.fitted_points([r[n] for n in ref], [nominal[n] for n in ref], [r[n] for n in checks], ref,
-                                        free=free, exclude=excl)
-            in_rounds.append(dict(zip(checks, pts_k)))
-        in_pts = dict(zip(checks, ch.split(ch.mean([ch.stack([rd[n] for n in checks]) for rd in in_rounds]))))
-    except NotPropagated as exc:
-        return {"stated": False, "note": str(exc)}
-    pts = {}
-    diffs = []
-    for n in checks:
-        o, i = out_pts[n], in_pts[n]
-        diffs.append(ch.difference(i, o))
-        diff = i.value - o.value
-        e = en(diff, i.sigma(), o.sigma())
-        d_cov = i.cov() + o.cov() - ch.cross_cov(i, o) - ch.cross_cov(o, i)
-        pts[n] = {"u_out": o.sigma().tolist(), "u_in": i.sigma().tolist(), "En": e,
-                  "outcome_en_axes": ["pass" if x <= EN_LIMIT else "fail" for x in e],
-                  "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
-
-    # both tolerances from one sample: the mean differences and all 2N individual values per point
-    values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
-    y = risk.Risk((ctx.procedure, step["id"], method, "mean_tol, all_tol"), ch.stack([*diffs, *values])).y
-    k = 3 * len(checks)
-    mean_stat = risk.max_abs(y[:, :k])
-    v = y[:, k:].reshape(len(y), len(out_rounds) + len(in_rounds), len(checks), 3)
-    all_stat = (v.max(axis=1) - v.min(axis=1)).reshape(len(y), -1).max(axis=1)
-    fails_mean, fails_all = mean_stat > float(step["mean_tol"]), all_stat > float(step["all_tol"])
-    p = float(np.mean(fails_mean | fails_all))
-    return {"stated": True, "points": pts, "risk": {
-        "stated": True, "tolerance": "mean_tol, all_tol", "auto": False, "false_fail": p,
-        "false_fail_mean_tol": float(np.mean(fails_mean)), "false_fail_all_tol": float(np.mean(fails_all)),
-        "statement": risk.statement(p)}}
 
 
 def guarded(points: dict, mean_tol: float) -> list[str]:

@@ -9,6 +9,7 @@ from pydantic import Field
 
 from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
+from fieldcal.procedure import risk
 from fieldcal.procedure import uncertainty as uq
 from fieldcal.procedure.kinds._base import (
     ALL_DOF,
@@ -130,7 +131,7 @@ def run(ctx, step) -> StepOutput:
             fit_outcomes.append(res.outcome)
             in_rounds.append(dict(zip(checks, res.transform.apply(xyz(r, checks)).tolist())))
         points = compare(outside, in_rounds, checks, mean_tol, all_tol)
-        en = uq.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
+        en = risk.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
         for p, row in (en.get("points") or {}).items():
             points[p].update(row)
         rule_in_force = ctx.campaign.manifest.decision_rule
