@@ -105,13 +105,59 @@ def package_cycles(graph: dict[str, list[tuple[str, int]]]) -> list[list[str]]:
             a, b = package_of(mod), package_of(target)
             if b.startswith("fieldcal") and a != b and b != "fieldcal":
                 edges[a].setdefault(b, f"{mod}:{line} -> {target}")
+    return [[edges[a][b] for a in comp for b in comp if b in edges[a]] for comp in _components(edges)]
+
+
+def in_function_imports(source: str) -> list[tuple[int, str]]:
+    """Imports of fieldcal's own modules inside a function or method: [(line, statement)]."""
+    out = []
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = ["fieldcal"] if node.level else [node.module or ""]
+            else:
+                continue
+            if any(n == "fieldcal" or n.startswith("fieldcal.") for n in names):
+                out.append((node.lineno, ast.unparse(node)))
+    return sorted(set(out))
+
+
+def function_level_imports(root: Path) -> list[str]:
+    """``module:line: statement`` for every internal import inside a function outside the CLI
+    (whose command functions import the library late for start-up time)."""
+    bad = []
+    for p in sorted(root.rglob("*.py")):
+        mod = module_name(p, root)
+        if package_of(mod) in ("fieldcal.cli", "fieldcal.__main__"):
+            continue
+        bad += [f"{mod}:{line}: {stmt}" for line, stmt in in_function_imports(p.read_text(encoding="utf-8"))]
+    return bad
+
+
+def module_cycles(graph: dict[str, list[tuple[str, int]]]) -> list[list[str]]:
+    """Cycles between modules (strongly connected components of the module graph, size > 1),
+    each as its modules' edges inside the component, ``importer:line -> imported``."""
+    edges: dict[str, dict[str, str]] = defaultdict(dict)
+    for mod, imports in graph.items():
+        for target, line in imports:
+            if target in graph and target != mod:
+                edges[mod].setdefault(target, f"{mod}:{line} -> {target}")
+    return [[edges[a][b] for a in comp for b in comp if b in edges[a]] for comp in _components(edges)]
+
+
+def _components(edges: dict[str, dict[str, str]]) -> list[list[str]]:
+    """Tarjan's strongly connected components of more than one node, each sorted."""
     index, low, stack, on, comps = {}, {}, [], set(), []
 
     def visit(v):
         index[v] = low[v] = len(index)
         stack.append(v)
         on.add(v)
-        for w in edges[v]:
+        for w in list(edges[v]):
             if w not in index:
                 visit(w)
                 low[v] = min(low[v], low[w])
@@ -131,7 +177,7 @@ def package_cycles(graph: dict[str, list[tuple[str, int]]]) -> list[list[str]]:
     for v in list(edges):
         if v not in index:
             visit(v)
-    return [[edges[a][b] for a in comp for b in comp if b in edges[a]] for comp in comps]
+    return comps
 
 
 @pytest.fixture(scope="module")
@@ -147,6 +193,14 @@ def test_layering_rules_hold(graph):
 
 def test_no_cycle_between_packages(graph):
     assert package_cycles(graph) == []
+
+
+def test_no_cycle_between_modules(graph):
+    assert module_cycles(graph) == []
+
+
+def test_no_internal_import_inside_a_function_outside_the_cli():
+    assert function_level_imports(PACKAGE) == []
 
 
 def test_whitelist_entries_are_still_needed(graph):
@@ -197,3 +251,33 @@ def test_the_checker_finds_a_cycle_through_a_function_level_import(tmp_path):
     })
     assert package_cycles(g) == [["fieldcal.campaign.manifest:1 -> fieldcal.procedure.load",
                                   "fieldcal.procedure.load:3 -> fieldcal.campaign.manifest"]]
+
+
+def test_the_checker_finds_a_module_cycle_inside_a_package(tmp_path):
+    g = _fake(tmp_path, {
+        "__init__.py": "",
+        "report/__init__.py": "",
+        "report/workbook.py": "from fieldcal.report import sheets\n",
+        "report/sheets.py": "def f():\n    from fieldcal.report.workbook import Sheet\n",
+        "report/book.py": "from fieldcal.report.workbook import x\n",
+    })
+    assert package_cycles(g) == []
+    assert module_cycles(g) == [["fieldcal.report.sheets:2 -> fieldcal.report.workbook",
+                                 "fieldcal.report.workbook:1 -> fieldcal.report.sheets"]]
+
+
+def test_the_checker_finds_internal_imports_inside_functions_outside_the_cli(tmp_path):
+    _fake(tmp_path, {
+        "__init__.py": "",
+        "io/__init__.py": "",
+        "io/a.py": "import json\nfrom fieldcal import errors\n"
+                   "def f():\n    import yaml\n    from fieldcal import yamlfile\n"
+                   "class C:\n    def m(self):\n        from . import b\n        import fieldcal.io.b\n",
+        "io/b.py": "",
+        "cli/__init__.py": "def main():\n    from fieldcal.io import a\n",
+    })
+    assert function_level_imports(tmp_path / "fieldcal") == [
+        "fieldcal.io.a:5: from fieldcal import yamlfile",
+        "fieldcal.io.a:8: from . import b",
+        "fieldcal.io.a:9: import fieldcal.io.b",
+    ]
