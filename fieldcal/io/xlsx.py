@@ -13,6 +13,7 @@ import zipfile
 
 import numpy as np
 
+from fieldcal.cellref import a1
 from fieldcal.errors import FormatError, InputError
 from fieldcal.io import xlsxsheet
 from fieldcal.io.delimited import header_layout, stem
@@ -66,14 +67,6 @@ def _text(v) -> str:
     if isinstance(v, float) and v.is_integer():
         return str(int(v))
     return str(v)
-
-
-def _ref(row: int, col: int) -> str:
-    letters = ""
-    while col:
-        col, rem = divmod(col - 1, 26)
-        letters = chr(65 + rem) + letters
-    return f"{letters}{row}"
 
 
 def read_sheet(rows, sheet: str, path: str, opts: ImportOptions):
@@ -244,7 +237,7 @@ def _row_by_row(data, index, sheet: str, path: str, opts: ImportOptions):
     names, nums = [], []
     for row, values in data:
         def where(role, row=row):
-            return f"{path}[{sheet}]!{_ref(row, index[role] + 1)}"
+            return f"{path}[{sheet}]!{a1(row, index[role] + 1)}"
         get = {r: (values[i] if i < len(values) else None) for r, i in index.items()}
         name = _text(get["name"]).strip()
         if not name:

@@ -26,6 +26,7 @@ import zipfile
 from dataclasses import dataclass, field
 from xml.parsers import expat
 
+from fieldcal.cellref import a1
 from fieldcal.errors import InputError
 from fieldcal.report.xlsxfile import check_zip, defused, file_sha256, read_cells  # noqa: F401
 from fieldcal.store.audit import canonical_json
@@ -125,14 +126,6 @@ def _col(ref: str) -> int:
     return n
 
 
-def _coord(row: int, col: int) -> str:
-    letters = ""
-    while col:
-        col, r = divmod(col - 1, 26)
-        letters = chr(65 + r) + letters
-    return f"{letters}{row}"
-
-
 _js = json.encoder.encode_basestring  # the C string encoder json.dumps(ensure_ascii=False) uses
 
 
@@ -160,7 +153,7 @@ class CellSink:
         # == json.dumps([title, coord, type, value], separators=(",", ":"),
         #               ensure_ascii=False), built without the generic encoder
         js = ("true" if val else "false") if val is True or val is False else _js(val)
-        self.h.update(f'[{self.title_js},"{_coord(row, col)}","{typ}",{js}]\n'.encode())
+        self.h.update(f'[{self.title_js},"{a1(row, col)}","{typ}",{js}]\n'.encode())
         if self.sig is not None:
             if row != self._row:
                 self._row, self._first = row, None

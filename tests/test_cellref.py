@@ -1,0 +1,13 @@
+"""A1 references: the same letters openpyxl writes, for every column Excel has."""
+
+from __future__ import annotations
+
+from openpyxl.utils import get_column_letter
+
+from fieldcal.cellref import a1
+
+
+def test_a1_matches_openpyxl_for_every_excel_column():
+    assert [a1(7, c) for c in (1, 2, 26, 27, 52, 702, 703, 16384)] == [
+        "A7", "B7", "Z7", "AA7", "AZ7", "ZZ7", "AAA7", "XFD7"]
+    assert all(a1(1, c) == f"{get_column_letter(c)}1" for c in range(1, 16385))
