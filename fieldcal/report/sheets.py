@@ -7,6 +7,7 @@ from __future__ import annotations
 from fieldcal.core.tolerance import WARN_FRACTION, judge_limit
 from fieldcal.errors import InputError
 from fieldcal.procedure import kinds
+from fieldcal.procedure.kinds._base import as_float, g
 from fieldcal.procedure.verdict import RULE as VERDICT_RULE  # the one verdict rule
 from fieldcal.procedure.verdict import accepted, deviation_of
 from fieldcal.report import stated
@@ -16,18 +17,6 @@ from fieldcal.report.workbook import INT, MM, MM_COORD, Sheet
 
 AXES = ("x", "y", "z")
 NOT_JUDGED = "recorded, not judged"
-
-
-def _f(v):
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return None
-
-
-def _g(v) -> str:
-    f = _f(v)
-    return f"{f:g}" if f is not None else "?"
 
 
 def rule_of(step) -> tuple[str, float | None, float | None, str]:
@@ -223,8 +212,8 @@ def consistency_summary(sh: Sheet, data) -> None:
             pts = mv.get("points") or {}
             mean = max((max(v["abs_mean_diff"]) for v in pts.values()), default=None)
             mut = max((max(v["max_diff"]) for v in pts.values()), default=None)
-            sh.tline([m, mark(mv.get("outcome")), len(pts), mean, _f(res.get("mean_tol")), mut,
-                      _f(res.get("all_tol"))], spans, [None, None, INT], outcome=mv.get("outcome"))
+            sh.tline([m, mark(mv.get("outcome")), len(pts), mean, as_float(res.get("mean_tol")), mut,
+                      as_float(res.get("all_tol"))], spans, [None, None, INT], outcome=mv.get("outcome"))
 
 
 def _logo(sh: Sheet, path) -> None:
@@ -269,7 +258,7 @@ def field_sheet(sh: Sheet, data, name: str) -> None:
     prov = data.provenance.get(name, {})
     points = data.fields[name]
     src = data.step(prov.get("procedure", ""), prov.get("source_step", ""))
-    tol = _f(src.result.get("round_tol")) if src else None
+    tol = as_float(src.result.get("round_tol")) if src else None
     n = prov.get("rounds")
     sh.title(f"{_table_name(name)}: ERS nominal coordinates and round deviations")
     sh.kv("Field", name)
@@ -359,7 +348,7 @@ def consistency(sh: Sheet, data) -> None:
         spans = ((1, 1), (2, 3), (4, 10))
         sh.theader(["Method", "Outcome", "Inside best fits (round: outcome, RMS)"], spans)
         for m, mv in methods.items():
-            fits = "; ".join(f"round {f.get('round')}: {f.get('outcome')}, RMS {_g(f.get('rms'))} mm"
+            fits = "; ".join(f"round {f.get('round')}: {f.get('outcome')}, RMS {g(f.get('rms'))} mm"
                              for f in mv.get("fits") or [])
             sh.tline([m, mark(mv["outcome"]), fits], spans, outcome=mv["outcome"])
         sh.skip()
@@ -369,7 +358,7 @@ def consistency(sh: Sheet, data) -> None:
         decisions_table(sh, mine, "Exclusions and accepted deviations of this procedure",
                         ((1, 2), (3, 3), (4, 5), (6, 6), (7, 7), (8, 10)))
         sh.skip()
-        add_charts(sh, methods, _f(res.get("mean_tol")), _f(res.get("all_tol")))
+        add_charts(sh, methods, as_float(res.get("mean_tol")), as_float(res.get("all_tol")))
 
 
 def has_consistency(data) -> bool:
@@ -394,7 +383,7 @@ def selfcal(sh: Sheet, data) -> None:
         sh.kv("Degrees of freedom", res.get("dof"), INT)
         sh.kv("Distance sigma (default)", res.get("sigma_d"))
         sh.kv("Decision rule", f"largest |computed - measured distance| <= "
-              f"{_g(res.get('residual_tol'))} mm passes; over {WARN_FRACTION:g} x that warns; "
+              f"{g(res.get('residual_tol'))} mm passes; over {WARN_FRACTION:g} x that warns; "
               "over it fails")
         sh.skip()
         v = res.get("layout_verdict") or {}
@@ -415,7 +404,7 @@ def selfcal(sh: Sheet, data) -> None:
         sh.skip()
         for method, sig in (res.get("sigma") or {}).items():
             sh.caption(f"Standard uncertainty by {method} propagation, mm "
-                       f"(variance sum {_g(res['variance_sum'][method])} mm^2)")
+                       f"(variance sum {g(res['variance_sum'][method])} mm^2)")
             sh.header(["Station", "sX", "sY", "sZ"])
             for name, val in sig.items():
                 sh.line([name, *val], [None, MM, MM, MM])
