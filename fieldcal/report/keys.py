@@ -153,13 +153,19 @@ def _info(doc: dict, path: str) -> KeyInfo:
                    valid_from=doc.get("created_at"), path=path)
 
 
-def _read_key_file(path: Path) -> dict:
+def read_json(path, max_bytes: int, unreadable: str, not_json: str):
+    """The JSON value of the small file ``path``; a SignatureError ``"{unreadable}: why"`` when
+    it cannot be read (fileio.read_input's refusals), ``"{not_json}: why"`` when it is not JSON."""
     try:
-        doc = json.loads(read_input(path, MAX_KEY_FILE_BYTES).decode("utf-8"))
+        return json.loads(read_input(path, max_bytes).decode("utf-8"))
     except InputError as exc:
-        raise SignatureError(f"cannot read the key file: {exc.message}", context=str(path)) from None
+        raise SignatureError(f"{unreadable}: {exc.message}", context=str(path)) from None
     except (ValueError, RecursionError) as exc:  # bad UTF-8, bad JSON, a 5,000-digit number
-        raise SignatureError(f"cannot read the key file: {str(exc)[:120]}", context=str(path)) from None
+        raise SignatureError(f"{not_json}: {str(exc)[:120]}", context=str(path)) from None
+
+
+def _read_key_file(path: Path) -> dict:
+    doc = read_json(path, MAX_KEY_FILE_BYTES, "cannot read the key file", "cannot read the key file")
     need = ("format", "id", "name", "key_id", "public_key", "meanings", "private_key")
     if not isinstance(doc, dict) or doc.get("format") != KEY_FORMAT or any(k not in doc for k in need):
         raise SignatureError(f"not a fieldcal key file (expected {KEY_FORMAT} with "

@@ -27,10 +27,10 @@ from typing import Iterator
 from fieldcal import __version__
 from fieldcal.campaign.folder import MANIFEST, STORE
 from fieldcal.errors import InputError, SignatureError
-from fieldcal.fileio import atomic_write, read_input
+from fieldcal.fileio import atomic_write
 from fieldcal.report import contents
 from fieldcal.report.checkpoints import write_checkpoint
-from fieldcal.report.keys import check_meaning
+from fieldcal.report.keys import check_meaning, read_json
 from fieldcal.store import Store
 from fieldcal.store.audit import canonical_json, utc_now
 
@@ -84,12 +84,7 @@ def read_sig_file(path) -> dict:
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(str(p))
-    try:
-        doc = json.loads(read_input(p, MAX_SIG_BYTES).decode("utf-8"))
-    except InputError as exc:
-        raise SignatureError(f"signature file: {exc.message}", context=str(p)) from None
-    except (ValueError, RecursionError) as exc:  # bad UTF-8, bad JSON, a 5,000-digit number
-        raise SignatureError(f"signature file is not valid JSON: {str(exc)[:120]}", context=str(p)) from None
+    doc = read_json(p, MAX_SIG_BYTES, "signature file", "signature file is not valid JSON")
     if not isinstance(doc, dict) or doc.get("format") != SIG_FORMAT or \
             not isinstance(doc.get("envelopes"), list):
         raise SignatureError(f"not a fieldcal signature file (expected format {SIG_FORMAT} "
