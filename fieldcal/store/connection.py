@@ -35,6 +35,15 @@ STORE_ACTIONS = frozenset({"schema_migrated", "raw_file", "import", "supersede",
                            "step_run", "publish_field", "meta_set"})
 
 
+def _fsync(path) -> None:
+    """Flush a file's bytes, or a folder's entries (a rename or link in it), to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -135,20 +144,12 @@ class Connection:
                     st._migrate(c)
             finally:
                 conn.close()
-            fd = os.open(tmp, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
+            _fsync(tmp)
             try:
                 os.link(tmp, p)  # never replaces a store another process just created
             except FileExistsError:
                 pass
-            dfd = os.open(p.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
+            _fsync(p.parent)
         except sqlite3.Error as exc:
             raise StoreError(f"cannot create the store: {exc}", context=str(p)) from exc
         except OSError as exc:
@@ -462,17 +463,9 @@ class Connection:
             if bad != ["ok"]:
                 raise IntegrityError("the backup copy failed integrity_check: " + bad[0],
                                      context=str(dest))
-            fd = os.open(tmp, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
+            _fsync(tmp)
             os.replace(tmp, dest)
-            dfd = os.open(dest.parent, os.O_RDONLY)
-            try:
-                os.fsync(dfd)
-            finally:
-                os.close(dfd)
+            _fsync(dest.parent)
         except sqlite3.Error as exc:
             raise self._err(exc) from exc
         except OSError as exc:
