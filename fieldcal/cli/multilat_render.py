@@ -14,13 +14,22 @@ def _fmt(v: float, digits: int = 4) -> str:
     return f"{round(float(v), digits) + 0.0:.{digits}f}"
 
 
-def _table(title: str, **kw):
-    """A compact rich table (fits 80 columns where it can)."""
+def _table(title: str, right: tuple[str, ...] = (), **kw):
+    """A compact rich table (fits 80 columns where it can), with the columns ``right``
+    (right-aligned) already added."""
     # lazy import (start-up time): rich only when output is rendered for a person
     from rich import box
     from rich.table import Table
 
-    return Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True, **kw)
+    t = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, collapse_padding=True, **kw)
+    for c in right:
+        t.add_column(c, justify="right")
+    return t
+
+
+def _notes(con, notes) -> None:
+    for n in notes:
+        con.print(f"NOTE: {n}", markup=False)
 
 
 def render_selfcal(obs, result, summaries, mcres, seed, resid, inner, warnings, free_network, sigma_d):
@@ -30,9 +39,7 @@ def render_selfcal(obs, result, summaries, mcres, seed, resid, inner, warnings, 
     con = console()
     con.print(f"Self-calibration of {obs.n_stations} stations from {len(obs.d)} distances "
               f"({result.method}, datum 3-2-1; default sigma_d {sigma_d} mm)")
-    t = _table("Station coordinates (mm)")
-    for c in ("station", "x", "y", "z"):
-        t.add_column(c, justify="right")
+    t = _table("Station coordinates (mm)", right=("station", "x", "y", "z"))
     for k, nm in enumerate(obs.names):
         t.add_row(nm, *(_fmt(v) for v in result.coordinates[k]))
     con.print(t)
@@ -63,21 +70,16 @@ def render_selfcal(obs, result, summaries, mcres, seed, resid, inner, warnings, 
         con.print(t)
     if free_network:
         fs = np.sqrt(np.clip(np.diag(result.free_covariance), 0, None)).reshape(-1, 3)
-        t = _table(f"Free network (minimum trace {inner:.6g} mm^2)")
-        for c in ("station", "x", "y", "z", "sx", "sy", "sz"):
-            t.add_column(c, justify="right")
+        t = _table(f"Free network (minimum trace {inner:.6g} mm^2)", right=("station", "x", "y", "z", "sx", "sy", "sz"))
         for k, nm in enumerate(obs.names):
             t.add_row(nm, *(_fmt(v) for v in result.free_coordinates[k]), *(_fmt(v) for v in fs[k]))
         con.print(t)
-    for w in warnings:
-        con.print(f"NOTE: {w}", markup=False)
+    _notes(con, warnings)
 
 
 def render_targets(out, note, side):
     con = console()
-    t = _table(f"Targets (mm); covariance from {note}")
-    for c in ("target", "x", "y", "z", "sx", "sy", "sz"):
-        t.add_column(c, justify="right")
+    t = _table(f"Targets (mm); covariance from {note}", right=("target", "x", "y", "z", "sx", "sy", "sz"))
     for tgt, r in out.items():
         t.add_row(tgt, *(_fmt(v, 3) for v in r["position"]), *(_fmt(v) for v in r["sigma"]))
     con.print(t)
@@ -139,15 +141,13 @@ def render_compare(studies, verdicts, notes, sigma_d, seed):
     for v in verdicts:
         t.add_row(v.criterion, v.winner, f"{v.margin_pct:.1f} % below {v.runner_up}" if v.runner_up else "-")
     con.print(t)
-    for n in notes:
-        con.print(f"NOTE: {n}", markup=False)
+    _notes(con, notes)
 
 
 def render_optimize(res, criterion, names):
     con = console()
-    t = _table(f"Optimum for {criterion}: {res.value:.6g} {res.unit}")
-    for c in ("station", "x", "y", "z", "datum x", "datum y", "datum z"):
-        t.add_column(c, justify="right")
+    t = _table(f"Optimum for {criterion}: {res.value:.6g} {res.unit}",
+               right=("station", "x", "y", "z", "datum x", "datum y", "datum z"))
     for k, nm in enumerate(names):
         t.add_row(nm, *(_fmt(v, 1) for v in res.coordinates[k]), *(_fmt(v, 1) for v in res.datum[k]))
     con.print(t)
