@@ -44,6 +44,14 @@ def _fsync(path) -> None:
         os.close(fd)
 
 
+def _remove_with_sidecars(db) -> None:
+    """Remove a temporary database and the journal, WAL and shared-memory files SQLite made
+    beside it, those that exist."""
+    for q in (Path(db), *(Path(f"{db}-{x}") for x in ("journal", "wal", "shm"))):
+        if q.exists():
+            q.unlink()
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -155,9 +163,7 @@ class Connection:
         except OSError as exc:
             raise StoreError(f"cannot create the store: {exc}", context=str(p)) from exc
         finally:
-            for q in (tmp, *(Path(f"{tmp}-{x}") for x in ("journal", "wal", "shm"))):
-                if q.exists():
-                    q.unlink()
+            _remove_with_sidecars(tmp)
 
     def _setup(self) -> None:
         c = self._c()
@@ -471,6 +477,4 @@ class Connection:
         except OSError as exc:
             raise StoreError(f"cannot write the backup: {exc}", context=str(dest)) from exc
         finally:
-            for p in (tmp, *(Path(f"{tmp}-{x}") for x in ("journal", "wal", "shm"))):
-                if p.exists():
-                    p.unlink()
+            _remove_with_sidecars(tmp)
