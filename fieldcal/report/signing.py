@@ -19,7 +19,6 @@ from __future__ import annotations
 import base64
 import hashlib
 import json
-import os
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -32,6 +31,7 @@ from fieldcal.report import contents
 from fieldcal.report.checkpoints import write_checkpoint
 from fieldcal.report.keys import check_meaning, read_json
 from fieldcal.store import Store
+from fieldcal.store.anchors import file_lock
 from fieldcal.store.audit import canonical_json, utc_now
 
 SIG_FORMAT = "fieldcal-signatures/v1"
@@ -96,22 +96,10 @@ def read_sig_file(path) -> dict:
 def sig_lock(report) -> Iterator[None]:
     """Exclusive lock (POSIX flock on ``REPORT.xlsx.sig.json.lock``) held from reading the
     signature file to renaming its new version in: two signers at once both keep theirs."""
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - non-POSIX
-        yield
-        return
     sp = sig_path_for(report)
     lock = sp.with_name(sp.name + ".lock")
-    try:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise SignatureError(f"cannot lock the signature file: {exc}", context=str(lock)) from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+    with file_lock(lock, lambda exc: SignatureError(f"cannot lock the signature file: {exc}", context=str(lock))):
         yield
-    finally:
-        os.close(fd)
 
 
 def body_sha256(env: dict) -> str | None:

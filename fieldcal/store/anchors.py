@@ -45,19 +45,33 @@ def checkpoints_path(db: Path) -> Path:
 
 
 @contextmanager
-def locked(db: Path) -> Iterator[None]:
-    """Exclusive lock (POSIX flock) serialising the anchor writers of one store."""
+def file_lock(path, refuse=None) -> Iterator[None]:
+    """Exclusive lock (POSIX flock on the file ``path``, made if missing) held for the block;
+    a no-op where there is no flock. When the lock file cannot be opened: the exception
+    ``refuse(OSError)`` if given, else the OSError."""
     try:
         import fcntl
     except ImportError:  # pragma: no cover - non-POSIX
         yield
         return
-    fd = os.open(db.with_name(db.name + ".anchor.lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        if refuse is None:
+            raise
+        raise refuse(exc) from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
     finally:
         os.close(fd)
+
+
+@contextmanager
+def locked(db: Path) -> Iterator[None]:
+    """Exclusive lock serialising the anchor writers of one store."""
+    with file_lock(db.with_name(db.name + ".anchor.lock")):
+        yield
 
 
 def read_head(db: Path) -> Head | None:
