@@ -3,6 +3,9 @@ garbage never raising anything but FieldcalError, and the per-process cache."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 import yaml
 from hypothesis import given, settings
@@ -144,3 +147,11 @@ def test_dump_writes_shared_values_out_so_load_reads_them():
     text = yamlfile.dump({"a": shared, "b": shared, "c": [shared["points"]] * 2}, sort_keys=False)
     assert "&" not in text and "*" not in text
     assert yamlfile.load_text(text, "d.yaml")[0] == {"a": shared, "b": shared, "c": [shared["points"]] * 2}
+
+
+def test_pyyaml_loads_with_the_first_yaml_read_not_with_an_import():
+    code = ("import sys\nimport fieldcal.io.distances, fieldcal.io.profiles, fieldcal.report.keys\n"
+            "from fieldcal import yamlfile\nbefore = 'yaml' in sys.modules\n"
+            "print(before, yamlfile.load_text('a: [1, 2]', 'f.yaml')[0], 'yaml' in sys.modules)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.stdout.strip() == "False {'a': [1, 2]} True", res.stdout + res.stderr
