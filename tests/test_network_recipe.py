@@ -8,6 +8,8 @@ import pytest
 
 from fieldcal.cli import main
 from fieldcal.core.bestfit import fit
+from fieldcal.core.instrument import SIGMA_KEYS
+from fieldcal.procedure.kinds.adjust import AdjustStep
 from fieldcal.sim.network import simulate_network
 from fieldcal.store import Store
 
@@ -95,3 +97,7 @@ def test_a_level_sigma_parameter_makes_level_observed_stations(tmp_path, capsys)
         prov = st.field_provenance("network")
     assert {s["kind"] for s in prov["stations"].values()} == {"level-observed"}
     assert prov["instrument"]["sigma_level_arcsec"] == pytest.approx(1.0)
+
+
+def test_the_adjust_step_takes_every_instrument_sigma_key():
+    assert set(SIGMA_KEYS) <= set(AdjustStep.model_fields)

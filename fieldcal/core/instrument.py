@@ -37,6 +37,7 @@ _TERMS = {
     "sigma_d_ppm": ("sigma_d_ppm", 1.0),
     "sigma_level_arcsec": ("sigma_level_rad", ARCSEC),
 }
+SIGMA_KEYS = tuple(_TERMS)  # the keys of the standard uncertainties, in their units
 _OTHER_KEYS = ("model", "serial")
 
 

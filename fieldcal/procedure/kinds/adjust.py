@@ -15,7 +15,7 @@ from typing import Literal, Optional
 
 import numpy as np
 
-from fieldcal.core.instrument import ARCSEC, InstrumentModel
+from fieldcal.core.instrument import ARCSEC, SIGMA_KEYS, InstrumentModel
 from fieldcal.core.network import Datum, Options, adjust
 from fieldcal.core.network.assemble import network_of, shot_covariance, station_spec
 from fieldcal.core.network.results import outlier_rows, point_rows, station_rows
@@ -26,8 +26,6 @@ from fieldcal.procedure.uncertainty import from_point_covariances
 KIND = "adjust"
 REFS = {"measure": ("measure",), "levels": ("level",)}
 PANEL = "points"
-_SIGMA_KEYS = ("sigma_hz_arcsec", "sigma_v_arcsec", "sigma_transverse_mm", "sigma_d_mm", "sigma_d_ppm",
-               "sigma_level_arcsec")
 
 
 class AdjustStep(StepModel):
@@ -79,7 +77,7 @@ def rule(spec: dict, result: dict) -> tuple:
 def _instrument(ctx, step):
     name = step.get("model") or (ctx.campaign.manifest.instrument.model if ctx.campaign is not None else None)
     over = {}
-    for key in _SIGMA_KEYS:
+    for key in SIGMA_KEYS:
         v = as_float(step.get(key))
         if v is None or v < 0:
             raise InputError(f"{key} must be a number >= 0, got {step.get(key)!r}")
