@@ -82,3 +82,42 @@ def test_a_pipe_closed_before_the_first_line_is_not_a_failed_check(done, args):
     err = p.stderr.decode()
     assert p.returncode == 0, err
     assert "Traceback" not in err and "internal error" not in err
+
+
+@pytest.fixture(scope="module")
+def tampered(done, tmp_path_factory):
+    import shutil
+    import sqlite3
+
+    folder, env, _ = done
+    bad = tmp_path_factory.mktemp("tampered") / "c"
+    shutil.copytree(folder, bad)
+    con = sqlite3.connect(bad / "fieldcal.db")
+    con.execute("DROP TRIGGER observations_no_update")
+    con.commit()
+    con.close()
+    return bad, env
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX pipes")
+@pytest.mark.parametrize("extra", [[], ["--json"]])
+def test_a_failed_verification_exits_1_through_a_closed_pipe(tampered, extra):
+    bad, env = tampered
+    full = subprocess.run(EXE + ["campaign", "verify", str(bad), *extra], capture_output=True, text=True, env=env,
+                          timeout=120)
+    assert full.returncode == 1 and "observations_no_update" in full.stdout + full.stderr
+    # closed before the first line (`| true`) and after one line (`| head -1`)
+    r, w = os.pipe()
+    os.close(r)
+    try:
+        p = subprocess.run(EXE + ["campaign", "verify", str(bad), *extra], stdout=w, stderr=subprocess.PIPE,
+                           env=env, timeout=120)
+    finally:
+        os.close(w)
+    assert p.returncode == 1 and b"Traceback" not in p.stderr, p.stderr
+    p = subprocess.Popen(EXE + ["campaign", "verify", str(bad), *extra], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, env=env)
+    p.stdout.readline()
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=120) == 1 and "Traceback" not in err and "Broken pipe" not in err, err

@@ -25,6 +25,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import typer  # noqa: E402
 
 from fieldcal import __version__  # noqa: E402
+from fieldcal.cli._output import guard_stdout, unguard_stdout  # noqa: E402
 from fieldcal.errors import FieldcalError  # noqa: E402
 
 # Command modules, each exposing ``register(app)``. Order is the order in --help.
@@ -198,6 +199,16 @@ def _plain_text_coercion():
 def main(argv: list[str] | None = None) -> int:
     """Console entry point. Exit codes: 0 ok, 1 failed check, 2 bad input, 3 internal error."""
     args = list(sys.argv[1:] if argv is None else argv)
+    # a closed pipe (`| head -1`) discards the rest of the output; the command still finishes
+    # and exits with its own code (docs/operator.md, Output that survives a pipe)
+    original = guard_stdout()
+    try:
+        return _main(args)
+    finally:
+        unguard_stdout(original)
+
+
+def _main(args: list[str]) -> int:
     debug = "--debug" in args
     try:
         rc = _command().main(args=args, prog_name="fieldcal", standalone_mode=False)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -40,6 +41,83 @@ def console(stderr: bool = False):
         soft_wrap=not tty,
         width=None if tty else PIPE_WIDTH,
     )
+
+
+class _OutlivesReader(io.RawIOBase):
+    """A file descriptor as a raw stream that outlives its reader: once the pipe is closed
+    (``| head -1``) the descriptor is pointed at /dev/null and every later write is discarded,
+    so the command finishes and its exit code still says how its checks went."""
+
+    def __init__(self, fd: int) -> None:
+        super().__init__()
+        self.fd = fd
+        self.closed_pipe = False
+        self.stops = False  # True: raise BrokenPipeError instead (the guided session stops)
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def isatty(self) -> bool:
+        return False
+
+    def write(self, b) -> int:
+        if not self.closed_pipe:
+            try:
+                return os.write(self.fd, b)
+            except BrokenPipeError:
+                self.closed_pipe = True
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, self.fd)
+                os.close(devnull)
+                if self.stops:
+                    raise
+        return memoryview(b).nbytes
+
+
+_guard: list[_OutlivesReader] = []
+
+
+def guard_stdout():
+    """Replace a piped sys.stdout (the process's own, not a terminal) by one whose closed pipe
+    discards the rest of the output instead of raising (docs/operator.md, Output that survives a
+    pipe). Returns the stream to give back to ``unguard_stdout``, or None when nothing changed."""
+    out = sys.stdout
+    if out is None or out is not sys.__stdout__:
+        return None  # already redirected (a test capturing it, a caller's own stream)
+    try:
+        fd = out.fileno()
+        if os.isatty(fd):
+            return None
+        out.flush()
+    except (AttributeError, OSError, ValueError):
+        return None
+    raw = _OutlivesReader(fd)
+    sys.stdout = io.TextIOWrapper(io.BufferedWriter(raw), encoding=out.encoding, errors=out.errors,
+                                  line_buffering=out.line_buffering)
+    _guard.append(raw)
+    return out
+
+
+def unguard_stdout(original) -> None:
+    """Flush the guarded stdout and put ``original`` back."""
+    if original is None:
+        return
+    try:
+        sys.stdout.flush()
+    except (OSError, ValueError):
+        pass
+    sys.stdout = original
+    _guard.pop()
+
+
+def closed_pipe_stops() -> None:
+    """For a command that stops when its reader leaves (the guided session): a closed stdout
+    raises BrokenPipeError again, once, as it does without the guard."""
+    if _guard:
+        _guard[-1].stops = True
 
 
 def _clean(obj):

@@ -6,6 +6,8 @@ from typing import Optional
 
 import typer
 
+from fieldcal.cli._output import closed_pipe_stops
+
 
 def register(app: typer.Typer) -> None:
     app.command("guide")(guide_command)
@@ -40,6 +42,8 @@ def guide_command(
     """
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.guide.session import run_guide
+
+    closed_pipe_stops()  # a session whose reader left stops (recorded), as at a closed terminal
 
     signer = None
     if checkpoint_key is not None:  # the passphrase asked (or read from the environment) first
