@@ -99,16 +99,24 @@ class LineSource:
                     rl.insert_text(partial)
                     rl.redisplay()
                 rl.set_pre_input_hook(put_back)
-        old = None
-        if poll is not None:
-            def on_alarm(signum, frame):
-                paths = poll()
-                if paths:
-                    if rl is not None:
-                        self._partial = rl.get_line_buffer()
-                    raise WatchEvent(paths)
+        # A timer ticks while the prompt waits, also without a watch folder: readline waits in
+        # select(), and a Ctrl-C that lands between the prompt being drawn and select() starting
+        # (a busy machine) would only be noticed at the next keystroke; each tick interrupts
+        # select() so that Python handles the pending SIGINT (KeyboardInterrupt) within one interval.
+        def on_alarm(signum, frame):
+            paths = poll() if poll is not None else None
+            if paths:
+                if rl is not None:
+                    self._partial = rl.get_line_buffer()
+                raise WatchEvent(paths)
+        armed = False
+        try:
             old = signal.signal(signal.SIGALRM, on_alarm)
+            armed = True
             signal.setitimer(signal.ITIMER_REAL, self.interval, self.interval)
+        except (ValueError, AttributeError, OSError):  # not the main thread, or no SIGALRM here
+            if poll is not None:
+                raise
         try:
             return input(prompt)
         except EOFError:
@@ -119,7 +127,7 @@ class LineSource:
         finally:
             if hook:
                 rl.set_pre_input_hook(None)
-            if old is not None:
+            if armed:
                 signal.setitimer(signal.ITIMER_REAL, 0)
                 signal.signal(signal.SIGALRM, old)
 
