@@ -154,6 +154,25 @@ def test_monte_carlo_is_reproducible_and_chunk_independent():
     assert np.allclose(a.cov, c.cov, atol=0.05 * np.max(np.diag(a.cov)))
 
 
+@pytest.mark.parametrize("chunk", [7_000, 30_000])
+def test_monte_carlo_moments_are_those_of_its_draws(chunk):
+    # the reused buffers and the finiteness test by row sums give the moments of exactly the
+    # draws rng.standard_normal((6, m)) chunk by chunk, failed trials left out
+    d = pair_d((5000, 2500, 3700, 3200, 550, 0.02))
+    n = 30_001
+    mc = pr.mc_closed_form(d, SD, n, np.random.default_rng(8), chunk=chunk)
+    rng = np.random.default_rng(8)
+    ys = []
+    for start in range(0, n, chunk):
+        m = min(chunk, n - start)
+        ys.append(sc.closed_form_4(rng.standard_normal((6, m)) * SD + d[:, None]))
+    y = np.concatenate(ys, axis=1)
+    y = y[:, np.all(np.isfinite(y), axis=0)]
+    assert 0 < mc.n_valid == y.shape[1] < n
+    assert np.allclose(mc.mean, y.mean(axis=1), rtol=0, atol=1e-9)
+    assert np.allclose(mc.cov, np.cov(y), rtol=1e-9, atol=0)
+
+
 def test_failed_trials_are_counted():
     # nearly coplanar M4 (z4 = 0.02 mm) with sigma 0.01 mm: many trials have no real root
     d = pair_d((5000, 2500, 3700, 3200, 550, 0.02))

@@ -56,6 +56,35 @@ def test_closed_form_and_least_squares_agree_on_exact_data(u):
     assert np.allclose(ls.covariance * 2, cf.covariance, rtol=1e-9, atol=1e-16)
 
 
+def _textbook_closed_form(d):
+    """docs/methods.md §8 (paper eq. 4) written plainly: the oracle of the in-place kernel."""
+    d21, d31, d32, d41, d42, d43 = d
+    s21, s31, s41 = d21 * d21, d31 * d31, d41 * d41
+    x2, inv2x2 = d21, 0.5 / d21
+    x3 = (s21 + s31 - d32 * d32) * inv2x2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        y3 = np.sqrt(s31 - x3 * x3)
+        x4 = (s21 + s41 - d42 * d42) * inv2x2
+        y4 = (s41 + s31 - d43 * d43 - 2.0 * x3 * x4) / (2.0 * y3)
+        z4 = np.sqrt(s41 - x4 * x4 - y4 * y4)
+    return np.stack((x2, x3, y3, x4, y4, z4))
+
+
+@pytest.mark.parametrize("n", [1, 5, sc.CLOSED_FORM_BLOCK, 2 * sc.CLOSED_FORM_BLOCK + 3])
+def test_closed_form_in_blocks_is_bit_for_bit_the_textbook_form(n):
+    d, _ = pair_d(GENERAL)
+    rng = np.random.default_rng(n)
+    z = d[:, None] + rng.normal(0, 5.0, (6, n))
+    z[:, ::4] = d[:, None] + rng.normal(0, 2000.0, (6, len(z[0, ::4])))   # many with no real root
+    ref = _textbook_closed_form(z)
+    assert np.isnan(ref).any() or n < 4
+    assert np.array_equal(sc.closed_form_4(z), ref, equal_nan=True)
+    out = np.full((6, n), 7.0)
+    assert sc.closed_form_4(z, out=out) is out and np.array_equal(out, ref, equal_nan=True)
+    assert np.array_equal(sc.closed_form_4(np.asfortranarray(z)), ref, equal_nan=True)  # any layout
+    assert np.array_equal(sc.closed_form_4(d), _textbook_closed_form(d)) and sc.closed_form_4(d).shape == (6,)
+
+
 def test_closed_form_jacobian_matches_finite_differences():
     d, _ = pair_d(GENERAL)
     j = sc.closed_form_jacobian(d)

@@ -107,20 +107,53 @@ class MonteCarloResult:
     interval: np.ndarray | None
 
 
+# Models that can write their (k, N) output into a given array, with their k: a Monte Carlo
+# that keeps no samples reuses one draw buffer and one output buffer for all its chunks.
+_WRITES_INTO = {sc.closed_form_4: 6}
+
+
 def _accumulate(model, x: np.ndarray, s: np.ndarray, n: int, rng: np.random.Generator, chunk: int,
                 keep: bool):
-    """n trials in chunks: (valid, shift, sum of y - shift, sum of outer products, kept samples)."""
+    """n trials in chunks: (valid, shift, sum of y - shift, sum of outer products, kept samples).
+
+    The draws of a chunk of m trials are ``rng.standard_normal((q, m))`` whatever the buffers;
+    after the first chunk, a chunk whose sums are finite has no failed trial (a NaN or an
+    infinity would make its row sum non-finite), so the element-wise finiteness mask is only
+    built for the first chunk and for chunks that do have a failed trial.
+    """
     shift = None
     s1 = s2 = None
     valid = 0
     kept = []
     done = 0
+    q = len(x)
+    into = not keep and model in _WRITES_INTO
+    zbuf = np.empty(q * min(chunk, n))
+    ybuf = None
     while done < n:
         m = min(chunk, n - done)
-        z = rng.standard_normal((len(x), m))
+        z = zbuf[:q * m].reshape(q, m)
+        rng.standard_normal(out=z)
         z *= s[:, None]
         z += x[:, None]
-        y = np.asarray(model(z), dtype=float)
+        if into:
+            k = _WRITES_INTO[model]
+            if ybuf is None:
+                ybuf = np.empty(k * min(chunk, n))
+            y = model(z, out=ybuf[:k * m].reshape(k, m))
+        else:
+            y = np.asarray(model(z), dtype=float)
+        if shift is not None and into:
+            y -= shift[:, None]                          # centred in place: y is our own buffer
+            row = y.sum(axis=1)
+            if not np.isfinite(row).all():
+                y = y[:, np.all(np.isfinite(y), axis=0)]
+                row = y.sum(axis=1)
+            s1 += row
+            s2 += y @ y.T
+            valid += y.shape[1]
+            done += m
+            continue
         ok = np.all(np.isfinite(y), axis=0)
         if not ok.all():
             y = y[:, ok]

@@ -48,6 +48,9 @@ PAIRS_4 = ((1, 0), (2, 0), (2, 1), (3, 0), (3, 1), (3, 2))
 UNKNOWNS_4 = ("x2", "x3", "y3", "x4", "y4", "z4")
 # Flat indices (3 * station + axis) of the unknowns, and of the coordinates fixed by the datum.
 UNKNOWN_INDEX_4 = (3, 6, 7, 9, 10, 11)
+# trials per column block of the vectorised closed form: rows of 128 KB, few enough blocks that
+# the Python overhead per block stays small against the arithmetic (docs/performance.md)
+CLOSED_FORM_BLOCK = 16_384
 # A radicand counts as "noise" when it is within this many standard deviations of zero.
 NOISE_K = 3.0
 
@@ -138,23 +141,62 @@ def observations(records, *, sigma_default: float | None = None, order=None) -> 
 # --------------------------------------------------------------------------- closed form
 
 
-def closed_form_4(d: np.ndarray) -> np.ndarray:
+def closed_form_4(d: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The 4-station closed form, vectorised (docs/methods.md §8, paper eq. 4).
 
     d : (6, ...) float, mm, in the order d21, d31, d32, d41, d42, d43
+    out : optional C-contiguous (6, N) float array for the result when d is (6, N) (a Monte
+          Carlo reuses one per chunk, docs/performance.md)
     Returns (6, ...) the unknowns x2, x3, y3, x4, y4, z4 (NaN where a root is negative).
+
+    Written with in-place ufuncs on column blocks and a few scratch rows: no temporary per
+    operation (at 16,384 trials per chunk allocating them cost five times the arithmetic).
+    Each value is computed by the same operations in the same order as the textbook form
+    x3 = (d21^2 + d31^2 - d32^2) * (0.5 / x2), ..., so the results are bit for bit the same.
     """
-    d21, d31, d32, d41, d42, d43 = d
-    s21, s31, s41 = d21 * d21, d31 * d31, d41 * d41
-    x2 = d21
-    inv2x2 = 0.5 / x2
-    x3 = (s21 + s31 - d32 * d32) * inv2x2             # = (d32^2 - d31^2 - x2^2) / (-2 x2)
+    d = np.asarray(d, dtype=float)
+    rows = d.reshape(6, -1)
+    n = rows.shape[1]
+    res = np.empty((6, n)) if out is None else out
+    b = max(1, min(CLOSED_FORM_BLOCK, n))
+    scratch = np.empty((5, b))
+    mul, add, sub, div, sqrt = np.multiply, np.add, np.subtract, np.divide, np.sqrt
     with np.errstate(invalid="ignore", divide="ignore"):
-        y3 = np.sqrt(s31 - x3 * x3)
-        x4 = (s21 + s41 - d42 * d42) * inv2x2
-        y4 = (s41 + s31 - d43 * d43 - 2.0 * x3 * x4) / (2.0 * y3)
-        z4 = np.sqrt(s41 - x4 * x4 - y4 * y4)
-    return np.stack((x2, x3, y3, x4, y4, z4))
+        for a in range(0, n, b):
+            e = min(a + b, n)
+            s21, s31, s41, t, u = scratch[:, :e - a]
+            d21, d31, d32, d41, d42, d43 = rows[:, a:e]
+            x2, x3, y3, x4, y4, z4 = res[:, a:e]
+            mul(d21, d21, out=s21)
+            mul(d31, d31, out=s31)
+            mul(d41, d41, out=s41)
+            x2[...] = d21
+            div(0.5, d21, out=z4)                               # 1 / (2 x2), z4 as scratch
+            add(s21, s31, out=t)                                # x3 = (s21 + s31 - d32^2) / (2 x2)
+            mul(d32, d32, out=u)                                # (= (d32^2 - d31^2 - x2^2) / (-2 x2))
+            sub(t, u, out=t)
+            mul(t, z4, out=x3)
+            add(s21, s41, out=t)                                # x4 = (s21 + s41 - d42^2) / (2 x2)
+            mul(d42, d42, out=u)
+            sub(t, u, out=t)
+            mul(t, z4, out=x4)
+            mul(x3, x3, out=t)                                  # y3 = sqrt(s31 - x3^2)
+            sub(s31, t, out=t)
+            sqrt(t, out=y3)
+            add(s41, s31, out=t)                                # y4 = (s41 + s31 - d43^2 - 2 x3 x4) / (2 y3)
+            mul(d43, d43, out=u)
+            sub(t, u, out=t)
+            mul(x3, 2.0, out=u)
+            mul(u, x4, out=u)
+            sub(t, u, out=t)
+            mul(y3, 2.0, out=u)
+            div(t, u, out=y4)
+            mul(x4, x4, out=t)                                  # z4 = sqrt(s41 - x4^2 - y4^2)
+            sub(s41, t, out=t)
+            mul(y4, y4, out=u)
+            sub(t, u, out=t)
+            sqrt(t, out=z4)
+    return res if out is not None else res.reshape(d.shape)
 
 
 def closed_form_jacobian(d: np.ndarray) -> np.ndarray:
