@@ -21,6 +21,7 @@ import numpy as np
 from fieldcal.core import chains as ch
 from fieldcal.core.bestfit import fit
 from fieldcal.core.instrument import InstrumentModel, is_unknown
+from fieldcal.core.network.distributions import chi2_ppf
 from fieldcal.procedure import kinds
 from fieldcal.procedure.kinds._base import merge_rounds
 from fieldcal.procedure.kinds.level import level_of
@@ -214,14 +215,13 @@ def method_agreement(ctx, methods, names) -> dict:
 
 
 def _chi2_ppf(p: float, dof: int) -> float:
-    """scipy.stats.chi2.ppf(p, dof), computed as scipy computes it (2 gammaincinv(dof/2, p)),
-    so the numbers are the same bits: importing scipy.stats costs a fresh `fieldcal run` about
-    0.5 s of CPU, scipy.special a fraction of it (docs/performance.md)."""
+    """The chi-square quantile scipy.stats.chi2.ppf(p, dof), from the standard-library
+    quantiles of the network statistics (fieldcal/core/network/distributions.py: one home for
+    them). Within 1e-13 relative of scipy's (tests/test_chi2_quantile.py); importing even
+    scipy.special cost a fresh `fieldcal run` about 0.17 s of CPU (docs/performance.md)."""
     if not dof > 0:
         return float("nan")  # as chi2.ppf outside its support
-    from scipy.special import gammaincinv
-
-    return float(2 * gammaincinv(dof / 2, p))
+    return chi2_ppf(p, dof)
 
 
 def _joint_difference(ctx, a: str, b: str, names) -> dict:

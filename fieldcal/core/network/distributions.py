@@ -136,7 +136,9 @@ def chi2_isf(q: float, dof: float) -> float:
 
 
 def chi2_ppf(p: float, dof: float) -> float:
-    """x with P(chi2_dof <= x) = p."""
+    """x with P(chi2_dof <= x) = p (the upper half through Q = 1 - p, which keeps its digits)."""
+    if p > 0.5:
+        return chi2_isf(1.0 - p, dof)
     a = dof / 2
     hi = max(1.0, dof)
     while _gamma_p(a, hi / 2) < p:
