@@ -78,3 +78,28 @@ def test_text_arguments_and_lists_arrive_unchanged(tmp_path, capsys):
     assert [f["file"] for f in out["files"]] == [str(a), str(b)] and out["stations"] == ["a b", "é"]
     assert main(["import", str(a), "--units", "furlong"]) == 2
     assert "unknown length unit 'furlong'" in capsys.readouterr().err
+
+
+def test_campaign_verify_needs_no_pydantic_numpy_or_step_kinds(tmp_path, capsys):
+    # the store is the subject of `campaign verify`: from campaign.yaml it reads only the name
+    from fieldcal.cli import main
+    from tests.campaign_helpers import make_campaign, seed_site
+
+    folder = make_campaign(tmp_path, seed_site(seed=3))
+    assert main(["run", str(folder), "--json"]) == 0
+    capsys.readouterr()
+    out = loaded_after(["campaign", "verify", str(folder), "--json"])
+    assert out["rc"] == 0 and out["loaded"] == []
+    # a manifest that no longer validates: `run` says why (exit 2), verify still checks the store
+    manifest = folder / "campaign.yaml"
+    manifest.write_text(manifest.read_text() + "\nnot_a_key: 1\n")
+    assert main(["run", str(folder)]) == 2 and "not_a_key" in capsys.readouterr().err
+    assert main(["campaign", "verify", str(folder), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["valid"] and doc["campaign"] == "DEMO-SEED-HALL" and doc["observations"] > 0
+    manifest.write_text("site: somewhere\n")
+    assert main(["campaign", "verify", str(folder)]) == 2
+    assert "no campaign name" in capsys.readouterr().err
+    manifest.write_text("- a list\n")
+    assert main(["campaign", "verify", str(folder)]) == 2
+    assert "must be a mapping" in capsys.readouterr().err

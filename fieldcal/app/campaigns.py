@@ -1,6 +1,8 @@
-"""Campaign operations: new, run, status, verify, and the lock that keeps one run per campaign.
+"""Campaign operations: new, run, status, and the lock that keeps one run per campaign.
 
-Reprocessing many campaigns (``fieldcal batch``) is fieldcal/app/batch.py."""
+Reprocessing many campaigns (``fieldcal batch``) is fieldcal/app/batch.py; ``verify`` (the
+store against its audit chain and anchors) is fieldcal/app/store_check.py, kept light for
+start-up, and importable from here too."""
 
 from __future__ import annotations
 
@@ -8,17 +10,18 @@ import shutil
 import sys
 from pathlib import Path
 
+from fieldcal.app.store_check import verify  # noqa: F401  (re-exported)
 from fieldcal.campaign.batch_operator import BatchOperator
 from fieldcal.campaign.folder import MANIFEST, REPORT_DIR
 from fieldcal.campaign.manifest import load_campaign
-from fieldcal.errors import InputError, StoreError
+from fieldcal.errors import InputError
 from fieldcal.fileio import clean_stale_temps
 from fieldcal.procedure.outcome import StepOutcome
 from fieldcal.procedure.run import field_uncertainties, plan, run_campaign
 from fieldcal.procedure.verdict import verdict
-from fieldcal.report.checkpoints import check_checkpoints, write_checkpoint
+from fieldcal.report.checkpoints import write_checkpoint
 from fieldcal.resources import shipped
-from fieldcal.store import Store, anchors
+from fieldcal.store import Store
 
 
 def new_campaign(folder) -> Path:
@@ -163,26 +166,3 @@ def published_uncertainty(folder) -> dict:
         return {}
     with open_store(campaign, create=False) as store:
         return field_uncertainties(store, store.fields())
-
-
-def verify(folder, keyring=None) -> tuple[object, list[str], dict]:
-    """integrity_check, foreign keys, the schema, the audit chain and its anchors (head file,
-    signed checkpoints, checked against ``keyring`` when given), the raw blobs and every
-    record. ([] when fine.) Opens the store read-only."""
-
-    campaign = load_campaign(folder)
-    if not campaign.store_path.exists() and not anchors.lost_history(campaign.store_path):
-        raise StoreError("no campaign store yet", context=str(campaign.store_path), hint="fieldcal run DIR creates it")
-    with open_store(campaign, create=False, readonly=True) as store, store.snapshot():
-        problems = store.verify()
-        info = {"audit_entries": len(store.audit_entries()), "audit_head": store.audit_head(),
-                "imports": len(store.imports(include_superseded=True)),
-                "observations": len(store.observations(include_superseded=True))}
-    cp_problems, cps = check_checkpoints(campaign.store_path, keyring)
-    try:
-        head = anchors.read_head(campaign.store_path)
-    except ValueError:
-        head = None  # reported by store.verify
-    info["head_file"] = None if head is None else {"seq": head.seq, "hash": head.hash, "at": head.at}
-    info["checkpoints"] = cps
-    return campaign, problems + cp_problems, info

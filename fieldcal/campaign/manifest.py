@@ -35,8 +35,7 @@ from pydantic import (
 )
 
 from fieldcal import yamlfile
-from fieldcal.campaign.folder import MANIFEST, STORE
-from fieldcal.errors import RecipeError
+from fieldcal.campaign.folder import MANIFEST, STORE, read_manifest
 from fieldcal.procedure.kinds.level import tilt_rad
 from fieldcal.procedure.uncertainty import instrument_model
 
@@ -179,16 +178,7 @@ class Campaign:
 
 def load_campaign(folder) -> Campaign:
     folder = Path(folder)
-    path = folder / MANIFEST
-    if not folder.is_dir():
-        raise RecipeError("no such campaign folder", context=str(folder), hint="fieldcal campaign new DIR writes one")
-    if not path.is_file():
-        raise RecipeError(f"no {MANIFEST} in the campaign folder", context=str(folder),
-                          hint="fieldcal campaign new DIR writes a commented template")
-    data, lines = yamlfile.load(path)
-    if not isinstance(data, dict):
-        raise RecipeError("campaign.yaml must be a mapping (campaign, site, operator, instrument, procedures)",
-                          context=f"{path}:1")
+    path, data, lines = read_manifest(folder)
     try:
         manifest = Manifest.model_validate(data)
     except ValidationError as exc:

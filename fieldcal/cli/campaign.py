@@ -96,22 +96,23 @@ def verify_command(
 
     Example: fieldcal campaign verify HULL-3 --keyring qa-keyring.yaml
     """
-    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
-    from fieldcal.app.campaigns import verify
+    # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors; and
+    # store_check, not app.campaigns: verify needs no pydantic, numpy or step kinds
+    from fieldcal.app.store_check import verify
     from fieldcal.report.keyring import load_keyring
 
-    campaign, problems, info = verify(folder, load_keyring(keyring) if keyring else None)
+    name, problems, info = verify(folder, load_keyring(keyring) if keyring else None)
     if as_json:
         # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
         from fieldcal.cli._output import print_json
 
-        print_json({"campaign": campaign.manifest.campaign, "valid": not problems, "problems": problems, **info})
+        print_json({"campaign": name, "valid": not problems, "problems": problems, **info})
     else:
         if problems:
             for p in problems:
                 typer.echo(f"problem: {p}", err=True)
         else:
-            typer.echo(f"ok: {campaign.manifest.campaign}: integrity_check ok, {info['audit_entries']} audit entries "
+            typer.echo(f"ok: {name}: integrity_check ok, {info['audit_entries']} audit entries "
                        f"chain ok (head {info['audit_head'][:16]}), {info['imports']} imports, "
                        f"{info['observations']} observations")
         cps = info["checkpoints"]
