@@ -4,6 +4,8 @@ often honest simulated campaigns fail it; auto limits; fieldcal simulate --runs;
 import json
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fieldcal.app.simulated_runs import simulate_runs
 from fieldcal.cli import main
@@ -73,3 +75,25 @@ def test_guarded_decision_rule_on_the_consistency_means(tmp_path):
     decisions = {dec for res in values["methods"].values() for row in res["points"].values()
                  for dec in row["outcome_mean_axes"]}
     assert "inconclusive" in decisions  # a 0.03 mm limit is within the uncertainty of these means
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(min_value=-1e6, max_value=1e6), min_size=1, max_size=60),
+       st.floats(min_value=1e-6, max_value=0.5, exclude_max=True))
+def test_risk_quantile_is_numpys_to_the_bit(values, p):
+    from fieldcal.procedure.risk import Risk
+
+    x = np.array(values)
+    assert Risk.quantile(x, p) == float(np.quantile(x, 1.0 - p))
+
+
+def test_risk_quantile_on_samples_the_size_a_run_draws_and_with_nan():
+    from fieldcal.procedure.risk import N_SAMPLES, Risk
+
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 3, 1000, N_SAMPLES):
+        x = np.abs(rng.standard_normal(n)) * 0.01
+        for p in (0.01, 0.05, 0.1, 0.25, 0.4999):
+            assert Risk.quantile(x, p) == float(np.quantile(x, 1.0 - p))
+    x[3] = np.nan
+    assert np.isnan(Risk.quantile(x, 0.01)) and np.isnan(np.quantile(x, 0.99))

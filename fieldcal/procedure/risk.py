@@ -17,6 +17,7 @@ of the first-order model, JCGM 101), seeded from the step so that a rerun says t
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 
 import numpy as np
@@ -83,7 +84,24 @@ class Risk:
 
     @staticmethod
     def quantile(stat: np.ndarray, p: float) -> float:
-        return float(np.quantile(stat, 1.0 - p))
+        """The (1 - p) quantile of the statistic: ``np.quantile(stat, 1 - p)`` (linear), computed
+        by numpy's own steps (virtual index (n - 1) q, the two order statistics around it, and
+        numpy's two-sided lerp), so the same bits, without calling it: np.quantile imports
+        numpy.ma, about a tenth of a fresh run's CPU (docs/performance.md)."""
+        x = np.sort(np.asarray(stat, dtype=float).ravel())
+        n = len(x)
+        if math.isnan(x[-1]):  # NaNs sort last
+            return float("nan")
+        vi = (n - 1) * (1.0 - p)
+        if vi >= n - 1:
+            return float(x[-1])
+        if vi < 0:
+            return float(x[0])
+        lo = math.floor(vi)
+        g = vi - lo
+        a, b = float(x[lo]), float(x[lo + 1])
+        d = b - a
+        return b - d * (1 - g) if g >= 0.5 else a + d * g
 
 
 def statement(p: float) -> str:
