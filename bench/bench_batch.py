@@ -4,9 +4,10 @@ Both sides do the same work on their own copies of the same simulated campaigns:
 as one `fieldcal batch DIR... --jobs J --report --sign KEY --meaning prepared` process; the
 baseline (bench/minimal_campaign.py) as J processes at once, each taking its share of the
 folders (one run per worker). Targets (docs/performance.md): >= 12 campaigns/s on 2 cores
-and at most 1.5x the baseline's time. The baseline's fields and consistency figures are
-checked against fieldcal's store (mm), its verdicts against fieldcal's outcomes, and a
-sample of fieldcal's reports with `fieldcal verify --keyring --campaign`.
+and at most 1.5x the baseline's time. The baseline's numbers are checked
+against fieldcal's store (fields, consistency, sigmas, auto limits, false-fail risks, En, the
+methods' joint d2), its verdicts and every step's outcome against fieldcal's, and a sample of
+fieldcal's reports with `fieldcal verify --keyring --campaign`.
 
 Prints one JSON object; on a loaded machine the wall times are inflated (see load_average).
 
@@ -34,29 +35,57 @@ def fieldcal_cmd() -> list[str]:
 
 
 def agreement(minimal: list[dict], fc_campaigns: dict) -> dict:
-    """Largest |baseline - fieldcal| over the fields and consistency figures, in mm."""
+    """How far the baseline is from fieldcal's store: fields and consistency (mm, absolute),
+    sigmas and auto limits (relative), false-fail risks (absolute), En and the methods' joint
+    d2; verdicts and every step's outcome (counts of campaigns that agree)."""
     import numpy as np
 
     from fieldcal.store import Store
 
-    worst_field = worst_cons = 0.0
-    verdicts_agree = 0
+    w = dict.fromkeys(("fields_max_abs_diff_mm", "consistency_max_abs_diff_mm", "sigma_max_rel_diff",
+                       "auto_limits_max_rel_diff", "risk_max_abs_diff", "en_max_abs_diff",
+                       "agreement_d2_max_rel_diff"), 0.0)
+
+    def worse(key, value):
+        w[key] = max(w[key], float(value))
+
+    verdicts_agree = steps_agree = 0
+    disagree = []
     for m in minimal:
         fc_folder = fc_campaigns[Path(m["folder"]).name]
         with Store.open(Path(fc_folder["folder"]) / "fieldcal.db", create=False) as st:
             fields = st.fields()
-            cons = st.latest_step("consistency-check", "consistency").result
+            prov = {f: st.field_provenance(f) for f in fields}
+            runs = {f"{r.procedure}:{r.step_id}": r for r in st.step_runs()}
+        cons = runs["consistency-check:consistency"].result
         for f, pts in m["fields"].items():
+            sig = prov[f]["uncertainty"]["points"]
             for n, v in pts.items():
-                worst_field = max(worst_field, float(np.abs(np.subtract(v, fields[f][n])).max()))
+                worse("fields_max_abs_diff_mm", np.abs(np.subtract(v, fields[f][n])).max())
+                s = np.asarray(m["sigma"][f][n])
+                worse("sigma_max_rel_diff", (np.abs(s - sig[n]["sigma"]) / s).max())
         for meth, pts in m["consistency"].items():
             for n, v in pts.items():
                 ref = cons["methods"][meth]["points"][n]
-                worst_cons = max(worst_cons, float(np.abs(np.subtract(v["mean_diff"], ref["mean_diff"])).max()),
-                                 float(np.abs(np.subtract(v["max_diff"], ref["max_diff"])).max()))
+                for k in ("mean_diff", "max_diff"):
+                    worse("consistency_max_abs_diff_mm", np.abs(np.subtract(v[k], ref[k])).max())
+                worse("en_max_abs_diff", np.abs(np.subtract(v["En"], ref["En"])).max())
+        for k, d2 in m["agreement"].items():
+            worse("agreement_d2_max_rel_diff", abs(d2 / cons["method_agreement"][k]["joint"]["d2"] - 1))
+        for k, lim in m["limits"].items():
+            worse("auto_limits_max_rel_diff", abs(lim / runs[k].result["round_tol"] - 1))
+        for k, p in m["risks"].items():
+            proc, sid, *meth = k.split(":")
+            res = runs[f"{proc}:{sid}"].result
+            ref = res["methods"][meth[0]]["uncertainty"]["risk"] if meth else res["risk"]
+            worse("risk_max_abs_diff", abs(p - ref["false_fail"]))
+        same_steps = m["steps"] == {k: r.outcome for k, r in runs.items()}
+        steps_agree += same_steps
         verdicts_agree += m["verdict"] == fc_folder["outcome"]
-    return {"fields_max_abs_diff_mm": worst_field, "consistency_max_abs_diff_mm": worst_cons,
-            "verdicts_agree": verdicts_agree, "campaigns": len(minimal)}
+        if not same_steps or m["verdict"] != fc_folder["outcome"]:
+            disagree.append(Path(m["folder"]).name)
+    return {**w, "verdicts_agree": verdicts_agree, "step_outcomes_agree": steps_agree,
+            "campaigns": len(minimal), "disagreeing": disagree}
 
 
 def main() -> None:
