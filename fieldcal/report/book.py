@@ -40,8 +40,7 @@ class Book:
 
         ws = sh.ws
         self._prepare(ws, sh.col_widths, replace(sh.print, repeat_rows=sh.repeat))
-        for rng in sh.merges:
-            ws.merged_cells.add(rng)
+        merges = _distinct_merges(sh.merges)
         for r in sh.breaks:
             ws.row_breaks.append(Break(id=r))
         for chart, anchor in sh.charts:
@@ -50,7 +49,7 @@ class Book:
             ws.add_image(img, anchor)
         sink = CellSink(sh.name)
         self.sinks.append(sink)
-        rows = _Rows(self, ws, sink)
+        rows = _Rows(self, ws, sink, merges)
         last = max(sh.cells, default=0)
         for r in range(1, last + 1):
             rows.row(r, sh.cells.get(r), sh.heights.get(r))
@@ -118,6 +117,38 @@ class Book:
         return content_of(self.sinks)
 
 
+def _distinct_merges(refs) -> list[str]:
+    """The merged ranges of a sheet in the order made, leaving out a range inside one kept
+    before (what openpyxl's MultiCellRange.add keeps, without its quadratic scan over
+    CellRange objects: 160 merges cost a report about 15 % of its rendering)."""
+    from openpyxl.utils.cell import range_boundaries
+
+    kept: list[str] = []
+    bounds: list[tuple] = []
+    for ref in refs:
+        c0, r0, c1, r1 = range_boundaries(ref)
+        if any(a <= c0 and b <= r0 and c1 <= c and r1 <= d for a, b, c, d in bounds):
+            continue
+        kept.append(ref)
+        bounds.append((c0, r0, c1, r1))
+    return kept
+
+
+def _merge_writer(writer, refs):
+    """Replaces a write-only sheet writer's write_merged_cells: the same ``<mergeCells>``
+    element (openpyxl.worksheet.merge.MergeCells) from the ranges kept."""
+    from xml.etree.ElementTree import Element, SubElement
+
+    def write_merged_cells() -> None:
+        if refs:
+            el = Element("mergeCells", count=str(len(refs)))
+            for ref in refs:
+                SubElement(el, "mergeCell", ref=ref)
+            writer.xf.send(el)
+
+    return write_merged_cells
+
+
 def _xml_text(s: str) -> str:
     return s.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
 
@@ -143,34 +174,40 @@ class _Rows:
     cells are used. Either way a cell is ``<c r s t><v>`` or an inline string, as openpyxl
     writes it, and the digest sees exactly the text stored."""
 
-    def __init__(self, book: Book, ws, sink) -> None:
+    def __init__(self, book: Book, ws, sink, merges=()) -> None:
+        from openpyxl.utils import get_column_letter
         from openpyxl.xml import LXML
 
         self.book, self.ws, self.sink = book, ws, sink
         self.raw = not LXML
+        self.column_letter = get_column_letter
         self.letters: list[str] = [""]
         if self.raw:
             ws._get_writer()
+            ws._writer.write_merged_cells = _merge_writer(ws._writer, list(merges))
             self.g = _sheet_data(ws._writer)
             next(self.g)
             ws._rows = self.g  # ws.close() (at save) ends sheetData and writes the tail
+        else:
+            for rng in merges:
+                ws.merged_cells.add(rng)
 
     def _letter(self, c: int) -> str:
-        from openpyxl.utils import get_column_letter
-
-        while len(self.letters) <= c:
-            self.letters.append(get_column_letter(len(self.letters)))
-        return self.letters[c]
+        letters = self.letters
+        while len(letters) <= c:
+            letters.append(self.column_letter(len(letters)))
+        return letters[c]
 
     def row(self, r: int, row: dict | None, height: float | None = None) -> None:
         if not self.raw:
             return self._cells(r, row, height)
         sid, add = self.book.styles.sid, self.sink.add
+        letters = self.letters
         ht = f' ht="{height:g}" customHeight="1"' if height else ""
         parts = [f'<row r="{r}"{ht}>']
         for c in sorted(row or ()):
             value, kind, st = row[c]
-            ref = f"{self._letter(c)}{r}"
+            ref = f"{letters[c] if c < len(letters) else self._letter(c)}{r}"
             s = sid(st)
             s_attr = f' s="{s}"' if s else ""
             if value is None or value == "":

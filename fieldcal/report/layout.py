@@ -12,7 +12,7 @@ way openpyxl copies styles itself), which keeps 200,000-row sheets fast.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 # usable width of A4 with 1.3 cm side margins, in Excel column-width units (Calibri 11);
 # checked by rendering with LibreOffice (tests/test_report_print.py)
@@ -43,6 +43,15 @@ class Style:
     align: str | None = None       # left | center | right
     valign: str = "top"
     fmt: str | None = None
+    # the hash, computed once: every cell looks its style up by it (Styles.sid)
+    _hash: int = field(default=0, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_hash", hash((self.bold, self.size, self.colour, self.fill, self.wrap,
+                                                self.border, self.align, self.valign, self.fmt)))
+
+    def __hash__(self) -> int:
+        return self._hash
 
 
 PLAIN = Style()

@@ -48,10 +48,16 @@ MAX_TEXT = 32767
 MAX_SHEET_ROWS = 1_048_576  # rows of an Excel sheet; longer tables go on in more sheets
 
 
-def _illegal():
-    from openpyxl.cell.cell import ILLEGAL_CHARACTERS_RE
+_ILLEGAL: list = []
 
-    return ILLEGAL_CHARACTERS_RE
+
+def _illegal():
+    """openpyxl's pattern of the characters a cell cannot hold (imported once, on first use)."""
+    if not _ILLEGAL:
+        from openpyxl.cell.cell import ILLEGAL_CHARACTERS_RE
+
+        _ILLEGAL.append(ILLEGAL_CHARACTERS_RE)
+    return _ILLEGAL[0]
 
 
 def clean_text(value: Any) -> str:
