@@ -7,6 +7,7 @@ row altered behind the store's back no longer matches its (hash-chained) audit e
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import numbers
@@ -141,7 +142,10 @@ def read_steps(c: sqlite3.Connection, where: str, args: tuple) -> list[StepRun]:
             for r in c.execute(sql, args)]
 
 
-def read_fields(c: sqlite3.Connection, where: str, args: tuple) -> list[FieldRow]:
+def read_fields(c: sqlite3.Connection, where: str, args: tuple, provenance: dict | None = None) -> list[FieldRow]:
+    """Field rows; ``provenance`` (field id -> decoded provenance) keeps what was decoded
+    before: a field row never changes once written, and its provenance (with the stated
+    uncertainty's sensitivities) is tens of kB read by every step that uses the field."""
     out = []
     for r in c.execute("SELECT f.id, f.name, f.step_run_id, f.provenance, f.tool_version, "
                        f"f.created_at FROM fields f {where} ORDER BY f.id", args).fetchall():
@@ -149,8 +153,12 @@ def read_fields(c: sqlite3.Connection, where: str, args: tuple) -> list[FieldRow
         for p, v in c.execute("SELECT point, value FROM field_points WHERE field_id = ? "
                               "ORDER BY pos, k", (r[0],)):
             pts.setdefault(p, []).append(v)
-        out.append(FieldRow(r[0], r[1], r[2], json_value(r[3], f"field {r[0]}", "provenance"),
-                            pts, r[4], r[5]))
+        prov = None if provenance is None else provenance.get(r[0])
+        if prov is None:
+            prov = json_value(r[3], f"field {r[0]}", "provenance")
+            if provenance is not None:
+                provenance[r[0]] = prov
+        out.append(FieldRow(r[0], r[1], r[2], prov, pts, r[4], r[5]))
     return out
 
 
@@ -232,19 +240,72 @@ def import_detail(imp: Any, observations: list[Any]) -> dict:
             "observations_sha256": digest(rows)}
 
 
-def step_detail(run: Any) -> dict:
+def step_detail(run: Any, result_sha256: str | None = None) -> dict:
+    """A step run's audit detail; ``result_sha256`` when already known (text_digest)."""
     return {"step_run_id": run.id, "procedure": run.procedure, "step_id": run.step_id,
             "outcome": run.outcome, "message": run.message,
-            "inputs_digest": run.inputs_digest, "result_sha256": digest(run.result),
+            "inputs_digest": run.inputs_digest,
+            "result_sha256": digest(run.result) if result_sha256 is None else result_sha256,
             "tool_version": run.tool_version, "created_at": run.created_at}
 
 
-def field_detail(f: Any) -> dict:
+def field_detail(f: Any, provenance_sha256: str | None = None) -> dict:
+    """A field's audit detail; ``provenance_sha256`` when already known (text_digest)."""
     points = [[p, [float_key(v) for v in vals]] for p, vals in f.points.items()]
     return {"field_id": f.id, "name": f.name, "step_run_id": f.step_run_id,
-            "provenance_sha256": digest(f.provenance), "n_points": len(points),
-            "points_sha256": digest(points), "tool_version": f.tool_version,
+            "provenance_sha256": digest(f.provenance) if provenance_sha256 is None else provenance_sha256,
+            "n_points": len(points), "points_sha256": digest(points), "tool_version": f.tool_version,
             "created_at": f.created_at}
+
+
+def text_digest(text: Any, expected: str | None, what: str, column: str) -> str:
+    """``digest(json_value(text))`` of a stored JSON column, without decoding it when the
+    text is itself the canonical JSON its audit entry hashed (``expected``).
+
+    Exact: the store writes canonical JSON; when sha256(text) equals the digest the entry
+    recorded, the text *is* that canonical JSON, and decoding it (string keys, shortest
+    repr floats) and encoding it again gives the same text, so the full computation would
+    give the same digest. Any other text (altered, or valid but not canonical) is decoded
+    and digested as before, and damaged JSON is reported as before (docs/performance.md).
+    """
+    if isinstance(text, str) and expected is not None:
+        h = hashlib.sha256(text.encode("utf-8")).hexdigest()
+        if h == expected:
+            return h
+    return digest(json_value(text, what, column))
+
+
+def _raw_step(r: tuple) -> StepRun:
+    """A step run row read without decoding its result (result None; see text_digest)."""
+    return StepRun(*r[:6], None, *r[7:10])
+
+
+def step_details(c: sqlite3.Connection, expected: dict) -> dict:
+    """Every step run's (audit detail, actor) for Store.verify(); ``expected``: step run id
+    -> the result_sha256 its audit entry recorded."""
+    out = {}
+    for r in c.execute("SELECT id, procedure, step_id, outcome, message, inputs_digest, result, actor, "
+                       "created_at, tool_version FROM step_runs ORDER BY id"):
+        run = _raw_step(r)
+        sha = text_digest(r[6], expected.get(r[0]), f"step run {r[0]}", "result")
+        out[run.id] = (step_detail(run, sha), run.actor)
+    return out
+
+
+def field_details(c: sqlite3.Connection, expected: dict) -> dict:
+    """Every field's (audit detail, None) for Store.verify(); ``expected``: field id -> the
+    provenance_sha256 its audit entry recorded."""
+    out = {}
+    for r in c.execute("SELECT f.id, f.name, f.step_run_id, f.provenance, f.tool_version, "
+                       "f.created_at FROM fields f ORDER BY f.id").fetchall():
+        pts: dict[str, list[float]] = {}
+        for p, v in c.execute("SELECT point, value FROM field_points WHERE field_id = ? "
+                              "ORDER BY pos, k", (r[0],)):
+            pts.setdefault(p, []).append(v)
+        f = FieldRow(r[0], r[1], r[2], {}, pts, r[4], r[5])
+        sha = text_digest(r[3], expected.get(r[0]), f"field {r[0]}", "provenance")
+        out[f.id] = (field_detail(f, sha), None)
+    return out
 
 
 def level_detail(lv: Any) -> dict:

@@ -195,9 +195,12 @@ class Store(Connection):
         return fid
 
     def field_row(self, name: str) -> FieldRow | None:
-        """The current publish of a field (latest, its step run not superseded)."""
+        """The current publish of a field (latest, its step run not superseded). Its
+        provenance is decoded once per Store and field row (rows are never rewritten;
+        Store.verify reads the table itself): treat it as read-only."""
+        cache = self.__dict__.setdefault("_provenance", {})
         with self._read() as c:
-            rows = rec.read_fields(c, f"WHERE f.name = ? AND {rec.CURRENT_FIELDS}", (name,))
+            rows = rec.read_fields(c, f"WHERE f.name = ? AND {rec.CURRENT_FIELDS}", (name,), cache)
         return rows[-1] if rows else None
 
     def field_history(self, name: str) -> list[FieldRow]:
@@ -287,6 +290,11 @@ class Store(Connection):
 
     @staticmethod
     def _record_checks(c: Any, entries: list[au.AuditEntry]) -> list[str]:
+        def logged(action: str, id_key: str, key: str) -> dict:
+            """Record id -> the digest its audit entry states (the big JSON columns are then
+            hashed as stored, not decoded: rows.text_digest)."""
+            return {e.detail.get(id_key): e.detail.get(key) for e in entries if e.action == action}
+
         obs: dict[int, list[ObservationRow]] = {}
         for o in rec.read_observations(c, "", ()):
             obs.setdefault(o.import_id, []).append(o)
@@ -315,9 +323,9 @@ class Store(Connection):
             ("supersession", sup, "supersede", "supersession_id", ("created_at",)),
             ("level", {lv.id: (rec.level_detail(lv), lv.actor)
                        for lv in rec.read_levels(c, "", ())}, "level", "level_id", ()),
-            ("step run", {r.id: (rec.step_detail(r), r.actor)
-                          for r in rec.read_steps(c, "", ())}, "step_run", "step_run_id", ()),
-            ("field", {f.id: (rec.field_detail(f), None) for f in rec.read_fields(c, "", ())},
+            ("step run", rec.step_details(c, logged("step_run", "step_run_id", "result_sha256")),
+             "step_run", "step_run_id", ()),
+            ("field", rec.field_details(c, logged("publish_field", "field_id", "provenance_sha256")),
              "publish_field", "field_id", ()),
             ("meta", meta, "meta_set", "meta_id", ("created_at",)),
         ]
