@@ -108,6 +108,7 @@ class Context:
         self.values: dict[str, dict] = {}
         self.digests: dict[str, str] = {}
         self.steps: dict[str, dict] = {}  # the resolved steps run so far (for the uncertainty chain)
+        self.models: dict | None = None  # station -> instrument model ("" the campaign's)
 
     def field(self, name: str, required: bool = True):
         pts = self.store.field(name)
@@ -229,8 +230,10 @@ def _uncertainty_inputs(ctx, step, field_names) -> dict:
     level readings of the stations it fits; empty when none (the digest is then as before)."""
 
     out = {}
-    stations = [None, *ctx.campaign.manifest.procedures[ctx.index].stations]
-    models = {st or "": station_model(ctx, st) for st in stations}
+    if ctx.models is None:  # the same for every step of the procedure: built once
+        stations = [None, *ctx.campaign.manifest.procedures[ctx.index].stations]
+        ctx.models = {st or "": station_model(ctx, st) for st in stations}
+    models = ctx.models
     if not all(is_unknown(m) for m in models.values()):  # every step's risk and uncertainty follow them
         out["instruments"] = {k: None if is_unknown(m) else m.as_dict() for k, m in models.items()}
     if ctx.campaign.manifest.decision_rule != "simple":
