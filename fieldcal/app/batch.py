@@ -11,7 +11,10 @@ from dataclasses import dataclass, field
 
 from fieldcal.app.campaigns import run
 from fieldcal.app.pool import run_pool
+from fieldcal.campaign.manifest import load_campaign
 from fieldcal.errors import FieldcalError
+from fieldcal.procedure.plan import plan
+from fieldcal.report.compose import load_renderers
 from fieldcal.report.keys import load_signer
 from fieldcal.report.writer import write_report
 
@@ -45,6 +48,26 @@ def batch_worker_state(report: BatchReport | None):
     if report is None or report.sign is None:
         return report, None
     return report, load_signer(report.sign, report.passphrase or "", report.key_dir)
+
+
+def prepare_workers(folders: list[str], report: BatchReport | None):
+    """Once, in the parent before the workers fork, what every worker would otherwise do for
+    itself (docs/performance.md): unlock the key (scrypt), load and check the recipes the
+    first campaign plans (kept per process) with the step kinds they use, and import the
+    report's rendering. The forked workers inherit all of it. Returns the workers' state."""
+    state = batch_worker_state(report)
+    try:
+        plan(load_campaign(folders[0]))
+    except FieldcalError:  # that campaign's own run reports it
+        pass
+    if report is not None:
+        load_renderers()
+    return state
+
+
+def _inherited(state):
+    """A forked worker's state: what prepare_workers made in the parent."""
+    return state
 
 
 def run_one_for_batch(folder: str, state=(None, None)) -> BatchResult:
@@ -92,7 +115,8 @@ def batch(folders, jobs: int = 1, on_done=None, report: BatchReport | None = Non
 
     With ``report`` each campaign's report is written (and signed) by the worker that ran it.
     A worker that dies (a signal) costs only its campaign, reported as an error; workers end
-    when this process ends (fieldcal/app/pool.py).
+    when this process ends (fieldcal/app/pool.py). The key is unlocked once, here, and the
+    workers fork with it (prepare_workers).
     """
     folders = [str(f) for f in folders]
     if jobs <= 1 or len(folders) <= 1:
@@ -105,5 +129,5 @@ def batch(folders, jobs: int = 1, on_done=None, report: BatchReport | None = Non
                 on_done(r)
         return out
 
-    return run_pool(folders, jobs, run_one_for_batch, _worker_died, init=batch_worker_state,
-                    init_args=(report,), on_done=on_done)
+    return run_pool(folders, jobs, run_one_for_batch, _worker_died, init=_inherited,
+                    init_args=(prepare_workers(folders, report),), on_done=on_done)

@@ -8,6 +8,7 @@ import math
 from copy import copy
 from dataclasses import replace
 from typing import Iterable
+from xml.etree.ElementTree import Element, SubElement
 
 from fieldcal.report.contents import CellSink, content_of
 from fieldcal.report.layout import CELL, CELL_WRAP, LINE_PT, PLAIN, Print, Styles, lines_needed, page_setup
@@ -137,7 +138,6 @@ def _distinct_merges(refs) -> list[str]:
 def _merge_writer(writer, refs):
     """Replaces a write-only sheet writer's write_merged_cells: the same ``<mergeCells>``
     element (openpyxl.worksheet.merge.MergeCells) from the ranges kept."""
-    from xml.etree.ElementTree import Element, SubElement
 
     def write_merged_cells() -> None:
         if refs:

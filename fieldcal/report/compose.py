@@ -7,8 +7,20 @@ from __future__ import annotations
 
 from fieldcal.report import network_sheet, record_sheets, sheets, workbook
 from fieldcal.report.book import Book
-from fieldcal.report.layout import Print
+from fieldcal.report.layout import CELL, Print
 from fieldcal.report.workbook import clean_text
+
+
+def load_renderers() -> None:
+    """Load what :func:`render` needs on its first report besides these modules (openpyxl's
+    write-only workbook, styles and charts): a batch does it once before its workers fork, so
+    they share it instead of each loading it (docs/performance.md)."""
+    # lazy import: openpyxl's charts, imported by report/chart.py when a sheet has one
+    from openpyxl.chart import BarChart, LineChart  # noqa: F401
+
+    book = Book({})
+    book.sheet("Summary")
+    book.styles.array(CELL)
 
 
 def render(data, branding, signatures: list[dict] | None = None):
