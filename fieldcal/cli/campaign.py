@@ -248,9 +248,9 @@ def batch_command(
 
     With --report each campaign's report goes to its own folder, DIR/reports/REPORT-ID.xlsx
     (REPORT.xlsx.sig.json beside it with --sign), written and signed by the worker that ran the
-    campaign; each worker unlocks the key once. A worker that dies costs only its campaign
-    (reported as an error); workers end when batch ends. One summary at the end, a progress
-    bar on a terminal. Exit 1 if any campaign failed or could not be run.
+    campaign; the key is unlocked once, before the workers start. A worker that dies costs only
+    its campaign (reported as an error); workers end when batch ends. One summary at the end, a
+    progress bar on a terminal. Exit 1 if any campaign failed or could not be run.
 
     Example: fieldcal batch campaigns/* --jobs 2 --report --sign jqi --meaning prepared
     """
