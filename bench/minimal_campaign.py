@@ -473,10 +473,14 @@ class Campaign:
         return dict(zip(names, split(m)))
 
     def publish(self, run, sid, field, pts):
+        """Publish the mean of rounds; a field whose averaging failed is published (later
+        steps use it) and its publish step fails, so the campaign does."""
         self.fields[field] = {n: q.v for n, q in pts.items()}
         self.sigma[field] = {n: q.sigma() for n, q in pts.items()}
         w = max(((n, float(s.max())) for n, s in self.sigma[field].items()), key=lambda x: x[1])
-        self.step(run, sid, "publish", "pass", f"published field '{field}' ({len(pts)} points); largest standard "
+        failed = self.steps[-1][2] == "average" and self.steps[-1][3] == "fail"
+        self.step(run, sid, "publish", "fail" if failed else "pass", f"published field '{field}' ({len(pts)} "
+                  f"points){' although its averaging failed' if failed else ''}; largest standard "
                   f"uncertainty {w[1]:.4f} mm ({w[0]}; U = {2 * w[1]:.4f} mm, k = 2)")
         return stored(pts)
 
