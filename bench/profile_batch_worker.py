@@ -56,7 +56,7 @@ def main() -> None:
         setattr(mod, name, g)
 
     # the uncertainty work, wherever a step kind calls it (none of these calls another)
-    for mod, name in ((risk, "round_tolerance"), (risk, "fit_tolerance"), (uq, "consistency_en"),
+    for mod, name in ((risk, "round_tolerance"), (risk, "fit_tolerance"), (risk, "consistency_en"),
                       (uq, "pose_covariances"), (uq, "level_check"), (uq, "method_agreement"),
                       (publish, "published_uncertainty")):
         timed(mod, name, f"run: uncertainty and risk: {name}")
