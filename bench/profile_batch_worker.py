@@ -78,7 +78,9 @@ def main() -> None:
                         "--dir", str(keys)], env=dict(os.environ, FIELDCAL_PASSPHRASE=PASS), check=True,
                        capture_output=True)
         t0 = time.process_time()
-        state = B.prepare_workers(dirs, B.BatchReport("bench", "prepared", str(keys), PASS))
+        opts = B.BatchReport("bench", "prepared", str(keys), PASS)
+        prepare_ = getattr(B, "prepare_workers", None)  # older fieldcal: each worker unlocks the key
+        state = prepare_(dirs, opts) if prepare_ else B.batch_worker_state(opts)
         prepare = time.process_time() - t0
         per: list[dict] = []
         for d in dirs:
