@@ -1,0 +1,183 @@
+"""How often a statistic of zero-mean Gaussian errors exceeds a limit, and the limit it exceeds
+with a given probability (docs/uncertainty.md §4).
+
+The errors are ``y = L z`` with ``z ~ N(0, I_r)`` (``L`` a factor of their covariance). Every
+statistic fieldcal limits is positively homogeneous in ``y`` (``stat(c y) = c stat(y)``, c > 0):
+a largest |component|, a largest difference, an RMS, a largest norm. Two estimators use that,
+each far more precise per draw than counting draws over the limit:
+
+- :class:`Union`: the statistic is the largest of ``|a_j . z| / t_j`` over linear events j
+  (a largest |deviation|, |mean difference| or difference between two values). The
+  probability of the union of the events is estimated by the conditional (ALOE) estimator of
+  Adler, Blanchet and Liu (Ann. Appl. Probab. 22, 2012; after Naiman and Priebe, JASA 96,
+  2001): with P_j the exact probability of event j and S their sum, draw an event j with
+  probability P_j / S (stratified), draw z conditionally on that event, count the events N
+  that occur; ``S / N`` is unbiased for P(union) and lies between max P_j and S, so its
+  relative error is small at any probability, also the rare ones.
+- :class:`Radial`: any homogeneous statistic (a best fit's RMS and largest residual norm).
+  ``z = rho u`` with u uniform on the sphere and rho ~ chi_r independent of it, so
+  ``P(stat > t) = E_u[Q_r(t / stat(L u))]``, Q_r the chi_r survival function: directional
+  simulation (Bjerager 1988, Ditlevsen et al. 1990), the radial part integrated exactly.
+
+Both state their standard error; both are functions of the covariance and a seed only, so the
+same geometry gives the same answer, and a rerun says the same. Pure numpy/scipy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+N_UNION = 1000     # draws of the union estimator (relative error about 0.5 % at a 1 % risk)
+N_RADIAL = 4000    # directions of the radial estimator (about 7 % at a 1 % risk)
+_RANK_TOL = 1e-12  # eigenvalues below this fraction of the largest are zero (a rank-deficient set)
+
+
+def _special():
+    # scipy.special is imported on first use: a recipe load (fieldcal verify, --help) reaches
+    # this module without needing it (docs/performance.md)
+    import scipy.special as sp
+
+    return sp
+
+
+def factor(cov) -> np.ndarray:
+    """(k, r) with ``cov = L L^T``, r the numerical rank (eigenvectors scaled by the root of
+    their eigenvalues); an empty (k, 0) when the covariance is zero."""
+    c = np.asarray(cov, dtype=float)
+    c = 0.5 * (c + c.T)
+    if not c.size or not np.any(c):
+        return np.zeros((len(c), 0))
+    w, v = np.linalg.eigh(c)
+    keep = w > w.max() * _RANK_TOL
+    return v[:, keep] * np.sqrt(w[keep])
+
+
+def seed_of(*parts) -> int:
+    """A seed from arrays (rounded to about 12 significant digits of their largest entry, so
+    that the last bits of a covariance do not change it) and strings."""
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            a = np.asarray(p, dtype=float)
+            scale = float(np.abs(a).max()) if a.size else 0.0
+            h.update(f"{a.shape} {scale:.12g}".encode())
+            if scale > 0:
+                h.update(np.rint(a / scale * 1e12).astype(np.int64).tobytes())
+        else:
+            h.update(str(p).encode())
+        h.update(b"\0")
+    return int.from_bytes(h.digest()[:8], "little")
+
+
+class Union:
+    """P(max_j |a_j . z| / t_j > 1) for rows a_j of ``A`` (m, r) and thresholds t (m,)."""
+
+    def __init__(self, A, seed: int, n: int = N_UNION):
+        A = np.asarray(A, dtype=float)
+        self.s = np.linalg.norm(A, axis=1)  # sigma of each event's linear form
+        live = self.s > 0
+        self.A = A[live]
+        self.s = self.s[live]
+        self.live = live
+        self.n = n
+        rng = np.random.default_rng(seed)
+        r = A.shape[1]
+        self.z0 = rng.standard_normal((n, r))
+        self.u = rng.random(n)
+        self.sign = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+        self.v = (np.arange(n) + rng.random()) / n  # stratified event choice
+        self.y0 = self.z0 @ self.A.T                 # (n, m) each event's form at z0
+        unit = self.A / self.s[:, None]
+        self.g = self.A @ unit.T                     # g[i, j] = a_i . a_j / |a_j|
+
+    def p(self, t) -> tuple[float, float]:
+        """(probability, its standard error) that some |a_j . z| exceeds t_j."""
+        sp = _special()
+        t = np.broadcast_to(np.asarray(t, dtype=float), self.live.shape)[self.live]
+        if not len(t):
+            return 0.0, 0.0
+        c = t / self.s
+        pj = 2.0 * sp.ndtr(-c)
+        S = float(pj.sum())
+        if S == 0.0:
+            return 0.0, 0.0
+        cum = np.cumsum(pj) / S
+        j = np.minimum(np.searchsorted(cum, self.v, side="right"), len(pj) - 1)
+        # the event's standardised form, drawn from |N(0, 1)| > c_j with one uniform
+        x = -sp.ndtri(self.u * pj[j] / 2.0) * self.sign
+        x = np.where(np.isfinite(x), x, c[j] * self.sign)
+        shift = x - self.y0[np.arange(self.n), j] / self.s[j]  # move z0 along a_j / |a_j|
+        y = self.y0 + shift[:, None] * self.g[:, j].T
+        count = np.maximum((np.abs(y) > t).sum(axis=1), 1)  # the drawn event occurs by construction
+        est = S / count
+        return float(min(est.mean(), 1.0)), float(est.std() / np.sqrt(self.n))
+
+
+class Radial:
+    """P(max_k stat_k(L z) / t_k > 1) for homogeneous statistics ``stats(y) -> (n,) arrays``."""
+
+    def __init__(self, L, stats, seed: int, n: int = N_RADIAL):
+        L = np.asarray(L, dtype=float)
+        self.r = L.shape[1]
+        rng = np.random.default_rng(seed)
+        z = rng.standard_normal((n, max(self.r, 1)))[:, :self.r]
+        norm = np.linalg.norm(z, axis=1)
+        z = z / np.where(norm > 0, norm, 1.0)[:, None]
+        self.s = [np.asarray(x, dtype=float) for x in stats(z @ L.T)]  # each statistic at radius 1
+        self.n = n
+
+    def _q(self, x) -> np.ndarray:
+        return _special().gammaincc(self.r / 2.0, 0.5 * x * x)  # P(chi_r > x)
+
+    def p(self, limits) -> tuple[float, float]:
+        """(probability, its standard error) that some statistic k exceeds limits[k]."""
+        if self.r == 0:
+            return 0.0, 0.0
+        h = np.max([s / t for s, t in zip(self.s, limits)], axis=0)
+        with np.errstate(divide="ignore"):
+            v = self._q(np.where(h > 0, 1.0 / h, np.inf))
+        return float(v.mean()), float(v.std() / np.sqrt(self.n))
+
+
+def solve(prob, p: float, start: float, rtol: float = 1e-5) -> float:
+    """lam > 0 with prob(lam) = p for a decreasing prob: bracket from ``start`` by factors of 2,
+    then false position (Illinois) on log prob against log lam, nearly a straight line."""
+    f = lambda x: np.log(max(prob(float(np.exp(x))), 1e-300)) - np.log(p)  # noqa: E731
+    a = b = float(np.log(start))
+    fa = fb = f(a)
+    step = np.log(2.0)
+    for _ in range(2000):  # too likely: a larger limit
+        if fb <= 0:
+            break
+        a, fa = b, fb
+        b += step
+        fb = f(b)
+    for _ in range(2000):  # too rare: a smaller limit
+        if fa >= 0:
+            break
+        b, fb = a, fa
+        a -= step
+        fa = f(a)
+    if fb > 0 or fa < 0:
+        raise ValueError(f"no limit with probability {p}: from {prob(float(np.exp(a)))} to {prob(float(np.exp(b)))}")
+    side = 0
+    for _ in range(60):
+        if b - a < rtol or fa == fb:
+            break
+        x = b - fb * (b - a) / (fb - fa)
+        fx = f(x)
+        if fx == 0:
+            return float(np.exp(x))
+        if fx > 0:
+            a, fa = x, fx
+            if side == 1:
+                fb /= 2
+            side = 1
+        else:
+            b, fb = x, fx
+            if side == -1:
+                fa /= 2
+            side = -1
+    return float(np.exp(0.5 * (a + b)))
