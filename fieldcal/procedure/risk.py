@@ -1,34 +1,39 @@
-"""Decisions that state their risk (docs/uncertainty.md).
+"""Decisions that state their risk (docs/uncertainty.md §4).
 
 For a tolerance on a statistic of zero-mean errors (the deviations of rounds from their mean,
 the residuals of a best fit, the difference inside minus outside), the instrument model gives
 the statistic's distribution for an honest campaign of this geometry: the errors are Gaussian
-to first order with the covariance of the chain (fieldcal.core.chains); the statistic (a
-maximum, an RMS) is not linear, so its distribution is sampled from that Gaussian (Monte Carlo
-of the first-order model, JCGM 101), seeded from the step so that a rerun says the same.
+to first order with the covariance of the chain (fieldcal.core.chains). The statistic (a
+maximum, an RMS) is not linear; its exceedance probability is computed by
+fieldcal.core.exceedance (a conditional estimator of the union of linear events, or
+directional simulation with the radial part exact), seeded from the covariance so that the
+same geometry gives the same answer and a rerun says the same.
 
 - the false-fail probability of a numeric tolerance: P(statistic > limit);
-- ``auto``: the limit is the (1 - p) quantile of the statistic, p the stated false-fail
-  probability of the step (default 1 %);
+- ``auto``: the limit with P(statistic > limit) = p, p the stated false-fail probability of
+  the step (default 1 %); a step with two limits and both auto scales each one's own (1 - p)
+  quantile by a common factor so that the step as a whole fails with p;
 - the campaign's overall false-fail risk: 1 - prod(1 - p_i) over its tolerances (the steps
   treated as independent, which they nearly are: each has its own shots).
 """
 
 from __future__ import annotations
 
-import hashlib
 import re
+from collections import OrderedDict
 
 import numpy as np
 
 from fieldcal.core import chains as ch
+from fieldcal.core import exceedance as ex
 from fieldcal.errors import InputError
 from fieldcal.procedure import uncertainty as uq
 
 DEFAULT_FALSE_FAIL = 0.01
 WARN_RISK = 0.05
-N_SAMPLES = 20000
 _AUTO = re.compile(r"^\s*auto\s*(?:\(?\s*([0-9]*\.?[0-9]+)\s*%\s*\)?)?\s*$", re.IGNORECASE)
+METHOD = {"union": "conditional Monte Carlo of the union of linear events (ALOE), first-order model",
+          "radial": "directional simulation, radial part exact (chi distribution), first-order model"}
 
 
 def is_auto(value) -> bool:
@@ -46,44 +51,118 @@ def auto_false_fail(value) -> float:
     return p
 
 
-def _rng(*key) -> np.random.Generator:
-    h = hashlib.sha256("\0".join(map(str, key)).encode()).digest()
-    return np.random.default_rng(int.from_bytes(h[:8], "little"))
+# ---------------------------------------------------------------------------- estimators
+
+_CACHE: OrderedDict = OrderedDict()  # (statistic, covariance digest) -> estimator, per process
+_CACHE_MAX = 64
 
 
-def samples(q: ch.Linear, n: int, rng: np.random.Generator) -> np.ndarray:
-    """(n, k) draws of the zero-mean errors of ``q`` (its covariance, first order)."""
-    mats = [m for m in q.sens.values() if m.size]
-    if not mats:
-        return np.zeros((n, len(q.value)))
-    S = np.hstack(mats)
-    return rng.standard_normal((n, S.shape[1])) @ S.T
+def _cached(key, build):
+    hit = _CACHE.get(key)
+    if hit is None:
+        hit = build()
+        _CACHE[key] = hit
+        if len(_CACHE) > _CACHE_MAX:
+            _CACHE.popitem(last=False)
+    return hit
 
 
-def max_abs(y: np.ndarray) -> np.ndarray:
-    return np.abs(y).max(axis=1)
+class _Linear:
+    """A step whose statistics are largest |w . y| over groups of rows w (one group per limit)."""
+
+    kind = "union"
+
+    def __init__(self, cov, rows, groups: np.ndarray):
+        L = ex.factor(cov)
+        self.union = ex.Union(rows @ L, ex.seed_of(cov, rows, "union"))
+        self.groups = groups
+        self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
+
+    def p(self, limits) -> tuple[float, float]:
+        return self.union.p(np.asarray(limits, dtype=float)[self.groups])
 
 
-def fit_stats(y: np.ndarray, rounds: int, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Largest RMS and largest |residual| over the rounds, per draw; y (n, rounds * npts * 3)."""
-    e = y.reshape(len(y), rounds, -1, 3)[:, :, used, :]
-    norms = np.linalg.norm(e, axis=3)
-    return np.sqrt((norms ** 2).mean(axis=2)).max(axis=1), norms.max(axis=(1, 2))
+class _Fit:
+    """A best fit's largest RMS over its rounds and largest residual norm (limits rms, max)."""
+
+    kind = "radial"
+
+    def __init__(self, cov, rounds: int, used: np.ndarray):
+        def stats(y):
+            e = y.reshape(len(y), rounds, -1, 3)[:, :, used, :]
+            norms = np.linalg.norm(e, axis=3)
+            return np.sqrt((norms ** 2).mean(axis=2)).max(axis=1), norms.max(axis=(1, 2))
+
+        self.radial = ex.Radial(ex.factor(cov), stats, ex.seed_of(cov, used, rounds, "fit"))
+        self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
+
+    def p(self, limits) -> tuple[float, float]:
+        return self.radial.p(limits)
 
 
-class Risk:
-    """The sampled distribution of one step's statistic(s) for an honest campaign."""
+def _max_abs(cov) -> _Linear:
+    k = len(cov)
+    return _cached(("max_abs", ex.seed_of(cov)), lambda: _Linear(cov, np.eye(k), np.zeros(k, dtype=int)))
 
-    def __init__(self, key, q: ch.Linear, n: int = N_SAMPLES):
-        self.q = q
-        self.y = samples(q, n, _rng(*key))
 
-    def p_fail(self, stat: np.ndarray, limit: float) -> float:
-        return float(np.mean(stat > limit))
+def _fit(cov, rounds: int, used) -> _Fit:
+    used = np.asarray(used, dtype=bool)
+    return _cached(("fit", ex.seed_of(cov, used, rounds)), lambda: _Fit(cov, rounds, used))
 
-    @staticmethod
-    def quantile(stat: np.ndarray, p: float) -> float:
-        return float(np.quantile(stat, 1.0 - p))
+
+def _consistency(cov, n_checks: int, n_values: int) -> _Linear:
+    """|mean difference| per check point and axis (the first 3 n_checks rows, limit 0) and the
+    difference between every two of the n_values values per point and axis (limit 1)."""
+
+    def build():
+        k = 3 * n_checks
+        rows = [np.eye(len(cov))[:k]]
+        pairs = [(a, b) for a in range(n_values) for b in range(a + 1, n_values)]
+        for c in range(k):  # value v of point-axis c sits at k + v k + c
+            for a, b in pairs:
+                w = np.zeros(len(cov))
+                w[k + a * k + c], w[k + b * k + c] = 1.0, -1.0
+                rows.append(w[None])
+        rows = np.vstack(rows)
+        return _Linear(cov, rows, np.r_[np.zeros(k, dtype=int), np.ones(len(rows) - k, dtype=int)])
+
+    return _cached(("consistency", ex.seed_of(cov), n_checks, n_values), build)
+
+
+def limits_for(est, fixed: list, p: float, names: list[str]) -> list[float]:
+    """The limits of a step: ``fixed[i]`` where a number, else solved so that the step fails
+    with probability p. One auto limit: P(any statistic over its limit) = p with the others as
+    given. Several: each auto limit is its statistic's own (1 - p) quantile times a common
+    factor, found so that the step as a whole fails with p."""
+
+    auto = [i for i, f in enumerate(fixed) if f is None]
+    if not auto:
+        return list(fixed)
+    inf = float("inf")
+    rest = [inf if f is None else f for f in fixed]
+    p_rest = est.p(rest)[0]
+    if p_rest >= p:
+        given = ", ".join(f"{names[i]} = {fixed[i]:g} mm" for i in range(len(fixed)) if fixed[i] is not None)
+        raise InputError(f"auto {100 * p:g} %: {given} alone fails {100 * p_rest:.1f} % of honest campaigns; "
+                         f"no {' or '.join(names[i] for i in auto)} can bring the step to {100 * p:g} %",
+                         hint="raise the fixed tolerance or make it auto too")
+    if not est.sigma > 0:
+        raise InputError(f"{', '.join(names[i] for i in auto)}: auto: this statistic does not vary for an honest "
+                         f"campaign here (no redundancy), so no limit has a {100 * p:g} % risk",
+                         hint="give a number in mm")
+    start = 3.0 * est.sigma
+
+    def with_(lam, base):
+        return [lam * base[i] if f is None else f for i, f in enumerate(fixed)]
+
+    base = [1.0] * len(fixed)
+    if len(auto) > 1:
+        for i in auto:  # each auto statistic's own (1 - p) quantile
+            base[i] = ex.solve(lambda lam, i=i: est.p([lam if j == i else inf for j in range(len(fixed))])[0],
+                               p, start)
+        start = 1.0
+    lam = ex.solve(lambda lam: est.p(with_(lam, base))[0], p, start)
+    return with_(lam, base)
 
 
 def statement(p: float) -> str:
@@ -104,59 +183,114 @@ def campaign_risk(ps) -> float:
 
 # --------------------------------------------------------------------------- per step kind
 
+def decide(ctx, step, keys, errors, estimator, check_number) -> tuple[list[float], dict]:
+    """The limits (mm) of a step's tolerances ``keys`` (numbers or auto) and their risk.
+
+    errors()        -> the Linear zero-mean errors the statistics read, or their covariance (may
+                       raise NotPropagated)
+    estimator(cov)  -> an estimator with ``p(limits) -> (probability, standard error)``
+    """
+    values = [step[k] for k in keys]
+    autos = [is_auto(v) for v in values]
+    auto_keys = [k for k, a in zip(keys, autos) if a]
+    try:
+        q = errors()
+    except uq.NotPropagated as exc:
+        if auto_keys:
+            raise InputError(f"{', '.join(auto_keys)}: auto needs the instrument's uncertainty model: {exc}",
+                             hint="give a shipped model or the sigma_* keys under instrument: in campaign.yaml, "
+                                  "or a number in mm") from None
+        return [check_number(v) for v in values], {"stated": False, "note": str(exc)}
+    targets = sorted({auto_false_fail(v) for v, a in zip(values, autos) if a})
+    if len(targets) > 1:
+        raise InputError(f"{', '.join(auto_keys)}: the auto limits of one step state one false-fail probability "
+                         f"for the step, got {', '.join(f'{100 * t:g} %' for t in targets)}")
+    fixed = [None if a else check_number(v) for v, a in zip(values, autos)]
+    est = estimator(q if isinstance(q, np.ndarray) else q.cov())
+    target = targets[0] if targets else None
+    limits = limits_for(est, fixed, target, list(keys)) if target is not None else fixed
+    p, se = _sig(*est.p(limits))
+    if target is not None:
+        p = target  # the limits solve P = target (to a relative 1e-5 of the limit)
+    info = {"stated": True, "tolerance": ", ".join(keys), "auto": bool(auto_keys), "target": target,
+            "false_fail": p, "false_fail_se": se, "method": METHOD[est.kind], "statement": statement(p)}
+    if len(keys) == 1:
+        info["limit_mm"] = limits[0]
+    else:
+        info["limits_mm"] = dict(zip(keys, limits))
+        inf = float("inf")
+        info["false_fail_each"] = {k: _sig(est.p([lim if j == i else inf for j, lim in enumerate(limits)])[0])[0]
+                                   for i, k in enumerate(keys)}
+        if auto_keys:
+            info["auto_keys"] = auto_keys
+    if auto_keys:  # what the recipe's own numbers would risk here
+        own = [_recipe_default(ctx, step, k) if a else f for k, a, f in zip(keys, autos, fixed)]
+        if all(x is not None for x in own):
+            d = {"false_fail": _sig(est.p(own)[0])[0]}
+            d.update({"limit_mm": own[0]} if len(keys) == 1 else
+                     {"limits_mm": {k: x for k, x, a in zip(keys, own, autos) if a}})
+            info["recipe_default"] = d
+    return limits, info
+
+
+def _sig(*x) -> tuple[float, ...]:
+    """Probabilities to 6 significant digits: their sampling error is far larger, and a short
+    decimal reads back the same from JSON, the store and the workbook."""
+    return tuple(float(f"{v:.6g}") for v in x)
+
+
 def round_tolerance(ctx, step, key: str, names, frame: bool, check_number) -> tuple[float, dict]:
-    """(limit mm, risk statement) of a round-repeatability tolerance (numeric or auto)."""
+    """(limit mm, risk statement) of a round-repeatability tolerance (numeric or auto): the
+    largest |deviation of a round from the mean of rounds| over points and axes."""
 
-    value = step[key]
-    auto = is_auto(value)
-    try:
-        q = uq.round_errors(ctx, step, names, frame)
-    except uq.NotPropagated as exc:
-        if auto:
-            raise InputError(f"{key}: auto needs the instrument's uncertainty model: {exc}") from None
-        return check_number(value), {"stated": False, "note": str(exc)}
-    stat = max_abs(Risk((ctx.procedure, step["id"], key), q).y)
-    target = auto_false_fail(value) if auto else None
-    limit = Risk.quantile(stat, target) if auto else check_number(value)
-    p = float(np.mean(stat > limit))
-    info = {"stated": True, "tolerance": key, "auto": auto, "target": target, "false_fail": p,
-            "limit_mm": limit, "statement": statement(p)}
-    fixed = _recipe_default(ctx, step, key) if auto else None
-    if fixed is not None:  # what the recipe's own number would risk here
-        info["recipe_default"] = {"limit_mm": fixed, "false_fail": float(np.mean(stat > fixed))}
-    return limit, info
+    limits, info = decide(ctx, step, [key], lambda: uq.round_errors(ctx, step, names, frame), _max_abs, check_number)
+    return limits[0], info
 
 
-def _recipe_default(ctx, step, key: str) -> float | None:
-    """The recipe's default for the parameter a step's tolerance names (``$name``), if numeric."""
-    raw = next((s for s in ctx.recipe.recipe.steps if s.id == step["id"]), None)
-    ref = getattr(raw, key, None) if raw is not None else None
-    if not (isinstance(ref, str) and ref.startswith("$")):
-        return None
-    spec = ctx.recipe.recipe.parameters.get(ref[1:])
-    d = getattr(spec, "default", None)
-    return float(d) if isinstance(d, (int, float)) and not isinstance(d, bool) else None
+def residual_tolerance(ctx, step, key: str, cov, check_number) -> tuple[float, dict]:
+    """(limit mm, risk) of a tolerance on the largest |residual| of an adjustment whose honest
+    residuals have covariance ``cov`` (mm^2; a self-calibration's distance residuals)."""
+
+    cov = np.asarray(cov, dtype=float)
+    if cov.size and np.abs(np.diag(cov)).max() <= 1e-12 * np.abs(cov).max(initial=0.0) + 1e-300:
+        cov = np.zeros_like(cov)
+    limits, info = decide(ctx, step, [key], lambda: cov, _max_abs, check_number)
+    return limits[0], info
 
 
-def fit_tolerance(ctx, step, kind: str, names, free, excl, rms_tol: float, max_tol: float) -> dict:
-    """The false-fail probability of a best fit's RMS and max tolerances over all its rounds."""
+def fit_tolerance(ctx, step, errors, names, excl, check_number) -> tuple[float, float, dict]:
+    """(rms limit, max limit, risk) of a best fit's ``rms_tol`` and ``max_tol`` over all its rounds:
+    the largest RMS of a round and the largest residual norm. ``errors()``: the residuals, stacked
+    rounds x points x 3 (fieldcal.procedure.uncertainty.fit_errors)."""
 
-    try:
-        q = uq.locate_errors(ctx, step, names, free, excl) if kind == "locate" else \
-            uq.transfer_errors(ctx, step, names, free, excl)
-    except uq.NotPropagated as exc:
-        return {"stated": False, "note": str(exc)}
-    n_rounds = len(q.value) // (3 * len(names))
     used = np.array([n not in set(excl) for n in names])
-    rms, mx = fit_stats(Risk((ctx.procedure, step["id"], "fit"), q).y, n_rounds, used)
-    p = float(np.mean((rms > rms_tol) | (mx > max_tol)))
-    return {"stated": True, "tolerance": "rms_tol, max_tol", "auto": False, "false_fail": p,
-            "statement": statement(p)}
+    (rms, mx), info = decide(ctx, step, ["rms_tol", "max_tol"], errors,
+                             lambda cov: _fit(cov, len(cov) // (3 * len(names)), used), check_number)
+    return rms, mx, info
+
+
+def locate_errors(ctx, step, names, free, excl):
+    return lambda: uq.locate_errors(ctx, step, names, free, excl)
+
+
+def transfer_errors(ctx, step, names, free, excl):
+    return lambda: uq.transfer_errors(ctx, step, names, free, excl)
+
+
+def inside_fit_errors(ctx, step, method: str, names, free, excl):
+    """The residuals of the consistency check's inside station fitted on a method's field."""
+
+    def errors():
+        nominal = uq.field_linear(ctx, "inner/" + method)
+        return uq.fit_errors(ctx, uq.Chain(ctx).rounds(step["inside"]), lambda k: nominal, names, free, excl)
+
+    return errors
 
 
 def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
     """Per check point of one method: sigma outside and inside (k = 1), En per axis and its
-    outcome, and the sigma of the difference with the correlations kept (the shared field)."""
+    outcome, and the sigma of the difference with the correlations kept (the shared field);
+    with ``errors``, what the tolerances read (for :func:`consistency_tolerance`; not stored)."""
     try:
         chain = uq.Chain(ctx)
         outside = chain.step(step["outside"])
@@ -181,32 +315,57 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
         pts[n] = {"u_out": o.sigma().tolist(), "u_in": i.sigma().tolist(), "En": e,
                   "outcome_en_axes": ["pass" if x <= uq.EN_LIMIT else "fail" for x in e],
                   "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
-
-    # both tolerances from one sample: the mean differences and all 2N individual values per point
+    # the mean differences and all 2N individual values per point, which both tolerances read
     values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
-    y = Risk((ctx.procedure, step["id"], method, "mean_tol, all_tol"), ch.stack([*diffs, *values])).y
-    k = 3 * len(checks)
-    mean_stat = max_abs(y[:, :k])
-    v = y[:, k:].reshape(len(y), len(out_rounds) + len(in_rounds), len(checks), 3)
-    all_stat = (v.max(axis=1) - v.min(axis=1)).reshape(len(y), -1).max(axis=1)
-    fails_mean, fails_all = mean_stat > float(step["mean_tol"]), all_stat > float(step["all_tol"])
-    p = float(np.mean(fails_mean | fails_all))
-    return {"stated": True, "points": pts, "risk": {
-        "stated": True, "tolerance": "mean_tol, all_tol", "auto": False, "false_fail": p,
-        "false_fail_mean_tol": float(np.mean(fails_mean)), "false_fail_all_tol": float(np.mean(fails_all)),
-        "statement": statement(p)}}
+    return {"stated": True, "points": pts, "errors": {"linear": ch.stack([*diffs, *values]), "checks": len(checks),
+                                                       "values": len(out_rounds) + len(in_rounds)}}
+
+
+def consistency_tolerance(ctx, step, method: str, en: dict, check_number) -> tuple[float, float, dict]:
+    """(mean_tol, all_tol, risk) of one method of the consistency check: the largest |mean inside
+    - mean outside| and the largest difference among all 2N values, per check point and axis,
+    sampled together. ``en``: :func:`consistency_en` of the method."""
+
+    def errors():
+        if not en.get("stated"):
+            raise uq.NotPropagated(en.get("note"))
+        return en["errors"]["linear"]
+
+    n_checks, n_values = (en["errors"]["checks"], en["errors"]["values"]) if en.get("stated") else (0, 0)
+    (mean_tol, all_tol), info = decide(ctx, step, ["mean_tol", "all_tol"], errors,
+                                       lambda cov: _consistency(cov, n_checks, n_values), check_number)
+    if info.get("stated"):
+        info["false_fail_mean_tol"] = info["false_fail_each"]["mean_tol"]
+        info["false_fail_all_tol"] = info["false_fail_each"]["all_tol"]
+    return mean_tol, all_tol, info
+
+
+def _recipe_default(ctx, step, key: str) -> float | None:
+    """The recipe's default for the parameter a step's tolerance names (``$name``), if numeric."""
+    raw = next((s for s in ctx.recipe.recipe.steps if s.id == step["id"]), None)
+    ref = getattr(raw, key, None) if raw is not None else None
+    if not (isinstance(ref, str) and ref.startswith("$")):
+        return None
+    spec = ctx.recipe.recipe.parameters.get(ref[1:])
+    d = getattr(spec, "default", None)
+    return float(d) if isinstance(d, (int, float)) and not isinstance(d, bool) else None
 
 
 def words(info: dict) -> str:
     if not info.get("stated"):
         return f"risk not stated: {info.get('note')}"
     if info.get("auto"):
-        s = (f"limit auto = {info['limit_mm']:.4f} mm at {100 * info['target']:g} % false-fail "
-             f"(instrument model, this geometry)")
+        if "limit_mm" in info:
+            s = (f"limit auto = {info['limit_mm']:.4f} mm at {100 * info['target']:g} % false-fail "
+                 f"(instrument model, this geometry)")
+        else:
+            lims = ", ".join(f"{k} = {info['limits_mm'][k]:.4f} mm" for k in info["auto_keys"])
+            s = (f"limit{'s' if len(info['auto_keys']) > 1 else ''} auto {lims} at {100 * info['target']:g} % "
+                 f"false-fail for the step (instrument model, this geometry)")
         d = info.get("recipe_default")
         if d:
-            s += (f"; the recipe's {d['limit_mm']:g} mm would fail {100 * d['false_fail']:.1f} % of honest "
-                  f"campaigns")
+            own = d["limit_mm"] if "limit_mm" in d else " / ".join(f"{v:g}" for v in d["limits_mm"].values())
+            s += (f"; the recipe's {own:g} mm" if isinstance(own, float) else f"; the recipe's {own} mm") + \
+                (f" would fail {100 * d['false_fail']:.1f} % of honest campaigns")
         return s
     return info["statement"]
-

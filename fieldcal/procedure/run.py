@@ -194,6 +194,8 @@ def campaign_risk(details: dict) -> dict:
                 items.append((":level", _level_risk(values["level_check"])))
             for m, res in (values.get("methods") or {}).items() if isinstance(values, dict) else ():
                 items.append((":" + m, (res.get("uncertainty") or {}).get("risk") or {"stated": False}))
+                if res.get("fit_risk"):  # the inside station's fit on the method's field
+                    items.append((f":{m}:fit", res["fit_risk"]))
                 if res.get("level_check"):
                     items.append((f":{m}:level", _level_risk(res["level_check"])))
             for suffix, r in items:

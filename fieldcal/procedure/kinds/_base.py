@@ -118,7 +118,7 @@ def tol_mm(value) -> float:
         v = float(value)
     except (TypeError, ValueError):
         raise InputError(f"expected a tolerance in mm, got {value!r}",
-                         hint="auto is available for round tolerances (round_tol, a check's tol)") from None
+                         hint="or auto [P %]: the limit from the instrument model (docs/uncertainty.md)") from None
     if not v > 0:
         raise InputError(f"a tolerance must be positive, got {v}")
     return v
@@ -157,4 +157,5 @@ def fit_rule(spec: dict, result: dict) -> tuple:
     """The report's rule of a best-fit step (rms_tol / max_tol, mm)."""
     fits = result.get("fits") or []
     return ("best-fit RMS and max |residual| of the fit points, each round",
-            as_float(spec.get("rms_tol")), as_float(spec.get("max_tol")), fits[0]["rule"] if fits else "")
+            as_float(result.get("rms_tol", spec.get("rms_tol"))), as_float(result.get("max_tol", spec.get("max_tol"))),
+            fits[0]["rule"] if fits else "")

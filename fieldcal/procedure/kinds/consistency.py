@@ -32,6 +32,7 @@ REFS = {"outside": ("average",), "inside": ("measure",)}
 EXCLUDE = "reference"
 PANEL = "consistency"
 FIELD_PREFIX = "inner/"
+AUTO_KEYS = ("mean_tol", "all_tol", "rms_tol", "max_tol")  # each may be auto (docs/uncertainty.md)
 
 
 class ConsistencyStep(StepModel):
@@ -110,28 +111,34 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
 
 
 def run(ctx, step) -> StepOutput:
-    mean_tol, all_tol = tol_mm(step["mean_tol"]), tol_mm(step["all_tol"])
-    fit_tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
     ref, checks = list(step["reference"]), list(step["check_points"])
     outside = ctx.values[step["outside"]]["rounds"]
     inside = rounds_of(ctx, step["inside"])
-    methods, skipped, outcomes, parts = {}, [], [], []
+    methods, skipped, outcomes, parts, limits = {}, [], [], [], {}
+    excl = excluded(step, ref)
     for m in step["methods"]:
         name = FIELD_PREFIX + m
         field = ctx.field(name, required=False)
         if field is None:
             skipped.append(m)
             continue
+        # the limits first: a limit may be auto, from this method's field and geometry
+        en = risk.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
+        mean_tol, all_tol, c_risk = risk.consistency_tolerance(ctx, step, m, en, tol_mm)
+        en.pop("errors", None)
+        en["risk"] = c_risk
+        rms_tol, max_tol, fit_risk = risk.fit_tolerance(
+            ctx, step, risk.inside_fit_errors(ctx, step, m, ref, dof_of(step), excl), ref, excl, tol_mm)
+        fit_tol = Tolerance(rms_tol, max_tol)
+        limits[m] = (mean_tol, all_tol)
         fits, in_rounds, fit_outcomes = [], [], []
         nominal = xyz(field, ref)
-        excl = excluded(step, ref)
         for k, r in enumerate(inside, start=1):
             res = fit(ref, xyz(r, ref), nominal, tolerance=fit_tol, exclude=excl, free=dof_of(step))
             fits.append(fit_summary(res, k))
             fit_outcomes.append(res.outcome)
             in_rounds.append(dict(zip(checks, res.transform.apply(xyz(r, checks)).tolist())))
         points = compare(outside, in_rounds, checks, mean_tol, all_tol)
-        en = risk.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
         for p, row in (en.get("points") or {}).items():
             points[p].update(row)
         rule_in_force = ctx.campaign.manifest.decision_rule
@@ -144,19 +151,24 @@ def run(ctx, step) -> StepOutput:
         worst_mean = max(max(p["abs_mean_diff"]) for p in points.values())
         worst_all = max(max(p["max_diff"]) for p in points.values())
         parts.append(f"{m}: means within {worst_mean:.3f} mm, all within {worst_all:.3f} mm ({m_out})"
-                     + (f", largest En {max(max(p['En']) for p in en['points'].values()):.2f}; mean_tol and all_tol: "
-                        f"{en['risk']['statement']}" if en.get("stated") else "")
+                     + (f", largest En {max(max(p['En']) for p in en['points'].values()):.2f}" if en.get("stated")
+                        else "")
+                     + f"; mean_tol and all_tol: {risk.words(c_risk)}"
+                     + f"; inside fit (rms_tol {rms_tol:g} mm, max_tol {max_tol:g} mm): {risk.words(fit_risk)}"
                      + (f"; {uq.level_words(lc)}" if lc else "")
                      + (f"; guarded rule: inconclusive at {', '.join(inconclusive)}" if inconclusive else ""))
         methods[m] = {"points": points, "fits": fits, "outcome": m_out, "field": name,
                       "uncertainty": {k: v for k, v in en.items() if k != "points"},
+                      "mean_tol": mean_tol, "all_tol": all_tol, "fit_risk": fit_risk,
+                      "rms_tol": rms_tol, "max_tol": max_tol,
                       **({"level_check": lc} if lc else {}),
                       "field_provenance": ctx.field_provenance(name), "inside_rounds": in_rounds}
-    rule = (f"per point and axis: |mean inside - mean outside| <= {mean_tol:g} mm and the largest difference "
-            f"among all {2 * len(inside)} measurements <= {all_tol:g} mm passes; otherwise fails")
+    mean_tol, all_tol = _shown_limits(step, limits)
+    rule = (f"per point and axis: |mean inside - mean outside| <= {_g(mean_tol)} mm and the largest difference "
+            f"among all {2 * len(inside)} measurements <= {_g(all_tol)} mm passes; otherwise fails")
     if ctx.campaign.manifest.decision_rule == "guarded":
         rule += ("; decision rule guarded (ISO 14253-1): the mean difference conforms when |d| + U <= "
-                 f"{mean_tol:g} mm, does not when |d| - U > {mean_tol:g} mm, else inconclusive (warn); U = 2 u")
+                 f"{_g(mean_tol)} mm, does not when |d| - U > {_g(mean_tol)} mm, else inconclusive (warn); U = 2 u")
     else:
         rule += "; decision rule simple (ISO 14253-1 without a guard band)"
     if skipped:
@@ -164,7 +176,6 @@ def run(ctx, step) -> StepOutput:
     outcome = worst(*outcomes) if outcomes else "fail"
     if skipped and outcome == "pass":
         outcome = "warn"
-    excl = excluded(step, ref)
     if excl:
         parts.append(f"excluded from the fits: {', '.join(excl)}")
     agreement = uq.method_agreement(ctx, [m for m in step["methods"] if m not in skipped], ref)
@@ -177,3 +188,17 @@ def run(ctx, step) -> StepOutput:
                       {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol, "all_tol": all_tol,
                        "method_agreement": agreement, "en_rule": uq.EN_RULE,
                        **({"excluded": excl} if excl else {})})
+
+
+def _shown_limits(step: dict, limits: dict) -> tuple:
+    """The step's mean_tol and all_tol as one number each (as given, or auto's when every method
+    got the same), else None: then each method's own limits are in its values and the rule."""
+    out = []
+    for i, key in enumerate(("mean_tol", "all_tol")):
+        got = {v[i] for v in limits.values()}
+        out.append(tol_mm(step[key]) if not risk.is_auto(step[key]) else got.pop() if len(got) == 1 else None)
+    return tuple(out)
+
+
+def _g(v) -> str:
+    return f"{v:g}" if v is not None else "auto (per method: see each method's limits)"

@@ -32,6 +32,7 @@ from fieldcal.procedure.kinds._base import (
 from fieldcal.procedure.uncertainty import field_linear
 
 KIND = "locate"
+AUTO_KEYS = ("rms_tol", "max_tol")  # the tolerances may be auto (docs/uncertainty.md)
 REFS = {"measure": ("measure",), "level": ("level",)}
 EXCLUDE = "points"
 PANEL = "fits"
@@ -74,11 +75,13 @@ def run(ctx, step) -> StepOutput:
     missing = [n for n in names if n not in nominal]
     if missing:
         raise InputError(f"field {step['field']!r} has no {', '.join(missing)}")
-    tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
+    excl = excluded(step, names)
+    rms_tol, max_tol, tol_risk = risk.fit_tolerance(ctx, step, risk.locate_errors(ctx, step, names, dof_of(step), excl),
+                                                    names, excl, tol_mm)
+    tol = Tolerance(rms_tol, max_tol)
     up = ctx.values[step["level"]]["up"] if step.get("level") else None
     transforms, fits, outcomes, outside, ill = [], [], [], {}, None
     nominal_xyz = xyz(nominal, names)
-    excl = excluded(step, names)
     hull = [i for i, n in enumerate(names) if n not in excl]
     for k, r in enumerate(rounds_of(ctx, step["measure"]), start=1):
         res = fit(names, xyz(r, names), nominal_xyz, up=up, tolerance=tol, exclude=excl, free=dof_of(step))
@@ -97,7 +100,6 @@ def run(ctx, step) -> StepOutput:
     if not step.get("level"):  # a level the fit did not use is checked against the field's vertical
         station = ctx.values[step["measure"]]["station"]
         level_check = uq.level_check(ctx, station, step["measure"], step["field"], names, dof_of(step), excl)
-    tol_risk = risk.fit_tolerance(ctx, step, "locate", names, dof_of(step), excl, tol.rms_mm, tol.max_mm)
     pose_cov = uq.pose_covariances(ctx, step, names, dof_of(step), excl)
     outcome = worst(*outcomes, *(["warn"] if outside or ill else []),
                     *([level_check["outcome"]] if level_check else []))
@@ -114,7 +116,8 @@ def run(ctx, step) -> StepOutput:
     if level_check:
         msg += "; " + uq.level_words(level_check)
     return StepOutput(outcome, msg, {"transforms": transforms, "fits": fits, "containment_outside_mm": outside,
-                                     "risk": tol_risk, "pose_covariance": pose_cov,
+                                     "risk": tol_risk, "rms_tol": tol.rms_mm, "max_tol": tol.max_mm,
+                                     "pose_covariance": pose_cov,
                                      **({"level_check": level_check} if level_check else {}),
                                      "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
                                      **({"excluded": excl} if excl else {})})

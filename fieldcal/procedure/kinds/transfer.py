@@ -29,6 +29,7 @@ from fieldcal.procedure.kinds._base import (
 )
 
 KIND = "transfer"
+AUTO_KEYS = ("rms_tol", "max_tol")  # the tolerances may be auto (docs/uncertainty.md)
 REFS = {"source": ("measure",), "target": ("measure",)}
 EXCLUDE = "common"
 PANEL = "fits"
@@ -67,9 +68,11 @@ def run(ctx, step) -> StepOutput:
     if len(src) != len(dst):
         raise InputError(f"{step['source']} has {len(src)} rounds but {step['target']} has {len(dst)}")
     common, carry = list(step["common"]), list(step["carry"])
-    tol = Tolerance(tol_mm(step["rms_tol"]), tol_mm(step["max_tol"]))
-    out_rounds, fits, outcomes, ill = [], [], [], None
     excl = excluded(step, common)
+    rms_tol, max_tol, tol_risk = risk.fit_tolerance(
+        ctx, step, risk.transfer_errors(ctx, step, common, dof_of(step), excl), common, excl, tol_mm)
+    tol = Tolerance(rms_tol, max_tol)
+    out_rounds, fits, outcomes, ill = [], [], [], None
     for k, (a, b) in enumerate(zip(src, dst), start=1):
         res = fit(common, xyz(a, common), xyz(b, common), tolerance=tol, exclude=excl, free=dof_of(step))
         fits.append(fit_summary(res, k))
@@ -77,14 +80,14 @@ def run(ctx, step) -> StepOutput:
         out_rounds.append(dict(zip(carry, res.transform.apply(xyz(a, carry)).tolist())))
         ill = ill_conditioned(res, xyz(b, common), carry, xyz(a, carry) if carry else [], tol, ill)
 
-    tol_risk = risk.fit_tolerance(ctx, step, "transfer", common, dof_of(step), excl, tol.rms_mm, tol.max_mm)
     return StepOutput(
         worst(*outcomes, *(["warn"] if ill else [])),
         f"{step['source']} located in {step['target']} on {', '.join(common)}: RMS max "
         f"{max(f['rms'] for f in fits):.4f} mm; carried {', '.join(carry)}; {tol.rule()}; {risk.words(tol_risk)}"
         + (f"; {ill.text()}" if ill else "")
         + (f"; excluded: {', '.join(excl)}" if excl else ""),
-        {"rounds": out_rounds, "fits": fits, "risk": tol_risk, **({"excluded": excl} if excl else {})},
+        {"rounds": out_rounds, "fits": fits, "risk": tol_risk, "rms_tol": tol.rms_mm, "max_tol": tol.max_mm,
+         **({"excluded": excl} if excl else {})},
     )
 
 
