@@ -38,7 +38,7 @@ __all__ = [
     "DATUM_FIXED", "PAIRS_4", "UNKNOWNS_4", "UNKNOWN_INDEX_4", "DistanceObservations", "SelfCalResult",
     "batch_least_squares", "calibrate", "calibrate_records", "check_closed_form", "closed_form_4",
     "closed_form_jacobian", "datum_321", "design_matrix", "free_index", "gauss_newton",
-    "inner_constraint_basis", "natural_key", "observations", "to_inner_constraint",
+    "inner_constraint_basis", "natural_key", "observations", "residual_covariance", "to_inner_constraint",
     "unknowns_to_coordinates",
 ]
 
@@ -426,6 +426,14 @@ def calibrate(obs: DistanceObservations, *, reference: np.ndarray | None = None)
     _, a_full = design_matrix(xf, obs.i, obs.j)
     cov_inner = np.linalg.pinv(a_full.T @ (w[:, None] * a_full), rcond=1e-12, hermitian=True)
     return SelfCalResult(obs.names, x, cov, resid, obs, method, dof, s0, iterations, xf, cov_inner)
+
+
+def residual_covariance(res: SelfCalResult) -> np.ndarray:
+    """(m, m) mm^2: the covariance of the distance residuals of an honest table, first order:
+    ``Sigma - A (A^T W A)^-1 A^T`` (A the design matrix at the solution, W = Sigma^-1). Zero
+    without redundancy."""
+    _, a = design_matrix(res.coordinates, res.observations.i, res.observations.j)
+    return np.diag(res.observations.sigma ** 2) - a @ res.covariance @ a.T
 
 
 def calibrate_records(records, *, sigma_default: float | None = None) -> SelfCalResult:

@@ -8,14 +8,16 @@ import numpy as np
 
 from fieldcal.core import chains as ch
 from fieldcal.core import layout as lay
-from fieldcal.core.selfcal import NO_REDUNDANCY, calibrate
+from fieldcal.core.selfcal import NO_REDUNDANCY, calibrate, residual_covariance
 from fieldcal.core.selfcal_run import self_calibrate
 from fieldcal.core.tolerance import judge_limit
 from fieldcal.errors import InputError
+from fieldcal.procedure import risk
 from fieldcal.procedure.kinds._base import Names, Num, StepModel, StepOutput, tol_mm
 from fieldcal.procedure.uncertainty import NotPropagated
 
 KIND = "selfcal"
+AUTO_KEYS = ("residual_tol",)  # the tolerance may be auto (docs/uncertainty.md)
 REFS = {"distances": ("distances",)}
 PANEL = "points"
 
@@ -38,7 +40,8 @@ def panel_title(values: dict) -> str:
 def run(ctx, step) -> StepOutput:
     """Self-calibration (docs/methods.md §8) with acceptance on the distance residuals."""
     sigma_d = tol_mm(step["sigma_d"])
-    tol = tol_mm(step["residual_tol"])
+    if not risk.is_auto(step["residual_tol"]):
+        tol_mm(step["residual_tol"])  # a bad number is bad input before the calibration
     records = [tuple(r) for r in ctx.values[step["distances"]]["records"]]
     order = list(step["stations"])
     present = {str(r[0]).strip() for r in records} | {str(r[1]).strip() for r in records}
@@ -48,6 +51,8 @@ def run(ctx, step) -> StepOutput:
                          hint=f"stations: {', '.join(order)}")
     run = self_calibrate(records, sigma_d=sigma_d, propagation="both", order=order)
     res, summaries = run.result, run.summaries
+    # the distances' own sigmas are the model: an honest table's residuals have this covariance
+    tol, tol_risk = risk.residual_tolerance(ctx, step, "residual_tol", residual_covariance(res), tol_mm)
     worst_res = float(np.abs(res.residuals).max()) if res.residuals.size else 0.0
     outcome = judge_limit(worst_res, tol)
     if res.dof == 0 and outcome == "pass":
@@ -56,7 +61,7 @@ def run(ctx, step) -> StepOutput:
     sig = {m: {n: s.sigma[k].tolist() for k, n in enumerate(res.names)} for m, s in summaries.items()}
     vsum = {m: s.variance_sum for m, s in summaries.items()}
     msg = (f"{len(res.names)} stations by {res.method}, dof {res.dof}; largest |residual| {worst_res:.4f} mm "
-           f"(tolerance {tol:g} mm); sigma_m^2 rigorous {vsum['rigorous']:.3g} mm^2")
+           f"(tolerance {tol:.4g} mm; {risk.words(tol_risk)}); sigma_m^2 rigorous {vsum['rigorous']:.3g} mm^2")
     if res.dof == 0:
 
         msg += f"; {NO_REDUNDANCY} (measure more distances, or a fifth station)"
@@ -76,6 +81,7 @@ def run(ctx, step) -> StepOutput:
         "dof": res.dof,
         "s0": res.s0,
         "residual_tol": tol,
+        "risk": tol_risk,
         "sigma_d": sigma_d,
         "acceptance": outcome,
         "provenance_extra": {"covariance_mm2": res.covariance.tolist(), "datum": "3-2-1",
