@@ -20,6 +20,7 @@ from fieldcal.core.network import Datum, Options, adjust
 from fieldcal.core.network.assemble import network_of, shot_covariance, station_spec
 from fieldcal.core.network.results import outlier_rows, point_rows, station_rows
 from fieldcal.errors import InputError
+from fieldcal.procedure import risk
 from fieldcal.procedure.kinds._base import Names, Num, Publish, StepModel, StepOutput, as_float
 from fieldcal.procedure.uncertainty import from_point_covariances
 
@@ -145,8 +146,14 @@ def run(ctx, step) -> StepOutput:
     stations_out = {s.name: {"position": res.state.c[i].tolist(), "rotation": res.state.R[i].tolist(),
                              "kind": s.kind} for i, s in enumerate(net.stations)}
     g = res.global_test
+    # the global test rejects an honest network with probability alpha (two-sided chi-square);
+    # the data snooping removes the shots it flags rather than failing (docs/network.md)
+    g_risk = {"stated": True, "tolerance": "global chi-square test (alpha)", "auto": False, "false_fail": alpha,
+              "method": "the chi-square distribution of the weighted residuals (docs/network.md)",
+              "statement": risk.statement(alpha)}
     msg = (f"{len(net.stations)} stations, {len(net.point_names)} points, {3 * len(net.shots)} observations: "
-           f"sigma0 {res.sigma0:.3f}, redundancy {res.dof}, global test {g['outcome']}"
+           f"sigma0 {res.sigma0:.3f}, redundancy {res.dof}, global test {g['outcome']} "
+           f"(alpha {alpha:g}: {g_risk['statement']})"
            + (f"; removed {len(removed)} shot(s): " + "; ".join(
                f"{r['station']} -> {r['point']}: {r['kind']} w = {r['w']:.1f}" for r in removed) if removed else "")
            + ("" if ok else f"; {int(res.flagged().sum())} observation(s) still flagged"))
@@ -160,7 +167,7 @@ def run(ctx, step) -> StepOutput:
                   "inputs": {mid: {"station": ctx.values[mid]["station"],
                                    "imports": ctx.values[mid].get("imports", [])} for mid in step["measure"]}}
     values = {"points": pts, "sigma": sigma, "covariance_mm2": cov, "sigma0": res.sigma0, "dof": res.dof,
-              "global_test": g, "removed": removed, "stations": stations_out, "field": step["field"],
+              "global_test": g, "risk": g_risk, "removed": removed, "stations": stations_out, "field": step["field"],
               "acceptance": "pass" if ok else "fail", "datum_points": res.datum_points,
               **report_values(res, step["points"])}
     return StepOutput("pass" if ok else "fail", msg, values, Publish(step["field"], pts, provenance))
