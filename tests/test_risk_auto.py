@@ -83,6 +83,10 @@ def test_the_seed_campaign_states_every_risk_as_a_plain_monte_carlo_finds_it(tmp
         se = np.hypot(info["false_fail_se"], np.sqrt(max(p_big * (1 - p_big), 1e-12) / N_BIG))
         assert abs(info["false_fail"] - p_big) <= 4.5 * se + 2e-5, (sid, kk, info, p_big)
     assert len(decisions) == 14
+    # a fresh run of the same campaign, the process's estimators forgotten, says the same
+    risk._CACHE.clear()
+    again = make_campaign(tmp_path, seed_site(seed=6), "again")
+    assert run(again).risk == report.risk
 
 
 def auto_site(**params):

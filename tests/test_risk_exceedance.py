@@ -67,7 +67,7 @@ def test_radial_fit_statistics_match_plain_monte_carlo(seed, rounds, npts):
     lr, lm = risk.limits_for(est, [None, None], 0.01, ["rms_tol", "max_tol"])
     assert agree(float(np.mean((rms > lr) | (mx > lm))), 0.0, 0.01, extra=4.5 * 0.15 * 0.01)
     # one auto: with the other limit as given
-    lr2, = [risk.limits_for(est, [None, 2 * lm], 0.01, ["rms_tol", "max_tol"])[0]]
+    lr2 = risk.limits_for(est, [None, 2 * lm], 0.01, ["rms_tol", "max_tol"])[0]
     assert agree(float(np.mean((rms > lr2) | (mx > 2 * lm))), 0.0, 0.01, extra=4.5 * 0.15 * 0.01)
 
 

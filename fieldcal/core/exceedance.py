@@ -90,7 +90,8 @@ class Union:
         self.v = (np.arange(n) + rng.random()) / n  # stratified event choice
         self.y0 = self.z0 @ self.A.T                 # (n, m) each event's form at z0
         unit = self.A / self.s[:, None]
-        self.g = self.A @ unit.T                     # g[i, j] = a_i . a_j / |a_j|
+        self.g = unit @ self.A.T                     # g[j, i] = a_i . a_j / |a_j|: row j moves along a_j
+        self.rows = np.arange(n)
 
     def p(self, t) -> tuple[float, float]:
         """(probability, its standard error) that some |a_j . z| exceeds t_j."""
@@ -108,9 +109,12 @@ class Union:
         # the event's standardised form, drawn from |N(0, 1)| > c_j with one uniform
         x = -sp.ndtri(self.u * pj[j] / 2.0) * self.sign
         x = np.where(np.isfinite(x), x, c[j] * self.sign)
-        shift = x - self.y0[np.arange(self.n), j] / self.s[j]  # move z0 along a_j / |a_j|
-        y = self.y0 + shift[:, None] * self.g[:, j].T
-        count = np.maximum((np.abs(y) > t).sum(axis=1), 1)  # the drawn event occurs by construction
+        shift = x - self.y0[self.rows, j] / self.s[j]  # move z0 along a_j / |a_j|
+        y = self.g[j]
+        y *= shift[:, None]
+        y += self.y0
+        np.abs(y, out=y)
+        count = np.maximum(np.count_nonzero(y > t, axis=1), 1)  # the drawn event occurs by construction
         est = S / count
         return float(min(est.mean(), 1.0)), float(est.std() / np.sqrt(self.n))
 
@@ -141,7 +145,7 @@ class Radial:
         return float(v.mean()), float(v.std() / np.sqrt(self.n))
 
 
-def solve(prob, p: float, start: float, rtol: float = 1e-5) -> float:
+def solve(prob, p: float, start: float, rtol: float = 1e-4) -> float:
     """lam > 0 with prob(lam) = p for a decreasing prob: bracket from ``start`` by factors of 2,
     then false position (Illinois) on log prob against log lam, nearly a straight line."""
     f = lambda x: np.log(max(prob(float(np.exp(x))), 1e-300)) - np.log(p)  # noqa: E731

@@ -90,8 +90,8 @@ class _Fit:
     def __init__(self, cov, rounds: int, used: np.ndarray):
         def stats(y):
             e = y.reshape(len(y), rounds, -1, 3)[:, :, used, :]
-            norms = np.linalg.norm(e, axis=3)
-            return np.sqrt((norms ** 2).mean(axis=2)).max(axis=1), norms.max(axis=(1, 2))
+            sq = np.einsum("nrpa,nrpa->nrp", e, e)  # squared residual norms
+            return np.sqrt(sq.mean(axis=2).max(axis=1)), np.sqrt(sq.max(axis=(1, 2)))
 
         self.radial = ex.Radial(ex.factor(cov), stats, ex.seed_of(cov, used, rounds, "fit"))
         self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
@@ -211,7 +211,7 @@ def decide(ctx, step, keys, errors, estimator, check_number) -> tuple[list[float
     limits = limits_for(est, fixed, target, list(keys)) if target is not None else fixed
     p, se = _sig(*est.p(limits))
     if target is not None:
-        p = target  # the limits solve P = target (to a relative 1e-5 of the limit)
+        p = target  # the limits solve P = target (to a relative 1e-4 of the limit)
     info = {"stated": True, "tolerance": ", ".join(keys), "auto": bool(auto_keys), "target": target,
             "false_fail": p, "false_fail_se": se, "method": METHOD[est.kind], "statement": statement(p)}
     if len(keys) == 1:
