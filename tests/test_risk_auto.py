@@ -191,3 +191,55 @@ def test_self_calibration_residual_risk_is_what_honest_tables_do():
     observed = float(np.mean(trials))
     assert 0.05 < p < 0.95
     assert abs(observed - p) < 4 * np.sqrt(p * (1 - p) / 600) + 4 * se, (observed, p)
+
+
+@pytest.mark.parametrize("kind_file, old, new, error", [
+    ("inner-field-multipoint", "rms_tol: $fit_rms_tol_mm", "rms_tol: auto", None),
+    ("inner-field-two-station", "max_tol: $fit_max_tol_mm", "max_tol: auto 0.5%", None),
+    ("consistency-check", "all_tol: $all_tol_mm", "all_tol: auto", None),
+    ("station-self-calibration", "residual_tol: $residual_tol_mm", "residual_tol: auto 2%", None),
+    ("inner-field-multipoint", "rms_tol: $fit_rms_tol_mm", "rms_tol: auto 60%", "between 0 and 50 %"),
+    ("station-self-calibration", "sigma_d: $sigma_d_mm", "sigma_d: auto", "expected a number"),
+    ("inner-field-multipoint", "rounds: $rounds", "rounds: auto", "expected an integer"),
+])
+def test_the_recipe_schema_takes_auto_where_it_works(tmp_path, kind_file, old, new, error):
+    from fieldcal.errors import RecipeError
+    from fieldcal.procedure.load import load_recipe
+    from fieldcal.resources import data_dir
+
+    src = (data_dir("procedures") / f"{kind_file}.yaml").read_text()
+    assert old in src
+    path = tmp_path / "r.yaml"
+    path.write_text(src.replace(old, new))
+    if error is None:
+        load_recipe(path)
+    else:
+        with pytest.raises(RecipeError, match=error):
+            load_recipe(path)
+
+
+def test_self_calibration_step_states_its_risk_and_takes_auto(tmp_path, capsys):
+    P = {"M1": [0, 0, 0], "M2": [5000, 0, 0], "M3": [2500, 4330.127, 0], "M4": [2500, 1443.376, 4082.483]}
+    rng = np.random.default_rng(3)
+    folder = tmp_path / "mlat"
+    (folder / "exports").mkdir(parents=True)
+    rows = ["from,to,distance,sigma"] + [
+        f"{a},{b},{np.linalg.norm(np.subtract(P[a], P[b])) + rng.normal(scale=0.01):.5f},0.01"
+        for a, b in itertools.combinations(P, 2) for _ in range(3)]
+    (folder / "exports" / "d.csv").write_text("\n".join(rows) + "\n")
+    head = "campaign: MLAT-1\nsite: lab\noperator: {id: x, name: X Y}\ninstrument: {model: LT, serial: '1'}\n"
+    body = "procedures:\n  - run: station-self-calibration\n    stations:\n      SYS: {distances: exports/d.csv}\n"
+    (folder / "campaign.yaml").write_text(head + body)
+    assert main(["run", str(folder), "--json"]) in (0, 1)
+    out = json.loads(capsys.readouterr().out)
+    step = next(s for s in out["steps"] if s["kind"] == "selfcal")
+    assert "an honest campaign fails it with probability" in step["message"]
+    assert "station-self-calibration:calibrate" in out["risk"]["tolerances"]
+    (folder / "campaign.yaml").write_text(head + body + "    parameters: {residual_tol_mm: auto}\n")
+    assert main(["run", str(folder), "--json"]) in (0, 1)
+    got = capsys.readouterr()
+    out = json.loads(got.out or "{}")
+    assert got.out, got.err
+    step = next(s for s in out["steps"] if s["kind"] == "selfcal")
+    assert "limit auto = " in step["message"] and "the recipe's 0.05 mm would fail" in step["message"]
+    assert out["risk"]["tolerances"]["station-self-calibration:calibrate"]["false_fail"] == 0.01

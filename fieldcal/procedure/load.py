@@ -15,7 +15,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from fieldcal import yamlfile
-from fieldcal.errors import RecipeError
+from fieldcal.errors import InputError, RecipeError
 from fieldcal.procedure import kinds, yamlsrc
 from fieldcal.procedure.risk import auto_false_fail, is_auto
 from fieldcal.procedure.schema import recipe_model
@@ -260,7 +260,11 @@ def check_resolved_types(loaded: LoadedRecipe, i: int, model, step: dict) -> Non
             continue
         bad = None
         if isinstance(v, str) and key in _auto_keys(step):
-            continue  # a tolerance that may be auto (docs/uncertainty.md), checked as a parameter
+            try:  # a tolerance that may be auto (docs/uncertainty.md): its probability in range
+                auto_false_fail(v)
+            except InputError as exc:
+                raise RecipeError(f"step '{step['id']}': {key}: {exc.message}", context=loaded.where(i, key)) from None
+            continue
         if isinstance(v, str):
             kinds = " or ".join("an integer" if a is int else "a number" if a is float else "a list"
                                 for a in others)
