@@ -212,8 +212,9 @@ def consistency_summary(sh: Sheet, data) -> None:
             pts = mv.get("points") or {}
             mean = max((max(v["abs_mean_diff"]) for v in pts.values()), default=None)
             mut = max((max(v["max_diff"]) for v in pts.values()), default=None)
-            sh.tline([m, mark(mv.get("outcome")), len(pts), mean, as_float(res.get("mean_tol")), mut,
-                      as_float(res.get("all_tol"))], spans, [None, None, INT], outcome=mv.get("outcome"))
+            sh.tline([m, mark(mv.get("outcome")), len(pts), mean, as_float(mv.get("mean_tol", res.get("mean_tol"))),
+                      mut, as_float(mv.get("all_tol", res.get("all_tol")))], spans, [None, None, INT],
+                     outcome=mv.get("outcome"))
 
 
 def _logo(sh: Sheet, path) -> None:
