@@ -67,6 +67,17 @@ def _cached(key, build):
     return hit
 
 
+def _memo(est, limits, compute):
+    """An estimator's answer for these limits, kept with it (the same limits, the same bits)."""
+    memo = est.__dict__.setdefault("memo", {})
+    key = tuple(float(x) for x in limits)
+    if key not in memo:
+        if len(memo) > 256:
+            memo.clear()
+        memo[key] = compute()
+    return memo[key]
+
+
 class _Linear:
     """A step whose statistics are largest |w . y| over groups of rows w (one group per limit)."""
 
@@ -79,7 +90,7 @@ class _Linear:
         self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
 
     def p(self, limits) -> tuple[float, float]:
-        return self.union.p(np.asarray(limits, dtype=float)[self.groups])
+        return _memo(self, limits, lambda: self.union.p(np.asarray(limits, dtype=float)[self.groups]))
 
 
 class _Fit:
@@ -97,7 +108,7 @@ class _Fit:
         self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
 
     def p(self, limits) -> tuple[float, float]:
-        return self.radial.p(limits)
+        return _memo(self, limits, lambda: self.radial.p(limits))
 
 
 def _max_abs(cov) -> _Linear:
