@@ -110,3 +110,19 @@ def test_zero_covariance_states_zero_and_refuses_auto():
     assert est.p([0.01]) == (0.0, 0.0)
     with pytest.raises(InputError, match="does not vary"):
         risk.limits_for(est, [None], 0.01, ["residual_tol"])
+
+
+def test_the_stdlib_distributions_are_scipys():
+    from scipy.special import gammaincc, ndtr, ndtri
+
+    x = np.r_[0.0, np.geomspace(1e-6, 40, 300), np.inf]
+    ref = ndtr(-x)
+    assert np.allclose(ex.norm_sf(x), ref, rtol=1e-12, atol=1e-290)  # both subnormal at x = 40
+    q = np.geomspace(1e-300, 0.5, 500)
+    assert np.allclose(ex.norm_isf(q), -ndtri(q), rtol=1e-13, atol=1e-15)
+    for r in (1, 2, 3, 8, 21, 84, 301):
+        ref = gammaincc(r / 2, x * x / 2)
+        got = ex.chi_sf(r, x)
+        live = ref > 1e-290
+        assert np.allclose(got[live], ref[live], rtol=1e-11, atol=0), r
+        assert got[0] == 1.0 and got[-1] == 0.0

@@ -20,12 +20,14 @@ each far more precise per draw than counting draws over the limit:
   simulation (Bjerager 1988, Ditlevsen et al. 1990), the radial part integrated exactly.
 
 Both state their standard error; both are functions of the covariance and a seed only, so the
-same geometry gives the same answer, and a rerun says the same. Pure numpy/scipy.
+same geometry gives the same answer, and a rerun says the same. Pure numpy and the standard
+library (a run imports no scipy, docs/performance.md).
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
 
 import numpy as np
 
@@ -34,12 +36,64 @@ N_RADIAL = 4000    # directions of the radial estimator (about 7 % at a 1 % risk
 _RANK_TOL = 1e-12  # eigenvalues below this fraction of the largest are zero (a rank-deficient set)
 
 
-def _special():
-    # scipy.special is imported on first use: a recipe load (fieldcal verify, --help) reaches
-    # this module without needing it (docs/performance.md)
-    import scipy.special as sp
+_SQRT2 = math.sqrt(2.0)
 
-    return sp
+
+def _erfc(x) -> np.ndarray:
+    """math.erfc over an array (double precision; numpy has none, and a run imports no scipy)."""
+    x = np.asarray(x, dtype=float)
+    return np.fromiter(map(math.erfc, x.ravel()), float, count=x.size).reshape(x.shape)
+
+
+def norm_sf(x) -> np.ndarray:
+    """P(N(0, 1) > x)."""
+    return 0.5 * _erfc(np.asarray(x, dtype=float) / _SQRT2)
+
+
+# Acklam's rational approximation of the normal quantile (relative error 1.15e-9), then one
+# Halley step on math.erfc: to double precision
+_A = (-3.969683028665376e+01, 2.209460984245205e+02, -2.759285104469687e+02, 1.383577518672690e+02,
+      -3.066479806614716e+01, 2.506628277459239e+00)
+_B = (-5.447609879822406e+01, 1.615858368580409e+02, -1.556989798598866e+02, 6.680131188771972e+01,
+      -1.328068155288572e+01)
+_C = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e+00, -2.549732539343734e+00,
+      4.374664141464968e+00, 2.938163982698783e+00)
+_D = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e+00, 3.754408661907416e+00)
+
+
+def norm_isf(q) -> np.ndarray:
+    """x with P(N(0, 1) > x) = q, for 0 < q <= 0.5 (x >= 0); inf at q = 0."""
+    q = np.asarray(q, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.sqrt(-2.0 * np.log(q))
+        tail = -np.polyval(_C, t) / np.polyval(_D + (1.0,), t)
+        u = q - 0.5
+        r = u * u
+        mid = -np.polyval(_A, r) * u / np.polyval(_B + (1.0,), r)
+        x = np.where(q < 0.02425, tail, mid)
+        e = norm_sf(x) - q  # Halley on P(N > x) = q
+        w = e * np.sqrt(2.0 * np.pi) * np.exp(0.5 * x * x)
+        x = np.where(np.isfinite(x) & (q > 0), x + w / (1.0 - 0.5 * x * w), np.inf)
+    return x
+
+
+def chi_sf(r: int, x) -> np.ndarray:
+    """P(chi_r > x), x >= 0: the finite series of the regularised upper incomplete gamma
+    Q(r/2, x^2/2) for an integer r (Abramowitz and Stegun 26.4.4, 26.4.5), summed in logs."""
+    x = np.asarray(x, dtype=float)
+    h = 0.5 * x * x
+    finite = np.isfinite(h) & (h > 0)
+    hs = np.where(finite, h, 1.0)
+    if r % 2 == 0:
+        k = np.arange(r // 2, dtype=float)
+        first = np.zeros_like(hs)
+    else:
+        k = np.arange(1, (r + 1) // 2, dtype=float) - 0.5
+        first = _erfc(np.sqrt(hs))
+    lg = np.array([math.lgamma(v + 1.0) for v in k])
+    out = first + np.exp(np.log(hs)[:, None] * k[None, :] - hs[:, None] - lg[None, :]).sum(axis=1) if len(k) \
+        else first
+    return np.where(finite, np.minimum(out, 1.0), np.where(h > 0, 0.0, 1.0))
 
 
 def factor(cov) -> np.ndarray:
@@ -95,19 +149,18 @@ class Union:
 
     def p(self, t) -> tuple[float, float]:
         """(probability, its standard error) that some |a_j . z| exceeds t_j."""
-        sp = _special()
         t = np.broadcast_to(np.asarray(t, dtype=float), self.live.shape)[self.live]
         if not len(t):
             return 0.0, 0.0
         c = t / self.s
-        pj = 2.0 * sp.ndtr(-c)
+        pj = 2.0 * norm_sf(c)
         S = float(pj.sum())
         if S == 0.0:
             return 0.0, 0.0
         cum = np.cumsum(pj) / S
         j = np.minimum(np.searchsorted(cum, self.v, side="right"), len(pj) - 1)
         # the event's standardised form, drawn from |N(0, 1)| > c_j with one uniform
-        x = -sp.ndtri(self.u * pj[j] / 2.0) * self.sign
+        x = norm_isf(self.u * pj[j] / 2.0) * self.sign
         x = np.where(np.isfinite(x), x, c[j] * self.sign)
         shift = x - self.y0[self.rows, j] / self.s[j]  # move z0 along a_j / |a_j|
         y = self.g[j]
@@ -133,7 +186,7 @@ class Radial:
         self.n = n
 
     def _q(self, x) -> np.ndarray:
-        return _special().gammaincc(self.r / 2.0, 0.5 * x * x)  # P(chi_r > x)
+        return chi_sf(self.r, x)
 
     def p(self, limits) -> tuple[float, float]:
         """(probability, its standard error) that some statistic k exceeds limits[k]."""
