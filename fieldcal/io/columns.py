@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from fieldcal.errors import FormatError, InputError
-from fieldcal.io import spherical
+from fieldcal.io import bulk, spherical
 from fieldcal.io.observations import Table
 from fieldcal.io.profiles import ImportOptions, unit_factor, units_hint
 from fieldcal.io.text import TextFile, choose_decimal, is_comment, parse_column, split_cells
@@ -24,6 +24,8 @@ from fieldcal.io.text import TextFile, choose_decimal, is_comment, parse_column,
 CHUNK_CHARS = 1 << 20
 _FIRST = slice(0, 1)
 _COMMENT_STARTS = frozenset(("", " ", "\t", "/", "#", ";", "%"))
+_COMMENT_BYTES = np.zeros(256, dtype=bool)
+_COMMENT_BYTES[[10, 32, 9, 47, 35, 59, 37]] = True  # the same first characters, as bytes
 NUMBER_ROLES = ("x", "y", "z", "sx", "sy", "sz", "hz", "v", "el", "d", "round")
 TEXT_ROLES = ("name", "station", "time", "comment")
 UNPREFIX = ("=", "+", "-", "@", "\t", "\r")
@@ -56,8 +58,14 @@ def _start_offset(text: str, start: int) -> int:
 
 
 def chunks(tf: TextFile, layout: Layout):
-    """Yield ``(line_numbers, lines)`` of data lines (comments and blanks dropped)."""
+    """Yield ``(line_numbers, lines, block, buf)`` of data lines, comments and blanks dropped.
+
+    ``buf``: when the chunk can be cut at the byte level (ASCII, a one-character separator, no
+    quotes, no comment or blank line) its bytes with a final ``\n``, and ``lines`` is None
+    (split ``block`` if needed); else None, and ``lines`` are the data lines."""
     text = tf.text
+    sep = layout.sep
+    as_bytes = layout.split is None and sep is not None and len(sep) == 1
     pos, number = _start_offset(text, layout.start), layout.start
     while pos < len(text):
         end = text.find("\n", min(pos + CHUNK_CHARS, len(text)))
@@ -65,6 +73,15 @@ def chunks(tf: TextFile, layout: Layout):
         block = text[pos:end]
         if block.endswith("\n"):  # the file's last line end: no further line
             block = block[:-1]
+        if as_bytes and block and '"' not in block and block.isascii():
+            buf = np.frombuffer((block + "\n").encode("ascii"), dtype=np.uint8)
+            ends = np.flatnonzero(buf == 10)
+            firsts = buf[np.concatenate(([0], ends[:-1] + 1))]
+            if not _COMMENT_BYTES[firsts].any():
+                yield np.arange(number, number + len(ends), dtype=np.int64), None, block, buf
+                number += len(ends)
+                pos = end + 1
+                continue
         lines = block.split("\n")
         count = len(lines)
         numbers = np.arange(number, number + count, dtype=np.int64)
@@ -75,9 +92,19 @@ def chunks(tf: TextFile, layout: Layout):
             numbers = numbers[keep]
             lines = [lines[i] for i in keep]
         if lines:
-            yield numbers, lines, block
+            yield numbers, lines, block, None
         number += count
         pos = end + 1
+
+
+def _bounds(block: str, buf, layout: Layout, index):
+    """``(starts, ends)`` of the cells of a chunk given as bytes, when every line holds as
+    many cells as the first, else None."""
+    sep = layout.sep
+    width = block.count(sep, 0, max(block.find("\n"), 0) or len(block)) + 1
+    if width <= max(index.values()):
+        return None
+    return bulk.cell_bounds(buf, ord(sep), int((buf == 10).sum()), width)
 
 
 def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: str, numbers, block=None):
@@ -128,8 +155,17 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     texts: dict[str, list[str]] = {r: [] for r in TEXT_ROLES if r in index}
     nums: dict[str, list[np.ndarray]] = {r: [] for r in NUMBER_ROLES if r in index}
     line_parts = []
-    for numbers, lines, block in chunks(tf, layout):
-        get = _cells(lines, layout, width, needed, index, tf.path, numbers, block)
+    for numbers, lines, block, buf in chunks(tf, layout):
+        bounds = None if buf is None else _bounds(block, buf, layout, index)
+        if bounds is None:
+            if lines is None:
+                lines = block.split("\n")
+            get = _cells(lines, layout, width, needed, index, tf.path, numbers, block)
+        else:
+            starts, ends = bounds
+
+            def get(role, buf=buf, starts=starts, ends=ends):
+                return bulk.text_column(buf, starts[:, index[role]], ends[:, index[role]])
         plain = block.isascii() and "_" not in block  # (numbers: one test per chunk, not per column)
         if decimal == "auto":
             sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
@@ -140,8 +176,14 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
             col = index[role] + 1
             def where(i, nb=numbers, col=col):
                 return f"{tf.path}:{nb[i]}:{col}"
-            out.append(parse_column(get(role), role, where, decimal="point" if role == "round" else decimal,
-                                    optional=role in SIGMA_ROLES, plain=plain))
+            dec = "point" if role == "round" else decimal
+            values = None
+            if bounds is not None:  # the bytes, checked and converted in bulk where plainly right
+                values = bulk.column(buf, starts[:, col - 1], ends[:, col - 1], dec)
+            if values is None:  # the per-cell rules, which name a bad cell
+                values = parse_column(get(role), role, where, decimal=dec, optional=role in SIGMA_ROLES,
+                                      plain=plain)
+            out.append(values)
         line_parts.append(numbers)
     if not line_parts:
         raise FormatError("no points in the file: no data rows", context=tf.path,

@@ -19,7 +19,7 @@ from fieldcal.io.columns import Layout, read_table
 from fieldcal.io.delimited import stem
 from fieldcal.io.profiles import ImportOptions, angle_factor, unit_factor
 from fieldcal.io.spherical import ANGLES_HINT, cylindrical_to_xyz
-from fieldcal.io.text import TextFile, data_lines, is_comment
+from fieldcal.io.text import TextFile, data_lines, is_comment, iter_lines
 
 _AXES = re.compile(r"AXES\s*=\s*(\w+)\s*:\s*(.*?)\s*\(([^)]*)\)\s*$", re.I)
 _FRAME = re.compile(r"Coordinate Frame\s+'([^']*)'", re.I)
@@ -31,7 +31,7 @@ _NAME_ROLES = ("Collection", "Group", "Point")
 def header(tf: TextFile) -> dict:
     """The ``//`` header: version, frame, axes system, axis names, units, column names, line."""
     info: dict = {"frame": "", "system": "", "axes": [], "units": [], "columns": None, "end": 1}
-    for n, line in enumerate(tf.text.split("\n"), 1):
+    for n, line in enumerate(iter_lines(tf.text), 1):
         s = line.strip()
         if not s:
             continue

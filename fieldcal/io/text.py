@@ -65,20 +65,32 @@ def read_bytes(path: str) -> bytes:
 
 
 def decode(path: str, raw: bytes) -> TextFile:
-    """Decode UTF-8 (with or without BOM), falling back to Latin-1; normalise CR/CRLF."""
+    """Decode UTF-8 (with or without BOM), falling back to Latin-1; normalise CR/CRLF.
+
+    Line ends are normalised on the bytes (a CR byte is a CR in both encodings) and ASCII is
+    decoded as such: the same text as decoding first, at a fraction of the cost."""
     sha = hashlib.sha256(raw).hexdigest()
-    try:
-        text, enc = raw.decode("utf-8-sig"), "utf-8"
-    except UnicodeDecodeError:
-        text, enc = raw.decode("latin-1"), "latin-1"
-    if "\r" in text:
-        text = text.replace("\r\n", "\n")
-        if "\r" in text:
-            text = text.replace("\r", "\n")
-    if "\x00" in text:
+    if b"\x00" in raw:
         raise FormatError("binary data (NUL bytes) in a text export", context=str(path),
                           hint="is this the right file? use --format xlsx for workbooks")
+    body = _unix_line_ends(raw) if b"\r" in raw else raw
+    if body.isascii():
+        text, enc = body.decode("ascii"), "utf-8"
+    else:
+        try:
+            text, enc = body.decode("utf-8-sig"), "utf-8"
+        except UnicodeDecodeError:
+            text, enc = body.decode("latin-1"), "latin-1"
     return TextFile(str(path), raw, sha, text, enc)
+
+
+def _unix_line_ends(raw: bytes) -> bytes:
+    """``raw`` with CRLF and lone CR as LF."""
+    b = np.frombuffer(raw, dtype=np.uint8)
+    cr = np.flatnonzero(b == 13)
+    if cr[-1] + 1 < len(b) and (b[cr + 1] == 10).all():  # CRLF only (the usual case): drop the CRs
+        return raw.translate(None, b"\r")
+    return raw.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
 
 
 def load(path: str) -> TextFile:
@@ -92,9 +104,22 @@ def is_comment(line: str) -> bool:
 
 def data_lines(tf: TextFile, start: int = 1):
     """Yield ``(line_number, line)`` for non-blank, non-comment lines from line ``start``."""
-    for n, line in enumerate(tf.text.split("\n"), 1):
+    for n, line in enumerate(iter_lines(tf.text), 1):
         if n >= start and not is_comment(line):
             yield n, line
+
+
+def iter_lines(text: str):
+    """The lines of ``text`` one at a time (a reader that needs the first lines of a big file
+    does not split all of it)."""
+    pos = 0
+    while True:
+        end = text.find("\n", pos)
+        if end < 0:
+            yield text[pos:]
+            return
+        yield text[pos:end]
+        pos = end + 1
 
 
 def split_cells(line: str, sep: str | None) -> list[str]:

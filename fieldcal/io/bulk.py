@@ -1,0 +1,147 @@
+"""Bulk reading of delimited text at the byte level: cell bounds of a uniform chunk and number
+columns written with a fixed number of decimals (docs/startup-and-import.md).
+
+Tracker exports write each coordinate column with the same number of decimals (``%.4f``,
+``%,.4f`` in FARO CAM2, a decimal comma in Metrolog). Such a column is checked and converted
+here as a 2-D array of its bytes, right-aligned: the mark at the same place in every row, digits
+after it, ``[ \\t]*[+-]?digits`` before it (thousands groups where allowed). The value is the
+integer of all its digits divided by ``10**decimals``: both exact doubles, so the one correctly
+rounded division gives exactly ``float(text)``. Anything else (an exponent, decimals that vary,
+more than 15 digits, a blank, a character out of place) returns None and the caller uses the
+per-cell rules of fieldcal/io/text.py, which name the bad cell: this module never decides that a
+cell is wrong, only that it is plainly right.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_WIDTH = 32
+MAX_DIGITS = 15  # an integer of 15 digits and its partial sums are exact doubles (< 2**53)
+_PAD = 32
+_CLASS = np.full(256, 5, dtype=np.uint8)  # 0 digit, 1 pad, 2 sign, 3 '.', 4 ',', 5 other
+_CLASS[48:58] = 0
+_CLASS[[32, 9]] = 1
+_CLASS[[43, 45]] = 2
+_CLASS[46] = 3
+_CLASS[44] = 4
+_POW10 = 10.0 ** np.arange(64)  # exact up to 10**22; larger ones only weigh empty places
+
+
+def cell_bounds(buf: np.ndarray, sep: int, rows: int, width: int):
+    """``(starts, ends)``, each (rows, width), of the cells of ``buf`` (the chunk's bytes with a
+    final ``\\n``) when every line holds exactly ``width`` cells, else None."""
+    ends = np.flatnonzero((buf == sep) | (buf == 10))
+    if len(ends) != rows * width:
+        return None
+    ends = ends.reshape(rows, width)
+    if not (buf[ends[:, -1]] == 10).all():
+        return None
+    starts = np.empty_like(ends)
+    starts.flat[0] = 0
+    starts.flat[1:] = ends.flat[:-1] + 1
+    return starts, ends
+
+
+def text_column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[str]:
+    """The cells ``buf[starts[i]:ends[i]]`` (ASCII) as strings, gathered into one buffer and
+    split once (cheaper than a slice per cell)."""
+    if len(starts) == 0:
+        return []
+    lengths = ends - starts + 1  # each cell with the byte after it, which becomes "\n"
+    offsets = np.cumsum(lengths) - lengths
+    out = buf[np.arange(int(lengths.sum())) + np.repeat(starts - offsets, lengths)]
+    out[offsets + lengths - 1] = 10
+    return out[:-1].tobytes().decode("ascii").split("\n")
+
+
+def _right_aligned(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, width: int) -> np.ndarray:
+    """(width, n) bytes: column i is cell i right-aligned, padded with spaces on the left."""
+    idx = np.arange(-width, 0)[:, None] + ends
+    out = buf[idx]
+    out[idx < starts] = _PAD
+    return out
+
+
+# allowed neighbours in the integer part (pad* sign? digit+, thousands commas between digits),
+# as (class of the character, class of the next one); the mark or the end follows the last
+_PAIRS = np.zeros((8, 8), dtype=bool)
+for _a, _b in ((1, 1), (1, 2), (1, 0), (2, 0), (0, 0), (0, 4), (4, 0)):
+    _PAIRS[_a, _b] = True
+_PAIRS = _PAIRS.ravel()
+_START = np.zeros(8, dtype=bool)
+_START[[0, 1, 2]] = True
+
+
+def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) -> np.ndarray | None:
+    """The numbers of one column (cells ``buf[starts[i]:ends[i]]``) as float, or None when a
+    cell is not in the fixed-decimals form (then the per-cell rules decide)."""
+    n = len(starts)
+    if n == 0:
+        return None
+    width = int((ends - starts).max())
+    if width == 0 or width > MAX_WIDTH:
+        return None
+    cells = _right_aligned(buf, starts, ends, width)
+    cls = _CLASS[cells]
+    if (cls[-1] == 1).any():  # trailing spaces (padded cells): cut them and look again
+        nonpad = cls != 1
+        if not nonpad.any(axis=0).all():
+            return None  # a blank cell
+        ends = ends - np.argmax(nonpad[::-1], axis=0)
+        width = int((ends - starts).max())
+        cells = _right_aligned(buf, starts, ends, width)
+        cls = _CLASS[cells]
+    mark = 4 if decimal == "comma" else 3
+    where = np.flatnonzero(cls[:, 0] == mark)
+    if len(where) > 1:
+        return None
+    q = width - 1 - int(where[0]) if len(where) else -1  # decimals; -1: no mark (integers)
+    left = width - 1 - q if q >= 0 else width  # the integer part: rows [0, left)
+    if q > 0 and not (cls[left + 1:] == 0).all():
+        return None
+    if q >= 0 and not (cls[left] == mark).all():
+        return None
+    head = cls[:left]
+    if left and not _START[head[0]].all():
+        return None
+    if left > 1 and not _PAIRS[(head[:-1] * 8 + head[1:]).ravel()].all():
+        return None
+    if left and not ((head[-1] == 0) | (q > 0)).all():
+        return None  # the last place before the mark (or the end) must be a digit, unless decimals follow
+    k = np.arange(left - 1, -1, -1)  # the place of each row counted from the mark, 0 next to it
+    comma = head == 4
+    if comma.any():
+        if decimal != "thousands":
+            return None
+        slot = k % 4 == 3
+        # commas at every fourth place and only there; a digit at such a place would be a
+        # number of four or more digits without separators, weighted otherwise: per cell
+        if comma[~slot].any() or (head[slot] == 0).any():
+            return None
+        places = k - k // 4
+    else:
+        places = k
+    isdigit = cls == 0
+    used = isdigit.any(axis=1)
+    if q <= 0 and not isdigit[:left].any(axis=0).all():
+        return None  # "-", "+." and the like: no digit
+    nq = max(q, 0)
+    top = int(places[used[:left]].max(initial=-1)) + 1 + nq
+    if top > MAX_DIGITS:
+        return None
+    weights = np.zeros(width)
+    weights[:left] = _POW10[places + nq]
+    if q > 0:
+        weights[left + 1:] = _POW10[q - 1::-1]
+    weights[~used] = 0.0
+    digits = cells.astype(np.float64)
+    digits -= 48.0
+    digits *= isdigit
+    values = weights @ digits
+    if q > 0:
+        values /= _POW10[q]
+    negative = (cells == 45).any(axis=0)
+    if negative.any():
+        np.negative(values, out=values, where=negative)
+    return values
