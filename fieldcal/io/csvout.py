@@ -48,21 +48,124 @@ def _text_column(cells) -> list[str]:
 
 def points_csv(names, xyz_mm, rounds=None, stations=None) -> str:
     """CSV text ``name,x,y,z`` (plus ``station,round`` when given), mm, full precision
-    (``repr`` of each double: the shortest text that reads back to the same value).
+    (``repr`` of each double: the shortest text that reads back to the same value)."""
+    return points_csv_bytes(names, xyz_mm, rounds, stations).decode("utf-8")
 
-    Built a column at a time from Python floats (not a row list of numpy scalars): the writer
-    of a 200,000-row import costs about as much as the csv module's own loop."""
 
-    cols = [_text_column(names)]
-    cols += [list(map(repr, c)) for c in np.asarray(xyz_mm, dtype=float).reshape(-1, 3).T.tolist()]
-    head = "name,x,y,z"
+def points_csv_bytes(names, xyz_mm, rounds=None, stations=None) -> bytes:
+    """:func:`points_csv` as UTF-8 bytes.
+
+    Built as one byte matrix, a row per point, when every coordinate column is made of short
+    decimals (below); else a column at a time from Python floats (not a row list of numpy
+    scalars), which costs about as much as the csv module's own loop."""
+    xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
+    head = "name,x,y,z" + (",station,round" if rounds is not None else "")
+    texts = [_text_column(names)]
     if rounds is not None:
-        cols += [_text_column(stations), list(map(str, np.asarray(rounds, dtype=np.int64).tolist()))]
-        head += ",station,round"
-    if not cols[0]:
-        return head + "\n"
-    return head + "\n" + "\n".join(map(",".join, zip(*cols))) + "\n"
+        texts += [_text_column(stations), list(map(str, np.asarray(rounds, dtype=np.int64).tolist()))]
+    if not texts[0]:
+        return (head + "\n").encode("utf-8")
+    fields = [_text_field(texts[0])] + [_number_field(c) for c in xyz.T] + [_text_field(t) for t in texts[1:]]
+    if all(f is not None for f in fields):
+        return (head + "\n").encode("utf-8") + _rows(fields)
+    cols = texts[:1] + [list(map(repr, c)) for c in xyz.T.tolist()] + texts[1:]
+    return (head + "\n" + "\n".join(map(",".join, zip(*cols))) + "\n").encode("utf-8")
+
+
+_P10 = 10 ** np.arange(19, dtype=np.int64)
+_F10 = 10.0 ** np.arange(19)
+MAX_FIELD_BYTES = 256
+
+
+def _number_field(col: np.ndarray):
+    """``(chars, valid)``, each (n, width), of ``repr(float(v))`` of every value, or None when
+    some value is not a short decimal in repr's fixed notation.
+
+    A double x that equals m / 10**k for an integer m < 10**15 (the smallest such k): then m/10**k
+    is a decimal of at most 15 significant digits that reads back as x, and so, as no two such
+    decimals read as the same double (DBL_DIG = 15), it is the shortest one, the digits repr
+    writes. repr writes them in fixed notation for 1e-4 <= |x| < 1e16: integer part, '.',
+    the k decimals (or '0'). The column is scaled by one power of ten that makes every value a
+    whole number below 10**15; each value's own k is then where its trailing zeros begin.
+    ``tests/test_io_fast_paths.py`` compares with repr."""
+    n = len(col)
+    a = np.abs(col)
+    if not (((a >= 1e-4) & (a < 1e15)) | (a == 0)).all():  # (NaN and inf fail too)
+        return None
+    places = _places(a[:1000], 0)
+    places = None if places is None else _places(a, places)
+    if places is None:
+        return None
+    # the rounding is exact to +-0.25 where the decimal exists (below 10**15), and the division
+    # back is correctly rounded: equality means m / 10**places reads as the value
+    digits_left = np.rint(a * _F10[places]).astype(np.int64)
+    width_int = len(str(int(digits_left.max() // _P10[places])))
+    width = 1 + width_int + 1 + max(places, 1)
+    chars = np.empty((n, width), dtype=np.uint8)
+    valid = np.empty((n, width), dtype=bool)
+    chars[:, 0] = 45
+    valid[:, 0] = np.signbit(col)
+    dot = 1 + width_int
+    chars[:, dot] = 46
+    valid[:, dot] = True
+    if places == 0:
+        chars[:, dot + 1] = 48
+        valid[:, dot + 1] = True
+    seen = np.zeros(n, dtype=bool)
+    for j in range(places):  # the decimals, last first: valid from the last non-zero one on
+        rest = digits_left // 10
+        d = digits_left - rest * 10
+        digits_left = rest
+        chars[:, dot + places - j] = d + 48
+        seen |= d != 0
+        valid[:, dot + places - j] = seen if j < places - 1 else True
+    for j in range(width_int):  # the integer part, units first: valid up to its first digit
+        rest = digits_left // 10
+        chars[:, dot - 1 - j] = digits_left - rest * 10 + 48
+        valid[:, dot - 1 - j] = (digits_left > 0) if j else True
+        digits_left = rest
+    return chars, valid
+
+
+def _places(a: np.ndarray, start: int) -> int | None:
+    """The least number of decimals (from ``start``) that writes every value of ``a`` exactly
+    as a whole number below 10**15 over a power of ten, or None."""
+    for places in range(start, len(_F10)):
+        y = np.rint(a * _F10[places])
+        if ((y < 1e15) & (y / _F10[places] == a)).all():
+            return places
+    return None
+
+
+def _text_field(cells: list[str]):
+    """``(chars, valid)`` of the UTF-8 bytes of each cell (left-aligned), or None for a cell
+    with a line end (quoted) or longer than MAX_FIELD_BYTES."""
+    joined = "\n".join(cells)
+    if joined.count("\n") != len(cells) - 1:
+        return None
+    buf = np.frombuffer(joined.encode("utf-8") + b"\n", dtype=np.uint8)
+    ends = np.flatnonzero(buf == 10)
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    lengths = ends - starts
+    width = max(int(lengths.max()), 1)
+    if width > MAX_FIELD_BYTES:
+        return None
+    padded = np.concatenate([buf, np.zeros(width, dtype=np.uint8)])
+    cols = np.arange(width)
+    return padded[starts[:, None] + cols], cols < lengths[:, None]
+
+
+def _rows(fields) -> bytes:
+    """The CSV lines of ``fields`` (separated by ',', each line ended by '\n')."""
+    n = len(fields[0][0])
+    comma, newline = np.full((n, 1), 44, dtype=np.uint8), np.full((n, 1), 10, dtype=np.uint8)
+    yes = np.ones((n, 1), dtype=bool)
+    chars, valid = [], []
+    for i, (c, v) in enumerate(fields):
+        chars += [c, comma if i < len(fields) - 1 else newline]
+        valid += [v, yes]
+    return np.concatenate(chars, axis=1)[np.concatenate(valid, axis=1)].tobytes()
 
 
 def write_points_csv(path: str, names, xyz_mm, rounds=None, stations=None) -> None:
-    atomic_write(path, points_csv(names, xyz_mm, rounds, stations).encode("utf-8"))
+    atomic_write(path, points_csv_bytes(names, xyz_mm, rounds, stations))
