@@ -37,9 +37,10 @@ def cell_bounds(buf: np.ndarray, sep: int, rows: int, width: int):
     ends = ends.reshape(rows, width)
     if not (buf[ends[:, -1]] == 10).all():
         return None
-    starts = np.empty_like(ends)
-    starts.flat[0] = 0
-    starts.flat[1:] = ends.flat[:-1] + 1
+    starts = np.empty(rows * width, dtype=ends.dtype)
+    starts[0] = 0
+    np.add(ends.ravel()[:-1], 1, out=starts[1:])
+    starts = starts.reshape(rows, width)
     return starts, ends
 
 
@@ -56,19 +57,24 @@ def text_column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[s
 
 
 def _right_aligned(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, width: int) -> np.ndarray:
-    """(width, n) bytes: column i is cell i right-aligned, padded with spaces on the left."""
-    idx = np.arange(-width, 0)[:, None] + ends
-    out = buf[idx]
-    out[idx < starts] = _PAD
+    """(width, n) bytes: column i is cell i right-aligned, padded with spaces on the left
+    (rows of a sliding window over the bytes: one copy of ``width`` bytes per cell)."""
+    padded = np.concatenate((np.full(width, _PAD, dtype=np.uint8), buf))
+    out = np.lib.stride_tricks.sliding_window_view(padded, width)[ends].T.copy()
+    out[np.arange(width, 0, -1)[:, None] > ends - starts] = _PAD
     return out
+
+
+def _classes(cells: np.ndarray) -> np.ndarray:
+    """The class (``_CLASS``) of every byte."""
+    return np.take(_CLASS, cells)
 
 
 # allowed neighbours in the integer part (pad* sign? digit+, thousands commas between digits),
 # as (class of the character, class of the next one); the mark or the end follows the last
-_PAIRS = np.zeros((8, 8), dtype=bool)
+_PAIRS = np.zeros(64, dtype=bool)
 for _a, _b in ((1, 1), (1, 2), (1, 0), (2, 0), (0, 0), (0, 4), (4, 0)):
-    _PAIRS[_a, _b] = True
-_PAIRS = _PAIRS.ravel()
+    _PAIRS[_a * 8 + _b] = True
 _START = np.zeros(8, dtype=bool)
 _START[[0, 1, 2]] = True
 
@@ -83,7 +89,7 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
     if width == 0 or width > MAX_WIDTH:
         return None
     cells = _right_aligned(buf, starts, ends, width)
-    cls = _CLASS[cells]
+    cls = _classes(cells)
     if (cls[-1] == 1).any():  # trailing spaces (padded cells): cut them and look again
         nonpad = cls != 1
         if not nonpad.any(axis=0).all():
@@ -91,7 +97,7 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
         ends = ends - np.argmax(nonpad[::-1], axis=0)
         width = int((ends - starts).max())
         cells = _right_aligned(buf, starts, ends, width)
-        cls = _CLASS[cells]
+        cls = _classes(cells)
     mark = 4 if decimal == "comma" else 3
     where = np.flatnonzero(cls[:, 0] == mark)
     if len(where) > 1:
@@ -103,11 +109,14 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
     if q >= 0 and not (cls[left] == mark).all():
         return None
     head = cls[:left]
-    if left and not _START[head[0]].all():
+    if left and not (head[0] <= 2).all():
         return None
-    if left > 1 and not _PAIRS[(head[:-1] * 8 + head[1:]).ravel()].all():
-        return None
-    if left and not ((head[-1] == 0) | (q > 0)).all():
+    if left > 1:
+        pairs = head[:-1] * 8
+        pairs += head[1:]
+        if not _PAIRS[pairs].all():
+            return None
+    if left and q <= 0 and not (head[-1] == 0).all():
         return None  # the last place before the mark (or the end) must be a digit, unless decimals follow
     k = np.arange(left - 1, -1, -1)  # the place of each row counted from the mark, 0 next to it
     comma = head == 4
@@ -127,18 +136,17 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
     if q <= 0 and not isdigit[:left].any(axis=0).all():
         return None  # "-", "+." and the like: no digit
     nq = max(q, 0)
-    top = int(places[used[:left]].max(initial=-1)) + 1 + nq
-    if top > MAX_DIGITS:
+    if int(places[used[:left]].max(initial=-1)) + 1 + nq > MAX_DIGITS:
         return None
     weights = np.zeros(width)
     weights[:left] = _POW10[places + nq]
     if q > 0:
         weights[left + 1:] = _POW10[q - 1::-1]
-    weights[~used] = 0.0
-    digits = cells.astype(np.float64)
-    digits -= 48.0
+    digits = cells - 48
     digits *= isdigit
-    values = weights @ digits
+    values = np.zeros(n)
+    for j in np.flatnonzero(used):  # exact: whole numbers below 2**53 all along
+        values += digits[j] * weights[j]
     if q > 0:
         values /= _POW10[q]
     negative = (cells == 45).any(axis=0)
