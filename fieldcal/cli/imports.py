@@ -95,7 +95,7 @@ def to_json(result) -> dict:
     return {"format": result.format, "units": "mm", "source_units": result.units, "reason": result.reason,
             "frame": result.frame, "warnings": list(result.warnings),
             "files": [{"file": f.path, "sha256": f.sha256, "bytes": len(f.raw)} for f in result.files],
-            "points": len(set(result.names)), "rounds": len(result.round_numbers()),
+            "points": result.point_count, "rounds": len(result.round_numbers()),
             "stations": result.station_names(), "observations": obs}
 
 
@@ -124,7 +124,7 @@ def render(result) -> None:
 
 
 def _summary(result, stderr: bool = False) -> None:
-    lines = [f"points {len(set(result.names))}  rounds {len(result.round_numbers())}  "
+    lines = [f"points {result.point_count}  rounds {len(result.round_numbers())}  "
              f"stations {len(result.station_names())}  units {result.units} (shown in mm)  "
              f"format {result.format}: {result.reason}"]
     if result.frame:

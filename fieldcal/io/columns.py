@@ -185,6 +185,9 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
                                       plain=plain)
             out.append(values)
         line_parts.append(numbers)
+    if "station" in texts:  # one object per station name: later sets and groupings hash each once
+        same = {s: s for s in dict.fromkeys(texts["station"])}
+        texts["station"] = list(map(same.__getitem__, texts["station"]))
     if not line_parts:
         raise FormatError("no points in the file: no data rows", context=tf.path,
                           hint="is the file empty or all comments?")

@@ -147,7 +147,16 @@ class ImportResult:
         return sorted(set(self.rounds.tolist()))  # (np.unique would import numpy.ma: start-up)
 
     def station_names(self) -> list[str]:
-        return list(dict.fromkeys(self.stations))
+        return list(self._station_names)
+
+    @cached_property
+    def _station_names(self) -> tuple[str, ...]:  # (the result is frozen: once per result)
+        return tuple(dict.fromkeys(self.stations))
+
+    @cached_property
+    def point_count(self) -> int:
+        """How many distinct point names the import holds."""
+        return len(set(self.names))
 
     def _groups(self) -> dict[tuple[str, int], list[int]]:
         out: dict[tuple[str, int], list[int]] = {}
@@ -230,6 +239,7 @@ def assign_rounds(names, stations, explicit, offsets: dict[str, int], where) -> 
     """
     n = len(names)
     out = np.empty(n, dtype=np.int64)
+    distinct = set(stations)
     if explicit is not None:
         seen: set = set()
         for i in range(n):
@@ -239,7 +249,7 @@ def assign_rounds(names, stations, explicit, offsets: dict[str, int], where) -> 
                                  hint="each point may appear once per round and station")
             seen.add(key)
             out[i] = explicit[i] + offsets.get(stations[i], 0)
-    elif len(set(stations)) == 1 and len(set(names)) == n:  # the common case: one round
+    elif len(distinct) == 1 and len(set(names)) == n:  # the common case: one round
         out[:] = 1 + offsets.get(stations[0], 0) if n else 0
     else:
         count: dict = {}
@@ -248,7 +258,6 @@ def assign_rounds(names, stations, explicit, offsets: dict[str, int], where) -> 
             c = count.get(key, 0) + 1
             count[key] = c
             out[i] = c + offsets.get(stations[i], 0)
-    distinct = set(stations)
     for st in distinct:
         mask = slice(None) if len(distinct) == 1 else np.fromiter((s == st for s in stations), bool, count=n)
         offsets[st] = max(offsets.get(st, 0), int(out[mask].max()))
