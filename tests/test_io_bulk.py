@@ -36,7 +36,8 @@ def cut(cells: list[str]):
 
 
 @settings(max_examples=1500, deadline=None)
-@given(cells=st.one_of(st.lists(CELL, min_size=1, max_size=8), SAME), decimal=st.sampled_from(["point", "comma", "thousands"]))
+@given(cells=st.one_of(st.lists(CELL, min_size=1, max_size=8), SAME),
+       decimal=st.sampled_from(["point", "comma", "thousands"]))
 def test_a_column_the_bytes_accept_reads_as_the_cell_rules_read_it(cells, decimal):
     if decimal == "comma":
         cells = [c.replace(",", "").replace(".", ",") for c in cells]
