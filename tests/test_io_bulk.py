@@ -76,8 +76,10 @@ def test_short_decimals_are_written_as_repr_writes_them(values):
     col = np.array(values)
     field = _number_field(col)
     if field is not None:
-        chars, valid = field
-        got = [bytes(c[v]).decode() for c, v in zip(chars, valid)]
+        width, fill = field
+        chars, valid = np.zeros((width, len(col)), dtype=np.uint8), np.zeros((width, len(col)), dtype=bool)
+        fill(chars, valid)
+        got = [bytes(c[v]).decode() for c, v in zip(chars.T, valid.T)]
         assert got == [repr(v) for v in values]
     names = [f"P{i}" for i in range(len(values))]
     xyz = np.column_stack([col, col[::-1], -col])

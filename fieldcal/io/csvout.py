@@ -67,7 +67,7 @@ def points_csv_bytes(names, xyz_mm, rounds=None, stations=None) -> bytes:
         return (head + "\n").encode("utf-8")
     fields = [_text_field(texts[0])] + [_number_field(c) for c in xyz.T] + [_text_field(t) for t in texts[1:]]
     if all(f is not None for f in fields):
-        return (head + "\n").encode("utf-8") + _rows(fields)
+        return (head + "\n").encode("utf-8") + _rows([(*f, texts[0]) for f in fields])
     cols = texts[:1] + [list(map(repr, c)) for c in xyz.T.tolist()] + texts[1:]
     return (head + "\n" + "\n".join(map(",".join, zip(*cols))) + "\n").encode("utf-8")
 
@@ -78,8 +78,9 @@ MAX_FIELD_BYTES = 256
 
 
 def _number_field(col: np.ndarray):
-    """``(chars, valid)``, each (n, width), of ``repr(float(v))`` of every value, or None when
-    some value is not a short decimal in repr's fixed notation.
+    """``(width, fill)`` for ``repr(float(v))`` of every value, or None when some value is not
+    a short decimal in repr's fixed notation; ``fill(chars, valid)`` writes the text into two
+    (width, n) arrays, the bytes and which of them are part of it.
 
     A double x that equals m / 10**k for an integer m < 10**15 (the smallest such k): then m/10**k
     is a decimal of at most 15 significant digits that reads back as x, and so, as no two such
@@ -87,8 +88,7 @@ def _number_field(col: np.ndarray):
     writes. repr writes them in fixed notation for 1e-4 <= |x| < 1e16: integer part, '.',
     the k decimals (or '0'). The column is scaled by one power of ten that makes every value a
     whole number below 10**15; each value's own k is then where its trailing zeros begin.
-    ``tests/test_io_fast_paths.py`` compares with repr."""
-    n = len(col)
+    ``tests/test_io_bulk.py`` compares with repr."""
     a = np.abs(col)
     if not (((a >= 1e-4) & (a < 1e15)) | (a == 0)).all():  # (NaN and inf fail too)
         return None
@@ -98,33 +98,38 @@ def _number_field(col: np.ndarray):
         return None
     # the rounding is exact to +-0.25 where the decimal exists (below 10**15), and the division
     # back is correctly rounded: equality means m / 10**places reads as the value
+    # the rounding is exact to +-0.25 where the decimal exists (below 10**15), and the division
+    # back is correctly rounded: equality means m / 10**places reads as the value
     digits_left = np.rint(a * _F10[places]).astype(np.int64)
     width_int = len(str(int(digits_left.max() // _P10[places])))
-    width = 1 + width_int + 1 + max(places, 1)
-    chars = np.empty((n, width), dtype=np.uint8)
-    valid = np.empty((n, width), dtype=bool)
-    chars[:, 0] = 45
-    valid[:, 0] = np.signbit(col)
+    return 1 + width_int + 1 + max(places, 1), lambda chars, valid: _fill_number(
+        chars, valid, col, digits_left, places, width_int)
+
+
+def _fill_number(chars, valid, col, digits_left, places: int, width_int: int) -> None:
+    """Write the text of :func:`_number_field` into ``chars`` and ``valid`` (width, n)."""
+    n = len(col)
+    chars[0] = 45
+    valid[0] = np.signbit(col)
     dot = 1 + width_int
-    chars[:, dot] = 46
-    valid[:, dot] = True
+    chars[dot] = 46
+    valid[dot] = True
     if places == 0:
-        chars[:, dot + 1] = 48
-        valid[:, dot + 1] = True
+        chars[dot + 1] = 48
+        valid[dot + 1] = True
     seen = np.zeros(n, dtype=bool)
     for j in range(places):  # the decimals, last first: valid from the last non-zero one on
         rest = digits_left // 10
         d = digits_left - rest * 10
         digits_left = rest
-        chars[:, dot + places - j] = d + 48
+        chars[dot + places - j] = d + 48
         seen |= d != 0
-        valid[:, dot + places - j] = seen if j < places - 1 else True
+        valid[dot + places - j] = seen if j < places - 1 else True
     for j in range(width_int):  # the integer part, units first: valid up to its first digit
         rest = digits_left // 10
-        chars[:, dot - 1 - j] = digits_left - rest * 10 + 48
-        valid[:, dot - 1 - j] = (digits_left > 0) if j else True
+        chars[dot - 1 - j] = digits_left - rest * 10 + 48
+        valid[dot - 1 - j] = (digits_left > 0) if j else True
         digits_left = rest
-    return chars, valid
 
 
 def _places(a: np.ndarray, start: int) -> int | None:
@@ -138,8 +143,8 @@ def _places(a: np.ndarray, start: int) -> int | None:
 
 
 def _text_field(cells: list[str]):
-    """``(chars, valid)`` of the UTF-8 bytes of each cell (left-aligned), or None for a cell
-    with a line end (quoted) or longer than MAX_FIELD_BYTES."""
+    """``(width, fill)`` (as :func:`_number_field`) for the UTF-8 bytes of each cell, or None
+    for a cell with a line end (quoted) or longer than MAX_FIELD_BYTES."""
     joined = "\n".join(cells)
     if joined.count("\n") != len(cells) - 1:
         return None
@@ -152,19 +157,30 @@ def _text_field(cells: list[str]):
         return None
     padded = np.concatenate([buf, np.zeros(width, dtype=np.uint8)])
     cols = np.arange(width)
-    return padded[starts[:, None] + cols], cols < lengths[:, None]
+
+    def fill(chars, valid):
+        np.take(padded, cols[:, None] + starts, out=chars)
+        np.less(cols[:, None], lengths, out=valid)
+    return width, fill
 
 
 def _rows(fields) -> bytes:
-    """The CSV lines of ``fields`` (separated by ',', each line ended by '\n')."""
-    n = len(fields[0][0])
-    comma, newline = np.full((n, 1), 44, dtype=np.uint8), np.full((n, 1), 10, dtype=np.uint8)
-    yes = np.ones((n, 1), dtype=bool)
-    chars, valid = [], []
-    for i, (c, v) in enumerate(fields):
-        chars += [c, comma if i < len(fields) - 1 else newline]
-        valid += [v, yes]
-    return np.concatenate(chars, axis=1)[np.concatenate(valid, axis=1)].tobytes()
+    """The CSV lines of ``fields`` (separated by ',', each line ended by '\n'): one byte
+    matrix, a column per line (each field fills whole rows), and one pass over its transpose
+    that keeps the bytes that are part of the text."""
+    n = len(fields[0][2])
+    total = sum(width + 1 for width, _, _ in fields)
+    chars = np.empty((total, n), dtype=np.uint8)
+    valid = np.empty((total, n), dtype=bool)
+    at = 0
+    for width, fill, _ in fields:
+        fill(chars[at:at + width], valid[at:at + width])
+        at += width
+        chars[at] = 44
+        valid[at] = True
+        at += 1
+    chars[-1] = 10
+    return chars.T[valid.T].tobytes()
 
 
 def write_points_csv(path: str, names, xyz_mm, rounds=None, stations=None) -> None:
