@@ -8,7 +8,7 @@ numpy arrays until someone asks for them.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Callable
 
@@ -231,11 +231,13 @@ class ImportResult:
             yield self.observation(i, values)
 
 
-def assign_rounds(names, stations, explicit, offsets: dict[str, int], where) -> np.ndarray:
+def assign_rounds(names, stations, explicit, offsets: dict[str, int], where, distinct_names: int | None = None
+                  ) -> np.ndarray:
     """Rounds for one file: explicit ones checked for duplicates, else repetition order.
 
     A name repeated at a station starts a new round (rounds in file order); ``offsets`` holds
     the last round of each station from earlier files (files are rounds in the order given).
+    ``distinct_names``: ``len(set(names))`` when the caller has counted it.
     """
     n = len(names)
     out = np.empty(n, dtype=np.int64)
@@ -249,7 +251,8 @@ def assign_rounds(names, stations, explicit, offsets: dict[str, int], where) -> 
                                  hint="each point may appear once per round and station")
             seen.add(key)
             out[i] = explicit[i] + offsets.get(stations[i], 0)
-    elif len(distinct) == 1 and len(set(names)) == n:  # the common case: one round
+    elif len(distinct) == 1 and (len(set(names)) if distinct_names is None else distinct_names) == n:
+        # the common case: one round
         out[:] = 1 + offsets.get(stations[0], 0) if n else 0
     else:
         count: dict = {}
@@ -268,8 +271,10 @@ def build_result(fmt: str, units: str, reason: str, parts, warnings=(), frame: s
     """Concatenate ``parts`` = [(SourceFile, Table, where)] into one :class:`ImportResult`."""
     offsets: dict[str, int] = {}
     rounds, files, tables = [], [], []
+    # one file (the usual case): its distinct names are the result's, counted once for both
+    count = len(set(parts[0][1].names)) if len(parts) == 1 else None
     for f, table, where in parts:
-        rounds.append(assign_rounds(table.names, table.stations, table.rounds, offsets, where))
+        rounds.append(assign_rounds(table.names, table.stations, table.rounds, offsets, where, count))
         files.append(f)
         tables.append(table)
     any_sigma = any(t.sigma is not None for t in tables)
@@ -284,10 +289,21 @@ def build_result(fmt: str, units: str, reason: str, parts, warnings=(), frame: s
         stations.extend(t.stations)
     def cat(arrs, shape):
         return np.concatenate(arrs) if arrs else np.zeros(shape)
-    return ImportResult(
+    result = ImportResult(
         format=fmt, units=units, reason=reason, files=tuple(files), names=tuple(names),
         xyz=cat([t.xyz for t in tables], (0, 3)), sigma=sig, stations=tuple(stations),
         rounds=cat(rounds, (0,)).astype(np.int64),
         lines=cat([np.asarray(t.lines) for t in tables], (0,)).astype(np.int64),
         file_index=cat([np.full(len(t.names), k) for k, t in enumerate(tables)], (0,)).astype(np.int64),
         warnings=tuple(warnings), frame=frame, tables=tuple(tables))
+    if count is not None:
+        result.__dict__["point_count"] = count  # the cached_property's value, already known
+    return result
+
+
+def with_warnings(result: ImportResult, warnings: tuple[str, ...]) -> ImportResult:
+    """``result`` with ``warnings``, keeping the counts already made (names and stations are
+    the same objects)."""
+    out = replace(result, warnings=warnings)
+    out.__dict__.update({k: v for k, v in result.__dict__.items() if k in ("point_count", "_station_names")})
+    return out

@@ -23,7 +23,7 @@ import numpy as np
 from fieldcal.errors import FieldcalError, FormatError, InputError
 from fieldcal.io import delimited, faro, sa, sniff, text
 from fieldcal.io.faro import read_alignment_matrix as _read
-from fieldcal.io.observations import ImportResult, SourceFile, Table, build_result
+from fieldcal.io.observations import ImportResult, SourceFile, Table, build_result, with_warnings
 from fieldcal.io.profiles import PRESETS, ImportOptions, check
 
 _PRESET_FOR = {"faro": "faro", "xyz": "metrolog"}
@@ -120,7 +120,7 @@ def read_exports(paths, options: ImportOptions | None = None, **flags) -> Import
     result = build_result(
         "+".join(dict.fromkeys(formats)), "+".join(dict.fromkeys(units)), "; ".join(dict.fromkeys(reasons)),
         parts, frame=frames[0] if len(set(frames)) == 1 else "")
-    return replace(result, warnings=tuple(reader_warnings) + tuple(_plausibility(result)))
+    return with_warnings(result, tuple(reader_warnings) + tuple(_plausibility(result)))
 
 
 def _where(path: str, table: Table):
