@@ -114,3 +114,22 @@ def test_byte_path_and_line_path_agree(tmp_path):
     b = read_export(str(slow), ImportOptions(units="mm"))
     assert a.names == b.names and a.xyz.tobytes() == b.xyz.tobytes()
     assert np.array_equal(a.xyz, np.round(xyz, 3))
+
+
+def test_faro_stations_and_padding_read_alike_on_both_paths(tmp_path):
+    head = ("Enabled\tFeature\tID\tx       \ty         \tz         \ti\tj\tk\tDev From Fit\t"
+            "Device Position  \tProbe\tDevice Name\r\n")
+    rng = np.random.default_rng(5)
+    xyz = rng.uniform(-30000, 30000, size=(24000, 3))
+    rows = [f"Checked\tF{i:06d}   \t1 \t{x:,.4f}\t{y:,.4f} \t {z:,.4f}\t \t \t \t11.1949     \t"
+            f"Device Position {1 + (i // 9000)}\t38.1 \tV20003907682\r\n" for i, (x, y, z) in enumerate(xyz)]
+    fast = tmp_path / "fast.txt"
+    fast.write_text(head + "".join(rows))
+    slow = tmp_path / "slow.txt"
+    slow.write_text(head + "".join(r if i % 4000 else "// note\r\n" + r for i, r in enumerate(rows)))
+    a = read_export(str(fast), ImportOptions())
+    b = read_export(str(slow), ImportOptions())
+    assert a.format == "faro" and a.station_names() == ["Device Position 1", "Device Position 2",
+                                                         "Device Position 3"]
+    assert a.names == b.names and a.stations == b.stations and a.xyz.tobytes() == b.xyz.tobytes()
+    assert np.array_equal(a.xyz, np.round(xyz, 4))

@@ -56,6 +56,18 @@ def text_column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[s
     return out[:-1].tobytes().decode("ascii").split("\n")
 
 
+def same_text(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bool:
+    """Whether every cell ``buf[starts[i]:ends[i]]`` holds the same bytes (a station column
+    of one instrument position: one string for all, not one per row)."""
+    width = int(ends[0] - starts[0])
+    if not ((ends - starts) == width).all():
+        return False
+    if width == 0:
+        return True
+    rows = np.lib.stride_tricks.sliding_window_view(buf, width)[starts]
+    return bool((rows == rows[0]).all())
+
+
 def _right_aligned(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, width: int) -> np.ndarray:
     """(width, n) bytes: column i is cell i right-aligned, padded with spaces on the left
     (rows of a sliding window over the bytes: one copy of ``width`` bytes per cell)."""

@@ -58,11 +58,13 @@ def _start_offset(text: str, start: int) -> int:
 
 
 def chunks(tf: TextFile, layout: Layout):
-    """Yield ``(line_numbers, lines, block, buf)`` of data lines, comments and blanks dropped.
+    """Yield ``(line_numbers, lines, block, buf)`` per chunk of about CHUNK_CHARS.
 
-    ``buf``: when the chunk can be cut at the byte level (ASCII, a one-character separator, no
-    quotes, no comment or blank line) its bytes with a final ``\n``, and ``lines`` is None
-    (split ``block`` if needed); else None, and ``lines`` are the data lines."""
+    ``buf``: when the chunk may be cut at the byte level (ASCII, a one-character separator, no
+    quotes) its bytes with a final ``\n``; ``lines`` is then None and ``line_numbers`` count
+    every line of ``block`` (:func:`_bounds` checks there is no comment or blank line, else
+    :func:`data_lines_of` gives the data lines). Without ``buf``: the data lines, comments and
+    blanks dropped."""
     text = tf.text
     sep = layout.sep
     as_bytes = layout.split is None and sep is not None and len(sep) == 1
@@ -75,36 +77,42 @@ def chunks(tf: TextFile, layout: Layout):
             block = block[:-1]
         if as_bytes and block and '"' not in block and block.isascii():
             buf = np.frombuffer((block + "\n").encode("ascii"), dtype=np.uint8)
-            ends = np.flatnonzero(buf == 10)
-            firsts = buf[np.concatenate(([0], ends[:-1] + 1))]
-            if not _COMMENT_BYTES[firsts].any():
-                yield np.arange(number, number + len(ends), dtype=np.int64), None, block, buf
-                number += len(ends)
-                pos = end + 1
-                continue
-        lines = block.split("\n")
-        count = len(lines)
-        numbers = np.arange(number, number + count, dtype=np.int64)
-        # a blank or comment line starts with one of these (a set of first characters is
-        # cheaper than testing every line)
-        if not _COMMENT_STARTS.isdisjoint(map(str.__getitem__, lines, repeat(_FIRST))):
-            keep = [i for i, ln in enumerate(lines) if not is_comment(ln)]
-            numbers = numbers[keep]
-            lines = [lines[i] for i in keep]
+            count = int(np.count_nonzero(buf == 10))
+            yield np.arange(number, number + count, dtype=np.int64), None, block, buf
+            number += count
+            pos = end + 1
+            continue
+        numbers, lines = data_lines_of(block, number)
         if lines:
             yield numbers, lines, block, None
-        number += count
+        number += block.count("\n") + 1
         pos = end + 1
 
 
-def _bounds(block: str, buf, layout: Layout, index):
+def data_lines_of(block: str, number: int) -> tuple[np.ndarray, list[str]]:
+    """(line numbers, lines) of the data lines of ``block``, whose first line is ``number``."""
+    lines = block.split("\n")
+    numbers = np.arange(number, number + len(lines), dtype=np.int64)
+    # a blank or comment line starts with one of these (a set of first characters is
+    # cheaper than testing every line)
+    if not _COMMENT_STARTS.isdisjoint(map(str.__getitem__, lines, repeat(_FIRST))):
+        keep = [i for i, ln in enumerate(lines) if not is_comment(ln)]
+        numbers = numbers[keep]
+        lines = [lines[i] for i in keep]
+    return numbers, lines
+
+
+def _bounds(block: str, buf, rows: int, layout: Layout, index):
     """``(starts, ends)`` of the cells of a chunk given as bytes, when every line holds as
-    many cells as the first, else None."""
+    many cells as the first and none is a comment or blank, else None."""
     sep = layout.sep
     width = block.count(sep, 0, max(block.find("\n"), 0) or len(block)) + 1
     if width <= max(index.values()):
         return None
-    return bulk.cell_bounds(buf, ord(sep), int((buf == 10).sum()), width)
+    bounds = bulk.cell_bounds(buf, ord(sep), rows, width)
+    if bounds is None or _COMMENT_BYTES[buf[bounds[0][:, 0]]].any():
+        return None
+    return bounds
 
 
 def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: str, numbers, block=None):
@@ -156,10 +164,12 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     nums: dict[str, list[np.ndarray]] = {r: [] for r in NUMBER_ROLES if r in index}
     line_parts = []
     for numbers, lines, block, buf in chunks(tf, layout):
-        bounds = None if buf is None else _bounds(block, buf, layout, index)
+        bounds = None if buf is None else _bounds(block, buf, len(numbers), layout, index)
         if bounds is None:
             if lines is None:
-                lines = block.split("\n")
+                numbers, lines = data_lines_of(block, int(numbers[0]))
+                if not lines:
+                    continue
             get = _cells(lines, layout, width, needed, index, tf.path, numbers, block)
         else:
             starts, ends = bounds
@@ -171,7 +181,12 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
             sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
             decimal = choose_decimal(sample, layout.sep, opts.decimal, tf.path)
         for role, out in texts.items():
-            out.extend(map(str.strip, get(role)))
+            if role == "station" and bounds is not None and bulk.same_text(
+                    buf, starts[:, index[role]], ends[:, index[role]]):
+                j = index[role]
+                out.extend([block[starts[0, j]:ends[0, j]].strip()] * len(numbers))
+            else:
+                out.extend(map(str.strip, get(role)))
         for role, out in nums.items():
             col = index[role] + 1
             def where(i, nb=numbers, col=col):
