@@ -12,6 +12,9 @@ seconds minus the seconds of ``fieldcal import`` of a 3-row file, i.e. without s
 Figures on a loaded machine are inflated; the baseline shows by how much.
 
     python bench/bench_import.py [--rows 200000] [--xlsx-rows 100000] [--repeat 3]
+
+Each command's figures are the best (and median) of ``--repeat`` runs, wall seconds and the
+CPU seconds (user + system) of the child; the load average is printed at start and end.
 """
 
 from __future__ import annotations
@@ -167,7 +170,8 @@ def main() -> None:
     args = parser.parse_args()
     exe = shutil.which("fieldcal", path=os.path.dirname(sys.executable))
     fc = [exe] if exe else [sys.executable, "-m", "fieldcal"]
-    out: dict = {"caveat": "wall clock on a shared machine: compare with the baseline of this run"}
+    out: dict = {"caveat": "wall clock on a shared machine: compare with the baseline of this run",
+                 "load_avg_start": [round(v, 2) for v in os.getloadavg()]}
     with tempfile.TemporaryDirectory() as tmp:
         if not args.skip_library:
             out.update(library_part(tmp, args.rows))
@@ -204,6 +208,7 @@ def main() -> None:
                 r["cpu_ratio_to_baseline"] = round(r["cpu_min_s"] / commands["baseline_stdlib_csv"]["cpu_min_s"], 2)
             commands[name] = r
         out["commands"] = commands
+    out["load_avg_end"] = [round(v, 2) for v in os.getloadavg()]
     print(json.dumps(out, indent=1))
 
 
