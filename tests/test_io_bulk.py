@@ -133,3 +133,18 @@ def test_faro_stations_and_padding_read_alike_on_both_paths(tmp_path):
                                                          "Device Position 3"]
     assert a.names == b.names and a.stations == b.stations and a.xyz.tobytes() == b.xyz.tobytes()
     assert np.array_equal(a.xyz, np.round(xyz, 4))
+
+
+def test_writer_blocks_mix_both_ways_and_keep_the_text(monkeypatch):
+    from fieldcal.io import csvout
+
+    monkeypatch.setattr(csvout, "BLOCK_ROWS", 7)
+    rng = np.random.default_rng(2)
+    xyz = np.round(rng.uniform(-100, 100, (50, 3)), 3)
+    xyz[20:30] = rng.normal(size=(10, 3))  # long reprs: those blocks go through repr
+    names = [f"=P{i}" if i % 5 == 0 else f"P,{i}" if i % 7 == 0 else f"P{i}" for i in range(50)]
+    stations, rounds = [f"S{i % 3}" for i in range(50)], np.arange(50) % 4 + 1
+    want = "name,x,y,z,station,round\n" + "".join(
+        f"{csvout._text_column([n])[0]},{x!r},{y!r},{z!r},{s},{r}\n"
+        for n, (x, y, z), s, r in zip(names, xyz.tolist(), stations, rounds.tolist()))
+    assert points_csv(names, xyz, rounds, stations) == want

@@ -55,21 +55,29 @@ def points_csv(names, xyz_mm, rounds=None, stations=None) -> str:
 def points_csv_bytes(names, xyz_mm, rounds=None, stations=None) -> bytes:
     """:func:`points_csv` as UTF-8 bytes.
 
-    Built as one byte matrix, a row per point, when every coordinate column is made of short
-    decimals (below); else a column at a time from Python floats (not a row list of numpy
-    scalars), which costs about as much as the csv module's own loop."""
+    Built as one byte matrix per block of rows when every coordinate column of the block is
+    made of short decimals (below); else a column at a time from Python floats (not a row list
+    of numpy scalars), which costs about as much as the csv module's own loop."""
     xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
     head = "name,x,y,z" + (",station,round" if rounds is not None else "")
     texts = [_text_column(names)]
     if rounds is not None:
         texts += [_text_column(stations), list(map(str, np.asarray(rounds, dtype=np.int64).tolist()))]
-    if not texts[0]:
-        return (head + "\n").encode("utf-8")
+    out = [(head + "\n").encode("utf-8")]
+    for a in range(0, len(texts[0]), BLOCK_ROWS):  # blocks: the matrices stay small
+        out.append(_block([t[a:a + BLOCK_ROWS] for t in texts], xyz[a:a + BLOCK_ROWS]))
+    return b"".join(out)
+
+
+BLOCK_ROWS = 250_000
+
+
+def _block(texts: list[list[str]], xyz: np.ndarray) -> bytes:
     fields = [_text_field(texts[0])] + [_number_field(c) for c in xyz.T] + [_text_field(t) for t in texts[1:]]
     if all(f is not None for f in fields):
-        return (head + "\n").encode("utf-8") + _rows([(*f, texts[0]) for f in fields])
+        return _rows([(*f, texts[0]) for f in fields])
     cols = texts[:1] + [list(map(repr, c)) for c in xyz.T.tolist()] + texts[1:]
-    return (head + "\n" + "\n".join(map(",".join, zip(*cols))) + "\n").encode("utf-8")
+    return ("\n".join(map(",".join, zip(*cols))) + "\n").encode("utf-8")
 
 
 _P10 = 10 ** np.arange(19, dtype=np.int64)
