@@ -150,3 +150,42 @@ def test_mutated_sheets_never_crash(tmp_path, data):
         read_export(str(p), ImportOptions(format="xlsx"))
     except FieldcalError as exc:
         assert exc.exit_code == 2 and str(p) in str(exc), exc
+
+
+def _check_outcome(raw: bytes, fast: bool, monkeypatch) -> str:
+    from fieldcal.errors import FormatError
+    from fieldcal.io import xlsx_check
+
+    with monkeypatch.context() as m:
+        if not fast:
+            m.setattr(xlsx_check, "_check_sheet_fast", lambda *a: False)
+        try:
+            xlsx_check.check_workbook(raw, "f.xlsx")
+        except FormatError as exc:
+            return f"{exc.context}: {exc.message}"
+    return "ok"
+
+
+TOKENS = [b'<c r="A0">', b'<c r="XFE1"', b"<v>x</v>", b"<v/>", b' t="q"', b' t="b"', b' t="s"', b"<v>9</v>",
+          b"</row>", b"<row>", b"<c>", b"</c>", b"<v>", b"</v>", b"&amp;", b"&bad;", b"<x/>", b" r=\"B2\""]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_fast_sheet_check_agrees_with_the_element_tree_check(monkeypatch, data):
+    """The expat-callback check (fieldcal/io/xlsx_check.py) refuses exactly what the element
+    tree check refuses, with the same message, on randomly edited sheets."""
+    xml = bytearray(zipfile.ZipFile(io.BytesIO(GOOD)).read(SHEET))
+    for _ in range(data.draw(st.integers(1, 5))):
+        i = data.draw(st.integers(0, len(xml) - 1))
+        op = data.draw(st.sampled_from(["set", "cut", "dup", "token"]))
+        if op == "set":
+            xml[i] = data.draw(st.integers(0, 255))
+        elif op == "cut":
+            del xml[i:i + data.draw(st.integers(1, 50))]
+        elif op == "dup":
+            xml[i:i] = xml[i:i + data.draw(st.integers(1, 50))]
+        else:
+            xml[i:i] = data.draw(st.sampled_from(TOKENS))
+    raw = rezip(GOOD, SHEET, lambda d: bytes(xml))
+    assert _check_outcome(raw, True, monkeypatch) == _check_outcome(raw, False, monkeypatch)

@@ -19,6 +19,7 @@ import zipfile
 import zlib
 from datetime import datetime
 from xml.etree.ElementTree import ParseError
+from xml.parsers import expat
 
 from fieldcal.errors import FormatError, InputError
 
@@ -95,8 +96,9 @@ def check_workbook(raw: bytes, path: str) -> None:
             sheet = names.get(member, member)
             where = f"{path}[{sheet}]"
             try:
-                with zf.open(member) as fh:
-                    _check_sheet(ET.iterparse(fh, events=("start", "end")), where, n_shared)
+                if not _check_sheet_fast(zf, member, where, n_shared):
+                    with zf.open(member) as fh:
+                        _check_sheet(ET.iterparse(fh, events=("start", "end")), where, n_shared)
             except ParseError as exc:
                 line, col = getattr(exc, "position", (0, 0))
                 raise FormatError(f"the sheet's XML is malformed or truncated at XML line {line}, "
@@ -165,6 +167,87 @@ def _check_sheet(events, where: str, n_shared: int | None) -> None:
         if text is not None:
             _check_value(t, text, f"{where}!{cell}", n_shared)
         el.clear()
+
+
+def _check_sheet_fast(zf: zipfile.ZipFile, member: str, where: str, n_shared: int | None) -> bool:
+    """The checks of :func:`_check_sheet` with expat's own callbacks (no element tree, about a
+    third of the cost), for a sheet that cannot hold a DTD (no ``<!`` at all, so nothing for
+    defusedxml to refuse). False when it does not apply (then the general check runs); a bad
+    cell or malformed XML raises as there, in the same document order."""
+    info = zf.getinfo(member)
+    if info.file_size > MAX_FAST_SHEET_BYTES:
+        return False
+    try:
+        data = zf.read(member)
+    except Exception:  # noqa: BLE001 - damage is the general check's to report, in its order
+        return False
+    if b"<!" in data:
+        return False
+    state = {"row": 0, "next": 1}
+    row_tag, cell_tag, value_tag = f"{NS_MAIN[1:-1]}}}row", f"{NS_MAIN[1:-1]}}}c", f"{NS_MAIN[1:-1]}}}v"
+    # the open elements: [name, what]; what is a cell's [ref, type, value text parts or None],
+    # or for the value element being read the list its text goes to (None once a child began:
+    # ElementTree's text is what comes before the first child)
+    stack: list[list] = []
+
+    def start(name, attrs):
+        parent = stack[-1] if stack else None
+        what = None
+        if name == row_tag:
+            r = attrs.get("r")
+            state["row"] = int(r) if r is not None and r.isdigit() and len(r) < 9 else state["row"] + 1
+            state["next"] = 1
+        elif name == cell_tag:
+            what = [attrs.get("r"), attrs.get("t"), None]
+        elif name == value_tag and parent is not None and parent[0] == cell_tag and parent[1][2] is None:
+            what = parent[1][2] = []  # the cell's first <v>
+        if parent is not None and parent[0] == value_tag:
+            parent[1] = None
+        stack.append([name, what])
+
+    def chars(data):
+        if stack and stack[-1][0] == value_tag and stack[-1][1] is not None:
+            stack[-1][1].append(data)
+
+    def end(name):
+        name, what = stack.pop()
+        if name == cell_tag:
+            ref, t, parts = what
+            _check_cell(ref, t, None if parts is None else "".join(parts), where, n_shared, state)
+
+    parser = expat.ParserCreate(namespace_separator="}")
+    parser.StartElementHandler = start
+    parser.EndElementHandler = end
+    parser.CharacterDataHandler = chars
+    parser.buffer_text = True
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        err = ParseError(str(exc))
+        err.position = (exc.lineno, exc.offset)
+        raise err from None
+    return True
+
+
+MAX_FAST_SHEET_BYTES = 256 * 1024 * 1024
+
+
+def _check_cell(ref, t, text, where: str, n_shared: int | None, state: dict) -> None:
+    """One ``<c>``: its reference (or the next one in its row), type and value."""
+    if ref is not None:
+        m = CELL_REF.match(ref)
+        if not m or _col_number(m.group(1)) > MAX_COL or int(m.group(2)) > MAX_ROW:
+            raise FormatError(f"bad cell reference {ref[:40]!r} (expected A1 .. XFD1048576)",
+                              context=f"{where}!{ref[:40]}")
+        cell = ref.replace("$", "")
+        state["next"] = _col_number(m.group(1)) + 1
+    else:
+        cell = f"{_letters(state['next'])}{state['row']}"
+        state["next"] += 1
+    if t not in TYPES:
+        raise FormatError(f"unknown cell type {t[:20]!r}", context=f"{where}!{cell}")
+    if text is not None:
+        _check_value(t, text, f"{where}!{cell}", n_shared)
 
 
 def _check_value(t: str | None, text: str, where: str, n_shared: int | None) -> None:
