@@ -125,6 +125,14 @@ def test_unsupported_zip_version_field(tmp_path):
     assert "compression method 99" in e.message or "not a valid" in e.message
 
 
+def test_zip_version_too_new_is_bad_input(tmp_path):
+    raw = bytearray(GOOD)
+    m = re.search(re.escape(b"PK\x01\x02"), bytes(raw))  # "version needed to extract": 12.7
+    raw[m.start() + 6:m.start() + 8] = (127).to_bytes(2, "little")
+    e = import_err(write(tmp_path, bytes(raw)))
+    assert e.context == str(tmp_path / "exp.xlsx") and "not a valid .xlsx workbook (zip file version 12.7)" in e.message
+
+
 def test_zip_bomb(tmp_path):
     p = write(tmp_path, rezip(GOOD, SHEET, lambda d: d + b" " * 50_000_000))
     e = import_err(p)

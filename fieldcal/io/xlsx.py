@@ -45,7 +45,8 @@ def check_zip(raw: bytes, path: str) -> None:
     try:
         with zipfile.ZipFile(io.BytesIO(raw)) as zf:
             infos = zf.infolist()
-    except (zipfile.BadZipFile, ValueError, OSError) as exc:
+    except (zipfile.BadZipFile, ValueError, OSError, NotImplementedError) as exc:
+        # (NotImplementedError: a central directory that asks for a newer zip version)
         raise FormatError(f"not a valid .xlsx workbook ({exc})", context=path) from None
     if len(infos) > MAX_MEMBERS:
         raise FormatError(f"workbook has {len(infos)} zip members (limit {MAX_MEMBERS}): refusing a possible zip bomb",
