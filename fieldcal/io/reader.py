@@ -25,6 +25,7 @@ from fieldcal.io import delimited, faro, sa, sniff, text
 from fieldcal.io.faro import read_alignment_matrix as _read
 from fieldcal.io.observations import ImportResult, SourceFile, Table, build_result, with_warnings
 from fieldcal.io.profiles import PRESETS, ImportOptions, check
+from fieldcal.io.xlsx import read_xlsx
 
 _PRESET_FOR = {"faro": "faro", "xyz": "metrolog"}
 SMALL_SPAN_MM = 20.0
@@ -66,9 +67,6 @@ def _read_one(path: str, opts: ImportOptions):
         opts = _fill(opts, PRESETS[_PRESET_FOR[fmt]])
     opts = replace(opts, format=fmt)
     if fmt == "xlsx":
-        # lazy import (start-up time): the zip and XML modules only for a workbook, not for the
-        # text exports (docs/startup-and-import.md)
-        from fieldcal.io.xlsx import read_xlsx
 
         table, units, reason = read_xlsx(raw, str(path), opts)
     else:
