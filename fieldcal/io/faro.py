@@ -50,8 +50,10 @@ def read_faro(tf: TextFile, opts: ImportOptions):
     layout = Layout(sep, roles, first[0] + 1, "thousands" if sep == "\t" else "point")
     table, units = read_table(tf, layout, opts.merged(units=opts.units or "mm"), opts.station or stem(tf.path))
     one_station = len(set(table.stations)) == 1  # (a set of names, not of pairs: 200,000 rows)
-    if "id" in cells and len(set(table.names) if one_station else set(zip(table.stations, table.names))) \
-            < len(table.names):
+    distinct = len(set(table.names)) if one_station else len(set(zip(table.stations, table.names)))
+    if one_station:
+        table.distinct_names = distinct  # (counted once: the result's count and its rounds use it)
+    if "id" in cells and distinct < len(table.names):
         # one feature with several IDs holds several points (FEATURE:ID); the same feature and
         # ID again is the same point measured again: a new round (rounds by repetition)
         k = cells.index("id")
@@ -62,6 +64,7 @@ def read_faro(tf: TextFile, opts: ImportOptions):
             per_feature.setdefault(name, set()).add(i)
         table.names = [f"{name}:{i}" if i and len(per_feature[name]) > 1 else name
                        for name, i in zip(table.names, ids)]
+        table.distinct_names = None  # renamed: counted again when needed
     return table, units, REASON if sep == "\t" else REASON + " (comma-separated)"
 
 

@@ -98,6 +98,7 @@ class Table:
     locate: Locator | None = None
     frame: str = ""
     warnings: tuple[str, ...] = ()  # the reader's own (a vertical-angle convention that looks wrong ...)
+    distinct_names: int | None = None  # len(set(names)) when the reader has counted it
 
 
 @dataclass(frozen=True)
@@ -272,7 +273,10 @@ def build_result(fmt: str, units: str, reason: str, parts, warnings=(), frame: s
     offsets: dict[str, int] = {}
     rounds, files, tables = [], [], []
     # one file (the usual case): its distinct names are the result's, counted once for both
-    count = len(set(parts[0][1].names)) if len(parts) == 1 else None
+    count = None
+    if len(parts) == 1:
+        table = parts[0][1]
+        count = table.distinct_names if table.distinct_names is not None else len(set(table.names))
     for f, table, where in parts:
         rounds.append(assign_rounds(table.names, table.stations, table.rounds, offsets, where, count))
         files.append(f)
