@@ -41,6 +41,9 @@ def _col_number(letters: str) -> int:
     return n
 
 
+_COLUMNS = {a + b: _col_number(a + b) for a in ("", *map(chr, range(65, 91))) for b in map(chr, range(65, 91))}
+
+
 def _sheet_names(zf: zipfile.ZipFile, path: str) -> dict[str, str]:
     """zip member -> sheet name, from the workbook and its relationships (best effort)."""
     from defusedxml import ElementTree as ET  # lazy import: defusedxml only when a workbook is checked
@@ -236,11 +239,14 @@ def _check_cell(ref, t, text, where: str, n_shared: int | None, state: dict) -> 
     """One ``<c>``: its reference (or the next one in its row), type and value."""
     if ref is not None:
         m = CELL_REF.match(ref)
-        if not m or _col_number(m.group(1)) > MAX_COL or int(m.group(2)) > MAX_ROW:
+        if m:
+            letters, row = m.groups()
+            col = _COLUMNS.get(letters) or _col_number(letters)
+        if not m or col > MAX_COL or int(row) > MAX_ROW:
             raise FormatError(f"bad cell reference {ref[:40]!r} (expected A1 .. XFD1048576)",
                               context=f"{where}!{ref[:40]}")
-        cell = ref.replace("$", "")
-        state["next"] = _col_number(m.group(1)) + 1
+        cell = ref.replace("$", "") if "$" in ref else ref
+        state["next"] = col + 1
     else:
         cell = f"{_letters(state['next'])}{state['row']}"
         state["next"] += 1
