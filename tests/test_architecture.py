@@ -80,15 +80,21 @@ def violations(graph: dict[str, list[tuple[str, int]]]) -> list[str]:
                 refuse(mod, line, target, "fieldcal/__init__.py imports nothing from fieldcal")
             if pkg == "fieldcal.errors" and internal:
                 refuse(mod, line, target, "errors imports nothing from fieldcal")
+            if pkg == "fieldcal.measured":
+                if internal:
+                    refuse(mod, line, target, "measured imports nothing from fieldcal")
+                elif top not in STDLIB:
+                    refuse(mod, line, target, "measured imports only the standard library")
             if pkg == "fieldcal.core":
                 if internal and package_of(target) not in ("fieldcal.core", "fieldcal.errors"):
                     refuse(mod, line, target, "core imports only fieldcal.errors")
                 if not internal and top not in STDLIB | {"numpy", "scipy"}:
                     refuse(mod, line, target, "core imports only numpy, scipy and the standard library")
             if pkg == "fieldcal.store":
-                allowed = ("fieldcal", "fieldcal.store", "fieldcal.errors")
+                allowed = ("fieldcal", "fieldcal.store", "fieldcal.errors", "fieldcal.measured")
                 if internal and target != "fieldcal" and package_of(target) not in allowed:
-                    refuse(mod, line, target, "store imports only fieldcal.errors and the version")
+                    refuse(mod, line, target, "store imports only fieldcal.errors, fieldcal.measured "
+                                              "and the version")
                 if not internal and top not in STDLIB:
                     refuse(mod, line, target, "store imports only the standard library")
             if package_of(target) == "fieldcal.cli" and pkg not in ("fieldcal.cli", "fieldcal.__main__"):
@@ -222,11 +228,13 @@ def test_the_checker_sees_violations_at_module_level_and_in_functions(tmp_path):
         "__init__.py": "",
         "errors.py": "from fieldcal import points\n",
         "points.py": "",
+        "measured.py": "import dataclasses\nimport numpy\nfrom fieldcal.errors import InputError\n",
         "core/__init__.py": "",
         "core/a.py": "import numpy\nfrom fieldcal.errors import InputError\n"
                      "def f():\n    import yaml\n    from fieldcal.io import sniff\n",
         "store/__init__.py": "from . import b\n",
-        "store/b.py": "import sqlite3\nfrom fieldcal import __version__\ndef g():\n    import numpy\n",
+        "store/b.py": "import sqlite3\nfrom fieldcal import __version__\nfrom fieldcal.measured import M\n"
+                      "from fieldcal.points import P\ndef g():\n    import numpy\n",
         "io/__init__.py": "",
         "io/sniff.py": "from fieldcal.cli import app\n",
         "cli/__init__.py": "app = None\n",
@@ -237,7 +245,11 @@ def test_the_checker_sees_violations_at_module_level_and_in_functions(tmp_path):
         "fieldcal.core.a:5: imports fieldcal.io.sniff (core imports only fieldcal.errors)",
         "fieldcal.errors:1: imports fieldcal.points (errors imports nothing from fieldcal)",
         "fieldcal.io.sniff:1: imports fieldcal.cli (nothing imports the CLI)",
-        "fieldcal.store.b:4: imports numpy (store imports only the standard library)",
+        "fieldcal.measured:2: imports numpy (measured imports only the standard library)",
+        "fieldcal.measured:3: imports fieldcal.errors (measured imports nothing from fieldcal)",
+        "fieldcal.store.b:4: imports fieldcal.points (store imports only fieldcal.errors, "
+        "fieldcal.measured and the version)",
+        "fieldcal.store.b:6: imports numpy (store imports only the standard library)",
     ]
 
 

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from fieldcal.errors import InputError
+from fieldcal.measured import MeasuredPoint
 from fieldcal.points import PointSet
 
 FIELDS = ("x", "y", "z")
@@ -47,20 +48,13 @@ class Provenance:
 
 
 @dataclass(frozen=True, slots=True)
-class Observation:
-    """One measured point: ``x, y, z`` in mm in the frame of ``station``.
+class Observation(MeasuredPoint):
+    """One measured point as read (see :class:`~fieldcal.measured.MeasuredPoint`), with time,
+    comment and where it came from.
 
-    sigma : (sx, sy, sz) standard uncertainty in mm, or None
     values: provenance of each value read (``field -> Provenance``), see :meth:`provenance`
     """
 
-    station: str
-    point: str
-    round: int
-    x: float
-    y: float
-    z: float
-    sigma: tuple[float, float, float] | None
     time: str
     comment: str
     source: Source
@@ -71,10 +65,6 @@ class Observation:
             if key == name:
                 return prov
         raise KeyError(name)
-
-    @property
-    def xyz(self) -> tuple[float, float, float]:
-        return (self.x, self.y, self.z)
 
 
 # locate(row, field) -> (line, column, text); field is one of the names in Table.fields

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from fieldcal.errors import IntegrityError, StoreError
+from fieldcal.measured import MeasuredPoint
 from fieldcal.store.audit import digest, float_key
 
 
@@ -35,20 +36,14 @@ class ImportRow:
     supersede_reason: str | None = None
 
 
-@dataclass(frozen=True)
-class ObservationRow:
-    """One measured point. x, y, z in mm in the station frame; sigma (sx, sy, sz) or None."""
+@dataclass(frozen=True, kw_only=True)
+class ObservationRow(MeasuredPoint):
+    """One measured point as stored (see :class:`~fieldcal.measured.MeasuredPoint`): its row
+    and import ids, procedure, and the line, column and text it was read from."""
 
     id: int
     import_id: int
     procedure: str
-    station: str
-    point: str
-    round: int
-    x: float
-    y: float
-    z: float
-    sigma: tuple[float, float, float] | None
     line: int
     column: int | None
     text: str
@@ -57,8 +52,12 @@ class ObservationRow:
 
     @classmethod
     def from_sql(cls, r: tuple) -> ObservationRow:
-        sigma = None if r[9] is None else (r[9], r[10], r[11])
-        return cls(*r[:9], sigma, *r[12:])
+        """From a row of :func:`read_observations`' query, by name."""
+        (id_, import_id, procedure, station, point, rnd, x, y, z, sx, sy, sz,
+         line, column, text, time, comment) = r
+        return cls(station, point, rnd, x, y, z, None if sx is None else (sx, sy, sz),
+                   id=id_, import_id=import_id, procedure=procedure, line=line, column=column,
+                   text=text, time=time, comment=comment)
 
 
 @dataclass(frozen=True)
