@@ -235,10 +235,10 @@ def _removed_row(net, kind, idx, k, wval, est, sts, mask):
         s = net.shots
         return {"station": net.stations[int(s.station[idx])].name, "point": net.point_names[int(s.point[idx])],
                 "kind": KIND_NAMES["shot"][k], "w": wval, "estimated_error": est, "index": idx,
-                "where": s.where[idx] if s.where else ""}
+                "where": s.label(idx)}
     d = net.distances
     return {"station": None, "point": f"{net.point_names[int(d.i[idx])]}-{net.point_names[int(d.j[idx])]}",
-            "kind": "dist", "w": wval, "estimated_error": est, "index": idx, "where": d.where[idx] if d.where else ""}
+            "kind": "dist", "w": wval, "estimated_error": est, "index": idx, "where": d.label(idx)}
 
 
 def _rows(net, blocks, sts, crit, sigma0, active, dist_active, removed) -> dict:
@@ -252,13 +252,13 @@ def _rows(net, blocks, sts, crit, sigma0, active, dist_active, removed) -> dict:
             idx = np.flatnonzero(active)
             stn = [net.stations[int(i)].name for i in net.shots.station[idx]]
             pts = [net.point_names[int(j)] for j in net.shots.point[idx]]
-            where = [net.shots.where[i] for i in idx] if net.shots.where else [""] * m
+            where = [net.shots.label(i) for i in idx]
         elif b.kind == "dist":
             idx = np.flatnonzero(dist_active)
             d = net.distances
             stn = [None] * m
             pts = [f"{net.point_names[int(d.i[i])]}-{net.point_names[int(d.j[i])]}" for i in idx]
-            where = [d.where[i] for i in idx] if d.where else [""] * m
+            where = [d.label(i) for i in idx]
         elif b.kind == "nominal":
             known = set(net.point_names)
             stn, pts, where = [None] * m, [n for n in net.datum.nominal if n in known], [""] * m

@@ -6,7 +6,7 @@ for nominal coordinates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -16,8 +16,22 @@ from fieldcal.errors import GeometryError, InputError
 DATUM_KINDS = ("free", "fixed", "weighted", "station")
 
 
+class ObservationSet:
+    """Observations as parallel columns, one entry per observation (the first column's length
+    is their number), with ``where``: one source label (file:line) each for messages, or none."""
+
+    where: list
+
+    def __len__(self) -> int:
+        return len(getattr(self, fields(self)[0].name))
+
+    def label(self, k: int) -> str:
+        """Observation k's source label, "" when the set has none."""
+        return self.where[k] if self.where else ""
+
+
 @dataclass
-class Shots:
+class Shots(ObservationSet):
     """n shots: station and point indices, observed (Hz, V, D) and their 3x3 covariance.
 
     hvd : (n, 3) rad, rad, mm;  cov : (n, 3, 3) rad^2 / rad mm / mm^2;  xyz : (n, 3) mm station frame
@@ -31,12 +45,9 @@ class Shots:
     xyz: np.ndarray
     where: list = field(default_factory=list)
 
-    def __len__(self) -> int:
-        return len(self.station)
-
 
 @dataclass
-class Distances:
+class Distances(ObservationSet):
     """Point-to-point distances (scale bars): indices, value and sigma in mm."""
 
     i: np.ndarray
@@ -44,9 +55,6 @@ class Distances:
     d_mm: np.ndarray
     sigma_mm: np.ndarray
     where: list = field(default_factory=list)
-
-    def __len__(self) -> int:
-        return len(self.i)
 
     @classmethod
     def empty(cls) -> Distances:
@@ -124,7 +132,7 @@ def check_network(net: Network) -> None:
         k = int(np.flatnonzero(rho <= 1e-9 * np.maximum(net.shots.hvd[:, 2], 1.0))[0])
         raise GeometryError(f"point {net.point_names[int(net.shots.point[k])]} is straight above or below station "
                             f"{net.stations[int(net.shots.station[k])].name}: its Hz is undefined",
-                            context=net.shots.where[k] if net.shots.where else "")
+                            context=net.shots.label(k))
     if not np.all(np.isfinite(net.shots.cov)):
         raise InputError("a shot has a non-finite covariance")
     if len(net.distances) and np.any(net.distances.sigma_mm <= 0):
