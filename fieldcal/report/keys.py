@@ -30,7 +30,7 @@ import hashlib
 import json
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass, field
 from datetime import UTC, date, datetime
 from pathlib import Path
 
@@ -61,12 +61,10 @@ class KeyInfo:
 
 
 @dataclass(frozen=True)
-class Signer:
-    id: str
-    name: str
-    key_id: str
-    meanings: tuple[str, ...]
-    private_key: object  # Ed25519PrivateKey
+class Signer(KeyInfo):
+    """A person's key (as in the key file) with its private key unsealed: what signs."""
+
+    private_key: object = field(kw_only=True, repr=False, compare=False)  # Ed25519PrivateKey
 
 
 def key_id_of(public_raw: bytes) -> str:
@@ -411,7 +409,7 @@ def load_signer(ref: str, passphrase: str, key_dir=None) -> Signer:
     if key_id_of(pub) != info.key_id or pub != info.public_key:
         raise SignatureError("the key file's private and public keys do not match",
                              context=info.path)
-    return Signer(info.id, info.name, info.key_id, info.meanings, priv)
+    return Signer(*astuple(info), private_key=priv)
 
 
 def export_keyring(infos, comment: str = "") -> str:
