@@ -12,7 +12,7 @@ import json
 import math
 import numbers
 import sqlite3
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from fieldcal.errors import IntegrityError, StoreError
@@ -21,7 +21,16 @@ from fieldcal.store.audit import digest, float_key
 
 
 @dataclass(frozen=True)
-class ImportRow:
+class Supersedable:
+    """A record a supersession may replace (an import, a step run): the supersessions row's
+    id and reason, both None while the record is current."""
+
+    superseded_by: int | None = field(default=None, kw_only=True)
+    supersede_reason: str | None = field(default=None, kw_only=True)
+
+
+@dataclass(frozen=True)
+class ImportRow(Supersedable):
     id: int
     procedure: str
     station: str
@@ -32,8 +41,6 @@ class ImportRow:
     actor: str
     created_at: str
     tool_version: str
-    superseded_by: int | None = None  # id of the supersessions row, None while current
-    supersede_reason: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -72,7 +79,7 @@ class LevelRow:
 
 
 @dataclass(frozen=True)
-class StepRun:
+class StepRun(Supersedable):
     id: int
     procedure: str
     step_id: str
@@ -83,8 +90,6 @@ class StepRun:
     actor: str
     created_at: str
     tool_version: str
-    superseded_by: int | None = None
-    supersede_reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -115,7 +120,7 @@ def read_imports(c: sqlite3.Connection, where: str, args: tuple) -> list[ImportR
     sql = ("SELECT i.id, i.procedure, i.station, i.round, i.raw_sha256, i.fmt, i.units, "
            "i.actor, i.created_at, i.tool_version, s.id, s.reason FROM imports i "
            f"LEFT JOIN supersessions s ON s.import_id = i.id {where} ORDER BY i.id")
-    return [ImportRow(*r) for r in c.execute(sql, args)]
+    return [ImportRow(*r[:10], superseded_by=r[10], supersede_reason=r[11]) for r in c.execute(sql, args)]
 
 
 def read_observations(c: sqlite3.Connection, where: str, args: tuple) -> list[ObservationRow]:
@@ -137,8 +142,8 @@ def read_steps(c: sqlite3.Connection, where: str, args: tuple) -> list[StepRun]:
            "r.result, r.actor, r.created_at, r.tool_version, s.id, s.reason "
            "FROM step_runs r LEFT JOIN supersessions s ON s.step_run_id = r.id "
            f"{where} ORDER BY r.id")
-    return [StepRun(*r[:6], json_value(r[6], f"step run {r[0]}", "result"), *r[7:])
-            for r in c.execute(sql, args)]
+    return [StepRun(*r[:6], json_value(r[6], f"step run {r[0]}", "result"), *r[7:10],
+                    superseded_by=r[10], supersede_reason=r[11]) for r in c.execute(sql, args)]
 
 
 def read_fields(c: sqlite3.Connection, where: str, args: tuple, provenance: dict | None = None) -> list[FieldRow]:
