@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from fieldcal.app.campaigns import campaign_lock, open_store
 from fieldcal.campaign.manifest import load_campaign
@@ -39,9 +39,12 @@ from fieldcal.report.writer import write_report
 
 @dataclass(frozen=True)
 class ResumeInfo:
+    """Where a session starts: resumed or new, the words for the operator, and the next step
+    (``{"procedure", "step"}``; empty when nothing was done yet or everything is)."""
+
     resumed: bool
     message: str
-    next: dict
+    next: dict = field(default_factory=dict)
 
 
 def step_done(latest) -> bool:
@@ -76,9 +79,9 @@ def resume_info(campaign, store, plans) -> ResumeInfo:
     name = campaign.manifest.campaign
     if done == 0 and not store.imports():
         return ResumeInfo(False, f"Starting campaign {name}: {total} steps in {len(plans)} procedures. "
-                                 "Type help at any prompt; quit stops (resumable).", {})
+                                 "Type help at any prompt; quit stops (resumable).")
     if nxt is None:
-        return ResumeInfo(True, f"Campaign {name}: all {total} steps are done; the results follow.", {})
+        return ResumeInfo(True, f"Campaign {name}: all {total} steps are done; the results follow.")
     loaded, s = nxt
     msg = (f"Resuming campaign {name} where it stopped: {done} of {total} steps done; "
            f"next: {loaded.name}: {s['title']} [{s['id']}]")
