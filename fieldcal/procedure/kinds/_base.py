@@ -34,6 +34,25 @@ class StepModel(Strict):
     instruction: str = ""
 
 
+class StationStepModel(StepModel):
+    """A step done at one station (station, level, measure, distances): ``station`` names one
+    of the recipe's stations (checked when the recipe loads)."""
+
+    station: str
+
+
+class FitStepModel(StepModel):
+    """The keys of a best-fit step (locate, transfer; consistency's inner fits): the degrees of
+    freedom the fit may use and its tolerances on RMS and max |residual| (mm, or auto)."""
+
+    dof: Names = Field(default_factory=lambda: list(ALL_DOF))
+    rms_tol: Num
+    max_tol: Num
+
+
+FIT_AUTO_KEYS = ("rms_tol", "max_tol")  # a fit step's tolerances may be auto (docs/uncertainty.md)
+
+
 @dataclass(frozen=True)
 class Publish:
     """A field a step publishes to the campaign store: name, {point: [x, y, z]} mm, provenance."""

@@ -5,48 +5,30 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
 from fieldcal.core.bestfit import fit
 from fieldcal.core.tolerance import Tolerance
 from fieldcal.procedure import risk
 from fieldcal.procedure import uncertainty as uq
-from fieldcal.procedure.kinds._base import (
-    ALL_DOF,
-    Names,
-    Num,
-    StepModel,
-    StepOutput,
-    as_float,
-    dof_of,
-    excluded,
-    fit_summary,
-    rounds_of,
-    tol_mm,
-    worst,
-    xyz,
-)
+from fieldcal.procedure.kinds import _base as kb
 
 KIND = "consistency"
 REFS = {"outside": ("average",), "inside": ("measure",)}
 EXCLUDE = "reference"
 PANEL = "consistency"
 FIELD_PREFIX = "inner/"
-AUTO_KEYS = ("mean_tol", "all_tol", "rms_tol", "max_tol")  # each may be auto (docs/uncertainty.md)
+AUTO_KEYS = ("mean_tol", "all_tol", *kb.FIT_AUTO_KEYS)  # each may be auto (docs/uncertainty.md)
 
 
-class ConsistencyStep(StepModel):
+class ConsistencyStep(kb.FitStepModel):
     kind: Literal["consistency"]
     outside: str
     inside: str
-    reference: Names
-    check_points: Names
-    methods: Names = "$methods"
-    dof: Names = Field(default_factory=lambda: list(ALL_DOF))
-    mean_tol: Num
-    all_tol: Num
-    rms_tol: Num
-    max_tol: Num
+    reference: kb.Names
+    check_points: kb.Names
+    methods: kb.Names = "$methods"
+    mean_tol: kb.Num
+    all_tol: kb.Num
 
 
 Step = ConsistencyStep
@@ -64,8 +46,8 @@ def fields_read(step: dict) -> list[str]:
 
 def rule(spec: dict, result: dict) -> tuple:
     return ("inside vs outside per check point and axis: |mean difference| and the largest mutual difference",
-            as_float(result.get("mean_tol", spec.get("mean_tol"))),
-            as_float(result.get("all_tol", spec.get("all_tol"))), result.get("rule", ""))
+            kb.as_float(result.get("mean_tol", spec.get("mean_tol"))),
+            kb.as_float(result.get("all_tol", spec.get("all_tol"))), result.get("rule", ""))
 
 
 def run_json(values: dict) -> dict:
@@ -110,12 +92,12 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
     return out
 
 
-def run(ctx, step) -> StepOutput:
+def run(ctx, step) -> kb.StepOutput:
     ref, checks = list(step["reference"]), list(step["check_points"])
     outside = ctx.values[step["outside"]]["rounds"]
-    inside = rounds_of(ctx, step["inside"])
+    inside = kb.rounds_of(ctx, step["inside"])
     methods, skipped, outcomes, parts, limits = {}, [], [], [], {}
-    excl = excluded(step, ref)
+    excl = kb.excluded(step, ref)
     for m in step["methods"]:
         name = FIELD_PREFIX + m
         field = ctx.field(name, required=False)
@@ -123,30 +105,31 @@ def run(ctx, step) -> StepOutput:
             skipped.append(m)
             continue
         # the limits first: a limit may be auto, from this method's field and geometry
-        en = risk.consistency_en(ctx, step, m, ref, checks, dof_of(step), excl)
-        mean_tol, all_tol, c_risk = risk.consistency_tolerance(ctx, step, m, en, tol_mm)
+        en = risk.consistency_en(ctx, step, m, ref, checks, kb.dof_of(step), excl)
+        mean_tol, all_tol, c_risk = risk.consistency_tolerance(ctx, step, m, en, kb.tol_mm)
         en.pop("errors", None)
         en["risk"] = c_risk
         rms_tol, max_tol, fit_risk = risk.fit_tolerance(
-            ctx, step, risk.inside_fit_errors(ctx, step, m, ref, dof_of(step), excl), ref, excl, tol_mm)
+            ctx, step, risk.inside_fit_errors(ctx, step, m, ref, kb.dof_of(step), excl), ref, excl, kb.tol_mm)
         fit_tol = Tolerance(rms_tol, max_tol)
         limits[m] = (mean_tol, all_tol)
         fits, in_rounds, fit_outcomes = [], [], []
-        nominal = xyz(field, ref)
+        nominal = kb.xyz(field, ref)
         for k, r in enumerate(inside, start=1):
-            res = fit(ref, xyz(r, ref), nominal, tolerance=fit_tol, exclude=excl, free=dof_of(step))
-            fits.append(fit_summary(res, k))
+            res = fit(ref, kb.xyz(r, ref), nominal, tolerance=fit_tol, exclude=excl, free=kb.dof_of(step))
+            fits.append(kb.fit_summary(res, k))
             fit_outcomes.append(res.outcome)
-            in_rounds.append(dict(zip(checks, res.transform.apply(xyz(r, checks)).tolist())))
+            in_rounds.append(dict(zip(checks, res.transform.apply(kb.xyz(r, checks)).tolist())))
         points = compare(outside, in_rounds, checks, mean_tol, all_tol)
         for p, row in (en.get("points") or {}).items():
             points[p].update(row)
         rule_in_force = ctx.campaign.manifest.decision_rule
         inconclusive = uq.guarded(points, mean_tol) if rule_in_force == "guarded" and en.get("stated") else []
-        lc = uq.level_check(ctx, ctx.values[step["inside"]]["station"], step["inside"], name, ref, dof_of(step), excl)
+        lc = uq.level_check(ctx, ctx.values[step["inside"]]["station"], step["inside"], name, ref,
+                            kb.dof_of(step), excl)
         if lc:
             fit_outcomes.append(lc["outcome"])
-        m_out = worst(*(p["outcome"] for p in points.values()), *fit_outcomes)
+        m_out = kb.worst(*(p["outcome"] for p in points.values()), *fit_outcomes)
         outcomes.append(m_out)
         worst_mean = max(max(p["abs_mean_diff"]) for p in points.values())
         worst_all = max(max(p["max_diff"]) for p in points.values())
@@ -173,7 +156,7 @@ def run(ctx, step) -> StepOutput:
         rule += "; decision rule simple (ISO 14253-1 without a guard band)"
     if skipped:
         parts.append(f"skipped (field not published): {', '.join(skipped)}")
-    outcome = worst(*outcomes) if outcomes else "fail"
+    outcome = kb.worst(*outcomes) if outcomes else "fail"
     if skipped and outcome == "pass":
         outcome = "warn"
     if excl:
@@ -184,10 +167,10 @@ def run(ctx, step) -> StepOutput:
     if any(r["joint"].get("stated") for r in agreement.values()):
         parts.append("the inner-field methods agree within their uncertainty (1 % false-fail)" if not disagree
                      else "the inner-field methods disagree beyond their uncertainty: " + ", ".join(disagree))
-    return StepOutput(outcome, "; ".join(parts) or "no inner field published",
-                      {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol, "all_tol": all_tol,
-                       "method_agreement": agreement, "en_rule": uq.EN_RULE,
-                       **({"excluded": excl} if excl else {})})
+    return kb.StepOutput(outcome, "; ".join(parts) or "no inner field published",
+                         {"methods": methods, "skipped": skipped, "rule": rule, "mean_tol": mean_tol,
+                          "all_tol": all_tol, "method_agreement": agreement, "en_rule": uq.EN_RULE,
+                          **({"excluded": excl} if excl else {})})
 
 
 def _shown_limits(step: dict, limits: dict) -> tuple:
@@ -196,7 +179,7 @@ def _shown_limits(step: dict, limits: dict) -> tuple:
     out = []
     for i, key in enumerate(("mean_tol", "all_tol")):
         got = {v[i] for v in limits.values()}
-        out.append(tol_mm(step[key]) if not risk.is_auto(step[key]) else got.pop() if len(got) == 1 else None)
+        out.append(kb.tol_mm(step[key]) if not risk.is_auto(step[key]) else got.pop() if len(got) == 1 else None)
     return tuple(out)
 
 

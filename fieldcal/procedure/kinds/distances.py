@@ -4,16 +4,15 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fieldcal.procedure.kinds._base import StepModel, StepOutput
+from fieldcal.procedure.kinds._base import StationStepModel, StepOutput
 
 KIND = "distances"
 OPERATOR = True
 MEASUREMENT = True
 
 
-class DistancesStep(StepModel):
+class DistancesStep(StationStepModel):
     kind: Literal["distances"]
-    station: str
 
 
 Step = DistancesStep

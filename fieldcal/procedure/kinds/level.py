@@ -9,7 +9,7 @@ import numpy as np
 
 from fieldcal.core import chains as ch
 from fieldcal.core.frames import up_from_tilts
-from fieldcal.procedure.kinds._base import StepModel, StepOutput
+from fieldcal.procedure.kinds._base import StationStepModel, StepOutput
 
 KIND = "level"
 OPERATOR = True
@@ -47,9 +47,8 @@ def tilt_rad(value: float, unit: str | None, label: str = "tilt") -> float:
     return rad
 
 
-class LevelStep(StepModel):
+class LevelStep(StationStepModel):
     kind: Literal["level"]
-    station: str
 
 
 Step = LevelStep

@@ -5,16 +5,15 @@ from __future__ import annotations
 from typing import Literal, Union
 
 from fieldcal.core import chains as ch
-from fieldcal.procedure.kinds._base import Names, StepModel, StepOutput
+from fieldcal.procedure.kinds._base import Names, StationStepModel, StepOutput
 
 KIND = "measure"
 OPERATOR = True
 MEASUREMENT = True
 
 
-class MeasureStep(StepModel):
+class MeasureStep(StationStepModel):
     kind: Literal["measure"]
-    station: str
     points: Names
     rounds: Union[int, str] = "$rounds"
 

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from typing import Literal
 
-from fieldcal.procedure.kinds._base import StepModel, StepOutput
+from fieldcal.procedure.kinds._base import StationStepModel, StepOutput
 
 KIND = "station"
 OPERATOR = True
 
 
-class StationStep(StepModel):
+class StationStep(StationStepModel):
     kind: Literal["station"]
-    station: str
 
 
 Step = StationStep
