@@ -14,6 +14,7 @@ from __future__ import annotations
 from typing import Literal, Optional
 
 import numpy as np
+from pydantic import create_model
 
 from fieldcal.core.instrument import ARCSEC, SIGMA_KEYS, InstrumentModel
 from fieldcal.core.network import Datum, Options, adjust
@@ -29,7 +30,7 @@ REFS = {"measure": ("measure",), "levels": ("level",)}
 PANEL = "points"
 
 
-class AdjustStep(StepModel):
+class _AdjustKeys(StepModel):
     kind: Literal["adjust"]
     measure: list[str]
     levels: list[str] = []
@@ -38,12 +39,12 @@ class AdjustStep(StepModel):
     field: str
     alpha: Num = 0.05
     model: Optional[str] = None
-    sigma_hz_arcsec: Num = 0.0
-    sigma_v_arcsec: Num = 0.0
-    sigma_transverse_mm: Num = 0.0
-    sigma_d_mm: Num = 0.0
-    sigma_d_ppm: Num = 0.0
-    sigma_level_arcsec: Num = 0.0
+
+
+# The keys above, then one per term of the instrument model in the key's unit (arcsec, mm, ppm:
+# core.instrument.SIGMA_KEYS); a term > 0 overrides the campaign instrument's.
+AdjustStep = create_model("AdjustStep", __base__=_AdjustKeys, __module__=__name__,
+                          **{key: (Num, 0.0) for key in SIGMA_KEYS})
 
 
 Step = AdjustStep
