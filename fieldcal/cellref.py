@@ -13,3 +13,15 @@ def a1(row: int, col: int) -> str:
         col, rem = divmod(col - 1, 26)
         letters = chr(65 + rem) + letters
     return f"{letters}{row}"
+
+
+def column_number(letters: str) -> int:
+    """1-based column of the letters ``A``..``XFD`` of an A1 reference (upper case)."""
+    n = 0
+    for ch in letters:
+        n = n * 26 + ord(ch) - 64
+    return n
+
+
+# one and two letters (A..ZZ) -> column number: a dict lookup for the .xlsx readers' cell loops
+COLUMN_NUMBERS = {a + b: column_number(a + b) for a in ("", *map(chr, range(65, 91))) for b in map(chr, range(65, 91))}

@@ -21,6 +21,7 @@ from datetime import datetime
 from xml.etree.ElementTree import ParseError
 from xml.parsers import expat
 
+from fieldcal.cellref import COLUMN_NUMBERS, column_number
 from fieldcal.errors import FormatError, InputError
 
 NS_MAIN = "{http://schemas.openxmlformats.org/spreadsheetml/2006/main}"
@@ -32,16 +33,6 @@ MAX_NUMBER_CHARS = 64
 MAX_COL, MAX_ROW = 16384, 1048576
 TYPES = {None, "n", "s", "str", "inlineStr", "b", "e", "d"}
 ALLOWED_COMPRESSION = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED)
-
-
-def _col_number(letters: str) -> int:
-    n = 0
-    for ch in letters:
-        n = n * 26 + ord(ch) - 64
-    return n
-
-
-_COLUMNS = {a + b: _col_number(a + b) for a in ("", *map(chr, range(65, 91))) for b in map(chr, range(65, 91))}
 
 
 def _sheet_names(zf: zipfile.ZipFile, path: str) -> dict[str, str]:
@@ -154,11 +145,11 @@ def _check_sheet(events, where: str, n_shared: int | None) -> None:
         ref = el.get("r")
         if ref is not None:
             m = CELL_REF.match(ref)
-            if not m or _col_number(m.group(1)) > MAX_COL or int(m.group(2)) > MAX_ROW:
+            if not m or column_number(m.group(1)) > MAX_COL or int(m.group(2)) > MAX_ROW:
                 raise FormatError(f"bad cell reference {ref[:40]!r} (expected A1 .. XFD1048576)",
                                   context=f"{where}!{ref[:40]}")
             cell = ref.replace("$", "")
-            next_col = _col_number(m.group(1)) + 1
+            next_col = column_number(m.group(1)) + 1
         else:
             cell = f"{_letters(next_col)}{row_number}"
             next_col += 1
@@ -241,7 +232,7 @@ def _check_cell(ref, t, text, where: str, n_shared: int | None, state: dict) -> 
         m = CELL_REF.match(ref)
         if m:
             letters, row = m.groups()
-            col = _COLUMNS.get(letters) or _col_number(letters)
+            col = COLUMN_NUMBERS.get(letters) or column_number(letters)
         if not m or col > MAX_COL or int(row) > MAX_ROW:
             raise FormatError(f"bad cell reference {ref[:40]!r} (expected A1 .. XFD1048576)",
                               context=f"{where}!{ref[:40]}")

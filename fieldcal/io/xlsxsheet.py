@@ -24,6 +24,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 
+from fieldcal.cellref import COLUMN_NUMBERS, column_number
 from fieldcal.errors import InputError
 
 _NS_MAIN = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"
@@ -80,17 +81,6 @@ def _unescape(text: str) -> str:
         return chr(code)
 
     return _ENTITY.sub(one, text)
-
-
-def column_index(letters: str) -> int:
-    """1-based column of ``A``..``XFD``."""
-    n = 0
-    for ch in letters:
-        n = n * 26 + ord(ch) - 64
-    return n
-
-
-_COLUMNS = {a + b: column_index(a + b) for a in ("", *map(chr, range(65, 91))) for b in map(chr, range(65, 91))}
 
 
 def _xml(zf: zipfile.ZipFile, name: str):
@@ -193,7 +183,7 @@ class Book:
 
     def _rows(self, body: str):
         strings = self.strings
-        columns = _COLUMNS
+        columns = COLUMN_NUMBERS
         expected = 1
         for m in ROW_RE.finditer(body):
             number_text = m.group(1)
@@ -209,7 +199,7 @@ class Book:
                 for letters, row, kind, v, inline in CELL_RE.findall(m.group(2) or ""):
                     if row != number_text:
                         raise Unsupported("cell reference")
-                    col = columns.get(letters) or column_index(letters)
+                    col = columns.get(letters) or column_number(letters)
                     have = len(values)
                     if col != have + 1:  # a gap (empty cells are not written) or disorder
                         if col <= have or col > MAX_COLUMN:
