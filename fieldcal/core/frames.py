@@ -84,3 +84,36 @@ def frame_from_level_and_points(up, tb1, tb2, m_assigned=DEFAULT_ORIGIN_MM) -> L
     t = m_assigned - R @ m_station
     tilt = float(np.arccos(np.clip(u[2], -1.0, 1.0)))
     return LevelFrame(Transform(R, t), m_station, m_assigned, baseline, tilt)
+
+
+def frame_points_jacobian(up, tb1, tb2, points,
+                          m_assigned=DEFAULT_ORIGIN_MM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points carried into the level frame and their first-order sensitivities, closed form.
+
+    Returns (p (N, 3) mm in the assembly frame, Jf (N, 3, 9) d p_i / d(up, TB1, TB2), R): with
+    q_i = p_i - M_station, p'_i = R q_i + M, so dp'_i = dR q_i + R (dp_i - dM_station) and
+    d p'_i / d p_i = R (docs/uncertainty.md). The frame is the one frame_from_level_and_points
+    builds (its checks included).
+    """
+    fr = frame_from_level_and_points(up, tb1, tb2, m_assigned)
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    u = np.asarray(up, dtype=float).reshape(3)
+    nu = float(np.linalg.norm(u))
+    uh = u / nu
+    d = np.asarray(tb2, dtype=float).reshape(3) - np.asarray(tb1, dtype=float).reshape(3)
+    I3, Z3 = np.eye(3), np.zeros((3, 3))
+    Juh = np.hstack([(I3 - np.outer(uh, uh)) / nu, Z3, Z3])
+    Jd = np.hstack([Z3, -I3, I3])
+    du = float(d @ uh)
+    h = d - du * uh
+    nh = float(np.linalg.norm(h))
+    Jh = (I3 - np.outer(uh, uh)) @ Jd - np.outer(uh, d @ Juh) - du * Juh
+    R = fr.transform.R
+    x, y, z = R
+    Jx = (I3 - np.outer(x, x)) @ Jh / nh
+    Jy = np.cross(z, Jx, axisa=0, axisb=0, axisc=0) - np.cross(x, Juh, axisa=0, axisb=0, axisc=0)
+    Jrows = np.stack([Jx, Jy, Juh])  # (3 rows of R, 3, 9)
+    q = pts - fr.m_station
+    Jm = np.hstack([Z3, I3 / 2, I3 / 2])
+    Jf = np.einsum("nb,abk->nak", q, Jrows) - (R @ Jm)[None]
+    return fr.transform.apply(pts), Jf, R
