@@ -20,13 +20,13 @@ Lengths mm, angles rad.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from fieldcal.core.bestfit import fit
-from fieldcal.core.frames import frame_from_level_and_points
+from fieldcal.core.fit_sensitivity import pose_jacobian, skew
+from fieldcal.core.frames import frame_points_jacobian
 from fieldcal.errors import GeometryError, InputError
 
 # Relative central-difference step; an absolute floor for values near zero (unit vectors).
@@ -34,42 +34,125 @@ _REL_STEP = 1e-7
 _ABS_STEP = 1e-7
 
 
-@dataclass(frozen=True)
+class _Layout:
+    """The sources of a quantity in order, with their widths: the column layout of ``sens``.
+
+    Shared, unchanged, by every part of a quantity, so parts of it stack again without
+    looking at their sources one by one.
+    """
+
+    __slots__ = ("keys", "widths", "offsets", "index", "size")
+
+    def __init__(self, keys, widths):
+        self.keys = tuple(keys)
+        self.widths = np.asarray(widths, dtype=np.intp).reshape(-1)
+        self.offsets = np.concatenate([[0], np.cumsum(self.widths)]).astype(np.intp)
+        self.index = {k: i for i, k in enumerate(self.keys)}
+        self.size = int(self.offsets[-1])
+
+    def columns_in(self, other: _Layout) -> np.ndarray:
+        """Where each of this layout's columns lies in ``other`` (which holds all its keys)."""
+        if other is self:
+            return np.arange(self.size)
+        if not self.keys:
+            return np.zeros(0, dtype=np.intp)
+        starts = other.offsets[[other.index[k] for k in self.keys]]
+        return np.repeat(starts - self.offsets[:-1], self.widths) + np.arange(self.size)
+
+
+def _merged(layouts: Sequence[_Layout]) -> _Layout:
+    """The layout of quantities combined: their sources in order of first appearance."""
+    first = layouts[0]
+    if all(lay is first for lay in layouts):
+        return first
+    keys, widths, seen = [], [], set()
+    prev = None
+    for lay in layouts:
+        if lay is prev:
+            continue
+        prev = lay
+        for k, w in zip(lay.keys, lay.widths):
+            if k not in seen:
+                seen.add(k)
+                keys.append(k)
+                widths.append(w)
+    return _Layout(keys, widths)
+
+
 class Linear:
     """A vector quantity to first order: ``value + sum_s sens[s] @ z_s`` with ``z_s ~ N(0, I)``.
 
     value : (k,)
     sens  : source id -> (k, m_s) sensitivity to that source's standard-normal errors
+
+    Held packed: one (k, c) matrix over the c columns of the sources that are not zero for
+    this quantity (a part of a field keeps the layout of all the field's sources, and only
+    its own non-zero columns), so the algebra below is a few array operations whatever the
+    number of sources. ``sens`` unpacks it, every source of the layout in order.
     """
 
-    value: np.ndarray
-    sens: Mapping[str, np.ndarray] = field(default_factory=dict)
+    __slots__ = ("value", "_layout", "_cols", "_S", "_sens")
 
-    def __post_init__(self):
-        v = np.asarray(self.value, dtype=float).reshape(-1)
-        object.__setattr__(self, "value", v)
-        s = {}
-        for k, m in self.sens.items():
+    def __init__(self, value, sens: Mapping[str, np.ndarray] | None = None):
+        v = np.asarray(value, dtype=float).reshape(-1)
+        mats = []
+        for m in (sens or {}).values():
             m = np.asarray(m, dtype=float)
             if m.ndim != 2 or m.shape[0] != len(v):
                 m = m.reshape(len(v), -1)
-            s[k] = m
-        object.__setattr__(self, "sens", s)
+            mats.append(m)
+        layout = _Layout(list((sens or {}).keys()), [m.shape[1] for m in mats])
+        S = np.hstack(mats) if mats else np.zeros((len(v), 0))
+        self._set(v, layout, np.arange(layout.size), S)
+
+    def _set(self, v, layout, cols, S):
+        self.value, self._layout, self._cols, self._S, self._sens = v, layout, cols, S, None
+
+    @classmethod
+    def _packed(cls, value, layout: _Layout, cols: np.ndarray, S: np.ndarray) -> Linear:
+        q = cls.__new__(cls)
+        q._set(np.asarray(value, dtype=float).reshape(-1), layout, cols, S)
+        return q
+
+    @property
+    def sens(self) -> dict[str, np.ndarray]:
+        if self._sens is None:
+            lay = self._layout
+            full = np.zeros((len(self.value), lay.size))
+            full[:, self._cols] = self._S
+            self._sens = {k: full[:, lay.offsets[i]:lay.offsets[i + 1]] for i, k in enumerate(lay.keys)}
+        return self._sens
+
+    def nonzero_sens(self) -> dict[str, np.ndarray]:
+        """``sens`` without the sources whose sensitivities are all zero (same order)."""
+        lay = self._layout
+        nz = self._cols[np.any(self._S != 0.0, axis=0)]
+        which = np.unique(np.searchsorted(lay.offsets, nz, side="right") - 1)
+        if len(which) == len(lay.keys):
+            return dict(self.sens)
+        full = np.zeros((len(self.value), lay.size))
+        full[:, self._cols] = self._S
+        return {lay.keys[i]: full[:, lay.offsets[i]:lay.offsets[i + 1]] for i in which}
+
+    def matrix(self) -> np.ndarray:
+        """(k, c) the non-zero columns of the sensitivities (whatever their sources)."""
+        return self._S
 
     def cov(self) -> np.ndarray:
         """(k, k) covariance, mm^2 (or the units of value squared)."""
-        c = np.zeros((len(self.value), len(self.value)))
-        for m in self.sens.values():
-            c += m @ m.T
-        return c
+        return self._S @ self._S.T
 
     def sigma(self) -> np.ndarray:
-        return np.sqrt(np.clip(np.diag(self.cov()), 0.0, None))
+        return np.sqrt(np.einsum("ij,ij->i", self._S, self._S))
 
     def part(self, rows) -> Linear:
         """The sub-vector ``value[rows]`` with its sensitivities."""
         idx = np.asarray(rows, dtype=int)
-        return Linear(self.value[idx], {k: m[idx] for k, m in self.sens.items()})
+        return _pruned(self.value[idx], self._layout, self._cols, self._S[idx])
+
+    def linear_map(self, A: np.ndarray, value=None) -> Linear:
+        """``A @ self`` (A (j, k)); the value ``A @ value`` unless given."""
+        return Linear._packed(A @ self.value if value is None else value, self._layout, self._cols, A @ self._S)
 
     def to_json(self) -> dict:
         return {"value": self.value.tolist(), "sens": {k: m.tolist() for k, m in self.sens.items()}}
@@ -79,6 +162,31 @@ class Linear:
         return cls(np.array(d["value"], dtype=float), {k: np.array(m, dtype=float) for k, m in d["sens"].items()})
 
 
+def _pruned(value, layout, cols, S) -> Linear:
+    """A packed quantity without its all-zero columns."""
+    nz = np.flatnonzero(np.any(S != 0.0, axis=0))
+    if len(nz) < S.shape[1]:
+        cols, S = cols[nz], S[:, nz]
+    return Linear._packed(value, layout, cols, S)
+
+
+def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndarray]]:
+    """(merged layout, the union of the parts' columns in it, each part's positions in the union)."""
+    layout = _merged([p._layout for p in parts])
+    first = parts[0]
+    if all(p._layout is layout and p._cols is first._cols for p in parts):
+        pos = np.arange(len(first._cols))
+        return layout, first._cols, [pos] * len(parts)
+    maps, cache = [], {}
+    for p in parts:
+        cm = cache.get(id(p._layout))
+        if cm is None:
+            cm = cache[id(p._layout)] = p._layout.columns_in(layout)
+        maps.append(cm[p._cols])
+    union = np.unique(np.concatenate(maps)) if maps else np.zeros(0, dtype=np.intp)
+    return layout, union, [np.searchsorted(union, m) for m in maps]
+
+
 def exact(value) -> Linear:
     """A quantity without uncertainty (an assigned value)."""
     return Linear(np.asarray(value, dtype=float))
@@ -86,42 +194,52 @@ def exact(value) -> Linear:
 
 def stack(parts: Sequence[Linear]) -> Linear:
     """Concatenate quantities (their common sources stay shared)."""
-    value = np.concatenate([p.value for p in parts]) if parts else np.zeros(0)
-    keys = []
-    for p in parts:
-        keys.extend(k for k in p.sens if k not in keys)
-    sens = {}
-    for k in keys:
-        blocks = []
-        width = next(p.sens[k].shape[1] for p in parts if k in p.sens)
-        for p in parts:
-            blocks.append(p.sens[k] if k in p.sens else np.zeros((len(p.value), width)))
-        sens[k] = np.vstack(blocks)
-    return Linear(value, sens)
+    if not parts:
+        return Linear(np.zeros(0))
+    value = np.concatenate([p.value for p in parts])
+    layout, union, pos = _aligned(parts)
+    if all(q is pos[0] for q in pos):
+        return Linear._packed(value, layout, union, np.vstack([p._S for p in parts]))
+    S = np.zeros((len(value), len(union)))
+    r = 0
+    for p, q in zip(parts, pos):
+        S[r:r + len(p.value), q] = p._S
+        r += len(p.value)
+    return Linear._packed(value, layout, union, S)
 
 
 def difference(a: Linear, b: Linear) -> Linear:
     """a - b, their shared sources cancelling."""
-    keys = list(a.sens) + [k for k in b.sens if k not in a.sens]
-    sens = {}
-    for k in keys:
-        w = (a.sens[k] if k in a.sens else b.sens[k]).shape[1]
-        sens[k] = a.sens.get(k, np.zeros((len(a.value), w))) - b.sens.get(k, np.zeros((len(b.value), w)))
-    return Linear(a.value - b.value, sens)
+    layout, union, (qa, qb) = _aligned([a, b])
+    S = np.zeros((len(a.value), len(union)))
+    S[:, qa] = a._S
+    S[:, qb] -= b._S
+    return Linear._packed(a.value - b.value, layout, union, S)
 
 
 def split(q: Linear, size: int = 3) -> list[Linear]:
     """A stacked quantity back into parts of ``size`` (points)."""
-    return [q.part(range(i, i + size)) for i in range(0, len(q.value), size)]
+    n = len(q.value) // size
+    S = q._S.reshape(n, size, q._S.shape[1])
+    nz = np.any(S != 0.0, axis=1)
+    out = []
+    for i in range(n):
+        keep = np.flatnonzero(nz[i])
+        if len(keep) == S.shape[2]:
+            out.append(Linear._packed(q.value[i * size:(i + 1) * size], q._layout, q._cols, S[i]))
+        else:
+            out.append(Linear._packed(q.value[i * size:(i + 1) * size], q._layout, q._cols[keep], S[i][:, keep]))
+    return out
 
 
 def cross_cov(a: Linear, b: Linear) -> np.ndarray:
     """(ka, kb) covariance between two quantities through their shared sources."""
-    c = np.zeros((len(a.value), len(b.value)))
-    for k, m in a.sens.items():
-        if k in b.sens:
-            c += m @ b.sens[k].T
-    return c
+    layout, union, (qa, qb) = _aligned([a, b])
+    Sa = np.zeros((len(a.value), len(union)))
+    Sb = np.zeros((len(b.value), len(union)))
+    Sa[:, qa] = a._S
+    Sb[:, qb] = b._S
+    return Sa @ Sb.T
 
 
 def jacobian(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
@@ -140,12 +258,12 @@ def jacobian(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarra
 
 
 def propagate(fn: Callable[[np.ndarray], np.ndarray], inp: Linear) -> Linear:
-    """``fn(inp)`` to first order: value fn(x), sensitivities J @ sens (JCGM 100 eq. 13)."""
+    """``fn(inp)`` to first order by central differences: value fn(x), sensitivities J @ sens
+    (JCGM 100 eq. 13). The reference the closed forms below are tested against."""
     y = np.asarray(fn(inp.value), dtype=float).reshape(-1)
-    if not inp.sens:
-        return Linear(y)
-    J = jacobian(fn, inp.value)
-    return Linear(y, {k: J @ m for k, m in inp.sens.items()})
+    if not inp._S.shape[1]:
+        return Linear._packed(y, inp._layout, inp._cols, np.zeros((len(y), inp._S.shape[1])))
+    return inp.linear_map(jacobian(fn, inp.value), value=y)
 
 
 def mean(parts: Sequence[Linear]) -> Linear:
@@ -153,10 +271,11 @@ def mean(parts: Sequence[Linear]) -> Linear:
     n = len(parts)
     if n == 0:
         raise InputError("a mean needs at least one round")
-    s = stack(parts)
-    k = len(parts[0].value)
-    A = np.tile(np.eye(k), n) / n
-    return Linear(A @ s.value, {key: A @ m for key, m in s.sens.items()})
+    layout, union, pos = _aligned(parts)
+    S = np.zeros((len(parts[0].value), len(union)))
+    for p, q in zip(parts, pos):
+        S[:, q] += p._S
+    return Linear._packed(sum(p.value for p in parts) / n, layout, union, S / n)
 
 
 # --------------------------------------------------------------------------- sources
@@ -236,16 +355,18 @@ def from_covariance(value, cov, source: str) -> Linear:
 # --------------------------------------------------------------------------- chain blocks
 
 def level_frame_points(up: Linear, tb1: Linear, tb2: Linear, points: Sequence[Linear], origin) -> list[Linear]:
-    """Points in the assembly frame built from a level and TB1/TB2 (docs/methods.md §4), one round."""
-    origin = np.asarray(origin, dtype=float)
+    """Points in the assembly frame built from a level and TB1/TB2 (docs/methods.md §4), one round.
+
+    Closed form (fieldcal.core.frames.frame_points_jacobian): each point's sensitivities are the
+    frame's share, the same 9 inputs for all, and its own shot turned by R.
+    """
     n = len(points)
     inp = stack([up, tb1, tb2, *points])
-
-    def fn(x):
-        fr = frame_from_level_and_points(x[0:3], x[3:6], x[6:9], origin)
-        return fr.transform.apply(x[9:].reshape(n, 3)).reshape(-1)
-
-    return split(propagate(fn, inp))
+    x = inp.value
+    p, Jf, R = frame_points_jacobian(x[0:3], x[3:6], x[6:9], x[9:].reshape(n, 3), np.asarray(origin, dtype=float))
+    S = inp.matrix()
+    out = np.einsum("nak,kc->nac", Jf, S[:9]) + np.einsum("ab,nbc->nac", R, S[9:].reshape(n, 3, S.shape[1]))
+    return split(Linear._packed(p.reshape(-1), inp._layout, inp._cols, out.reshape(3 * n, S.shape[1])))
 
 
 def _rotvec(R) -> np.ndarray:
@@ -269,47 +390,83 @@ def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets
     translation (mm) and the rotation vector (rad) of R R0^T, R0 the fitted rotation, so its
     6x6 covariance is the fit's covariance with small rotations about the target frame's axes.
     ``fit_kw`` are passed to bestfit.fit (free, exclude, weights): the same estimator as the step.
+    The fit's sensitivity is closed form (fieldcal.core.fit_sensitivity); the targets enter
+    linearly (y = s R tg + t), with R = Exp(w) R0 at w = 0: dy = dt - [s R tg]x dw + R tg ds
+    + s R dtg (docs/uncertainty.md).
     """
     n, m = len(measured), len(targets)
     parts = [*measured, *nominal, *targets] + ([up] if up is not None else [])
     inp = stack(parts)
-    names = list(names)
-    x = inp.value
-    k_t = 6 * n  # first column of the targets in the stacked input
-    cols_fit = np.r_[0:k_t, k_t + 3 * m:len(x)]  # the columns the fit itself depends on
-    R0 = {}
-
-    def pose(xf):
-        """(tx, ty, tz, wx, wy, wz, scale) of the fit of these inputs, and its transform."""
-        a = xf[: 3 * n].reshape(n, 3)
-        b = xf[3 * n: 6 * n].reshape(n, 3)
-        u = xf[6 * n:] if up is not None else None
-        T = fit(names, a, b, up=u, **fit_kw).transform
-        if "R" not in R0:
-            R0["R"] = T.R.copy()
-        return np.concatenate([T.t, _rotvec(T.R @ R0["R"].T), [T.scale]]), T
-
-    xf = x[cols_fit]
-    p0, T = pose(xf)  # the solution; fixes R0, so the rotation vector is zero here
-    tg = x[k_t: k_t + 3 * m].reshape(m, 3)
-    value = np.concatenate([T.apply(tg).reshape(-1), p0[:6]])
-    if not inp.sens:
-        out = Linear(value)
-    else:
-        # The targets enter linearly (y = s R tg + t): only the fit is differenced; with
-        # R = Exp(w) R0 at w = 0, dy/dw = -[s R tg]x (docs/uncertainty.md).
-        Jp = jacobian(lambda z: pose(z)[0], xf)  # (7, fit inputs)
-        J = np.zeros((3 * m + 6, len(x)))
-        sR = T.scale * T.R
-        for i in range(m):
-            q = sR @ tg[i]
-            skew = np.array([[0.0, -q[2], q[1]], [q[2], 0.0, -q[0]], [-q[1], q[0], 0.0]])
-            J[3 * i: 3 * i + 3, cols_fit] = Jp[0:3] - skew @ Jp[3:6] + np.outer(T.R @ tg[i], Jp[6])
-            J[3 * i: 3 * i + 3, k_t + 3 * i: k_t + 3 * i + 3] = sR
-        J[3 * m:, cols_fit] = Jp[:6]
-        out = Linear(value, {key: J @ mm for key, mm in inp.sens.items()})
+    x, S = inp.value, inp.matrix()
+    k_t = 6 * n  # first row of the targets in the stacked input
+    a, b = x[:3 * n].reshape(n, 3), x[3 * n:k_t].reshape(n, 3)
+    u = x[k_t + 3 * m:] if up is not None else None
+    res = fit(list(names), a, b, up=u, **fit_kw)
+    T = res.transform
+    tg = x[k_t:k_t + 3 * m].reshape(m, 3)
+    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)  # (7, fit inputs)
+    fit_rows = np.r_[0:k_t, k_t + 3 * m:len(x)]
+    P = Jp @ S[fit_rows]  # the pose's sensitivities (7, c)
+    Rtg = tg @ T.R.T
+    A = np.zeros((m, 3, 7))
+    A[:, :, 0:3] = np.eye(3)
+    A[:, :, 3:6] = -skew(T.scale * Rtg)
+    A[:, :, 6] = Rtg
+    own = S[k_t:k_t + 3 * m].reshape(m, 3, S.shape[1])
+    St = np.einsum("jap,pc->jac", A, P) + np.einsum("ab,jbc->jac", T.scale * T.R, own)
+    value = np.concatenate([T.apply(tg).reshape(-1), T.t, np.zeros(3)])
+    out = Linear._packed(value, inp._layout, inp._cols, np.vstack([St.reshape(3 * m, S.shape[1]), P[:6]]))
     k = 3 * m
-    return split(out.part(range(k))), out.part(range(k, k + 6))
+    return split(out.part(range(k))) if m else [], out.part(range(k, k + 6))
+
+
+def _fit_of(measured, nominal, names, up, fit_kw):
+    """(stacked input, fit result, pose Jacobian, pose sensitivities (7, c)) of a best fit."""
+    n = len(measured)
+    inp = stack([*measured, *nominal] + ([up] if up is not None else []))
+    x = inp.value
+    a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
+    u = x[6 * n:] if up is not None else None
+    res = fit(list(names), a, b, up=u, **fit_kw)
+    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)
+    return inp, res, Jp @ inp.matrix()
+
+
+def fit_residuals(measured: Sequence[Linear], nominal: Sequence[Linear], names: Sequence[str],
+                  up: Linear | None = None, **fit_kw) -> Linear:
+    """The residuals e_i = T(a_i) - b_i of a best fit, every point (excluded ones too), stacked:
+    de_i = dt - [s R a_i]x dw + R a_i ds + s R da_i - db_i, the pose's share closed form."""
+    n = len(measured)
+    inp, res, P = _fit_of(measured, nominal, names, up, fit_kw)
+    T, S = res.transform, inp.matrix()
+    a = inp.value[:3 * n].reshape(n, 3)
+    Ra = a @ T.R.T
+    A = np.zeros((n, 3, 7))
+    A[:, :, 0:3] = np.eye(3)
+    A[:, :, 3:6] = -skew(T.scale * Ra)
+    A[:, :, 6] = Ra
+    E = (np.einsum("jap,pc->jac", A, P) + np.einsum("ab,jbc->jac", T.scale * T.R, S[:3 * n].reshape(n, 3, S.shape[1]))
+         - S[3 * n:6 * n].reshape(n, 3, S.shape[1]))
+    return Linear._packed(res.residuals.reshape(-1), inp._layout, inp._cols, E.reshape(3 * n, S.shape[1]))
+
+
+def fitted_direction(measured: Sequence[Linear], nominal: Sequence[Linear], direction: Linear,
+                     names: Sequence[str], **fit_kw) -> Linear:
+    """A direction of the station (normalised) turned into the nominal frame by the best fit of
+    ``measured`` onto ``nominal``: q = R d / |d|, dq = -[q]x dw + R (I - dh dh^T) dd / |d|."""
+    n = len(measured)
+    inp = stack([*measured, *nominal, direction])
+    x, S = inp.value, inp.matrix()
+    a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
+    res = fit(list(names), a, b, **fit_kw)
+    P = pose_jacobian(res, a, b, weights=fit_kw.get("weights")) @ S[:6 * n]
+    d = x[6 * n:]
+    nd = float(np.linalg.norm(d))
+    dh = d / nd
+    R = res.transform.R
+    q = R @ dh
+    Q = -skew(q) @ P[3:6] + R @ ((np.eye(3) - np.outer(dh, dh)) / nd) @ S[6 * n:]
+    return Linear._packed(q, inp._layout, inp._cols, Q)
 
 
 def pose_covariance(pose: Linear) -> np.ndarray:
