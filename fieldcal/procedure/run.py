@@ -109,6 +109,7 @@ class Context:
         self.digests: dict[str, str] = {}
         self.steps: dict[str, dict] = {}  # the resolved steps run so far (for the uncertainty chain)
         self.models: dict | None = None  # station -> instrument model ("" the campaign's)
+        self.chain_memo: dict = {}  # the uncertainty chain's memo (procedure/uncertainty.Chain)
 
     def field(self, name: str, required: bool = True):
         pts = self.store.field(name)

@@ -19,7 +19,6 @@ from __future__ import annotations
 import numpy as np
 
 from fieldcal.core import chains as ch
-from fieldcal.core.bestfit import fit
 from fieldcal.core.instrument import InstrumentModel, is_unknown
 from fieldcal.core.network.distributions import chi2_ppf
 from fieldcal.procedure import kinds
@@ -52,11 +51,29 @@ def station_model(ctx, station: str | None):
 
 
 class Chain:
-    """Linearised values of a procedure's steps, computed on demand and memoised."""
+    """Linearised values of a procedure's steps, computed on demand and memoised.
+
+    The memo lives on the procedure's context (``ctx.chain_memo``), so the steps of a run
+    that need the same chain (a locate's risk, its pose covariance and level check, the
+    average after it, each method of a consistency step) build it once. An entry is used
+    only while the values and the spec of every step it was built from are the very objects
+    the context holds: a step redone, or a decision that reran one, clears the memo.
+    """
 
     def __init__(self, ctx):
         self.ctx = ctx
-        self.memo: dict[str, dict] = {}
+        memo = getattr(ctx, "chain_memo", None)
+        if memo is None:
+            memo = {}
+            try:
+                ctx.chain_memo = memo
+            except AttributeError:  # a context that holds no memo: this chain's own
+                pass
+        seen = memo.get("\0seen", {})
+        if any(ctx.values.get(sid) is not v or ctx.steps.get(sid) is not sp for sid, (v, sp) in seen.items()):
+            memo.clear()
+        memo["\0seen"] = {sid: (v, ctx.steps.get(sid)) for sid, v in ctx.values.items()}
+        self.memo = memo
 
     def step(self, sid: str) -> dict:
         spec = self.ctx.steps.get(sid)
@@ -83,14 +100,20 @@ class Chain:
 
 
 def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
-    """A published field's points as Linear quantities from its stored uncertainty."""
-    pts = ctx.field(name)
-    prov = ctx.field_provenance(name) or {}
-    unc = prov.get("uncertainty") or {}
-    sens = unc.get("sensitivities")
-    if not sens:
-        raise NotPropagated(f"field {name!r} states no uncertainty" + (f" ({unc['note']})" if unc.get("note") else ""))
-    return {p: ch.Linear.from_json({"value": pts[p], "sens": sens[p]}) for p in pts if p in sens}
+    """A published field's points as Linear quantities from its stored uncertainty; parsed once
+    per step of a procedure (the chain's memo; a later step reads the store again)."""
+    memo = Chain(ctx).memo
+    key = ("\0field", name, len(ctx.values))
+    if key not in memo:
+        pts = ctx.field(name)
+        prov = ctx.field_provenance(name) or {}
+        unc = prov.get("uncertainty") or {}
+        sens = unc.get("sensitivities")
+        if not sens:
+            raise NotPropagated(f"field {name!r} states no uncertainty"
+                                + (f" ({unc['note']})" if unc.get("note") else ""))
+        memo[key] = {p: ch.Linear.from_json({"value": pts[p], "sens": sens[p]}) for p in pts if p in sens}
+    return dict(memo[key])
 
 
 def published_uncertainty(ctx, source_step: str) -> dict:
@@ -107,7 +130,7 @@ def published_uncertainty(ctx, source_step: str) -> dict:
     for n, q in pts.items():
         c = q.cov()
         out["points"][n] = {"cov": c.tolist(), "sigma": np.sqrt(np.clip(np.diag(c), 0, None)).tolist()}
-        out["sensitivities"][n] = {k: m.tolist() for k, m in q.sens.items() if np.any(m)}
+        out["sensitivities"][n] = {k: m.tolist() for k, m in q.nonzero_sens().items()}
     return out
 
 
@@ -270,17 +293,8 @@ def level_check(ctx, station: str, measure_ref, field_name: str, names, free, ex
         model = chain.model(station)
         up_lin = ch.level(model, up, f"{ctx.procedure}/{station}/level")
         nominal = field_linear(ctx, field_name)
-        tilts = []
-        for r in chain.rounds(measure_ref):
-            inp = ch.stack([*(r[n] for n in names), *(nominal[n] for n in names), up_lin])
-            n3 = 3 * len(names)
-
-            def fn(x, n3=n3):
-                res = fit(names, x[:n3].reshape(-1, 3), x[n3:2 * n3].reshape(-1, 3), free=free, exclude=excl)
-                q = res.transform.R @ (x[2 * n3:] / np.linalg.norm(x[2 * n3:]))
-                return q[:2]
-
-            tilts.append(ch.propagate(fn, inp))
+        tilts = [ch.fitted_direction([r[n] for n in names], [nominal[n] for n in names], up_lin, names, free=free,
+                                     exclude=excl).part([0, 1]) for r in chain.rounds(measure_ref)]
         t = ch.mean(tilts)
     except NotPropagated as exc:
         return {"station": station, "level_source": source, "stated": False, "note": str(exc), "outcome": "pass"}
@@ -324,16 +338,8 @@ def fit_errors(ctx, rounds_a, nominal_of, names, free, excl, up=None) -> ch.Line
     out = []
     for k, r in enumerate(rounds_a):
         nominal = nominal_of(k)
-        parts = [*(r[n] for n in names), *(nominal[n] for n in names)] + ([up] if up is not None else [])
-        inp = ch.stack(parts)
-        n3 = 3 * len(names)
-
-        def fn(x, n3=n3):
-            u = x[2 * n3:] if up is not None else None
-            return fit(names, x[:n3].reshape(-1, 3), x[n3:2 * n3].reshape(-1, 3), up=u, free=free,
-                       exclude=excl).residuals.reshape(-1)
-
-        out.append(ch.propagate(fn, inp))
+        out.append(ch.fit_residuals([r[n] for n in names], [nominal[n] for n in names], names, up=up, free=free,
+                                    exclude=excl))
     return ch.stack(out)
 
 
