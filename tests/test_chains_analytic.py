@@ -284,3 +284,27 @@ def test_a_fit_without_redundancy_is_not_a_special_case(label):
     pose(x)
     Jr = richardson(pose, x)
     assert np.abs(pose_jacobian(res, a, b) - Jr).max() < 1e-5 * max(1.0, np.abs(Jr).max())
+
+
+def test_a_round_of_shots_at_once_is_shot_by_shot():
+    rng = np.random.default_rng(5)
+    rounds = [{f"P{i}": rng.uniform(-5000.0, 5000.0, 3) for i in range(7)} for _ in range(2)]
+    got = ch.measured_rounds(MODEL, rounds, list(rounds[0]), "X")
+    for k, r in enumerate(rounds, start=1):
+        for n, p in r.items():
+            one = ch.shot(MODEL, p, f"X/r{k}/{n}")
+            assert list(got[k - 1][n].sens) == list(one.sens)
+            assert np.array_equal(got[k - 1][n].sens[f"X/r{k}/{n}"], one.sens[f"X/r{k}/{n}"])
+
+
+def test_the_chain_memo_lives_while_the_values_it_used_do():
+    from types import SimpleNamespace
+
+    from fieldcal.procedure.uncertainty import Chain
+
+    ctx = SimpleNamespace(values={"a": {"x": 1}}, steps={"a": {"kind": "measure"}}, chain_memo={})
+    Chain(ctx).memo["a"] = "linearised a"
+    ctx.values["b"] = {"y": 2}  # a later step: the memo stays
+    assert Chain(ctx).memo.get("a") == "linearised a"
+    ctx.values["a"] = {"x": 1}  # step a redone (equal values, a new result): the memo is cleared
+    assert "a" not in Chain(ctx).memo

@@ -20,6 +20,7 @@ Lengths mm, angles rad.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
@@ -63,19 +64,29 @@ class _Layout:
 def _merged(layouts: Sequence[_Layout]) -> _Layout:
     """The layout of quantities combined: their sources in order of first appearance."""
     first = layouts[0]
-    if all(lay is first for lay in layouts):
-        return first
-    keys, widths, seen = [], [], set()
-    prev = None
-    for lay in layouts:
-        if lay is prev:
+    distinct = [first]
+    for lay in layouts[1:]:
+        if lay is not distinct[-1] and all(lay is not d for d in distinct):
+            distinct.append(lay)
+    return first if len(distinct) == 1 else _merged_distinct(tuple(distinct))
+
+
+@lru_cache(maxsize=256)
+def _merged_distinct(layouts: tuple[_Layout, ...]) -> _Layout:
+    # layouts hash by identity: a combination met again (each check point of a field against
+    # the same other field) is merged once; set arithmetic finds the new sources
+    keys, widths = list(layouts[0].keys), list(layouts[0].widths)
+    seen = set(keys)
+    for lay in layouts[1:]:
+        if set(lay.keys) <= seen:
             continue
-        prev = lay
         for k, w in zip(lay.keys, lay.widths):
             if k not in seen:
                 seen.add(k)
                 keys.append(k)
                 widths.append(w)
+    if len(keys) == len(layouts[0].keys):
+        return layouts[0]
     return _Layout(keys, widths)
 
 
@@ -480,8 +491,12 @@ def measured_rounds(model, rounds: Sequence[Mapping[str, Sequence[float]]], name
                     prefix: str) -> list[dict[str, Linear]]:
     """Shots of each round as Linear quantities, one source per shot ``prefix/r{k}/{name}``."""
     out = []
+    names = list(names)
     for k, r in enumerate(rounds, start=1):
-        out.append({nm: shot(model, r[nm], f"{prefix}/r{k}/{nm}") for nm in names})
+        p = np.array([np.asarray(r[nm], dtype=float).reshape(3) for nm in names]).reshape(-1, 3)
+        # all shots of a round at once: the same numbers as shot() one by one
+        Js = spherical_jacobian(p) * reading_sigmas(model, p)[:, None, :]
+        out.append({nm: Linear(p[i], {f"{prefix}/r{k}/{nm}": Js[i]}) for i, nm in enumerate(names)})
     return out
 
 
