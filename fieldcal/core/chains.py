@@ -2,10 +2,13 @@
 
 Every uncertain quantity is carried as a :class:`Linear`: its value and its sensitivity to a
 set of named, independent, standard-normal error sources (a shot's three readings, a station's
-level reading, an upstream field). A step of a chain is any function of values; it is
-linearised by central differences (GUM, JCGM 100 sec. 5.1.2: the first-order Taylor series)
-and the sensitivities are pushed through it, so correlations between points that share a
-source (the same level, the same best fit, the same field) are kept exactly to first order.
+level reading, an upstream field). A step of a chain is linearised (GUM, JCGM 100 sec.
+5.1.2: the first-order Taylor series) by its Jacobian in closed form (the best fit:
+fieldcal.core.fit_sensitivity; the level frame: fieldcal.core.frames) and the sensitivities
+are pushed through it, so correlations between points that share a source (the same level,
+the same best fit, the same field) are kept exactly to first order. ``propagate`` linearises
+any other function by central differences (fieldcal.core.chains_fd: the reference the
+closed forms are tested against).
 
 Sources:
 - a shot (one reading of Hz, V, D, independent errors per reading, sigmas from the
