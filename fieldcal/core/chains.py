@@ -197,7 +197,10 @@ def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndar
         if cm is None:
             cm = cache[id(p._layout)] = p._layout.columns_in(layout)
         maps.append(cm[p._cols])
-    union = np.unique(np.concatenate(maps)) if maps else np.zeros(0, dtype=np.intp)
+    mask = np.zeros(layout.size, dtype=bool)
+    for m in maps:
+        mask[m] = True
+    union = np.flatnonzero(mask)  # sorted, each column once
     return layout, union, [np.searchsorted(union, m) for m in maps]
 
 
