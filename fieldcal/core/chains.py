@@ -67,9 +67,10 @@ class _Layout:
 def _merged(layouts: Sequence[_Layout]) -> _Layout:
     """The layout of quantities combined: their sources in order of first appearance."""
     first = layouts[0]
-    distinct = [first]
+    distinct, ids = [first], {id(first)}
     for lay in layouts[1:]:
-        if lay is not distinct[-1] and all(lay is not d for d in distinct):
+        if id(lay) not in ids:
+            ids.add(id(lay))
             distinct.append(lay)
     return first if len(distinct) == 1 else _merged_distinct(tuple(distinct))
 

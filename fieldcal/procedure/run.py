@@ -121,6 +121,11 @@ class Context:
     def field_provenance(self, name: str):
         return self.store.field_provenance(name)
 
+    def field_and_provenance(self, name: str):
+        """(points, provenance) of a field from one read of the store; (None, None) if absent."""
+        row = self.store.field_row(name)
+        return (None, None) if row is None else (row.points, row.provenance)
+
     def station_spec(self, name: str):
         return self.recipe.recipe.stations[name]
 

@@ -105,9 +105,10 @@ def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
     memo = Chain(ctx).memo
     key = ("\0field", name, len(ctx.values))
     if key not in memo:
-        pts = ctx.field(name)
-        prov = ctx.field_provenance(name) or {}
-        unc = prov.get("uncertainty") or {}
+        pts, prov = ctx.field_and_provenance(name)
+        if pts is None:
+            pts = ctx.field(name)  # not published: the context's own error
+        unc = (prov or {}).get("uncertainty") or {}
         sens = unc.get("sensitivities")
         if not sens:
             raise NotPropagated(f"field {name!r} states no uncertainty"
