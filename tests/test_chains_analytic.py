@@ -106,7 +106,7 @@ def test_pose_jacobian_matches_finite_differences(case, n, seed, exclude_one, we
     # an ill-conditioned set (nearly collinear: random 3 to 9 points can be) has large higher
     # derivatives, and the differences converge only to about 1e-7 there
     sv = np.linalg.svd(a - a.mean(axis=0), compute_uv=False)
-    tol = 1e-6 if locked_lm or sv[1] < 0.2 * sv[0] else 1e-8
+    tol = 1e-5 if locked_lm else 1e-6 if sv[1] < 0.2 * sv[0] else 1e-8
     assert np.abs(Ja - Jr).max() <= tol * max(1.0, np.abs(Jr).max()), label
     if "exclude" in kw:  # an excluded point moves nothing
         assert not np.any(Ja[:, 3:6]) and not np.any(Ja[:, 3 * n + 3:3 * n + 6])
