@@ -97,8 +97,23 @@ def test_same_covariance_same_answer_and_the_cache():
     a = risk._max_abs(cov)
     assert risk._max_abs(cov.copy()) is a  # cached by the covariance's digest
     fresh = risk._Linear(cov, np.eye(12), np.zeros(12, dtype=int))
-    assert fresh.p([3.0]) == a.p([3.0])  # seeded from the covariance: the same bits
-    assert ex.seed_of(cov) == ex.seed_of(cov * (1 + 1e-15)) != ex.seed_of(cov * 1.001)
+    assert fresh.p([3.0]) == a.p([3.0])  # the same draws: the same bits
+    assert ex.digest_of(cov) == ex.digest_of(cov * (1 + 1e-15)) != ex.digest_of(cov * 1.001)
+    assert risk._max_abs(cov * 1.001) is not a
+
+
+def test_a_stated_risk_moves_smoothly_with_the_covariance():
+    """Common random numbers: a covariance changed in its 8th digit (another BLAS, another
+    order of a sum) changes the stated risk by about as much, not by its sampling error."""
+    rng = np.random.default_rng(10)
+    S = rng.standard_normal((12, 8))
+    cov = S @ S.T
+    limit = [2.5 * float(np.sqrt(np.diag(cov).max()))]
+    p0, se0 = risk._Linear(cov, np.eye(12), np.zeros(12, dtype=int)).p(limit)
+    p1, _ = risk._Linear(cov * (1 + 1e-8), np.eye(12), np.zeros(12, dtype=int)).p(limit)
+    assert se0 > 0 and p0 > 0
+    assert abs(p1 - p0) < 1e-5 * p0 + 1e-12, (p0, p1, se0)
+    assert ex.seed_of(cov) == ex.seed_of(cov * 1.001)  # shapes only
 
 
 def test_zero_covariance_states_zero_and_refuses_auto():

@@ -97,20 +97,25 @@ def chi_sf(r: int, x) -> np.ndarray:
 
 
 def factor(cov) -> np.ndarray:
-    """(k, r) with ``cov = L L^T``, r the numerical rank (eigenvectors scaled by the root of
-    their eigenvalues); an empty (k, 0) when the covariance is zero."""
+    """(k, k) with ``cov = L L^T``: the symmetric square root V sqrt(W) V^T (eigenvalues below
+    the numerical rank taken as zero); an empty (k, 0) when the covariance is zero. Unlike the
+    eigenvectors themselves (whose signs and, for repeated eigenvalues, directions are
+    arbitrary), the symmetric root is unique and moves smoothly with the covariance, so with
+    draws seeded from the shapes only (``seed_of``) a stated risk does too."""
     c = np.asarray(cov, dtype=float)
     c = 0.5 * (c + c.T)
     if not c.size or not np.any(c):
         return np.zeros((len(c), 0))
     w, v = np.linalg.eigh(c)
     keep = w > w.max() * _RANK_TOL
-    return v[:, keep] * np.sqrt(w[keep])
+    vk = v[:, keep]
+    return (vk * np.sqrt(w[keep])) @ vk.T
 
 
-def seed_of(*parts) -> int:
-    """A seed from arrays (rounded to about 12 significant digits of their largest entry, so
-    that the last bits of a covariance do not change it) and strings."""
+def digest_of(*parts) -> str:
+    """A digest of arrays (rounded to about 12 significant digits of their largest entry, so
+    that the last bits of a covariance do not change it) and strings: the key of a cached
+    estimator (the same covariance, the same estimator)."""
     h = hashlib.sha256()
     for p in parts:
         if isinstance(p, np.ndarray):
@@ -121,6 +126,19 @@ def seed_of(*parts) -> int:
                 h.update(np.rint(a / scale * 1e12).astype(np.int64).tobytes())
         else:
             h.update(str(p).encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def seed_of(*parts) -> int:
+    """The seed of an estimator's draws: from the shapes of the arrays and the strings only,
+    never their values. Two covariances of one geometry then use the same standard normal draws
+    (common random numbers), so a stated risk moves smoothly with the covariance: a change in
+    its last digits (another BLAS, the order of a sum) changes the statement by as little, where
+    a seed from the values would draw a new sample and move it by its sampling error."""
+    h = hashlib.sha256()
+    for p in parts:
+        h.update((f"array{np.shape(p)}" if isinstance(p, np.ndarray) else str(p)).encode())
         h.update(b"\0")
     return int.from_bytes(h.digest()[:8], "little")
 

@@ -113,12 +113,12 @@ class _Fit:
 
 def _max_abs(cov) -> _Linear:
     k = len(cov)
-    return _cached(("max_abs", ex.seed_of(cov)), lambda: _Linear(cov, np.eye(k), np.zeros(k, dtype=int)))
+    return _cached(("max_abs", ex.digest_of(cov)), lambda: _Linear(cov, np.eye(k), np.zeros(k, dtype=int)))
 
 
 def _fit(cov, rounds: int, used) -> _Fit:
     used = np.asarray(used, dtype=bool)
-    return _cached(("fit", ex.seed_of(cov, used, rounds)), lambda: _Fit(cov, rounds, used))
+    return _cached(("fit", ex.digest_of(cov, used, rounds)), lambda: _Fit(cov, rounds, used))
 
 
 def _consistency(cov, n_checks: int, n_values: int) -> _Linear:
@@ -137,7 +137,7 @@ def _consistency(cov, n_checks: int, n_values: int) -> _Linear:
         rows = np.vstack(rows)
         return _Linear(cov, rows, np.r_[np.zeros(k, dtype=int), np.ones(len(rows) - k, dtype=int)])
 
-    return _cached(("consistency", ex.seed_of(cov), n_checks, n_values), build)
+    return _cached(("consistency", ex.digest_of(cov), n_checks, n_values), build)
 
 
 def limits_for(est, fixed: list, p: float, names: list[str]) -> list[float]:
