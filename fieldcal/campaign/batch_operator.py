@@ -9,6 +9,8 @@ import hashlib
 import os
 from pathlib import Path
 
+import numpy as np
+
 from fieldcal.errors import InputError
 from fieldcal.fileio import read_input
 from fieldcal.io import ImportOptions, load_profile, read_export
@@ -97,31 +99,58 @@ def store_import(store, filename: str, raw: bytes, result, procedure: str, stati
     The export's round r becomes the station's round ``offset + r``; ``offset`` defaults to the
     last round already stored (batch: files are rounds in order). The guided session passes
     the round it is prompting for, minus one, so that a partly measured round is filled.
+    The observations go to the store as columns, from the result's arrays: no per-row objects.
     """
     if offset is None:
-        offset = max((o.round for o in store.observations(procedure=procedure, station=station)), default=0)
-    obs = []
-    for o in result.iter_observations():
-        name = rename.get(o.point, o.point)
-        try:
-            col = o.provenance("x").column
-        except KeyError:
-            col = None
-        obs.append({
-            "point": name, "round": offset + int(o.round), "x": o.x, "y": o.y, "z": o.z,
-            "sigma": list(o.sigma) if o.sigma else None, "line": int(o.source.line), "column": col,
-            "text": (f"sheet {o.source.sheet}: " if o.source.sheet else "") + _line_text(o),
-            "time": o.time or None, "comment": o.comment or None,
-        })
-
+        offset = store.last_round(procedure, station)
     units = VSTARS_STORE_UNITS if VSTARS_ASSUMED in result.reason and result.units == "mm" else result.units
+    cols = observation_columns(result, rename, offset)
     sha = store.add_raw_file(filename, raw, actor=actor)
-    return store.add_import(procedure, station, None, sha, result.format, units, obs, actor=actor)
+    return store.add_import(procedure, station, None, sha, result.format, units, cols, actor=actor)
 
 
-def _line_text(o) -> str:
+def observation_columns(result, rename: dict, offset: int) -> dict[str, list]:
+    """The store's columns of an import result (store/rows.py COLUMNS): names renamed, rounds
+    after ``offset``, xyz and sigma (a row with a NaN has none) in mm, and each row's
+    provenance: its line, the column of x and the text of every value read
+    ("sheet S: x=.. | y=.. | z=..")."""
+    n = len(result)
+    names = list(result.names)
+    if rename:
+        names = [rename.get(p, p) for p in names]
+    x, y, z = (result.xyz[:, k].tolist() for k in range(3)) if n else ([], [], [])
+    sx = sy = sz = [None] * n
+    if result.sigma is not None and n:
+        given = ~np.isnan(result.sigma).any(axis=1)
+        sx, sy, sz = ([v if g else None for v, g in zip(result.sigma[:, k].tolist(), given.tolist())]
+                      for k in range(3))
+    column, text, time, comment = [], [], [], []
+    fi = result.file_index
+    for k, table in enumerate(result.tables):
+        count = int(np.count_nonzero(fi == k)) if n else 0
+        sheets = table.sheets or [""] * count
+        locate = table.locate
+        fields = table.fields
+        if locate is None:
+            column += [None] * count
+            text += [f"sheet {sh}: " if sh else "" for sh in sheets[:count]]
+        else:
+            ix = fields.index("x") if "x" in fields else None
+            for local in range(count):
+                found = [locate(local, f) for f in fields]
+                column.append(found[ix][1] if ix is not None else None)
+                sh = sheets[local]
+                text.append((f"sheet {sh}: " if sh else "") + _line_text(fields, found))
+        time += [t or None for t in table.time[:count]] if table.time else [None] * count
+        comment += [c or None for c in table.comment[:count]] if table.comment else [None] * count
+    return {"point": names, "round": (result.rounds.astype(np.int64) + offset).tolist(), "x": x, "y": y, "z": z,
+            "sx": sx, "sy": sy, "sz": sz, "line": result.lines.astype(np.int64).tolist(), "column": column,
+            "text": text, "time": time, "comment": comment}
+
+
+def _line_text(fields, found) -> str:
     try:
-        return " | ".join(f"{k}={p.text}" for k, p in o.values)
+        return " | ".join(f"{k}={p[2]}" for k, p in zip(fields, found))
     except Exception:  # noqa: BLE001 - provenance text is best effort, never blocks an import
         return ""
 
@@ -130,12 +159,12 @@ def rounds_from_store(store, procedure: str, station: str, points: list[str], ro
     """Per round {point: [x, y, z]} for the station, checked complete for ``rounds`` rounds."""
     by_round: dict[int, dict] = {}
     imports = set()
-    for o in store.observations(procedure=procedure, station=station):
-        d = by_round.setdefault(o.round, {})
-        if o.point in d:
-            raise InputError(f"station {station}: point {o.point} twice in round {o.round}", context=where)
-        d[o.point] = [o.x, o.y, o.z]
-        imports.add(o.import_id)
+    for rnd, point, x, y, z, iid in store.observed_points(procedure, station):
+        d = by_round.setdefault(rnd, {})
+        if point in d:
+            raise InputError(f"station {station}: point {point} twice in round {rnd}", context=where)
+        d[point] = [x, y, z]
+        imports.add(iid)
     if not by_round:
         raise InputError(f"station {station}: no observations imported", context=where,
                          hint="list the station's exports in campaign.yaml")

@@ -230,13 +230,67 @@ def observation_params(i: int, o: dict) -> tuple:
             _opt(o, "time", str, what), _opt(o, "comment", str, what))
 
 
+COLUMNS = ("point", "round", "x", "y", "z", "sx", "sy", "sz", "line", "column", "text", "time",
+           "comment")  # the SQL parameters of an observation, in order
+
+
+def observation_columns(cols: dict) -> list[list]:
+    """The SQL parameter columns of an import given as columns (see Store.add_import):
+    ``cols[k]`` a list per name in COLUMNS, all of one length; ``sx, sy, sz`` None where no
+    sigma was given (all three or none), ``column, time, comment`` None where unknown.
+
+    The same checks as observation_params, made in bulk: the common case (str names, int
+    rounds and lines, Python floats, all finite) is tested a column at a time; a column that
+    is not is checked row by row, for the message naming the first bad observation."""
+    missing = [k for k in COLUMNS if k not in cols]
+    if missing:
+        raise StoreError(f"observation columns: missing {', '.join(missing)}")
+    out = [list(cols[k]) for k in COLUMNS]
+    n = len(out[0])
+    if any(len(c) != n for c in out):
+        raise StoreError("observation columns: not all of one length")
+    point, rnd, x, y, z, sx, sy, sz, line, column, text, time, comment = out
+    sig_none = [v is None for v in sx]
+    if [v is None for v in sy] != sig_none or [v is None for v in sz] != sig_none:
+        raise StoreError("observation columns: sigma given for some axes only")
+    ok = (all(type(v) is str and v for v in point) and all(type(v) is int for v in rnd)
+          and all(type(v) is int for v in line) and all(type(v) is str for v in text)
+          and all(type(v) is float for v in (*x, *y, *z)) and all(map(math.isfinite, (*x, *y, *z)))
+          and all(v is None or (type(v) is int) for v in column)
+          and all(v is None or type(v) is str for v in (*time, *comment))
+          and all(v is None or (type(v) is float and math.isfinite(v)) for v in (*sx, *sy, *sz)))
+    if ok:
+        return out
+    rows = [observation_params(i, {"point": point[i], "round": rnd[i], "x": x[i], "y": y[i], "z": z[i],
+                                   "sigma": None if sig_none[i] else [sx[i], sy[i], sz[i]],
+                                   "line": line[i], "column": column[i], "text": text[i],
+                                   "time": time[i], "comment": comment[i]}) for i in range(n)]
+    return [list(c) for c in zip(*rows)] if rows else [[] for _ in COLUMNS]
+
+
 # What the audit entry of each kind of record says. Computed from the row objects the
 # store reads back, at write time and again by verify(), so both must agree exactly.
 
-def import_detail(imp: Any, observations: list[Any]) -> dict:
-    rows = [[o.id, o.point, o.round, float_key(o.x), float_key(o.y), float_key(o.z),
-             None if o.sigma is None else [float_key(s) for s in o.sigma],
-             o.line, o.column, o.text, o.time, o.comment] for o in observations]
+# an import's observations as the SQL gives them back, in id order (the digest's rows)
+OBSERVATION_SQL = ("SELECT id, point, round, x, y, z, sx, sy, sz, line, col, text, time, comment "
+                   "FROM observations WHERE import_id = ? ORDER BY id")
+
+
+def observation_digest_rows(tuples) -> list[list]:
+    """The rows an import's ``observations_sha256`` covers, from OBSERVATION_SQL's tuples:
+    the same as import_detail's from ObservationRow objects (the writer uses this one, so
+    that no per-row object is built; verify() uses both and they must agree)."""
+    return [[i, p, r, x.hex(), y.hex(), z.hex(), None if sx is None else [sx.hex(), sy.hex(), sz.hex()],
+             ln, col, text, t, com]
+            for i, p, r, x, y, z, sx, sy, sz, ln, col, text, t, com in tuples]
+
+
+def import_detail(imp: Any, observations: list[Any], rows: list | None = None) -> dict:
+    """``rows``: observation_digest_rows of the import, when read as tuples instead."""
+    if rows is None:
+        rows = [[o.id, o.point, o.round, float_key(o.x), float_key(o.y), float_key(o.z),
+                 None if o.sigma is None else [float_key(s) for s in o.sigma],
+                 o.line, o.column, o.text, o.time, o.comment] for o in observations]
     return {"import_id": imp.id, "procedure": imp.procedure, "station": imp.station,
             "round": imp.round, "raw_sha256": imp.raw_sha256, "fmt": imp.fmt,
             "units": imp.units, "tool_version": imp.tool_version,

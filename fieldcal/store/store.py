@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from itertools import repeat
 from typing import Any
 
 from fieldcal import __version__
@@ -52,10 +53,18 @@ class Store(Connection):
         return bytes(row[0])
 
     def add_import(self, procedure: str, station: str, round: int | None, raw_sha256: str,
-                   fmt: str, units: str, observations: list[dict],
+                   fmt: str, units: str, observations: list[dict] | dict[str, list],
                    actor: str = "batch") -> int:
-        """One transaction: the import, all its observations and its audit entry."""
-        params = [rec.observation_params(i, o) for i, o in enumerate(observations)]
+        """One transaction: the import, all its observations and its audit entry.
+
+        ``observations``: a list of dicts (rows.observation_params), or a dict of columns
+        (rows.observation_columns: one list per name in rows.COLUMNS), which spares a big
+        import its per-row objects."""
+        if isinstance(observations, dict):
+            cols = rec.observation_columns(observations)
+        else:
+            params = [rec.observation_params(i, o) for i, o in enumerate(observations)]
+            cols = [list(c) for c in zip(*params)] if params else [[] for _ in rec.COLUMNS]
         with self._write() as c:
             if not c.execute("SELECT 1 FROM raw_files WHERE sha256 = ?",
                              (raw_sha256,)).fetchone():
@@ -70,11 +79,29 @@ class Store(Connection):
             c.executemany(
                 "INSERT INTO observations (import_id, point, round, x, y, z, sx, sy, sz, "
                 "line, col, text, time, comment) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
-                "?, ?, ?)", [(iid, *p) for p in params])
+                "?, ?, ?)", zip(repeat(iid), *cols))
             imp = rec.read_imports(c, "WHERE i.id = ?", (iid,))[0]
-            obs = rec.read_observations(c, "WHERE o.import_id = ?", (iid,))
-            self._audit_tx(c, actor, "import", rec.import_detail(imp, obs))
+            # the digest is of the rows as read back (as verify() reads them), as tuples
+            rows = rec.observation_digest_rows(c.execute(rec.OBSERVATION_SQL, (iid,)))
+            self._audit_tx(c, actor, "import", rec.import_detail(imp, [], rows))
         return iid
+
+    def last_round(self, procedure: str, station: str) -> int:
+        """The highest round of the station's current observations (0 when none)."""
+        with self._read() as c:
+            row = c.execute("SELECT max(o.round) FROM observations o JOIN imports i ON i.id = o.import_id "
+                            "LEFT JOIN supersessions s ON s.import_id = i.id WHERE i.procedure = ? "
+                            "AND i.station = ? AND s.id IS NULL", (procedure, station)).fetchone()
+        return int(row[0]) if row and row[0] is not None else 0
+
+    def observed_points(self, procedure: str, station: str) -> list[tuple]:
+        """The station's current observations as (round, point, x, y, z, import_id) tuples, in
+        store order: what a run reads of them (no per-row objects)."""
+        with self._read() as c:
+            return c.execute("SELECT o.round, o.point, o.x, o.y, o.z, o.import_id FROM observations o "
+                             "JOIN imports i ON i.id = o.import_id LEFT JOIN supersessions s ON "
+                             "s.import_id = i.id WHERE i.procedure = ? AND i.station = ? AND s.id IS NULL "
+                             "ORDER BY o.id", (procedure, station)).fetchall()
 
     def imports(self, procedure: str | None = None, station: str | None = None,
                 include_superseded: bool = False) -> list[ImportRow]:
