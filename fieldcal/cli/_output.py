@@ -135,8 +135,73 @@ def _clean(obj):
 
 def print_json(obj) -> None:
     """Exactly one JSON object on stdout."""
-    sys.stdout.write(json.dumps(_clean(obj), ensure_ascii=False, indent=1) + "\n")
+    sys.stdout.write(dumps(obj) + "\n")
     sys.stdout.flush()
+
+
+_STR = json.encoder.encode_basestring  # the C encoder's (ensure_ascii=False) where built
+
+
+def dumps(obj) -> str:
+    """``json.dumps(_clean(obj), ensure_ascii=False, indent=1)``, byte for byte, in one pass.
+
+    The standard library encodes an indented document in pure Python, a generator per
+    container: most of a ``run --json`` of thousands of points (docs/performance.md). Lists
+    of finite floats, the bulk of such a document, are joined in one call."""
+    out: list[str] = []
+    _encode(obj, "\n", out)
+    return "".join(out)
+
+
+def _encode(o, nl: str, out: list[str]) -> None:
+    t = type(o)
+    if t is str:
+        out.append(_STR(o))
+    elif t is float or isinstance(o, float):
+        out.append(float.__repr__(o) if math.isfinite(o) else "null")
+    elif o is None:
+        out.append("null")
+    elif o is True:
+        out.append("true")
+    elif o is False:
+        out.append("false")
+    elif t is int:
+        out.append(int.__repr__(o))
+    elif isinstance(o, dict):
+        if not o:
+            out.append("{}")
+            return
+        if not all(type(k) is str for k in o):
+            o = {str(k): v for k, v in o.items()}  # as _clean: later keys of the same text win
+        inner = nl + " "
+        sep = "{" + inner
+        for k, v in o.items():
+            out.append(sep + _STR(k) + ": ")
+            _encode(v, inner, out)
+            sep = "," + inner
+        out.append(nl + "}")
+    elif isinstance(o, (list, tuple)):
+        if not o:
+            out.append("[]")
+            return
+        inner = nl + " "
+        if all(type(v) is float for v in o) and all(map(math.isfinite, o)):
+            out.append("[" + inner + ("," + inner).join(map(float.__repr__, o)) + nl + "]")
+            return
+        sep = "[" + inner
+        for v in o:
+            out.append(sep)
+            _encode(v, inner, out)
+            sep = "," + inner
+        out.append(nl + "]")
+    elif hasattr(o, "tolist"):
+        _encode(o.tolist(), nl, out)
+    elif isinstance(o, str):
+        out.append(_STR(o))
+    elif isinstance(o, int):
+        out.append(int.__repr__(o))
+    else:
+        raise TypeError(f"Object of type {t.__name__} is not JSON serializable")
 
 
 def mm(value: float, digits: int = 4) -> str:
