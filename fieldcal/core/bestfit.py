@@ -84,7 +84,8 @@ def _check_inputs(names, measured, nominal, weights):
     dups = _repeated(names)
     if dups:
         raise InputError(f"duplicate point names: {', '.join(dups)}")
-    bad = [n for n, p, q in zip(names, a, b) if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)))]
+    finite = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)  # one pass, not one per point
+    bad = [] if finite.all() else [n for n, ok in zip(names, finite.tolist()) if not ok]
     if bad:
         raise InputError(f"non-finite coordinates (NaN or inf) for: {', '.join(bad)}")
     w = np.ones(len(a)) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
