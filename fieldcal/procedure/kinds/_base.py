@@ -117,7 +117,7 @@ def fit_summary(r, round_no: int) -> dict:
         "free": list(r.free),
         "outcome": r.outcome,
         "rule": r.tolerance.rule(),
-        "residuals": {row["point"]: [row["dx"], row["dy"], row["dz"]] for row in r.residual_table()},
+        "residuals": dict(zip(r.names, r.residuals.tolist())),  # (residual_table's numbers, no row dicts)
         "transform": r.transform.to_dict(),
     }
 
