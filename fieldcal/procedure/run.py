@@ -260,13 +260,13 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
     # operator's data is committed as it is entered, so it is not grouped.
     if getattr(operator, "group_writes", False):
         with store.write_group():
-            values, d, sr = _step_records(ctx, kind, step, upstream, store, operator)
+            values, d, sr, vd = _step_records(ctx, kind, step, upstream, store, operator)
     else:
-        values, d, sr = _step_records(ctx, kind, step, upstream, store, operator)
+        values, d, sr, vd = _step_records(ctx, kind, step, upstream, store, operator)
     ctx.values[step["id"]] = values
     ctx.steps[step["id"]] = step
     ctx.digests[step["id"]] = d
-    upstream[step["id"]] = step_digest(values)
+    upstream[step["id"]] = vd or step_digest(values)
     operator.show(ctx, step, sr)
     return sr
 
@@ -282,9 +282,10 @@ def _step_records(ctx, kind, step, upstream, store, operator):
         inputs["uncertainty"] = extra
     latest = store.latest_step(ctx.procedure, step["id"])
     out = None
+    data_digest = None
     if kind.operator:
         out = kind.run(ctx, step)  # operator data (imports are idempotent)
-        inputs["data"] = step_digest(out.values)
+        inputs["data"] = data_digest = step_digest(out.values)
     d = step_digest(inputs)
     reused = latest is not None and latest.inputs_digest == d and latest.outcome != "error"
     if reused:
@@ -307,7 +308,11 @@ def _step_records(ctx, kind, step, upstream, store, operator):
         current = store.field_provenance(publish.field) or {}
         if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
             store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
-    return values, d, StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
+    # the digest of the values when they are the operator data just digested (one encoding of
+    # a big measurement step's rounds, not two)
+    vd = data_digest if out is not None and values is out.values else None
+    return values, d, StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message,
+                                  reused), vd
 
 
 def _apply_redo(store, plans, redo, actor) -> None:
