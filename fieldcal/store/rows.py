@@ -137,12 +137,13 @@ def read_levels(c: sqlite3.Connection, where: str, args: tuple) -> list[LevelRow
     return [LevelRow(*r[:3], tuple(r[3:6]), *r[6:]) for r in c.execute(sql, args)]
 
 
-def read_steps(c: sqlite3.Connection, where: str, args: tuple) -> list[StepRun]:
+def read_steps(c: sqlite3.Connection, where: str, args: tuple, decode: bool = True) -> list[StepRun]:
+    """``decode=False``: each run's result is its stored JSON text, not decoded."""
     sql = ("SELECT r.id, r.procedure, r.step_id, r.outcome, r.message, r.inputs_digest, "
            "r.result, r.actor, r.created_at, r.tool_version, s.id, s.reason "
            "FROM step_runs r LEFT JOIN supersessions s ON s.step_run_id = r.id "
            f"{where} ORDER BY r.id")
-    return [StepRun(*r[:6], json_value(r[6], f"step run {r[0]}", "result"), *r[7:10],
+    return [StepRun(*r[:6], json_value(r[6], f"step run {r[0]}", "result") if decode else r[6], *r[7:10],
                     superseded_by=r[10], supersede_reason=r[11]) for r in c.execute(sql, args)]
 
 
@@ -153,17 +154,28 @@ def read_fields(c: sqlite3.Connection, where: str, args: tuple, provenance: dict
     out = []
     for r in c.execute("SELECT f.id, f.name, f.step_run_id, f.provenance, f.tool_version, "
                        f"f.created_at FROM fields f {where} ORDER BY f.id", args).fetchall():
-        pts: dict[str, list[float]] = {}
-        for p, v in c.execute("SELECT point, value FROM field_points WHERE field_id = ? "
-                              "ORDER BY pos, k", (r[0],)):
-            pts.setdefault(p, []).append(v)
         prov = None if provenance is None else provenance.get(r[0])
         if prov is None:
             prov = json_value(r[3], f"field {r[0]}", "provenance")
             if provenance is not None:
                 provenance[r[0]] = prov
-        out.append(FieldRow(r[0], r[1], r[2], prov, pts, r[4], r[5]))
+        out.append(FieldRow(r[0], r[1], r[2], prov, field_points(c, r[0]), r[4], r[5]))
     return out
+
+
+def field_points(c: sqlite3.Connection, field_id: int) -> dict[str, list[float]]:
+    """A field's points (name -> coordinates, mm) in publish order."""
+    pts: dict[str, list[float]] = {}
+    for p, v in c.execute("SELECT point, value FROM field_points WHERE field_id = ? "
+                          "ORDER BY pos, k", (field_id,)):
+        pts.setdefault(p, []).append(v)
+    return pts
+
+
+def current_field(c: sqlite3.Connection, name: str, columns: str = "f.id") -> tuple | None:
+    """``columns`` of the current publish of a field (as Store.field_row), or None."""
+    return c.execute(f"SELECT {columns} FROM fields f WHERE f.name = ? AND {CURRENT_FIELDS} "
+                     "ORDER BY f.id DESC LIMIT 1", (name,)).fetchone()
 
 
 def json_value(text: Any, what: str, column: str) -> Any:

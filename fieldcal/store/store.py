@@ -163,14 +163,21 @@ class Store(Connection):
             raise StoreError(f"step '{step_id}': outcome {outcome!r} is not one of {OUTCOMES}")
         if not isinstance(result, dict):
             raise StoreError(f"step '{step_id}': the result must be a dict")
+        text = au.canonical_json(result)
         with self._write() as c:
             cur = c.execute(
                 "INSERT INTO step_runs (procedure, step_id, outcome, message, inputs_digest, "
                 "result, actor, tool_version, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (procedure, step_id, outcome, message, inputs_digest,
-                 au.canonical_json(result), actor, __version__, au.utc_now()))
-            run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,))[0]
-            self._audit_tx(c, actor, "step_run", rec.step_detail(run))
+                 text, actor, __version__, au.utc_now()))
+            run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,), decode=False)[0]
+            # verify() digests the decoded result; when the text read back is the text written
+            # and decoding it gives the same canonical text, that digest is the text's own
+            sha = (hashlib.sha256(text.encode("utf-8")).hexdigest()
+                   if run.result == text and au.round_trips(result) else None)
+            if sha is None:
+                run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,))[0]
+            self._audit_tx(c, actor, "step_run", rec.step_detail(run, sha))
         return run.id
 
     def step_runs(self, procedure: str | None = None,
@@ -235,12 +242,23 @@ class Store(Connection):
             return rec.read_fields(c, "WHERE f.name = ?", (name,))
 
     def field(self, name: str) -> dict[str, list[float]] | None:
-        row = self.field_row(name)
-        return None if row is None else row.points
+        """The current publish's points (its provenance is not decoded: it can be big)."""
+        with self._read() as c:
+            row = rec.current_field(c, name)
+            return None if row is None else rec.field_points(c, row[0])
 
     def field_provenance(self, name: str) -> dict | None:
-        row = self.field_row(name)
-        return None if row is None else row.provenance
+        """The current publish's provenance (its points are not read), decoded once per Store
+        and field row as in field_row: treat it as read-only."""
+        cache = self.__dict__.setdefault("_provenance", {})
+        with self._read() as c:
+            row = rec.current_field(c, name)
+            if row is None:
+                return None
+            if row[0] not in cache:
+                text = c.execute("SELECT provenance FROM fields WHERE id = ?", row).fetchone()[0]
+                cache[row[0]] = rec.json_value(text, f"field {row[0]}", "provenance")
+        return cache[row[0]]
 
     def fields(self) -> dict[str, dict[str, list[float]]]:
         with self._read() as c:
