@@ -66,24 +66,35 @@ def compare(outside_rounds, inside_rounds, names, mean_tol: float, all_tol: floa
 
     outside_rounds, inside_rounds : lists of {point: [x, y, z]} in the assembly frame, mm
     """
+    if not names:
+        return {}
+    # all points at once, (rounds, points, 3): the same elementwise arithmetic as one point at
+    # a time (means over the rounds axis), without a numpy call per point
+    o = np.array([[r[n] for n in names] for r in outside_rounds], dtype=float)
+    i = np.array([[r[n] for n in names] for r in inside_rounds], dtype=float)
+    mean_o, mean_i = o.mean(axis=0), i.mean(axis=0)
+    mean_diff = mean_i - mean_o
+    both = np.concatenate([o, i])
+    max_diff = both.max(axis=0) - both.min(axis=0)  # largest |difference| among the 2N values
+    cols = {"mean_out": mean_o.tolist(), "mean_in": mean_i.tolist(),
+            "max_dev_out": np.abs(o - mean_o).max(axis=0).tolist(),  # seed table 5
+            "max_dev_in": np.abs(i - mean_i).max(axis=0).tolist(),  # seed table 6
+            "mean_diff": mean_diff.tolist(), "abs_mean_diff": np.abs(mean_diff).tolist(),
+            "max_diff": max_diff.tolist()}
+    mean_ok, max_ok = (np.abs(mean_diff) <= mean_tol).tolist(), (max_diff <= all_tol).tolist()
     out = {}
-    for n in names:
-        o = np.array([r[n] for r in outside_rounds], dtype=float)
-        i = np.array([r[n] for r in inside_rounds], dtype=float)
-        mean_diff = i.mean(axis=0) - o.mean(axis=0)
-        both = np.vstack([o, i])
-        max_diff = both.max(axis=0) - both.min(axis=0)  # largest |difference| among the 2N values
-        mean_axes = ["pass" if abs(md) <= mean_tol else "fail" for md in mean_diff]
-        max_axes = ["pass" if mx <= all_tol else "fail" for mx in max_diff]
+    for k, n in enumerate(names):
+        mean_axes = ["pass" if ok else "fail" for ok in mean_ok[k]]
+        max_axes = ["pass" if ok else "fail" for ok in max_ok[k]]
         axes = ["pass" if a == b == "pass" else "fail" for a, b in zip(mean_axes, max_axes)]
         out[n] = {
-            "mean_out": o.mean(axis=0).tolist(),
-            "mean_in": i.mean(axis=0).tolist(),
-            "max_dev_out": np.abs(o - o.mean(axis=0)).max(axis=0).tolist(),  # seed table 5
-            "max_dev_in": np.abs(i - i.mean(axis=0)).max(axis=0).tolist(),  # seed table 6
-            "mean_diff": mean_diff.tolist(),
-            "abs_mean_diff": np.abs(mean_diff).tolist(),
-            "max_diff": max_diff.tolist(),
+            "mean_out": cols["mean_out"][k],
+            "mean_in": cols["mean_in"][k],
+            "max_dev_out": cols["max_dev_out"][k],
+            "max_dev_in": cols["max_dev_in"][k],
+            "mean_diff": cols["mean_diff"][k],
+            "abs_mean_diff": cols["abs_mean_diff"][k],
+            "max_diff": cols["max_diff"][k],
             "outcome_axes": axes,
             "outcome_mean_axes": mean_axes,  # |mean difference| <= mean_tol, per axis
             "outcome_max_axes": max_axes,  # largest difference among all 2N <= all_tol, per axis
