@@ -105,3 +105,15 @@ def test_round_trips_means_the_canonical_text_is_stable(obj):
         return
     if round_trips(obj):
         assert canonical_json(json.loads(text)) == text
+
+
+@pytest.mark.parametrize("provenance", [{"source": "s", "uncertainty": {"sens": {"P1": [[0.1, -0.0]]}}},
+                                        {"by_round": {3: "a", 20: "b"}}])
+def test_field_provenance_digest_is_the_decoded_ones(tmp_path, provenance):
+    with Store.open(tmp_path / "a.db", create=True) as st:
+        rid = st.record_step("p", "s", "pass", "m", "d", {"v": 1})
+        fid = st.publish_field("F", {"P1": [1.0, 2.0, 3.0], "P2": [-0.0, 5e-324, 1e308]}, provenance, rid)
+        with st._read() as c:
+            entry = next(e.detail for e in st._audit_entries(c) if e.action == "publish_field")
+        assert entry["field_id"] == fid and entry["provenance_sha256"] == digest(st.field_provenance("F"))
+        assert st.field("F")["P2"] == [-0.0, 5e-324, 1e308] and st.verify() == []

@@ -65,6 +65,27 @@ def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
                          hint="pass dicts, lists, str, int, float, bool or None") from exc
 
 
+def round_trips(obj: Any) -> bool:
+    """True when the canonical JSON of ``obj`` decodes to a value with the same canonical JSON:
+    every dict key is a str (an int key comes back a str, then sorts as text). Containers
+    other than dict, list and tuple, and scalars other than str, int, float, bool and None,
+    answer False (undecided: digest the decoded value instead)."""
+    stack = [obj]
+    while stack:
+        o = stack.pop()
+        t = type(o)
+        if t is dict:
+            if not all(type(k) is str for k in o):
+                return False
+            values = o.values()
+        elif t is list or t is tuple:
+            values = o
+        else:
+            return False
+        stack.extend(v for v in values if not (v is None or isinstance(v, (str, int, float))))
+    return True
+
+
 def digest(obj: Any) -> str:
     """SHA-256 hex of the canonical JSON of ``obj``."""
     return hashlib.sha256(canonical_json(obj).encode("utf-8")).hexdigest()

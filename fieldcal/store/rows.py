@@ -147,14 +147,16 @@ def read_steps(c: sqlite3.Connection, where: str, args: tuple, decode: bool = Tr
                     superseded_by=r[10], supersede_reason=r[11]) for r in c.execute(sql, args)]
 
 
-def read_fields(c: sqlite3.Connection, where: str, args: tuple, provenance: dict | None = None) -> list[FieldRow]:
+def read_fields(c: sqlite3.Connection, where: str, args: tuple, provenance: dict | None = None,
+                decode: bool = True) -> list[FieldRow]:
     """Field rows; ``provenance`` (field id -> decoded provenance) keeps what was decoded
     before: a field row never changes once written, and its provenance (with the stated
-    uncertainty's sensitivities) is tens of kB read by every step that uses the field."""
+    uncertainty's sensitivities) is tens of kB read by every step that uses the field.
+    ``decode=False``: each field's provenance is its stored JSON text, not decoded."""
     out = []
     for r in c.execute("SELECT f.id, f.name, f.step_run_id, f.provenance, f.tool_version, "
                        f"f.created_at FROM fields f {where} ORDER BY f.id", args).fetchall():
-        prov = None if provenance is None else provenance.get(r[0])
+        prov = r[3] if not decode else None if provenance is None else provenance.get(r[0])
         if prov is None:
             prov = json_value(r[3], f"field {r[0]}", "provenance")
             if provenance is not None:

@@ -214,7 +214,7 @@ class Store(Connection):
             rows += [(pos, p, k, v) for k, v in enumerate(vals)]
         prov = au.canonical_json(provenance)
         with self._write() as c:
-            run = rec.read_steps(c, "WHERE r.id = ?", (step_run_id,))
+            run = rec.read_steps(c, "WHERE r.id = ?", (step_run_id,), decode=False)
             if not run or run[0].superseded_by is not None:
                 raise StoreError(f"field '{name}': step run {step_run_id} does not exist or "
                                  "is superseded")
@@ -224,8 +224,13 @@ class Store(Connection):
                             ).lastrowid
             c.executemany("INSERT INTO field_points VALUES (?, ?, ?, ?, ?)",
                           [(fid, *r) for r in rows])
-            self._audit_tx(c, actor, "publish_field",
-                           rec.field_detail(rec.read_fields(c, "WHERE f.id = ?", (fid,))[0]))
+            f = rec.read_fields(c, "WHERE f.id = ?", (fid,), decode=False)[0]
+            # as for a step's result: the provenance text's digest when it is the decoded one's
+            sha = (hashlib.sha256(prov.encode("utf-8")).hexdigest()
+                   if f.provenance == prov and au.round_trips(provenance) else None)
+            if sha is None:
+                f = rec.read_fields(c, "WHERE f.id = ?", (fid,))[0]
+            self._audit_tx(c, actor, "publish_field", rec.field_detail(f, sha))
         return fid
 
     def field_row(self, name: str) -> FieldRow | None:
