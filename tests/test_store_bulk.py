@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st_
 
 from fieldcal.errors import StoreError
+from fieldcal.procedure.outcome import step_digest
 from fieldcal.store import Store, canonical_json
 from fieldcal.store.audit import digest, round_trips
 from fieldcal.store.rows import COLUMNS
@@ -117,3 +118,12 @@ def test_field_provenance_digest_is_the_decoded_ones(tmp_path, provenance):
             entry = next(e.detail for e in st._audit_entries(c) if e.action == "publish_field")
         assert entry["field_id"] == fid and entry["provenance_sha256"] == digest(st.field_provenance("F"))
         assert st.field("F")["P2"] == [-0.0, 5e-324, 1e308] and st.verify() == []
+
+
+@pytest.mark.parametrize("text", ["plain", "caf\u00e9", "del\x7f", "tab\t\"quote\"\\", "\u2028"])
+def test_the_stored_texts_digest_is_the_step_digest_when_it_says_so(tmp_path, text):
+    result = {"t": text, "v": [1.0, -0.0, float("nan"), 10**30], "n": {"k": None}}
+    with Store.open(tmp_path / "a.db", create=True) as st:
+        _, sha, same = st.record_step_text("p", "s", "pass", "m", "d", result)
+    assert same == (text.isascii() and "\x7f" not in text)
+    assert (sha == step_digest(result)) == same

@@ -282,7 +282,7 @@ def _step_records(ctx, kind, step, upstream, store, operator):
         inputs["uncertainty"] = extra
     latest = store.latest_step(ctx.procedure, step["id"])
     out = None
-    data_digest = None
+    data_digest = vd = None  # vd: step_digest(values) when known without encoding them again
     if kind.operator:
         out = kind.run(ctx, step)  # operator data (imports are idempotent)
         inputs["data"] = data_digest = step_digest(out.values)
@@ -302,15 +302,19 @@ def _step_records(ctx, kind, step, upstream, store, operator):
         publish = out.publish
         if publish is not None:
             values = dict(values, **{PUBLISH_KEY: publish.to_json()})
-        run_id = store.record_step(ctx.procedure, step["id"], outcome, message, d, values, actor=operator.actor)
+        vd = data_digest if values is out.values else None
+        run_id, text_sha, same_ascii = store.record_step_text(ctx.procedure, step["id"], outcome, message, d, values,
+                                                              actor=operator.actor)
+        if vd is None and same_ascii:
+            # step_digest(values) hashes their canonical JSON with non-ASCII escaped and str()
+            # for what JSON cannot encode: the text just stored, when it has nothing to escape
+            # (it was encoded with no default, so nothing needed str())
+            vd = text_sha
     if publish is not None:
         prov = dict(publish.provenance, inputs_digest=d, step_run_id=run_id)
         current = store.field_provenance(publish.field) or {}
         if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
             store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
-    # the digest of the values when they are the operator data just digested (one encoding of
-    # a big measurement step's rounds, not two)
-    vd = data_digest if out is not None and values is out.values else None
     return values, d, StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message,
                                   reused), vd
 

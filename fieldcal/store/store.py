@@ -159,11 +159,19 @@ class Store(Connection):
 
     def record_step(self, procedure: str, step_id: str, outcome: str, message: str,
                     inputs_digest: str, result: dict, actor: str = "batch") -> int:
+        return self.record_step_text(procedure, step_id, outcome, message, inputs_digest, result, actor)[0]
+
+    def record_step_text(self, procedure: str, step_id: str, outcome: str, message: str,
+                         inputs_digest: str, result: dict, actor: str = "batch") -> tuple[int, str, bool]:
+        """record_step, also returning the SHA-256 of the result's canonical JSON as stored and
+        whether canonical_json(result, ascii_only=True) is that same text (it has nothing to
+        escape: ASCII, without DEL, which the ASCII encoder writes as \\u007f)."""
         if outcome not in OUTCOMES:
             raise StoreError(f"step '{step_id}': outcome {outcome!r} is not one of {OUTCOMES}")
         if not isinstance(result, dict):
             raise StoreError(f"step '{step_id}': the result must be a dict")
         text = au.canonical_json(result)
+        text_sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
         with self._write() as c:
             cur = c.execute(
                 "INSERT INTO step_runs (procedure, step_id, outcome, message, inputs_digest, "
@@ -173,12 +181,11 @@ class Store(Connection):
             run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,), decode=False)[0]
             # verify() digests the decoded result; when the text read back is the text written
             # and decoding it gives the same canonical text, that digest is the text's own
-            sha = (hashlib.sha256(text.encode("utf-8")).hexdigest()
-                   if run.result == text and au.round_trips(result) else None)
+            sha = text_sha if run.result == text and au.round_trips(result) else None
             if sha is None:
                 run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,))[0]
             self._audit_tx(c, actor, "step_run", rec.step_detail(run, sha))
-        return run.id
+        return run.id, text_sha, text.isascii() and "\x7f" not in text
 
     def step_runs(self, procedure: str | None = None,
                   include_superseded: bool = False) -> list[StepRun]:
