@@ -266,13 +266,13 @@ def _run_step(ctx, kind, step, upstream, store, operator) -> StepOutcome:
     # operator's data is committed as it is entered, so it is not grouped.
     if getattr(operator, "group_writes", False):
         with store.write_group():
-            values, d, sr = _step_records(ctx, kind, step, upstream, store, operator)
+            values, d, sr, vd = _step_records(ctx, kind, step, upstream, store, operator)
     else:
-        values, d, sr = _step_records(ctx, kind, step, upstream, store, operator)
+        values, d, sr, vd = _step_records(ctx, kind, step, upstream, store, operator)
     ctx.values[step["id"]] = values
     ctx.steps[step["id"]] = step
     ctx.digests[step["id"]] = d
-    upstream[step["id"]] = step_digest(values)
+    upstream[step["id"]] = vd or step_digest(values)
     operator.show(ctx, step, sr)
     return sr
 
@@ -288,9 +288,10 @@ def _step_records(ctx, kind, step, upstream, store, operator):
         inputs["uncertainty"] = extra
     latest = store.latest_step(ctx.procedure, step["id"])
     out = None
+    data_digest = vd = None  # vd: step_digest(values) when known without encoding them again
     if kind.operator:
         out = kind.run(ctx, step)  # operator data (imports are idempotent)
-        inputs["data"] = step_digest(out.values)
+        inputs["data"] = data_digest = step_digest(out.values)
     d = step_digest(inputs)
     reused = latest is not None and latest.inputs_digest == d and latest.outcome != "error"
     if reused:
@@ -307,13 +308,21 @@ def _step_records(ctx, kind, step, upstream, store, operator):
         publish = out.publish
         if publish is not None:
             values = dict(values, **{PUBLISH_KEY: publish.to_json()})
-        run_id = store.record_step(ctx.procedure, step["id"], outcome, message, d, values, actor=operator.actor)
+        vd = data_digest if values is out.values else None
+        run_id, text_sha, same_ascii = store.record_step_text(ctx.procedure, step["id"], outcome, message, d, values,
+                                                              actor=operator.actor)
+        if vd is None and same_ascii:
+            # step_digest(values) hashes their canonical JSON with non-ASCII escaped and str()
+            # for what JSON cannot encode: the text just stored, when it has nothing to escape
+            # (it was encoded with no default, so nothing needed str())
+            vd = text_sha
     if publish is not None:
         prov = dict(publish.provenance, inputs_digest=d, step_run_id=run_id)
         current = store.field_provenance(publish.field) or {}
         if current.get("inputs_digest") != d or store.field(publish.field) != publish.points:
             store.publish_field(publish.field, publish.points, prov, run_id, actor=operator.actor)
-    return values, d, StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message, reused)
+    return values, d, StepOutcome(ctx.procedure, step["id"], step["kind"], step["title"], outcome, message,
+                                  reused), vd
 
 
 def _apply_redo(store, plans, redo, actor) -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from itertools import repeat
 from typing import Any
 
 from fieldcal import __version__
@@ -52,10 +53,18 @@ class Store(Connection):
         return bytes(row[0])
 
     def add_import(self, procedure: str, station: str, round: int | None, raw_sha256: str,
-                   fmt: str, units: str, observations: list[dict],
+                   fmt: str, units: str, observations: list[dict] | dict[str, list],
                    actor: str = "batch") -> int:
-        """One transaction: the import, all its observations and its audit entry."""
-        params = [rec.observation_params(i, o) for i, o in enumerate(observations)]
+        """One transaction: the import, all its observations and its audit entry.
+
+        ``observations``: a list of dicts (rows.observation_params), or a dict of columns
+        (rows.observation_columns: one list per name in rows.COLUMNS), which spares a big
+        import its per-row objects."""
+        if isinstance(observations, dict):
+            cols = rec.observation_columns(observations)
+        else:
+            params = [rec.observation_params(i, o) for i, o in enumerate(observations)]
+            cols = [list(c) for c in zip(*params)] if params else [[] for _ in rec.COLUMNS]
         with self._write() as c:
             if not c.execute("SELECT 1 FROM raw_files WHERE sha256 = ?",
                              (raw_sha256,)).fetchone():
@@ -70,11 +79,29 @@ class Store(Connection):
             c.executemany(
                 "INSERT INTO observations (import_id, point, round, x, y, z, sx, sy, sz, "
                 "line, col, text, time, comment) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, "
-                "?, ?, ?)", [(iid, *p) for p in params])
+                "?, ?, ?)", zip(repeat(iid), *cols))
             imp = rec.read_imports(c, "WHERE i.id = ?", (iid,))[0]
-            obs = rec.read_observations(c, "WHERE o.import_id = ?", (iid,))
-            self._audit_tx(c, actor, "import", rec.import_detail(imp, obs))
+            # the digest is of the rows as read back (as verify() reads them), as tuples
+            rows = rec.observation_digest_rows(c.execute(rec.OBSERVATION_SQL, (iid,)))
+            self._audit_tx(c, actor, "import", rec.import_detail(imp, [], rows))
         return iid
+
+    def last_round(self, procedure: str, station: str) -> int:
+        """The highest round of the station's current observations (0 when none)."""
+        with self._read() as c:
+            row = c.execute("SELECT max(o.round) FROM observations o JOIN imports i ON i.id = o.import_id "
+                            "LEFT JOIN supersessions s ON s.import_id = i.id WHERE i.procedure = ? "
+                            "AND i.station = ? AND s.id IS NULL", (procedure, station)).fetchone()
+        return int(row[0]) if row and row[0] is not None else 0
+
+    def observed_points(self, procedure: str, station: str) -> list[tuple]:
+        """The station's current observations as (round, point, x, y, z, import_id) tuples, in
+        store order: what a run reads of them (no per-row objects)."""
+        with self._read() as c:
+            return c.execute("SELECT o.round, o.point, o.x, o.y, o.z, o.import_id FROM observations o "
+                             "JOIN imports i ON i.id = o.import_id LEFT JOIN supersessions s ON "
+                             "s.import_id = i.id WHERE i.procedure = ? AND i.station = ? AND s.id IS NULL "
+                             "ORDER BY o.id", (procedure, station)).fetchall()
 
     def imports(self, procedure: str | None = None, station: str | None = None,
                 include_superseded: bool = False) -> list[ImportRow]:
@@ -132,19 +159,33 @@ class Store(Connection):
 
     def record_step(self, procedure: str, step_id: str, outcome: str, message: str,
                     inputs_digest: str, result: dict, actor: str = "batch") -> int:
+        return self.record_step_text(procedure, step_id, outcome, message, inputs_digest, result, actor)[0]
+
+    def record_step_text(self, procedure: str, step_id: str, outcome: str, message: str,
+                         inputs_digest: str, result: dict, actor: str = "batch") -> tuple[int, str, bool]:
+        """record_step, also returning the SHA-256 of the result's canonical JSON as stored and
+        whether canonical_json(result, ascii_only=True) is that same text (it has nothing to
+        escape: ASCII, without DEL, which the ASCII encoder writes as \\u007f)."""
         if outcome not in OUTCOMES:
             raise StoreError(f"step '{step_id}': outcome {outcome!r} is not one of {OUTCOMES}")
         if not isinstance(result, dict):
             raise StoreError(f"step '{step_id}': the result must be a dict")
+        text = au.canonical_json(result)
+        text_sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
         with self._write() as c:
             cur = c.execute(
                 "INSERT INTO step_runs (procedure, step_id, outcome, message, inputs_digest, "
                 "result, actor, tool_version, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (procedure, step_id, outcome, message, inputs_digest,
-                 au.canonical_json(result), actor, __version__, au.utc_now()))
-            run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,))[0]
-            self._audit_tx(c, actor, "step_run", rec.step_detail(run))
-        return run.id
+                 text, actor, __version__, au.utc_now()))
+            run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,), decode=False)[0]
+            # verify() digests the decoded result; when the text read back is the text written
+            # and decoding it gives the same canonical text, that digest is the text's own
+            sha = text_sha if run.result == text and au.round_trips(result) else None
+            if sha is None:
+                run = rec.read_steps(c, "WHERE r.id = ?", (cur.lastrowid,))[0]
+            self._audit_tx(c, actor, "step_run", rec.step_detail(run, sha))
+        return run.id, text_sha, text.isascii() and "\x7f" not in text
 
     def step_runs(self, procedure: str | None = None,
                   include_superseded: bool = False) -> list[StepRun]:
@@ -180,7 +221,7 @@ class Store(Connection):
             rows += [(pos, p, k, v) for k, v in enumerate(vals)]
         prov = au.canonical_json(provenance)
         with self._write() as c:
-            run = rec.read_steps(c, "WHERE r.id = ?", (step_run_id,))
+            run = rec.read_steps(c, "WHERE r.id = ?", (step_run_id,), decode=False)
             if not run or run[0].superseded_by is not None:
                 raise StoreError(f"field '{name}': step run {step_run_id} does not exist or "
                                  "is superseded")
@@ -190,8 +231,13 @@ class Store(Connection):
                             ).lastrowid
             c.executemany("INSERT INTO field_points VALUES (?, ?, ?, ?, ?)",
                           [(fid, *r) for r in rows])
-            self._audit_tx(c, actor, "publish_field",
-                           rec.field_detail(rec.read_fields(c, "WHERE f.id = ?", (fid,))[0]))
+            f = rec.read_fields(c, "WHERE f.id = ?", (fid,), decode=False)[0]
+            # as for a step's result: the provenance text's digest when it is the decoded one's
+            sha = (hashlib.sha256(prov.encode("utf-8")).hexdigest()
+                   if f.provenance == prov and au.round_trips(provenance) else None)
+            if sha is None:
+                f = rec.read_fields(c, "WHERE f.id = ?", (fid,))[0]
+            self._audit_tx(c, actor, "publish_field", rec.field_detail(f, sha))
         return fid
 
     def field_row(self, name: str) -> FieldRow | None:
@@ -208,12 +254,23 @@ class Store(Connection):
             return rec.read_fields(c, "WHERE f.name = ?", (name,))
 
     def field(self, name: str) -> dict[str, list[float]] | None:
-        row = self.field_row(name)
-        return None if row is None else row.points
+        """The current publish's points (its provenance is not decoded: it can be big)."""
+        with self._read() as c:
+            row = rec.current_field(c, name)
+            return None if row is None else rec.field_points(c, row[0])
 
     def field_provenance(self, name: str) -> dict | None:
-        row = self.field_row(name)
-        return None if row is None else row.provenance
+        """The current publish's provenance (its points are not read), decoded once per Store
+        and field row as in field_row: treat it as read-only."""
+        cache = self.__dict__.setdefault("_provenance", {})
+        with self._read() as c:
+            row = rec.current_field(c, name)
+            if row is None:
+                return None
+            if row[0] not in cache:
+                text = c.execute("SELECT provenance FROM fields WHERE id = ?", row).fetchone()[0]
+                cache[row[0]] = rec.json_value(text, f"field {row[0]}", "provenance")
+        return cache[row[0]]
 
     def fields(self) -> dict[str, dict[str, list[float]]]:
         with self._read() as c:
