@@ -13,10 +13,17 @@ Per campaign folder, the same checks and verdicts as `fieldcal run` of the demo 
   by central differences of the same function, the targets of a fit entering linearly; a
   published field keeps its sensitivities (as fieldcal stores them: sources with a non-zero
   effect, by name), so later fields and differences keep their correlations;
-- the risk of every tolerance: the statistic sampled from the first-order Gaussian (20,000
-  draws, seeded from the step exactly as fieldcal seeds it, the sources in the order the
-  chain meets them, so the same draws and the same numbers), `auto` round limits as the 99 %
-  quantile, the recipe's default beside it, the campaign's 1 - prod(1 - p);
+- the risk of every tolerance with fieldcal's estimators (docs/uncertainty.md §4), written
+  here from their definitions: the conditional estimator of a union of linear events (1,000
+  draws) for a largest |value| (round deviations, consistency means and all 2N values per
+  method), directional simulation with the radial part exact (4,000 directions) for a best
+  fit's RMS and largest residual (locate, transfer, and the consistency check's inside fit
+  per method), seeded from a digest of the covariance; `auto` (or `auto P%`) for every
+  tolerance: one auto limit solved for P(step fails) = p, two scaled from their own (1 - p)
+  quantiles by a common factor; the recipe's default beside it; the campaign's 1 - prod(1 - p)
+  over all of them. The script's covariances equal fieldcal's to about 1e-8 (central
+  differences), so the digests, and with them the draws, differ: the risks and auto limits
+  agree within their standard errors, not to the bit;
 - acceptances: round repeatability (three states, 0.8 warns), fit RMS and max per round,
   containment of the targets (Abbe, a warning), conditioning of the fit (a warning), the
   consistency mean and all-measurement tolerances, En per check point and axis, the inner
@@ -38,6 +45,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import re
 import sys
 from datetime import UTC, datetime
 from itertools import combinations
@@ -45,10 +53,12 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from scipy.special import erfc, gammaincc, gammaincinv, ndtri
 
 ARCSEC = np.pi / 648000.0
 WARN = 0.8
-N_SAMPLES = 20000
+N_UNION = 1000     # draws of the union estimator (as fieldcal)
+N_RADIAL = 4000    # directions of the radial estimator (as fieldcal)
 FALSE_FAIL = 0.01
 DEFAULTS = {"outer_ers": ["ERS1", "ERS2", "ERS3", "ERS4"], "inner_ers": ["ERS5", "ERS6", "ERS7", "ERS8"],
             "check_points": ["P1", "P2", "P3", "P4"], "direction_points": ["TB1", "TB2"],
@@ -374,22 +384,184 @@ def _tri_dist(p, A, B, C, nrm, s):
     return best
 
 
-# ------------------------------------------------------------------ risk
+# ------------------------------------------------------------------ risk (docs/uncertainty.md §4)
+# Every limited statistic is positively homogeneous in Gaussian errors y = L z. A largest
+# |linear form| (round deviations, consistency means and differences) uses the conditional
+# estimator of a union of linear events (Adler, Blanchet and Liu 2012): event j with its exact
+# normal-tail probability P_j, S = sum P_j; draw j with P_j / S (stratified), z given the event,
+# count the events N that occur; S / N is unbiased. A best fit's RMS and largest residual use
+# directional simulation: P(stat > t) = E_u[Q_r(t / stat(L u))], Q_r the chi_r survival
+# function. Seeded from a digest of the covariance, as fieldcal seeds them.
 
 
-def draws(key, q):
-    """20,000 draws of q's zero-mean errors, seeded from the step as fieldcal seeds it."""
-    h = hashlib.sha256("\0".join(map(str, key)).encode()).digest()
-    rng = np.random.default_rng(int.from_bytes(h[:8], "little"))
-    S = np.hstack([m for m in q.s.values() if m.size])
-    return rng.standard_normal((N_SAMPLES, S.shape[1])) @ S.T
+def seed_of(*parts):
+    """A seed from arrays (to 12 significant digits of their largest entry) and strings."""
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            a = np.asarray(p, dtype=float)
+            scale = float(np.abs(a).max()) if a.size else 0.0
+            h.update(f"{a.shape} {scale:.12g}".encode())
+            if scale > 0:
+                h.update(np.rint(a / scale * 1e12).astype(np.int64).tobytes())
+        else:
+            h.update(str(p).encode())
+        h.update(b"\0")
+    return int.from_bytes(h.digest()[:8], "little")
 
 
-def fit_risk(key, residual_rounds, rms_tol, max_tol):
-    y = draws(key, stack(residual_rounds))
-    e = np.linalg.norm(y.reshape(len(y), len(residual_rounds), -1, 3), axis=3)
-    rms, mx = np.sqrt((e ** 2).mean(axis=2)).max(axis=1), e.max(axis=(1, 2))
-    return float(np.mean((rms > rms_tol) | (mx > max_tol)))
+def factor(cov):
+    """L (k, r) with cov = L L^T, r the numerical rank."""
+    c = 0.5 * (cov + cov.T)
+    if not c.size or not np.any(c):
+        return np.zeros((len(c), 0))
+    w, v = np.linalg.eigh(c)
+    keep = w > w.max() * 1e-12
+    return v[:, keep] * np.sqrt(w[keep])
+
+
+class Union:
+    """P(some |row_j . y| > limits[group_j]) for y ~ N(0, cov)."""
+
+    def __init__(self, cov, rows, groups, n=N_UNION):
+        A = rows @ factor(cov)
+        s = np.linalg.norm(A, axis=1)
+        self.live = s > 0
+        self.A, self.s, self.groups, self.n = A[self.live], s[self.live], np.asarray(groups)[self.live], n
+        rng = np.random.default_rng(seed_of(cov, rows, "union"))
+        z0 = rng.standard_normal((n, A.shape[1]))
+        self.u, self.sign = rng.random(n), np.where(rng.random(n) < 0.5, -1.0, 1.0)
+        self.v = (np.arange(n) + rng.random()) / n
+        self.y0 = z0 @ self.A.T
+        self.g = (self.A / self.s[:, None]) @ self.A.T
+        self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
+
+    def p(self, limits):
+        t = np.asarray(limits, dtype=float)[self.groups]
+        if not len(t):
+            return 0.0, 0.0
+        c = t / self.s
+        pj = erfc(c / np.sqrt(2))
+        S = float(pj.sum())
+        if S == 0.0:
+            return 0.0, 0.0
+        j = np.minimum(np.searchsorted(np.cumsum(pj) / S, self.v, side="right"), len(pj) - 1)
+        x = -ndtri(self.u * pj[j] / 2) * self.sign  # |N(0, 1)| > c_j, its sign
+        x = np.where(np.isfinite(x), x, c[j] * self.sign)
+        y = self.y0 + self.g[j] * (x - self.y0[np.arange(self.n), j] / self.s[j])[:, None]
+        est = S / np.maximum(np.count_nonzero(np.abs(y) > t, axis=1), 1)
+        return float(min(est.mean(), 1.0)), float(est.std() / np.sqrt(self.n))
+
+
+class Radial:
+    """P(rms > limits[0] or max > limits[1]) of a best fit's residuals y ~ N(0, cov), stacked
+    rounds x points x 3: the largest RMS of a round and the largest residual norm."""
+
+    def __init__(self, cov, rounds, n=N_RADIAL):
+        L = factor(cov)
+        self.r = L.shape[1]
+        rng = np.random.default_rng(seed_of(cov, np.ones(len(cov) // (3 * rounds), bool), rounds, "fit"))
+        z = rng.standard_normal((n, max(self.r, 1)))[:, :self.r]
+        norm = np.linalg.norm(z, axis=1)
+        e = ((z / np.where(norm > 0, norm, 1.0)[:, None]) @ L.T).reshape(n, rounds, -1, 3)
+        sq = np.einsum("nrpa,nrpa->nrp", e, e)
+        self.stats = np.sqrt(sq.mean(axis=2).max(axis=1)), np.sqrt(sq.max(axis=(1, 2)))
+        self.n = n
+        self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
+
+    def p(self, limits):
+        if self.r == 0:
+            return 0.0, 0.0
+        h = np.max([s / t for s, t in zip(self.stats, limits)], axis=0)
+        with np.errstate(divide="ignore"):
+            q = gammaincc(self.r / 2, 0.5 * np.where(h > 0, 1.0 / h, np.inf) ** 2)
+        return float(q.mean()), float(q.std() / np.sqrt(self.n))
+
+
+def solve(prob, p, start, rtol=1e-4):
+    """lam with prob(lam) = p (prob decreasing): bracket by factors of 2 from start, then
+    false position (Illinois) on log prob against log lam."""
+    f = lambda x: np.log(max(prob(float(np.exp(x))), 1e-300)) - np.log(p)  # noqa: E731
+    a = b = float(np.log(start))
+    fa = fb = f(a)
+    while fb > 0:
+        a, fa, b = b, fb, b + np.log(2.0)
+        fb = f(b)
+    while fa < 0:
+        b, fb, a = a, fa, a - np.log(2.0)
+        fa = f(a)
+    side = 0
+    for _ in range(60):
+        if b - a < rtol or fa == fb:
+            break
+        x = b - fb * (b - a) / (fb - fa)
+        fx = f(x)
+        if fx == 0:
+            return float(np.exp(x))
+        if fx > 0:
+            a, fa, fb, side = x, fx, fb / 2 if side == 1 else fb, 1
+        else:
+            b, fb, fa, side = x, fx, fa / 2 if side == -1 else fa, -1
+    return float(np.exp(0.5 * (a + b)))
+
+
+def auto_p(value):
+    """None for a number, else the false-fail probability of auto (1 %) or auto 0.5%."""
+    m = re.fullmatch(r"\s*auto\s*(?:\(?\s*([0-9]*\.?[0-9]+)\s*%\s*\)?)?\s*", value, re.IGNORECASE) \
+        if isinstance(value, str) else None
+    return None if m is None else FALSE_FAIL if m.group(1) is None else float(m.group(1)) / 100
+
+
+def decide(est, values, defaults):
+    """The limits (mm) of a step's tolerances (numbers or auto) and their risk. One auto limit:
+    P(step fails) = p with the others as given; several: each its statistic's own (1 - p)
+    quantile times a common factor, so that the step fails with p."""
+    ps = {q for q in map(auto_p, values) if q is not None}
+    fixed = [None if auto_p(v) is not None else float(v) for v in values]
+    auto = [i for i, f in enumerate(fixed) if f is None]
+    limits = list(fixed)
+    if auto:
+        (target,) = ps
+        inf = float("inf")
+        base, start = [1.0] * len(fixed), 3.0 * est.sigma
+        if len(auto) > 1:
+            for i in auto:
+                base[i] = solve(lambda lam, i=i: est.p([lam if j == i else inf for j in range(len(fixed))])[0],
+                                target, start)
+            start = 1.0
+        with_ = lambda lam: [lam * base[i] if f is None else f for i, f in enumerate(fixed)]  # noqa: E731
+        limits = with_(solve(lambda lam: est.p(with_(lam))[0], target, start))
+    p, se = est.p(limits)
+    r = {"false_fail": target if auto else sig6(p), "se": sig6(se), "limits": limits, "auto": bool(auto)}
+    if auto:
+        r["recipe_default"] = sig6(est.p([d if f is None else f for d, f in zip(defaults, fixed)])[0])
+        # the limits' relative standard error: p's, over the slope of log p against log limit
+        slope = np.log(est.p([1.01 * x if f is None else f for x, f in zip(limits, fixed)])[0] / p) / np.log(1.01)
+        r["limit_rel_se"] = float(se / p / abs(slope))
+    return r
+
+
+def sig6(x):
+    return float(f"{x:.6g}")
+
+
+def max_abs_est(q):
+    """The largest |component| of q's errors (round deviations)."""
+    k = len(q.v)
+    return Union(q.cov(), np.eye(k), np.zeros(k, dtype=int))
+
+
+def consistency_est(q, n_checks, n_values):
+    """|mean difference| per check point and axis (limit 0), every two of the 2N values (limit 1)."""
+    k, size = 3 * n_checks, len(q.v)
+    rows = [np.eye(size)[:k]]
+    for c in range(k):
+        for a, b in combinations(range(n_values), 2):
+            w = np.zeros(size)
+            w[k + a * k + c], w[k + b * k + c] = 1.0, -1.0
+            rows.append(w[None])
+    rows = np.vstack(rows)
+    return Union(q.cov(), rows, np.r_[np.zeros(k, dtype=int), np.ones(len(rows) - k, dtype=int)])
 
 
 def stored(points):
@@ -409,7 +581,8 @@ class Campaign:
         self.model = Model(self.man["instrument"])
         self.steps, self.risks, self.fits, self.outside = [], {}, [], []
         self.observations, self.imports, self.fields, self.sigma, self.rounds_dev = [], [], {}, {}, {}
-        self.limits, self.consistency, self.agreement = {}, {}, {}
+        self.limits, self.auto_limits, self.method_limits = {}, {}, {}
+        self.consistency, self.agreement = {}, {}
         self.audit = []
 
     def P(self, run):
@@ -451,25 +624,30 @@ class Campaign:
         self.step(run, sid, "level", "pass", f"level of {st}: tilt {tilt:.1f} arcsec")
         return self.model.up(up, f"{run}/{st}/level")
 
+    def risk(self, key, tolerance, names, est, values, defaults):
+        """Decide a step's limits (numbers or auto) and keep their risk under key."""
+        r = decide(est, values, defaults)
+        self.risks[key] = {"tolerance": tolerance, **r}
+        if r["auto"]:
+            self.auto_limits[key] = {n: lim for n, lim, v in zip(names, r["limits"], values) if auto_p(v) is not None}
+            self.auto_limits[key]["rel_se"] = r["limit_rel_se"]
+        return r
+
     def average(self, run, sid, per_round, names, key_tol, default):
-        """Mean of rounds, its round tolerance (auto: the 99 % quantile of the sampled max
-        |deviation|) and the published points' first order."""
+        """Mean of rounds, its round tolerance (a number or auto) and the published points'
+        first order."""
         m = mean(per_round)
-        y = draws((run, sid, "round_tol"), stack([minus(q, m) for q in per_round]))
-        stat = np.abs(y).max(axis=1)
-        auto = key_tol == "auto"
-        tol = float(np.quantile(stat, 1.0 - FALSE_FAIL)) if auto else float(key_tol)
-        p = float(np.mean(stat > tol))
+        r = self.risk(f"{run}:{sid}", "round_tol", ["round_tol"], max_abs_est(stack([minus(q, m) for q in per_round])),
+                      [key_tol], [default])
+        tol, p = r["limits"][0], r["false_fail"]
         arr = np.stack([q.v.reshape(-1, 3) for q in per_round])
         dev = np.abs(arr - arr.mean(axis=0)).max(axis=0)
         outcome = judge(float(dev.max()), tol)
         self.limits[f"{run}:{sid}"] = tol
-        self.risks[f"{run}:{sid}"] = {"false_fail": p, "tolerance": "round_tol", "auto": auto, "limit_mm": tol,
-                                      **({"recipe_default": float(np.mean(stat > default))} if auto else {})}
         self.rounds_dev[run if run != "consistency-check" else "consistency-out"] = dict(zip(names, dev))
         self.step(run, sid, "average", outcome, f"{len(names)} points, mean of {len(per_round)} rounds; max |deviation "
-                  f"from mean| {dev.max():.4f} mm (tolerance {tol:.4g} mm per axis{', auto at 1 %' if auto else ''}; "
-                  f"false-fail {100 * p:.1f} %)")
+                  f"from mean| {dev.max():.4f} mm (tolerance {tol:.4g} mm per axis"
+                  f"{f', auto at {100 * p:g} %' if r['auto'] else ''}; false-fail {100 * p:.1f} %)")
         return dict(zip(names, split(m)))
 
     def publish(self, run, sid, field, pts):
@@ -484,28 +662,33 @@ class Campaign:
                   f"uncertainty {w[1]:.4f} mm ({w[0]}; U = {2 * w[1]:.4f} mm, k = 2)")
         return stored(pts)
 
+    def fit_limits(self, key, p, rounds, fits):
+        """rms_tol, max_tol of best fits over their rounds (numbers or auto) and their risk."""
+        r = self.risk(key, "rms_tol, max_tol", ["rms_tol", "max_tol"],
+                      Radial(stack([f.residuals() for f in fits]).cov(), rounds),
+                      [p["fit_rms_tol_mm"], p["fit_max_tol_mm"]],
+                      [DEFAULTS["fit_rms_tol_mm"], DEFAULTS["fit_max_tol_mm"]])
+        return r["limits"][0], r["limits"][1], r["false_fail"]
+
     def located(self, run, sid, rounds, nominal, fit_names, targets, p, contain=True):
         """A best fit per round (locate or transfer): outcomes, containment, conditioning, risk."""
-        fits, carried, res, outcomes, outside, ill = [], [], [], [], {}, 0.0
-        for k, r in enumerate(rounds, start=1):
-            f = Fit([r[n] for n in fit_names], [nominal(k)[n] for n in fit_names])
-            o = worst(judge(f.rms, p["fit_rms_tol_mm"]), judge(f.max, p["fit_max_tol_mm"]))
+        fits = [Fit([r[n] for n in fit_names], [nominal(k)[n] for n in fit_names]) for k, r in enumerate(rounds, 1)]
+        rms_tol, max_tol, risk = self.fit_limits(f"{run}:{sid}", p, len(rounds), fits)
+        carried, outcomes, outside, ill = [], [], {}, 0.0
+        for k, (r, f) in enumerate(zip(rounds, fits), start=1):
+            o = worst(judge(f.rms, rms_tol), judge(f.max, max_tol))
             outcomes.append(o)
-            fits.append(f)
             tg = f.targets([r[n] for n in targets])
             carried.append(dict(zip(targets, tg)))
-            res.append(f.residuals())
             self.fits.append((run, sid, None, k, f.n, 3 * f.n - 6, f.rms, f.max, o, fit_names, f.e))
             tgx = np.array([q.v for q in tg])
             pred, cond = f.predicted_mm(tgx)
-            if cond > 1000 or pred > p["fit_max_tol_mm"]:
+            if cond > 1000 or pred > max_tol:
                 ill = max(ill, pred)
             if contain:
                 for n, d in zip(targets, containment(f.b, tgx)):
                     if d > 0:
                         outside[n] = max(outside.get(n, 0.0), d)
-        risk = fit_risk((run, sid, "fit"), res, p["fit_rms_tol_mm"], p["fit_max_tol_mm"])
-        self.risks[f"{run}:{sid}"] = {"false_fail": risk, "tolerance": "rms_tol, max_tol", "auto": False}
         outcome = worst(*outcomes, *(["warn"] if outside or ill else []))
         msg = (f"fit on {', '.join(fit_names)}: RMS max {max(f.rms for f in fits):.4f} mm, max |e| "
                f"{max(f.max for f in fits):.4f} mm over {len(fits)} rounds; false-fail {100 * risk:.1f} %")
@@ -572,24 +755,31 @@ class Campaign:
         outcomes, parts = [], []
         for m in p["methods"]:
             nominal = inner[m]
-            in_rounds, fit_out = [], []
-            for k, r in enumerate(ri, start=1):
-                f = Fit([r[n] for n in ref], [nominal[n] for n in ref])
-                o = worst(judge(f.rms, p["fit_rms_tol_mm"]), judge(f.max, p["fit_max_tol_mm"]))
+            fits = [Fit([r[n] for n in ref], [nominal[n] for n in ref]) for r in ri]
+            in_rounds = [dict(zip(checks, f.targets([r[n] for n in checks]))) for f, r in zip(fits, ri)]
+            in_pts = dict(zip(checks, split(mean([stack([rd[n] for n in checks]) for rd in in_rounds]))))
+            diffs = [minus(in_pts[n], out_pts[n]) for n in checks]
+            values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
+            # the limits first (each may be auto, from this method's field): means and all 2N, the inside fit
+            c = self.risk(f"{run}:consistency:{m}", "mean_tol, all_tol", ["mean_tol", "all_tol"],
+                          consistency_est(stack([*diffs, *values]), len(checks), len(out_rounds) + len(in_rounds)),
+                          [p["mean_tol_mm"], p["all_tol_mm"]], [DEFAULTS["mean_tol_mm"], DEFAULTS["all_tol_mm"]])
+            (mean_tol, all_tol), risk = c["limits"], c["false_fail"]
+            rms_tol, max_tol, fit_risk = self.fit_limits(f"{run}:consistency:{m}:fit", p, len(ri), fits)
+            self.method_limits[m] = {"mean_tol": mean_tol, "all_tol": all_tol, "rms_tol": rms_tol, "max_tol": max_tol}
+            fit_out = []
+            for k, f in enumerate(fits, start=1):
+                o = worst(judge(f.rms, rms_tol), judge(f.max, max_tol))
                 fit_out.append(o)
                 self.fits.append((run, "consistency", m, k, f.n, 3 * f.n - 6, f.rms, f.max, o, ref, f.e))
-                in_rounds.append(dict(zip(checks, f.targets([r[n] for n in checks]))))
-            in_pts = dict(zip(checks, split(mean([stack([rd[n] for n in checks]) for rd in in_rounds]))))
-            rows, diffs = {}, []
-            for n in checks:
+            rows = {}
+            for n, d in zip(checks, diffs):
                 o = np.array([rd[n].v for rd in out_rounds])
                 i = np.array([rd[n].v for rd in in_rounds])
                 md = i.mean(axis=0) - o.mean(axis=0)
                 both = np.vstack([o, i])
                 mx = both.max(axis=0) - both.min(axis=0)
-                ok = (np.abs(md) <= p["mean_tol_mm"]) & (mx <= p["all_tol_mm"])
-                d = minus(in_pts[n], out_pts[n])
-                diffs.append(d)
+                ok = (np.abs(md) <= mean_tol) & (mx <= all_tol)
                 u_in, u_out = in_pts[n].sigma(), out_pts[n].sigma()
                 en = np.abs(md) / (2 * np.sqrt(u_in ** 2 + u_out ** 2))
                 rows[n] = {"mean_diff": md.tolist(), "max_diff": mx.tolist(), "mean_in": i.mean(axis=0).tolist(),
@@ -599,20 +789,13 @@ class Campaign:
                            "failed": ["xyz"[a] for a in range(3) if not ok[a]],
                            "En": en.tolist(), "u_in": u_in.tolist(), "u_out": u_out.tolist(),
                            "u_diff": d.sigma().tolist()}
-            values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
-            y = draws((run, "consistency", m, "mean_tol, all_tol"), stack([*diffs, *values]))
-            k3 = 3 * len(checks)
-            mean_stat = np.abs(y[:, :k3]).max(axis=1)
-            v = y[:, k3:].reshape(len(y), len(out_rounds) + len(in_rounds), len(checks), 3)
-            all_stat = (v.max(axis=1) - v.min(axis=1)).reshape(len(y), -1).max(axis=1)
-            risk = float(np.mean((mean_stat > p["mean_tol_mm"]) | (all_stat > p["all_tol_mm"])))
-            self.risks[f"{run}:consistency:{m}"] = {"false_fail": risk, "tolerance": "mean_tol, all_tol", "auto": False}
             m_out = worst(*(r_["outcome"] for r_ in rows.values()), *fit_out)
             outcomes.append(m_out)
             self.consistency[m] = {"points": rows, "outcome": m_out}
             parts.append(f"{m}: means within {max(max(np.abs(r_['mean_diff'])) for r_ in rows.values()):.3f} mm, all "
                          f"within {max(max(r_['max_diff']) for r_ in rows.values()):.3f} mm ({m_out}), largest En "
-                         f"{max(max(r_['En']) for r_ in rows.values()):.2f}; false-fail {100 * risk:.1f} %")
+                         f"{max(max(r_['En']) for r_ in rows.values()):.2f}; false-fail {100 * risk:.1f} %, inside fit "
+                         f"{100 * fit_risk:.1f} %")
         self.agree(p["methods"], ref, inner)
         bad = [k for k, a in self.agreement.items() if a["joint"]["outcome"] == "fail"]
         parts.append("the inner-field methods agree within their uncertainty (1 % false-fail)" if not bad else
@@ -620,8 +803,6 @@ class Campaign:
         self.step(run, "consistency", "consistency", worst(*outcomes), "; ".join(parts))
 
     def agree(self, methods, names, inner):
-        from scipy.special import gammaincinv
-
         for i, a in enumerate(methods):
             for b in methods[i + 1:]:
                 rows = {}
@@ -674,11 +855,11 @@ def workbook_bytes(c: Campaign, signer: dict) -> bytes:
                 ("Method", "Outcome", "Check points", "Largest |mean inside - mean outside|", None, "mean_tol",
                  "Largest mutual difference", "all_tol")):
         ws.append(list(row))
-    p = c.P("consistency-check")
     for m, res in c.consistency.items():
+        lim = c.method_limits[m]
         ws.append([m, res["outcome"], len(res["points"]),
-                   max(max(np.abs(r["mean_diff"])) for r in res["points"].values()), None, p["mean_tol_mm"],
-                   max(max(r["max_diff"]) for r in res["points"].values()), p["all_tol_mm"]])
+                   max(max(np.abs(r["mean_diff"])) for r in res["points"].values()), None, lim["mean_tol"],
+                   max(max(r["max_diff"]) for r in res["points"].values()), lim["all_tol"]])
     ws.append([])
     ws.append(["Procedures run"])
     ws.append(["Procedure"])
@@ -759,13 +940,14 @@ def workbook_bytes(c: Campaign, signer: dict) -> bytes:
             ws.append([pair, n, *r["diff"], *r["En"], r["outcome"]])
         j = a["joint"]
         ws.append([pair, "joint", j["d2"], j["dof"], j["limit"], None, None, None, j["outcome"]])
+    shown = next(iter(c.method_limits.values()))  # the chart's limit lines: the first method's
     start = ws.max_row + 2
     ws.cell(start, 1, "Chart data: mean inside - outside (mm)")
     ws.append(["Point / axis", *c.consistency, "+mean_tol", "-mean_tol"])
     for n in first:
         for a in range(3):
             ws.append([f"{n} {'xyz'[a]}", *(res["points"][n]["mean_diff"][a] for res in c.consistency.values()),
-                       p["mean_tol_mm"], -p["mean_tol_mm"]])
+                       shown["mean_tol"], -shown["mean_tol"]])
     end = ws.max_row
     ws.append([])
     ws.append(["Chart data: largest mutual difference (mm)"])
@@ -774,7 +956,7 @@ def workbook_bytes(c: Campaign, signer: dict) -> bytes:
     for n in first:
         for a in range(3):
             ws.append([f"{n} {'xyz'[a]}", *(res["points"][n]["max_diff"][a] for res in c.consistency.values()),
-                       p["all_tol_mm"]])
+                       shown["all_tol"]])
     for (r0, r1, cols, anchor) in ((start + 1, end, 2 + len(c.consistency), "M2"),
                                    (start2, ws.max_row, 1 + len(c.consistency) + 1, "M30")):
         ch = BarChart()
@@ -844,7 +1026,8 @@ def main(argv: list[str]) -> None:
                     "steps": {f"{s[0]}:{s[1]}": s[3] for s in c.steps},
                     "fields": {f: {n: v.tolist() for n, v in pts.items()} for f, pts in c.fields.items()},
                     "sigma": {f: {n: v.tolist() for n, v in pts.items()} for f, pts in c.sigma.items()},
-                    "limits": c.limits, "risks": {k: r["false_fail"] for k, r in c.risks.items()},
+                    "limits": c.auto_limits, "method_limits": c.method_limits,
+                    "risks": {k: {"false_fail": r["false_fail"], "se": r["se"]} for k, r in c.risks.items()},
                     "campaign_risk": c.campaign_risk(),
                     "consistency": {m: {n: {k: r[k] for k in ("mean_diff", "max_diff", "En")}
                                         for n, r in res["points"].items()} for m, res in c.consistency.items()},
