@@ -36,20 +36,25 @@ def fieldcal_cmd() -> list[str]:
 
 def agreement(minimal: list[dict], fc_campaigns: dict) -> dict:
     """How far the baseline is from fieldcal's store: fields and consistency (mm, absolute),
-    sigmas and auto limits (relative), false-fail risks (absolute), En and the methods' joint
-    d2; verdicts and every step's outcome (counts of campaigns that agree)."""
+    sigmas, auto limits and each consistency method's limits (relative), false-fail risks
+    (absolute, and in their combined standard error: both sides estimate them by the same
+    estimators, seeded from their own covariance digest), the campaign's overall risk, En and
+    the methods' joint d2; verdicts, every step's outcome and the set of stated tolerances
+    (counts of campaigns that agree)."""
     import numpy as np
 
+    from fieldcal.procedure.run import campaign_risk
     from fieldcal.store import Store
 
     w = dict.fromkeys(("fields_max_abs_diff_mm", "consistency_max_abs_diff_mm", "sigma_max_rel_diff",
-                       "auto_limits_max_rel_diff", "risk_max_abs_diff", "en_max_abs_diff",
+                       "auto_limits_max_rel_diff", "auto_limits_max_diff_in_se", "method_limits_max_rel_diff",
+                       "risk_max_abs_diff", "risk_max_diff_in_se", "campaign_risk_max_abs_diff", "en_max_abs_diff",
                        "agreement_d2_max_rel_diff"), 0.0)
 
     def worse(key, value):
         w[key] = max(w[key], float(value))
 
-    verdicts_agree = steps_agree = 0
+    verdicts_agree = steps_agree = keys_agree = 0
     disagree = []
     for m in minimal:
         fc_folder = fc_campaigns[Path(m["folder"]).name]
@@ -72,19 +77,45 @@ def agreement(minimal: list[dict], fc_campaigns: dict) -> dict:
                 worse("en_max_abs_diff", np.abs(np.subtract(v["En"], ref["En"])).max())
         for k, d2 in m["agreement"].items():
             worse("agreement_d2_max_rel_diff", abs(d2 / cons["method_agreement"][k]["joint"]["d2"] - 1))
-        for k, lim in m["limits"].items():
-            worse("auto_limits_max_rel_diff", abs(lim / runs[k].result["round_tol"] - 1))
-        for k, p in m["risks"].items():
-            proc, sid, *meth = k.split(":")
+        cons_m = cons["methods"]
+
+        def stored_result(key, runs=runs):
+            """The step result (or the consistency method's) a PROCEDURE:STEP[:METHOD[:fit]] key names."""
+            proc, sid, *meth = key.split(":")
             res = runs[f"{proc}:{sid}"].result
-            ref = res["methods"][meth[0]]["uncertainty"]["risk"] if meth else res["risk"]
-            worse("risk_max_abs_diff", abs(p - ref["false_fail"]))
+            return (res["methods"][meth[0]], meth[1:]) if meth else (res, [])
+
+        for k, lims in m["limits"].items():  # the auto limits
+            res, _ = stored_result(k)
+            rel_se = lims.pop("rel_se")  # the script's; fieldcal's is about the same (the same estimator)
+            for name, lim in lims.items():
+                worse("auto_limits_max_rel_diff", abs(lim / res[name] - 1))
+                worse("auto_limits_max_diff_in_se", abs(lim / res[name] - 1) / (np.sqrt(2) * rel_se))
+        for meth, lims in m["method_limits"].items():  # every method's limits, auto or not
+            for name, lim in lims.items():
+                worse("method_limits_max_rel_diff", abs(lim / cons_m[meth][name] - 1))
+        details: dict = {}
+        for k, r in runs.items():
+            proc, sid = k.split(":")
+            details.setdefault(proc, {})[sid] = r.result
+        fc_risk = campaign_risk(details)
+        keys_agree += set(m["risks"]) == set(fc_risk["tolerances"])
+        worse("campaign_risk_max_abs_diff", abs(m["campaign_risk"] - fc_risk["campaign_false_fail"]))
+        for k, r in m["risks"].items():
+            res, fit = stored_result(k)
+            ref = res["fit_risk"] if fit else res["uncertainty"]["risk"] if k.count(":") == 2 else res["risk"]
+            diff = abs(r["false_fail"] - ref["false_fail"])
+            worse("risk_max_abs_diff", diff)
+            se = float(np.hypot(r["se"], ref["false_fail_se"]))
+            if diff > 0:
+                worse("risk_max_diff_in_se", diff / se if se > 0 else np.inf)
         same_steps = m["steps"] == {k: r.outcome for k, r in runs.items()}
         steps_agree += same_steps
         verdicts_agree += m["verdict"] == fc_folder["outcome"]
         if not same_steps or m["verdict"] != fc_folder["outcome"]:
             disagree.append(Path(m["folder"]).name)
     return {**w, "verdicts_agree": verdicts_agree, "step_outcomes_agree": steps_agree,
+            "risk_keys_agree": keys_agree,
             "campaigns": len(minimal), "disagreeing": disagree}
 
 
