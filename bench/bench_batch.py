@@ -4,10 +4,11 @@ Both sides do the same work on their own copies of the same simulated campaigns:
 as one `fieldcal batch DIR... --jobs J --report --sign KEY --meaning prepared` process; the
 baseline (bench/minimal_campaign.py) as J processes at once, each taking its share of the
 folders (one run per worker). Targets (docs/performance.md): >= 12 campaigns/s on 2 cores
-and at most 1.5x the baseline's time. The baseline's numbers are checked
-against fieldcal's store (fields, consistency, sigmas, auto limits, false-fail risks, En, the
-methods' joint d2), its verdicts and every step's outcome against fieldcal's, and a sample of
-fieldcal's reports with `fieldcal verify --keyring --campaign`.
+and at most 1.5x the baseline's time. The baseline's numbers are checked against
+fieldcal's store (fields, consistency, sigmas, auto and per-method limits, false-fail risks
+in their standard errors, the campaign's risk, En, the methods' joint d2), its verdicts and
+every step's outcome against fieldcal's, and a sample of fieldcal's reports with
+`fieldcal verify --keyring --campaign`.
 
 Prints one JSON object; on a loaded machine the wall times are inflated (see load_average).
 
