@@ -12,7 +12,7 @@ every step's outcome against fieldcal's, and a sample of fieldcal's reports with
 
 Prints one JSON object; on a loaded machine the wall times are inflated (see load_average).
 
-    python bench/bench_batch.py [--campaigns 50] [--jobs 2]
+    python bench/bench_batch.py [--campaigns 50] [--jobs 2] [--auto-all]
 """
 
 from __future__ import annotations
@@ -120,11 +120,29 @@ def agreement(minimal: list[dict], fc_campaigns: dict) -> dict:
             "campaigns": len(minimal), "disagreeing": disagree}
 
 
+AUTO_ALL = {"inner-field-multipoint": {"fit_rms_tol_mm": "auto"},  # one of two limits auto
+            "inner-field-two-station": {"fit_rms_tol_mm": "auto 2%", "fit_max_tol_mm": "auto 2%"},
+            "consistency-check": {"round_tol_mm": "auto", "fit_rms_tol_mm": "auto", "fit_max_tol_mm": "auto",
+                                  "mean_tol_mm": "auto 0.5%", "all_tol_mm": "auto 0.5%"}}
+
+
+def all_auto(path: Path) -> None:
+    """Make the campaign's tolerances auto (AUTO_ALL) beside the seed's auto round tolerances."""
+    import yaml
+
+    man = yaml.safe_load(path.read_text(encoding="utf-8"))
+    for p in man["procedures"]:
+        p["parameters"] = {**(p.get("parameters") or {}), **AUTO_ALL.get(p["run"], {})}
+    path.write_text(yaml.safe_dump(man, sort_keys=False), encoding="utf-8")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--campaigns", type=int, default=50)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--verify-sample", type=int, default=3)
+    ap.add_argument("--auto-all", action="store_true",
+                    help="every tolerance auto (the fits' and the consistency check's too, some at 0.5 or 2 %%)")
     args = ap.parse_args()
     from fieldcal.resources import shipped
     from fieldcal.sim.site import load_site, simulate
@@ -139,6 +157,9 @@ def main() -> None:
             s = site.model_copy(update={"seed": 1000 + k})
             fc_dirs.append(str(simulate(s, tmp / "fieldcal" / f"c{k:03d}")))
             min_dirs.append(str(simulate(s, tmp / "minimal" / f"c{k:03d}")))
+            if args.auto_all:
+                for d in (fc_dirs[-1], min_dirs[-1]):
+                    all_auto(Path(d) / "campaign.yaml")
         keys = tmp / "keys"
         subprocess.run(fc + ["keys", "new", "--id", "bench", "--name", "Bench Signer", "--dir", str(keys)],
                        env=env, check=True, capture_output=True)
@@ -179,6 +200,7 @@ def main() -> None:
         result = {
             "benchmark": "batch_report_sign", "cpus": os.cpu_count(), "load_average_before": load_before,
             "load_average_after": os.getloadavg(), "campaigns": args.campaigns, "jobs": args.jobs,
+            "auto_all": args.auto_all,
             "fieldcal": {"command": f"fieldcal batch DIR... --jobs {args.jobs} --report --sign KEY --meaning prepared",
                          "seconds": t_fc, "campaigns_per_second": args.campaigns / t_fc,
                          "cpu_s": cpu_fc, "cpu_ms_per_campaign": 1000 * cpu_fc / args.campaigns,
