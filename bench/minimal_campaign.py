@@ -395,29 +395,24 @@ def _tri_dist(p, A, B, C, nrm, s):
 
 
 def seed_of(*parts):
-    """A seed from arrays (to 12 significant digits of their largest entry) and strings."""
+    """A seed from the shapes of arrays and strings, never their values (common random numbers,
+    as fieldcal: a covariance differing in its last digits draws the same normals)."""
     h = hashlib.sha256()
     for p in parts:
-        if isinstance(p, np.ndarray):
-            a = np.asarray(p, dtype=float)
-            scale = float(np.abs(a).max()) if a.size else 0.0
-            h.update(f"{a.shape} {scale:.12g}".encode())
-            if scale > 0:
-                h.update(np.rint(a / scale * 1e12).astype(np.int64).tobytes())
-        else:
-            h.update(str(p).encode())
+        h.update((f"array{np.shape(p)}" if isinstance(p, np.ndarray) else str(p)).encode())
         h.update(b"\0")
     return int.from_bytes(h.digest()[:8], "little")
 
 
 def factor(cov):
-    """L (k, r) with cov = L L^T, r the numerical rank."""
+    """The symmetric square root L (k, k) of cov (unique, smooth in cov)."""
     c = 0.5 * (cov + cov.T)
     if not c.size or not np.any(c):
         return np.zeros((len(c), 0))
     w, v = np.linalg.eigh(c)
     keep = w > w.max() * 1e-12
-    return v[:, keep] * np.sqrt(w[keep])
+    vk = v[:, keep]
+    return (vk * np.sqrt(w[keep])) @ vk.T
 
 
 class Union:
