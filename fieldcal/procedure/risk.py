@@ -209,8 +209,8 @@ def decide(ctx, step, keys, errors, estimator, check_number) -> tuple[list[float
     except uq.NotPropagated as exc:
         if auto_keys:
             raise InputError(f"{', '.join(auto_keys)}: auto needs the instrument's uncertainty model: {exc}",
-                             hint="give a shipped model or the sigma_* keys under instrument: in campaign.yaml, "
-                                  "or a number in mm") from None
+                             hint=exc.hint or "give a shipped model or the sigma_* keys under instrument: in "
+                                              "campaign.yaml, or a number in mm") from None
         return [check_number(v) for v in values], {"stated": False, "note": str(exc)}
     targets = sorted({auto_false_fail(v) for v, a in zip(values, autos) if a})
     if len(targets) > 1:

@@ -41,8 +41,20 @@ def instrument_model(campaign, index: int | None = None, station: str | None = N
                             campaign.where("procedures", index, "stations", station, "instrument"))
 
 
+# The seed methods' chains carry every target's sensitivity to every shot of its fit and of the
+# field it was fitted on: dense, so their cost grows with the square of the points (docs/
+# uncertainty.md, "Size"). Above this many points per station a measure step states no
+# uncertainty (and `auto` is refused) rather than run for minutes.
+MAX_PROPAGATED_POINTS = 60
+
+
 class NotPropagated(Exception):
-    """The chain holds something this module cannot propagate; the message says what."""
+    """The chain holds something this module cannot propagate; the message says what, the
+    hint (if any) what the user can do instead."""
+
+    def __init__(self, message: str, hint: str | None = None):
+        super().__init__(message)
+        self.hint = hint
 
 
 def station_model(ctx, station: str | None):
