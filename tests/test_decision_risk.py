@@ -64,6 +64,15 @@ def test_guarded_decision_rule_on_the_consistency_means(tmp_path):
     (folder / "campaign.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
     guarded = run(folder)
     assert guarded.risk["decision_rule"] == "guarded"
+    from fieldcal.procedure.risk import GUARDED_NOT_HERE
+
+    # the rule in force is printed with each result: the repeatability and fit statistics say
+    # that the guard band is for the measured values, and they were not said so under simple
+    for report, said in ((simple, False), (guarded, True)):
+        rounds_and_fits = [s for s in report.steps if s.id.startswith(("average-", "locate-", "transfer-"))]
+        assert rounds_and_fits
+        assert all((GUARDED_NOT_HERE in s.message) is said for s in rounds_and_fits), \
+            [(s.id, s.message) for s in rounds_and_fits]
     values = guarded.details["consistency-check"]["consistency"]
     assert "decision rule guarded (ISO 14253-1)" in values["rule"]
     for res in values["methods"].values():

@@ -250,12 +250,25 @@ def _sig(*x) -> tuple[float, ...]:
     return tuple(float(f"{v:.6g}") for v in x)
 
 
+GUARDED_NOT_HERE = ("decision rule guarded applies to measured values (the consistency means); "
+                    "this statistic of zero-mean errors is judged against its limit as is, its risk stated")
+
+
+def _rule(ctx, info: dict) -> dict:
+    """The rule in force beside a repeatability or fit statistic's result (docs/uncertainty.md):
+    under ``decision_rule: guarded`` it says that the guard band is not applied here, and why."""
+    manifest = getattr(getattr(ctx, "campaign", None), "manifest", None)
+    if getattr(manifest, "decision_rule", "simple") == "guarded":
+        info["rule"] = GUARDED_NOT_HERE
+    return info
+
+
 def round_tolerance(ctx, step, key: str, names, frame: bool, check_number) -> tuple[float, dict]:
     """(limit mm, risk statement) of a round-repeatability tolerance (numeric or auto): the
     largest |deviation of a round from the mean of rounds| over points and axes."""
 
     limits, info = decide(ctx, step, [key], lambda: uq.round_errors(ctx, step, names, frame), _max_abs, check_number)
-    return limits[0], info
+    return limits[0], _rule(ctx, info)
 
 
 def residual_tolerance(ctx, step, key: str, cov, check_number) -> tuple[float, dict]:
@@ -266,7 +279,7 @@ def residual_tolerance(ctx, step, key: str, cov, check_number) -> tuple[float, d
     if cov.size and np.abs(np.diag(cov)).max() <= 1e-12 * np.abs(cov).max(initial=0.0) + 1e-300:
         cov = np.zeros_like(cov)
     limits, info = decide(ctx, step, [key], lambda: cov, _max_abs, check_number)
-    return limits[0], info
+    return limits[0], _rule(ctx, info)
 
 
 def fit_tolerance(ctx, step, errors, names, excl, check_number) -> tuple[float, float, dict]:
@@ -277,7 +290,7 @@ def fit_tolerance(ctx, step, errors, names, excl, check_number) -> tuple[float, 
     used = np.array([n not in set(excl) for n in names])
     (rms, mx), info = decide(ctx, step, ["rms_tol", "max_tol"], errors,
                              lambda cov: _fit(cov, len(cov) // (3 * len(names)), used), check_number)
-    return rms, mx, info
+    return rms, mx, _rule(ctx, info)
 
 
 def locate_errors(ctx, step, names, free, excl):
@@ -363,6 +376,11 @@ def _recipe_default(ctx, step, key: str) -> float | None:
 
 
 def words(info: dict) -> str:
+    s = _words(info)
+    return f"{s}; {info['rule']}" if info.get("rule") else s
+
+
+def _words(info: dict) -> str:
     if not info.get("stated"):
         return f"risk not stated: {info.get('note')}"
     if info.get("auto"):
