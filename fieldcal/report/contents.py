@@ -43,15 +43,35 @@ class Content:
     signature_rows: tuple = ()
 
 
+@dataclass(frozen=True)
+class SignatureSheet:
+    """What the Signature sheet says, as Content has it, without the digest."""
+    signature_fields: dict[str, str] = field(default_factory=dict)  # label -> value
+    signature_rows: tuple = ()
+
+
 def content_digest(path) -> Content:
     """The canonical content digest of the workbook at ``path`` (see module docstring).
 
     Streams the sheet XML with expat, DTDs refused (no openpyxl: fast on 10,000 rows)."""
+    return _read(path, None)
+
+
+def signature_sheet(path) -> SignatureSheet:
+    """Only the Signature sheet's fields and table of signatures, the other sheets not read:
+    for a file whose bytes are the signed ones, whose digest is then not needed (``fieldcal
+    verify``). The same bounds, parser and values as content_digest (a workbook without a
+    Signature sheet: empty)."""
+    c = _read(path, "Signature")
+    return SignatureSheet(c.signature_fields, c.signature_rows)
+
+
+def _read(path, only: str | None) -> Content:
     check_zip(path)
     defused()
     try:
         with zipfile.ZipFile(path) as zf:
-            return _digest_zip(zf)
+            return _digest_zip(zf, only)
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - malformed XML, missing parts, bad numbers
@@ -250,10 +270,13 @@ def _value(cell: dict, strings: list[str]):
     return "n", repr(float(v))
 
 
-def _digest_zip(zf: zipfile.ZipFile) -> Content:
+def _digest_zip(zf: zipfile.ZipFile, only: str | None = None) -> Content:
+    """Every sheet's digest; with ``only``, just that sheet (the digest is then partial)."""
     sheets_list, strings = _sheets_and_strings(zf)
     sinks = []
     for title, part in sheets_list:
+        if only is not None and title != only:
+            continue
         sink = CellSink(title)
         sc = _SheetScanner(sink, strings)
         p = expat.ParserCreate()
