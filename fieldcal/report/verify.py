@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
+# the store package, not its Store: loaded on first use (PEP 562), only with --campaign
+from fieldcal import store
 from fieldcal.campaign.folder import STORE
 from fieldcal.errors import InputError, SignatureError
 from fieldcal.report import contents
@@ -31,7 +33,6 @@ from fieldcal.report.signing import (
     read_sig_file,
     sig_path_for,
 )
-from fieldcal.store import Store
 
 
 @dataclass
@@ -187,12 +188,25 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
         return out
     if not doc["envelopes"]:
         out.problems.append(f"no signature: {sp.name} holds no envelope")
-    cache: list = []
+    read: dict = {}  # "full": Content, "sheet": SignatureSheet, or the InputError reading it
+
+    def once(key, fn):
+        if key not in read:
+            try:
+                read[key] = fn(report)
+            except InputError as exc:
+                read[key] = exc
+        if isinstance(read[key], InputError):
+            raise read[key]
+        return read[key]
 
     def content():
-        if not cache:
-            cache.append(contents.content_digest(report))
-        return cache[0]
+        return once("full", contents.content_digest)
+
+    def sheet():
+        # what the Signature sheet says: from the full digest once one was needed (bytes
+        # altered), else from that sheet alone (bytes as signed: the digest is not needed)
+        return content() if "full" in read else once("sheet", contents.signature_sheet)
 
     heads = []
     visible = []  # (n, res, predicate) of signatures that claim a row on the Signature sheet
@@ -214,11 +228,11 @@ def verify_report(report, keyring=None, campaign=None) -> Verification:
         out.signatures.append(res)
         _check_key(n, pred, keyid, body, sig, keyring, res, out.problems)
         _check_file(stmt, n, out.report_sha256, content, res, out.problems)
-        _check_claims(n, pred, content, res, out.problems)
+        _check_claims(n, pred, sheet, res, out.problems)
         heads.append((n, res, pred.get("campaign") or {}, stmt, keyid, body))
         if pred.get("visible_on_signature_sheet"):
             visible.append((n, res, pred, keyid))
-    _check_sheet(content, visible, out.problems)
+    _check_sheet(sheet, visible, out.problems)
     out.warnings.extend(four_eyes([h[3]["predicate"] for h in heads]))
     if campaign is not None:
         _check_campaign(campaign, heads, out.report_sha256, out.problems, out.notes)
@@ -317,7 +331,7 @@ def _check_campaign(folder, heads, file_sha, problems, notes) -> None:
     audit trail records, and every signature it records for these bytes must be there."""
 
 
-    with Store.open(Path(folder) / STORE, readonly=True) as st, st.snapshot():
+    with store.Store.open(Path(folder) / STORE, readonly=True) as st, st.snapshot():
         st.require_intact()
         cid = st.meta_get("campaign")
         entries = st.audit_entries()
