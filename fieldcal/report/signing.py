@@ -23,14 +23,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from fieldcal import __version__
+# the store package, not its Store: that loads sqlite3 and the schema on first use (PEP 562),
+# which verifying a report without --campaign never needs (docs/startup-and-import.md)
+from fieldcal import __version__, store
 from fieldcal.campaign.folder import MANIFEST, STORE
 from fieldcal.errors import InputError, SignatureError
 from fieldcal.fileio import atomic_write
 from fieldcal.report import contents
 from fieldcal.report.checkpoints import write_checkpoint
 from fieldcal.report.keys import check_meaning, read_json
-from fieldcal.store import Store
 from fieldcal.store.anchors import file_lock
 from fieldcal.store.audit import canonical_json, utc_now
 
@@ -220,7 +221,7 @@ def sign_report(report, signer, meaning: str, campaign=None, supersedes=None, re
                          context=str(report), hint="write the amended report with fieldcal report --supersedes ID")
     folder = find_campaign(report, campaign)
 
-    with Store.open(folder / STORE) as st:
+    with store.Store.open(folder / STORE) as st:
         st.require_intact()  # never sign on the strength of an altered store
         head = fields.get("Audit-chain head") or ""
         written = {e.detail.get("sha256"): e.detail for e in st.audit_entries() if e.action == "report_written"}
@@ -266,7 +267,7 @@ def drop_unrecorded(report, campaign=None, actor: str = "fieldcal", reason: str 
         raise InputError("this report has no signature file", context=str(sp))
     folder = find_campaign(report, campaign)
     sha = contents.file_sha256(report)
-    with Store.open(folder / STORE) as st, sig_lock(report):
+    with store.Store.open(folder / STORE) as st, sig_lock(report):
         st.require_intact()
         doc = read_sig_file(sp)
         signed = [e.detail for e in st.audit_entries() if e.action == "report_signed"
