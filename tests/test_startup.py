@@ -12,11 +12,13 @@ import pytest
 HEAVY = ("numpy", "scipy", "openpyxl", "pydantic")
 
 
-def loaded_after(argv: list[str], env_extra: dict | None = None, cwd=None) -> dict:
+def loaded_after(argv: list[str], env_extra: dict | None = None, cwd=None, watch=HEAVY) -> dict:
+    """rc and the modules of ``watch`` (each with its submodules) loaded by ``fieldcal ARGV``."""
     code = ("import json, os, sys\nfrom fieldcal.cli import main\n"
             f"rc = main({argv!r})\n"
-            "print(json.dumps({'rc': rc, 'loaded': [m for m in sys.modules if m.split('.')[0] in "
-            f"{HEAVY!r}], 'blas': os.environ.get('OPENBLAS_NUM_THREADS')}}))\n")
+            "print(json.dumps({'rc': rc, 'loaded': [m for m in sys.modules if any(m == w or "
+            f"m.startswith(w + '.') for w in {tuple(watch)!r})], "
+            "'blas': os.environ.get('OPENBLAS_NUM_THREADS')}))\n")
     env = dict(os.environ)
     env.pop("OPENBLAS_NUM_THREADS", None)
     env.update(env_extra or {})
@@ -103,3 +105,27 @@ def test_campaign_verify_needs_no_pydantic_numpy_or_step_kinds(tmp_path, capsys)
     manifest.write_text("- a list\n")
     assert main(["campaign", "verify", str(folder)]) == 2
     assert "must be a mapping" in capsys.readouterr().err
+
+
+def test_verify_of_a_signed_report_reads_its_signature_sheet_only(tmp_path, capsys):
+    # bytes as signed: no digest is needed, so verify reads only the Signature sheet, and
+    # without --campaign it opens no store (no sqlite3, no store classes, no heavy module)
+    from fieldcal.cli import main
+    from fieldcal.report.contents import content_digest, signature_sheet
+
+    demo = tmp_path / "demo"
+    # exit 1 when the simulated campaign fails a tolerance: the signed report is written all the same
+    assert main(["demo", "--out", str(demo), "--seed", "7"]) in (0, 1)
+    capsys.readouterr()
+    report, ring = demo / "report.xlsx", demo / "keyring.yaml"
+    cut = HEAVY + ("sqlite3", "fieldcal.store.store", "fieldcal.store.rows")
+    out = loaded_after(["verify", str(report), "--keyring", str(ring)], watch=cut)
+    assert out["rc"] == 0 and out["loaded"] == []
+    # what it reads from that sheet is what the full digest reads from it
+    full, sheet = content_digest(report), signature_sheet(report)
+    assert sheet.signature_fields["Report id"] and len(sheet.signature_rows) == 1
+    assert (sheet.signature_fields, sheet.signature_rows) == (full.signature_fields, full.signature_rows)
+    # with --campaign it does open the store, and still finds the report valid
+    out = loaded_after(["verify", str(report), "--keyring", str(ring), "--campaign", str(demo)],
+                       watch=cut)
+    assert out["rc"] == 0 and "sqlite3" in out["loaded"] and "fieldcal.store.store" in out["loaded"]
