@@ -55,7 +55,12 @@ def render_fields(fields: dict, out) -> None:
 
     if not any(fields.values()):
         return
-    t = Table(title="Published fields (mm; assembly frame, or a multilateration datum)")
+    title = "Published fields (mm; assembly frame, or a multilateration datum)"
+    if sum(len(p) for p in fields.values()) > PLAIN_ROWS:
+        rows = [(f if k == 0 else "", n, *[f"{v:.3f}" for v in pts[n]])
+                for f, pts in fields.items() for k, n in enumerate(sorted(pts, key=_natural))]
+        return _plain(out, title, ("field", "point", "x", "y", "z"), rows, right={2, 3, 4})
+    t = Table(title=title)
     t.add_column("field")
     t.add_column("point")
     for c in ("x", "y", "z"):
@@ -77,8 +82,16 @@ def render_consistency(consistency: dict, out) -> None:
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import outcome_style
 
-    t = Table(title="Consistency, inside - outside (mm)")
-    for c in ("m", "point", "mean dx", "dy", "dz", "max dx", "dy", "dz", "ok"):
+    title = "Consistency, inside - outside (mm)"
+    heads = ("m", "point", "mean dx", "dy", "dz", "max dx", "dy", "dz", "ok")
+    if sum(len(p) for p in consistency.values()) > PLAIN_ROWS:
+        rows = [(METHOD_LABELS.get(m, m), p, *[f"{d:+.3f}" for d in v["mean_diff"]],
+                 *[f"{d:.3f}" for d in v["max_diff"]], v["outcome"])
+                for m, pts in consistency.items() for p, v in pts.items()]
+        _plain(out, title, heads, rows, right=set(range(2, 8)))
+        return _consistency_legend(consistency, out)
+    t = Table(title=title)
+    for c in heads:
         t.add_column(c, justify="left" if c in ("m", "point", "ok") else "right")
     for m, pts in consistency.items():
         for p, v in pts.items():
@@ -87,9 +100,31 @@ def render_consistency(consistency: dict, out) -> None:
                       *[f"{d:.3f}" for d in v["max_diff"]], f"[{st}]{v['outcome']}[/{st}]")
         t.add_section()
     out.print(t)
+    _consistency_legend(consistency, out)
+
+
+def _consistency_legend(consistency: dict, out) -> None:
     legend = ", ".join(f"{METHOD_LABELS.get(m, m)} {m}" for m in consistency)
     out.print(f"methods: {legend}. mean = signed difference of the means; max = largest difference among "
               "all individual measurements inside and outside.")
+
+
+# Above this many rows a table is written as plain fixed-width text: rich lays out every cell
+# (about 2 ms a row), which made the table the largest cost of a 21,000-observation run.
+PLAIN_ROWS = 200
+
+
+def _plain(out, title: str, heads, rows, right=frozenset()) -> None:
+    """A big table as plain aligned text, every row kept (the same columns as the rich one)."""
+    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(heads)]
+
+    def line(cells):
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+
+    text = "\n".join([title, line(heads), "  ".join("-" * w for w in widths)] + [line(r) for r in rows])
+    out.file.write(text + "\n")
+    out.file.flush()
 
 
 def _natural(s: str):
