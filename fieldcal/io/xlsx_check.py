@@ -23,6 +23,7 @@ from xml.parsers import expat
 
 from fieldcal.cellref import COLUMN_NUMBERS, column_number
 from fieldcal.errors import FormatError, InputError
+from fieldcal.io.xlsx_scan import proven_clean
 
 NS_MAIN = "{http://schemas.openxmlformats.org/spreadsheetml/2006/main}"
 NS_REL = "{http://schemas.openxmlformats.org/officeDocument/2006/relationships}"
@@ -177,6 +178,8 @@ def _check_sheet_fast(zf: zipfile.ZipFile, member: str, where: str, n_shared: in
         return False
     if b"<!" in data:
         return False
+    if proven_clean(data, n_shared):  # the usual simple layout, proven byte-wise
+        return True
     state = {"row": 0, "next": 1}
     row_tag, cell_tag, value_tag = f"{NS_MAIN[1:-1]}}}row", f"{NS_MAIN[1:-1]}}}c", f"{NS_MAIN[1:-1]}}}v"
     # the open elements: [name, what]; what is a cell's [ref, type, value text parts or None],

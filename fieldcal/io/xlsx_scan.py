@@ -1,0 +1,129 @@
+"""A byte-level proof that a worksheet passes the cell checks of fieldcal.io.xlsx_check.
+
+Tracker software, openpyxl, Excel and LibreOffice write sheet XML of one simple form:
+``<row r="2"><c r="A2" t="s"><v>0</v></c><c r="B2"><v>1.5</v></c></row>``. For such a sheet
+one compiled regular expression over the ``sheetData`` body (no per-cell Python, no parser
+callbacks) proves what the element-wise check would conclude: the body is well-formed XML
+made only of rows and cells, every cell has an A1 reference inside Excel's grid, a known
+type and a value of that type (a short decimal number, 0 or 1, a shared-string index within
+the table). The rest of the part (a few hundred bytes around ``sheetData``) is parsed with
+expat. See docs/startup-and-import.md.
+
+:func:`proven_clean` only ever answers True (nothing to refuse) or False (not proven: the
+element-wise check runs and reports the first bad cell with its usual message). It never
+raises and never refuses a file itself, so every hostile input gets exactly the error it got
+before.
+"""
+
+from __future__ import annotations
+
+import re
+from xml.parsers import expat
+
+_NS = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"
+_WS = rb"[ \t\r\n]*+"
+# text that needs no XML decoding and cannot end an element or hold a reference
+_TEXT = rb"[^<>&\x00-\x08\x0b\x0c\x0e-\x1f]*+"
+_NUMBER = rb"[ ]*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,4})?[ ]*"
+_STYLE = rb' s="\d{1,9}"'
+
+
+def _values(after: bytes) -> bytes:
+    """The type attribute (none: a number), ``after`` it (a style or nothing), and a value of
+    that type or no value."""
+    def one(t: bytes, value: bytes) -> bytes:
+        return t + after + _WS + rb"(?:>" + value + rb"</c>|/>|></c>)"
+    number = rb"<v>(?=[^<]{0,64}</v>)" + _NUMBER + rb"</v>"
+    return (rb"(?:" + one(rb' t="n"', number) + rb"|" + one(rb' t="s"', rb"<v>\d{1,12}</v>")
+            + rb"|" + one(rb' t="inlineStr"', rb'<is><t(?: xml:space="preserve")?>' + _TEXT
+                          + rb"</t></is>")
+            + rb"|" + one(rb' t="b"', rb"<v>[01]</v>")
+            + rb"|" + one(rb' t="(?:str|e)"', rb"<v>" + _TEXT + rb"</v>")
+            + rb"|" + one(b"", number) + rb")")
+
+
+# a style before or after the type, never both (a duplicate attribute is malformed XML)
+_CELL = (rb'<c r="[A-Z]{1,3}[1-9]\d{0,6}"(?:(?:' + _STYLE + rb")?" + _values(b"") + rb"|"
+         + _values(_STYLE) + rb")")
+_ROW = (rb'<row(?: r="\d{1,9}")?(?: spans="\d{1,5}:\d{1,5}")?(?: s="\d{1,9}")?'
+        rb'(?: customFormat="[01]")?(?: ht="[0-9.]{1,12}")?(?: customHeight="[01]")?' + _WS
+        + rb"(?:/>|>(?:" + _WS + _CELL + rb")*+" + _WS + rb"</row>)")
+BODY = re.compile(rb"(?:" + _WS + _ROW + rb")*+" + _WS)
+_OUTSIDE_GRID = re.compile(rb'<c r="(?:[A-Z]{3}[1-9]\d*|[A-Z]{1,3}[1-9]\d{6})"')
+_SHARED = re.compile(rb'<c r="[A-Z]{1,3}\d+"(?:' + _STYLE + rb')? t="s"(?:' + _STYLE + rb")?" + _WS
+                     + rb"><v>(\d+)</v>")
+_DECLARATION = re.compile(rb'<\?xml[^>]*encoding=["\']([^"\']*)["\']')
+MAX_COL, MAX_ROW = 16384, 1048576
+
+
+def _column(letters: bytes) -> int:
+    n = 0
+    for ch in letters:
+        n = n * 26 + ch - 64
+    return n
+
+
+def proven_clean(data: bytes, n_shared: int | None) -> bool:
+    """True when the sheet part ``data`` certainly passes every cell check (see the module
+    docstring); False when that is not proven here."""
+    if b"<!" in data:
+        return False  # a DTD, comment or CDATA section: the general check's business
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError:
+        return False
+    if b"\xef\xbf\xbe" in data or b"\xef\xbf\xbf" in data:  # U+FFFE, U+FFFF: not XML characters
+        return False
+    head_end = data.find(b"<sheetData")
+    if head_end < 0:
+        return False
+    decl = _DECLARATION.match(data.lstrip(b"\xef\xbb\xbf"))
+    if decl and decl.group(1).lower() not in (b"utf-8", b"utf8"):
+        return False
+    open_end = data.find(b">", head_end)
+    if open_end < 0 or data[open_end - 1:open_end] == b"/":
+        return False
+    body_end = data.find(b"</sheetData>", open_end)
+    if body_end < 0:
+        return False
+    body = data[open_end + 1:body_end]
+    if BODY.fullmatch(body) is None:
+        return False
+    for m in _OUTSIDE_GRID.finditer(body):  # rare: three letters or seven row digits
+        letters = m.group(0)[6:].rstrip(b'"')
+        cut = len(letters.rstrip(b"0123456789"))
+        if _column(letters[:cut]) > MAX_COL or int(letters[cut:]) > MAX_ROW:
+            return False
+    if n_shared is not None and b't="s"' in body:
+        indices = _SHARED.findall(body)
+        if indices and max(map(int, indices)) >= n_shared:
+            return False
+    return _frame_ok(data[:open_end + 1] + data[body_end:], head_end, open_end + 1)
+
+
+def _frame_ok(frame: bytes, sheet_data_at: int, sheet_data_end: int) -> bool:
+    """The part with an empty ``sheetData``: well-formed, with that ``sheetData`` a real
+    element of the main namespace (so the body's unprefixed rows and cells are too), and no
+    other row, cell or value element anywhere for the element-wise check to look at."""
+    seen = {"sheetData": None, "other": False}
+    checked = {f"{_NS}}}row", f"{_NS}}}c", f"{_NS}}}v"}
+    parser = expat.ParserCreate(namespace_separator="}")
+
+    def start(name, _attrs):
+        if name in checked:
+            seen["other"] = True
+        elif name == f"{_NS}}}sheetData" and seen["sheetData"] is None:
+            seen["sheetData"] = parser.CurrentByteIndex
+
+    def end(name):
+        if name == f"{_NS}}}sheetData" and seen.get("end") is None:
+            seen["end"] = parser.CurrentByteIndex
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = end
+    try:
+        parser.Parse(frame, True)
+    except expat.ExpatError:
+        return False
+    return (not seen["other"] and seen["sheetData"] == sheet_data_at
+            and seen.get("end") == sheet_data_end)
