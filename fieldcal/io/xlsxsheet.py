@@ -179,49 +179,153 @@ class Book:
         if self.date_styles and re.search(
                 r' s="(?:{})"'.format("|".join(map(str, sorted(self.date_styles)))), body):
             raise Unsupported("date-formatted cells: openpyxl turns them into dates")
-        return self._rows(body)
+        return _regular_rows(body, self.strings) or self._rows(body)
 
     def _rows(self, body: str):
-        strings = self.strings
-        columns = COLUMN_NUMBERS
-        expected = 1
-        for m in ROW_RE.finditer(body):
-            number_text = m.group(1)
-            number = int(number_text)
-            if number < expected or number > MAX_ROWS:
-                raise Unsupported("rows out of order")
-            while expected < number:
-                yield []
-                expected += 1
-            values: list = []
-            append = values.append
-            try:
-                for letters, row, kind, v, inline in CELL_RE.findall(m.group(2) or ""):
-                    if row != number_text:
+        return _row_values(body, self.strings)
+
+
+def _row_values(body: str, strings: list[str]):
+    """The rows of a body in the simple form, one regular expression pass per row."""
+    columns = COLUMN_NUMBERS
+    expected = 1
+    for m in ROW_RE.finditer(body):
+        number_text = m.group(1)
+        number = int(number_text)
+        if number < expected or number > MAX_ROWS:
+            raise Unsupported("rows out of order")
+        while expected < number:
+            yield []
+            expected += 1
+        values: list = []
+        append = values.append
+        try:
+            for letters, row, kind, v, inline in CELL_RE.findall(m.group(2) or ""):
+                if row != number_text:
+                    raise Unsupported("cell reference")
+                col = columns.get(letters) or column_number(letters)
+                have = len(values)
+                if col != have + 1:  # a gap (empty cells are not written) or disorder
+                    if col <= have or col > MAX_COLUMN:
                         raise Unsupported("cell reference")
-                    col = columns.get(letters) or column_number(letters)
-                    have = len(values)
-                    if col != have + 1:  # a gap (empty cells are not written) or disorder
-                        if col <= have or col > MAX_COLUMN:
-                            raise Unsupported("cell reference")
-                        values.extend([None] * (col - 1 - have))
-                    if not kind or kind == "n":
-                        # openpyxl's rule: a '.', 'e' or 'E' makes a float, anything else an int
-                        append((float(v) if "." in v or "e" in v or "E" in v else int(v)) if v else None)
-                    elif kind == "s":
-                        append(strings[int(v)] if v else None)
-                    elif kind == "inlineStr":  # '<is><t ...>text</t></is>'; none without <is>
-                        append(_unescape(inline[inline.index(">", 4) + 1:-9]) if inline else None)
-                    elif kind in ("str", "e"):
-                        append(_unescape(v) if v else None)
-                    elif kind == "b":
-                        append(bool(int(v)) if v else None)
-                    else:
-                        raise Unsupported(f"cell type {kind}")
-            except (ValueError, IndexError):  # a bad number or shared-string index
-                raise Unsupported("cell value") from None
-            yield values
-            expected = number + 1
+                    values.extend([None] * (col - 1 - have))
+                append(_value(kind, v, inline, strings))
+        except (ValueError, IndexError):  # a bad number or shared-string index
+            raise Unsupported("cell value") from None
+        yield values
+        expected = number + 1
+
+
+def _value(kind: str, v: str, inline: str, strings: list[str]):
+    """One cell's value as openpyxl gives it; ValueError or IndexError for a bad number or
+    shared-string index, :class:`Unsupported` for a type this reader leaves to openpyxl."""
+    if not kind or kind == "n":
+        # openpyxl's rule: a '.', 'e' or 'E' makes a float, anything else an int
+        return (float(v) if "." in v or "e" in v or "E" in v else int(v)) if v else None
+    if kind == "s":
+        return strings[int(v)] if v else None
+    if kind == "inlineStr":  # '<is><t ...>text</t></is>'; none without <is>
+        return _unescape(inline[inline.index(">", 4) + 1:-9]) if inline else None
+    if kind in ("str", "e"):
+        return _unescape(v) if v else None
+    if kind == "b":
+        return bool(int(v)) if v else None
+    raise Unsupported(f"cell type {kind}")
+
+
+_ROW_NUMBER = re.compile(r'<row r="(\d+)"')
+_LAYOUT_TOKEN = re.compile(r'<v>[^<]*</v>|(<t(?: [^>]*)?>)[^<]*</t>|<c r="([A-Z]{1,3})\d+"|<row r="\d+"')
+
+
+def _layout(row: str):
+    """A pattern matching every row laid out as ``row`` (the sheet's last row): its row number
+    and each cell's value or inline text as groups, the cells' references tied to the row
+    number; and the cells' (letters, kind, has a group). None for a row without cells."""
+    cells = CELL_RE.findall(row)
+    if not cells:
+        return None
+    parts, pos, groups = [], 0, 0
+    for m in _LAYOUT_TOKEN.finditer(row):
+        parts.append(re.escape(row[pos:m.start()]))
+        text = m.group(0)
+        if text.startswith("<row"):
+            parts.append(r'<row r="(\d+)"')
+        elif text.startswith("<c"):
+            parts.append(f'<c r="{m.group(2)}\\1"')
+        elif text.startswith("<v"):
+            parts.append(r"<v>([^<]*)</v>")
+            groups += 1
+        else:
+            parts.append(re.escape(m.group(1)) + r"([^<]*)</t>")
+            groups += 1
+        pos = m.end()
+    parts.append(re.escape(row[pos:]))
+    if [c[0] for c in cells] != [_letters(j) for j in range(1, len(cells) + 1)]:
+        return None  # a gap (an empty cell not written) or disorder
+    if groups != len(cells) or any((kind == "inlineStr") != bool(inline) for _, _, kind, _, inline in cells):
+        return None  # each cell one value (not <v/>, not an empty cell), of its kind's form
+    return re.compile("".join(parts)), cells
+
+
+def _regular_rows(body: str, strings: list[str]) -> list | None:
+    """The rows of a body (already in the simple form) whose rows after the first few are all
+    laid out as its last row (the usual export: a header, then rows of the same cells): those
+    read by one pattern, column by column, the first few by :meth:`Book._rows` rules; None for
+    any doubt (then that reader runs, and raises or falls back exactly as it does)."""
+    body = body.rstrip()
+    last = body.rfind("<row ")
+    layout = _layout(body[last:]) if last >= 0 else None
+    if layout is None:
+        return None
+    pattern, cells = layout
+    first = pattern.search(body)
+    if first is None:
+        return None
+    found = pattern.findall(body, first.start())
+    if len(found) != body.count("<row ", first.start()):
+        return None
+    columns = list(zip(*found))
+    numbers = columns[0]
+    try:
+        head = list(_row_values(body[:first.start()], strings))
+        values = [_column(kind, col, strings) for (_, _, kind, _, _), col in zip(cells, columns[1:])]
+        numbers = list(map(int, numbers))
+    except (ValueError, IndexError, Unsupported):
+        return None
+    if any(a >= b for a, b in zip(numbers, numbers[1:])) or numbers[-1] > MAX_ROWS \
+            or numbers[0] <= len(head):
+        return None
+    out = head
+    out.extend([] for _ in range(numbers[0] - 1 - len(head)))
+    if numbers[-1] - numbers[0] == len(numbers) - 1:  # no row missing
+        out.extend(map(list, zip(*values)))
+        return out
+    expected = numbers[0]
+    for number, row in zip(numbers, map(list, zip(*values))):
+        out.extend([] for _ in range(number - expected))
+        out.append(row)
+        expected = number + 1
+    return out
+
+
+def _column(kind: str, vs: tuple, strings: list[str]) -> list:
+    """One column's values (raw texts of cells of one kind), as :func:`_value` gives them."""
+    if kind in ("", "n") and "" not in vs:
+        numbers = list(map(float, vs))
+        for i in [i for i, x in enumerate(vs) if "." not in x and "e" not in x and "E" not in x]:
+            numbers[i] = int(vs[i])  # openpyxl's rule, as in _value
+        return numbers
+    if kind == "inlineStr":
+        return [_unescape(x) for x in vs]
+    return [_value(kind, v, "", strings) for v in vs]
+
+
+def _letters(col: int) -> str:
+    out = ""
+    while col:
+        col, rem = divmod(col - 1, 26)
+        out = chr(65 + rem) + out
+    return out
 
 
 def open_book(raw: bytes) -> Book:
