@@ -83,12 +83,14 @@ def check_outcome(raw: bytes, monkeypatch, proof: bool) -> str:
     return "ok"
 
 
-def read_outcome(raw: bytes, monkeypatch, columnwise: bool):
+def read_outcome(raw: bytes, monkeypatch, columnwise: bool, proven: dict | None = None):
     with monkeypatch.context() as m:
         if not columnwise:
             m.setattr(xlsxsheet, "_regular_rows", lambda *a: None)
         try:
-            return [list(r) for r in xlsxsheet.open_book(raw).rows("Points")]
+            book = xlsxsheet.open_book(raw)
+            book.proven = proven
+            return [list(r) for r in book.rows("Points")]
         except xlsxsheet.Unsupported:
             return "unsupported"
 
@@ -101,7 +103,8 @@ def test_fast_paths_agree_with_the_general_ones(monkeypatch, xml):
     if xlsx_scan.proven_clean(xml, N_SHARED):
         assert check_outcome(raw, monkeypatch, False) == "ok"
     if check_outcome(raw, monkeypatch, False) == "ok":
-        assert read_outcome(raw, monkeypatch, True) == read_outcome(raw, monkeypatch, False)
+        proven = xlsx_check.check_workbook(raw, "f.xlsx")  # sheets the direct reader need not re-check
+        assert read_outcome(raw, monkeypatch, True, proven) == read_outcome(raw, monkeypatch, False)
 
 
 def _workbook(sheet_part: bytes) -> bytes:
@@ -125,6 +128,7 @@ def test_the_usual_layout_takes_the_fast_paths(kinds):
                    for r in range(1, 50))
     xml = (HEAD + rows + TAIL).encode()
     assert xlsx_scan.proven_clean(xml, N_SHARED)
+    assert xlsxsheet._BODY_RE.fullmatch(rows)  # the proven form is inside the reader's simple form
     body = rows
     values = xlsxsheet._regular_rows(body, ["a", "b"])
     assert values is not None and values == [list(r) for r in xlsxsheet._row_values(body, ["a", "b"])]

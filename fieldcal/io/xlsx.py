@@ -89,7 +89,7 @@ def read_sheet(rows, sheet: str, path: str, opts: ImportOptions):
     return None
 
 
-def _sheets(raw: bytes, path: str, opts: ImportOptions):
+def _sheets(raw: bytes, path: str, opts: ImportOptions, proven: dict | None = None):
     """[(sheet, read_sheet(...))] of the chosen sheets with a header.
 
     The sheet XML is read directly (fieldcal.io.xlsxsheet) when it has the simple form every
@@ -98,6 +98,7 @@ def _sheets(raw: bytes, path: str, opts: ImportOptions):
 
     try:
         book = xlsxsheet.open_book(raw)
+        book.proven = proven
         names = book.sheetnames
         if opts.sheet is not None and opts.sheet not in names:
             raise InputError(f"no sheet {opts.sheet!r}", context=path, hint=f"sheets: {', '.join(names)}")
@@ -135,8 +136,8 @@ def _sheets(raw: bytes, path: str, opts: ImportOptions):
 
 def read_xlsx(raw: bytes, path: str, opts: ImportOptions):
     check_zip(raw, path)
-    check_workbook(raw, path)  # every sheet's cells, before any reader parses them
-    found = _sheets(raw, path, opts)
+    proven = check_workbook(raw, path)  # every sheet's cells, before any reader parses them
+    found = _sheets(raw, path, opts, proven)
     if not found:
         raise FormatError("no sheet has a header row with name, x, y, z columns", context=path,
                           hint="check --sheet, or give --columns name,x,y,z")

@@ -74,8 +74,10 @@ def check_members(raw: bytes, path: str) -> None:
                                   hint="save the workbook without a password")
 
 
-def check_workbook(raw: bytes, path: str) -> None:
-    """Every check of the module docstring; FormatError naming ``file[sheet]!cell``."""
+def check_workbook(raw: bytes, path: str) -> dict[str, bytes]:
+    """Every check of the module docstring; FormatError naming ``file[sheet]!cell``. Returns
+    the XML of the sheets proven to have the usual simple layout, by zip member (the direct
+    reader then neither unpacks nor re-checks them, docs/startup-and-import.md)."""
     try:
         from defusedxml import ElementTree as ET  # a presence check, and the parser
     except ImportError:
@@ -85,13 +87,14 @@ def check_workbook(raw: bytes, path: str) -> None:
     with zipfile.ZipFile(io.BytesIO(raw)) as zf:
         names = _sheet_names(zf, path)
         n_shared = _shared_count(zf)
+        proven: dict[str, bytes] = {}
         members = [i.filename for i in zf.infolist()
                    if i.filename.startswith("xl/worksheets/") and i.filename.endswith(".xml")]
         for member in members:
             sheet = names.get(member, member)
             where = f"{path}[{sheet}]"
             try:
-                if not _check_sheet_fast(zf, member, where, n_shared):
+                if not _check_sheet_fast(zf, member, where, n_shared, proven):
                     with zf.open(member) as fh:
                         _check_sheet(ET.iterparse(fh, events=("start", "end")), where, n_shared)
             except ParseError as exc:
@@ -106,6 +109,7 @@ def check_workbook(raw: bytes, path: str) -> None:
             except ValueError as exc:  # defusedxml refusals (entities, DTDs) are ValueErrors
                 raise FormatError(f"the sheet's XML is refused ({type(exc).__name__}: {exc})",
                                   context=where) from None
+    return proven
 
 
 def zlib_error():
@@ -164,7 +168,8 @@ def _check_sheet(events, where: str, n_shared: int | None) -> None:
         el.clear()
 
 
-def _check_sheet_fast(zf: zipfile.ZipFile, member: str, where: str, n_shared: int | None) -> bool:
+def _check_sheet_fast(zf: zipfile.ZipFile, member: str, where: str, n_shared: int | None,
+                      proven: dict | None = None) -> bool:
     """The checks of :func:`_check_sheet` with expat's own callbacks (no element tree, about a
     third of the cost), for a sheet that cannot hold a DTD (no ``<!`` at all, so nothing for
     defusedxml to refuse). False when it does not apply (then the general check runs); a bad
@@ -179,6 +184,8 @@ def _check_sheet_fast(zf: zipfile.ZipFile, member: str, where: str, n_shared: in
     if b"<!" in data:
         return False
     if proven_clean(data, n_shared):  # the usual simple layout, proven byte-wise
+        if proven is not None:
+            proven[member] = data
         return True
     state = {"row": 0, "next": 1}
     row_tag, cell_tag, value_tag = f"{NS_MAIN[1:-1]}}}row", f"{NS_MAIN[1:-1]}}}c", f"{NS_MAIN[1:-1]}}}v"

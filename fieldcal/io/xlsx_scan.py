@@ -45,7 +45,7 @@ def _values(after: bytes) -> bytes:
 # a style before or after the type, never both (a duplicate attribute is malformed XML)
 _CELL = (rb'<c r="[A-Z]{1,3}[1-9]\d{0,6}"(?:(?:' + _STYLE + rb")?" + _values(b"") + rb"|"
          + _values(_STYLE) + rb")")
-_ROW = (rb'<row(?: r="\d{1,9}")?(?: spans="\d{1,5}:\d{1,5}")?(?: s="\d{1,9}")?'
+_ROW = (rb'<row r="\d{1,9}"(?: spans="\d{1,5}:\d{1,5}")?(?: s="\d{1,9}")?'
         rb'(?: customFormat="[01]")?(?: ht="[0-9.]{1,12}")?(?: customHeight="[01]")?' + _WS
         + rb"(?:/>|>(?:" + _WS + _CELL + rb")*+" + _WS + rb"</row>)")
 BODY = re.compile(rb"(?:" + _WS + _ROW + rb")*+" + _WS)

@@ -144,6 +144,7 @@ class Book:
     parts: dict[str, str]
     strings: list[str]
     date_styles: frozenset = frozenset()
+    proven: dict | None = None  # zip member -> sheet XML proven simple (fieldcal.io.xlsx_scan)
 
     def rows(self, sheet: str):
         """The sheet's rows from row 1 on, each a list of values (None where empty); a row
@@ -151,7 +152,9 @@ class Book:
         try:
             if self.zf.getinfo(self.parts[sheet]).file_size > MAX_SHEET_BYTES:
                 raise Unsupported("large sheet: openpyxl streams it in less memory")
-            data = self.zf.read(self.parts[sheet])
+            part = self.parts[sheet]
+            known = (self.proven or {}).get(part)
+            data = known if known is not None else self.zf.read(part)
         except _ZIP_ERRORS:
             raise Unsupported("sheet part") from None
         if b"<!" in data[:4096] and (b"<!DOCTYPE" in data or b"<!ENTITY" in data):
@@ -174,7 +177,7 @@ class Book:
         if end < 0:
             raise Unsupported("unterminated sheetData")
         body = text[open_end + 1:end]
-        if _BODY_RE.fullmatch(body) is None:
+        if known is None and _BODY_RE.fullmatch(body) is None:  # (a proven body has that form)
             raise Unsupported("sheet XML outside the simple form")
         if self.date_styles and re.search(
                 r' s="(?:{})"'.format("|".join(map(str, sorted(self.date_styles)))), body):
