@@ -4,9 +4,10 @@ Tracker software, openpyxl, Excel and LibreOffice write sheet XML of one simple 
 ``<row r="2"><c r="A2" t="s"><v>0</v></c><c r="B2"><v>1.5</v></c></row>``. For such a sheet
 one compiled regular expression over the ``sheetData`` body (no per-cell Python, no parser
 callbacks) proves what the element-wise check would conclude: the body is well-formed XML
-made only of rows and cells, every cell has an A1 reference inside Excel's grid, a known
-type and a value of that type (a short decimal number, 0 or 1, a shared-string index within
-the table). The rest of the part (a few hundred bytes around ``sheetData``) is parsed with
+made only of rows and cells, every cell has an A1 reference inside Excel's grid (at most
+two letters and six digits here; rarer references are left to that check), a known type and
+a value of that type (a short decimal number, 0 or 1, a shared-string index within the
+table). The rest of the part (a few hundred bytes around ``sheetData``) is parsed with
 expat. See docs/startup-and-import.md.
 
 :func:`proven_clean` only ever answers True (nothing to refuse) or False (not proven: the
@@ -43,24 +44,16 @@ def _values(after: bytes) -> bytes:
 
 
 # a style before or after the type, never both (a duplicate attribute is malformed XML)
-_CELL = (rb'<c r="[A-Z]{1,3}[1-9]\d{0,6}"(?:(?:' + _STYLE + rb")?" + _values(b"") + rb"|"
+# references of at most two letters and six digits: always inside Excel's grid (ZZ999999)
+_CELL = (rb'<c r="[A-Z]{1,2}[1-9]\d{0,5}"(?:(?:' + _STYLE + rb")?" + _values(b"") + rb"|"
          + _values(_STYLE) + rb")")
 _ROW = (rb'<row r="\d{1,9}"(?: spans="\d{1,5}:\d{1,5}")?(?: s="\d{1,9}")?'
         rb'(?: customFormat="[01]")?(?: ht="[0-9.]{1,12}")?(?: customHeight="[01]")?' + _WS
         + rb"(?:/>|>(?:" + _WS + _CELL + rb")*+" + _WS + rb"</row>)")
 BODY = re.compile(rb"(?:" + _WS + _ROW + rb")*+" + _WS)
-_OUTSIDE_GRID = re.compile(rb'<c r="(?:[A-Z]{3}[1-9]\d*|[A-Z]{1,3}[1-9]\d{6})"')
 _SHARED = re.compile(rb'<c r="[A-Z]{1,3}\d+"(?:' + _STYLE + rb')? t="s"(?:' + _STYLE + rb")?" + _WS
                      + rb"><v>(\d+)</v>")
 _DECLARATION = re.compile(rb'<\?xml[^>]*encoding=["\']([^"\']*)["\']')
-MAX_COL, MAX_ROW = 16384, 1048576
-
-
-def _column(letters: bytes) -> int:
-    n = 0
-    for ch in letters:
-        n = n * 26 + ch - 64
-    return n
 
 
 def proven_clean(data: bytes, n_shared: int | None) -> bool:
@@ -89,11 +82,6 @@ def proven_clean(data: bytes, n_shared: int | None) -> bool:
     body = data[open_end + 1:body_end]
     if BODY.fullmatch(body) is None:
         return False
-    for m in _OUTSIDE_GRID.finditer(body):  # rare: three letters or seven row digits
-        letters = m.group(0)[6:].rstrip(b'"')
-        cut = len(letters.rstrip(b"0123456789"))
-        if _column(letters[:cut]) > MAX_COL or int(letters[cut:]) > MAX_ROW:
-            return False
     if n_shared is not None and b't="s"' in body:
         indices = _SHARED.findall(body)
         if indices and max(map(int, indices)) >= n_shared:

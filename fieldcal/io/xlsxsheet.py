@@ -236,6 +236,7 @@ def _value(kind: str, v: str, inline: str, strings: list[str]):
     raise Unsupported(f"cell type {kind}")
 
 
+_INT_TEXT = re.compile(r"^[^.eE\n]*$", re.M)
 _ROW_NUMBER = re.compile(r'<row r="(\d+)"')
 _LAYOUT_TOKEN = re.compile(r'<v>[^<]*</v>|(<t(?: [^>]*)?>)[^<]*</t>|<c r="([A-Z]{1,3})\d+"|<row r="\d+"')
 
@@ -315,8 +316,9 @@ def _column(kind: str, vs: tuple, strings: list[str]) -> list:
     """One column's values (raw texts of cells of one kind), as :func:`_value` gives them."""
     if kind in ("", "n") and "" not in vs:
         numbers = list(map(float, vs))
-        for i in [i for i, x in enumerate(vs) if "." not in x and "e" not in x and "E" not in x]:
-            numbers[i] = int(vs[i])  # openpyxl's rule, as in _value
+        if _INT_TEXT.search("\n".join(vs)):  # some without '.', 'e' or 'E': ints (as in _value)
+            for i in [i for i, x in enumerate(vs) if "." not in x and "e" not in x and "E" not in x]:
+                numbers[i] = int(vs[i])
         return numbers
     if kind == "inlineStr":
         return [_unescape(x) for x in vs]
