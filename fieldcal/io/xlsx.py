@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import zipfile
+from operator import itemgetter
 
 import numpy as np
 
@@ -162,7 +163,11 @@ _NAME_TYPES = frozenset((str, int, float, bool))
 def _fast_columns(data, index):
     """(names, numbers (n, 6) with NaN for absent sigmas) of a clean sheet in one pass per
     column, or None when some cell needs the row-by-row check (which names it)."""
-    get = {r: [values[i] if i < len(values) else None for _, values in data] for r, i in index.items()}
+    rows = list(map(itemgetter(1), data))
+    try:  # every row long enough: each column in one C-level pass
+        get = {r: list(map(itemgetter(i), rows)) for r, i in index.items()}
+    except IndexError:
+        get = {r: [values[i] if i < len(values) else None for values in rows] for r, i in index.items()}
     names = get["name"]
     kinds = set(map(type, names))
     if kinds == {str}:
