@@ -316,9 +316,18 @@ def _column(kind: str, vs: tuple, strings: list[str]) -> list:
     """One column's values (raw texts of cells of one kind), as :func:`_value` gives them."""
     if kind in ("", "n") and "" not in vs:
         numbers = list(map(float, vs))
-        if _INT_TEXT.search("\n".join(vs)):  # some without '.', 'e' or 'E': ints (as in _value)
-            for i in [i for i, x in enumerate(vs) if "." not in x and "e" not in x and "E" not in x]:
-                numbers[i] = int(vs[i])
+        # the texts without '.', 'e' or 'E' are ints (openpyxl's rule, as in _value)
+        joined = "\n".join(vs)
+        if joined.count("\n") != len(vs) - 1:  # a value holds a line break
+            ints = [i for i, x in enumerate(vs) if "." not in x and "e" not in x and "E" not in x]
+        else:
+            ints, i, at = [], 0, 0
+            for m in _INT_TEXT.finditer(joined):
+                i += joined.count("\n", at, m.start())
+                at = m.start()
+                ints.append(i)
+        for i in ints:
+            numbers[i] = int(vs[i])
         return numbers
     if kind == "inlineStr":
         return [_unescape(x) for x in vs]
