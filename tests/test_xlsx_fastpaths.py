@@ -96,20 +96,21 @@ def read_outcome(raw: bytes, monkeypatch, columnwise: bool, proven: dict | None 
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(xml=sheets())
-def test_fast_paths_agree_with_the_general_ones(monkeypatch, xml):
-    raw = _workbook(xml)
+@given(xml=sheets(), with_strings=st.booleans())
+def test_fast_paths_agree_with_the_general_ones(monkeypatch, xml, with_strings):
+    raw = _workbook(xml, with_strings)
     assert check_outcome(raw, monkeypatch, True) == check_outcome(raw, monkeypatch, False)
-    if xlsx_scan.proven_clean(xml, N_SHARED):
+    if xlsx_scan.proven_clean(xml, N_SHARED if with_strings else 0):
         assert check_outcome(raw, monkeypatch, False) == "ok"
     if check_outcome(raw, monkeypatch, False) == "ok":
         proven = xlsx_check.check_workbook(raw, "f.xlsx")  # sheets the direct reader need not re-check
         assert read_outcome(raw, monkeypatch, True, proven) == read_outcome(raw, monkeypatch, False)
 
 
-def _workbook(sheet_part: bytes) -> bytes:
-    """handmade()'s workbook with this exact sheet part."""
-    src = zipfile.ZipFile(io.BytesIO(handmade('<row r="1"><c r="A1"><v>1</v></c></row>', SHARED)))
+def _workbook(sheet_part: bytes, with_strings: bool = True) -> bytes:
+    """handmade()'s workbook (with or without its string table) with this exact sheet part."""
+    src = zipfile.ZipFile(io.BytesIO(handmade('<row r="1"><c r="A1"><v>1</v></c></row>',
+                                              SHARED if with_strings else None)))
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
@@ -128,6 +129,7 @@ def test_the_usual_layout_takes_the_fast_paths(kinds):
                    for r in range(1, 50))
     xml = (HEAD + rows + TAIL).encode()
     assert xlsx_scan.proven_clean(xml, N_SHARED)
+    assert xlsx_scan.proven_clean(xml, 0) == ("s" not in kinds)  # no string table: index 1 is outside
     assert xlsxsheet._BODY_RE.fullmatch(rows)  # the proven form is inside the reader's simple form
     body = rows
     values = xlsxsheet._regular_rows(body, ["a", "b"])

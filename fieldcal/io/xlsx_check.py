@@ -181,12 +181,12 @@ def _check_sheet_fast(zf: zipfile.ZipFile, member: str, where: str, n_shared: in
         data = zf.read(member)
     except Exception:  # noqa: BLE001 - damage is the general check's to report, in its order
         return False
-    if b"<!" in data:
-        return False
     if proven_clean(data, n_shared):  # the usual simple layout, proven byte-wise
         if proven is not None:
             proven[member] = data
         return True
+    if b"<!" in data:
+        return False
     state = {"row": 0, "next": 1}
     row_tag, cell_tag, value_tag = f"{NS_MAIN[1:-1]}}}row", f"{NS_MAIN[1:-1]}}}c", f"{NS_MAIN[1:-1]}}}v"
     # the open elements: [name, what]; what is a cell's [ref, type, value text parts or None],

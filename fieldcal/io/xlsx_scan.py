@@ -29,13 +29,14 @@ _NUMBER = rb"[ ]*[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d{1,4})?[ ]*"
 _STYLE = rb' s="\d{1,9}"'
 
 
-def _values(after: bytes) -> bytes:
+def _values(after: bytes, shared: bool) -> bytes:
     """The type attribute (none: a number), ``after`` it (a style or nothing), and a value of
-    that type or no value."""
+    that type or no value; shared-string cells only if ``shared``."""
     def one(t: bytes, value: bytes) -> bytes:
         return t + after + _WS + rb"(?:>" + value + rb"</c>|/>|></c>)"
     number = rb"<v>(?=[^<]{0,64}</v>)" + _NUMBER + rb"</v>"
-    return (rb"(?:" + one(rb' t="n"', number) + rb"|" + one(rb' t="s"', rb"<v>\d{1,12}</v>")
+    return (rb"(?:" + one(rb' t="n"', number)
+            + (rb"|" + one(rb' t="s"', rb"<v>\d{1,12}</v>") if shared else b"")
             + rb"|" + one(rb' t="inlineStr"', rb'<is><t(?: xml:space="preserve")?>' + _TEXT
                           + rb"</t></is>")
             + rb"|" + one(rb' t="b"', rb"<v>[01]</v>")
@@ -45,12 +46,17 @@ def _values(after: bytes) -> bytes:
 
 # a style before or after the type, never both (a duplicate attribute is malformed XML)
 # references of at most two letters and six digits: always inside Excel's grid (ZZ999999)
-_CELL = (rb'<c r="[A-Z]{1,2}[1-9]\d{0,5}"(?:(?:' + _STYLE + rb")?" + _values(b"") + rb"|"
-         + _values(_STYLE) + rb")")
-_ROW = (rb'<row r="\d{1,9}"(?: spans="\d{1,5}:\d{1,5}")?(?: s="\d{1,9}")?'
-        rb'(?: customFormat="[01]")?(?: ht="[0-9.]{1,12}")?(?: customHeight="[01]")?' + _WS
-        + rb"(?:/>|>(?:" + _WS + _CELL + rb")*+" + _WS + rb"</row>)")
-BODY = re.compile(rb"(?:" + _WS + _ROW + rb")*+" + _WS)
+def _body(shared: bool) -> re.Pattern:
+    cell = (rb'<c r="[A-Z]{1,2}[1-9]\d{0,5}"(?:(?:' + _STYLE + rb")?" + _values(b"", shared) + rb"|"
+            + _values(_STYLE, shared) + rb")")
+    row = (rb'<row r="\d{1,9}"(?: spans="\d{1,5}:\d{1,5}")?(?: s="\d{1,9}")?'
+           rb'(?: customFormat="[01]")?(?: ht="[0-9.]{1,12}")?(?: customHeight="[01]")?' + _WS
+           + rb"(?:/>|>(?:" + _WS + cell + rb")*+" + _WS + rb"</row>)")
+    return re.compile(rb"(?:" + _WS + row + rb")*+" + _WS)
+
+
+BODY = _body(True)
+BODY_WITHOUT_SHARED = _body(False)  # a workbook without a string table: no t="s" cell passes
 _SHARED = re.compile(rb'<c r="[A-Z]{1,3}\d+"(?:' + _STYLE + rb')? t="s"(?:' + _STYLE + rb")?" + _WS
                      + rb"><v>(\d+)</v>")
 _DECLARATION = re.compile(rb'<\?xml[^>]*encoding=["\']([^"\']*)["\']')
@@ -59,14 +65,13 @@ _DECLARATION = re.compile(rb'<\?xml[^>]*encoding=["\']([^"\']*)["\']')
 def proven_clean(data: bytes, n_shared: int | None) -> bool:
     """True when the sheet part ``data`` certainly passes every cell check (see the module
     docstring); False when that is not proven here."""
-    if b"<!" in data:
-        return False  # a DTD, comment or CDATA section: the general check's business
-    try:
-        data.decode("utf-8")
-    except UnicodeDecodeError:
-        return False
-    if b"\xef\xbf\xbe" in data or b"\xef\xbf\xbf" in data:  # U+FFFE, U+FFFF: not XML characters
-        return False
+    if not data.isascii():
+        try:
+            data.decode("utf-8")
+        except UnicodeDecodeError:
+            return False
+        if b"\xef\xbf\xbe" in data or b"\xef\xbf\xbf" in data:  # U+FFFE, U+FFFF: not XML characters
+            return False
     head_end = data.find(b"<sheetData")
     if head_end < 0:
         return False
@@ -76,17 +81,20 @@ def proven_clean(data: bytes, n_shared: int | None) -> bool:
     open_end = data.find(b">", head_end)
     if open_end < 0 or data[open_end - 1:open_end] == b"/":
         return False
-    body_end = data.find(b"</sheetData>", open_end)
-    if body_end < 0:
+    body_end = data.rfind(b"</sheetData>")  # the last: a body holding another is not proven
+    if body_end <= open_end:
         return False
+    frame = data[:open_end + 1] + data[body_end:]
+    if b"<!" in frame:  # (the body's form has none)
+        return False  # a DTD, comment or CDATA section: the general check's business
     body = data[open_end + 1:body_end]
-    if BODY.fullmatch(body) is None:
+    if (BODY_WITHOUT_SHARED if n_shared == 0 else BODY).fullmatch(body) is None:
         return False
-    if n_shared is not None and b't="s"' in body:
+    if n_shared and b't="s"' in body:
         indices = _SHARED.findall(body)
         if indices and max(map(int, indices)) >= n_shared:
             return False
-    return _frame_ok(data[:open_end + 1] + data[body_end:], head_end, open_end + 1)
+    return _frame_ok(frame, head_end, open_end + 1)
 
 
 def _frame_ok(frame: bytes, sheet_data_at: int, sheet_data_end: int) -> bool:
