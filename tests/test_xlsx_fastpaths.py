@@ -134,3 +134,15 @@ def test_the_usual_layout_takes_the_fast_paths(kinds):
     body = rows
     values = xlsxsheet._regular_rows(body, ["a", "b"])
     assert values is not None and values == [list(r) for r in xlsxsheet._row_values(body, ["a", "b"])]
+
+
+def test_unknown_encoding_is_bad_input_naming_the_sheet(monkeypatch):
+    """Found by the agreement test: expat and the element tree raised LookupError (exit 3)."""
+    raw = _workbook((HEAD.replace("UTF-8", "TF-8") + '<row r="1"><c r="A1"><v>1</v></c></row>' + TAIL).encode())
+    for proof in (True, False):
+        assert check_outcome(raw, monkeypatch, proof) == \
+            "f.xlsx[Points]: the sheet's XML declares an unknown encoding (unknown encoding: TF-8)"
+    with monkeypatch.context() as m:
+        m.setattr(xlsx_check, "_check_sheet_fast", lambda *a: False)
+        with pytest.raises(FormatError, match="unknown encoding"):
+            xlsx_check.check_workbook(raw, "f.xlsx")

@@ -106,6 +106,9 @@ def check_workbook(raw: bytes, path: str) -> dict[str, bytes]:
                                   context=where) from None
             except FormatError:
                 raise
+            except LookupError as exc:  # an XML declaration naming an encoding Python lacks
+                raise FormatError(f"the sheet's XML declares an unknown encoding ({exc})",
+                                  context=where) from None
             except ValueError as exc:  # defusedxml refusals (entities, DTDs) are ValueErrors
                 raise FormatError(f"the sheet's XML is refused ({type(exc).__name__}: {exc})",
                                   context=where) from None
