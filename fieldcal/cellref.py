@@ -6,13 +6,18 @@ report's content digest (fieldcal/report/contents.py, docs/records.md) need none
 from __future__ import annotations
 
 
-def a1(row: int, col: int) -> str:
-    """``"B7"`` for row 7, column 2 (both 1-based)."""
+def column_letters(col: int) -> str:
+    """``"AB"`` for column 28 (1-based)."""
     letters = ""
     while col:
         col, rem = divmod(col - 1, 26)
         letters = chr(65 + rem) + letters
-    return f"{letters}{row}"
+    return letters
+
+
+def a1(row: int, col: int) -> str:
+    """``"B7"`` for row 7, column 2 (both 1-based)."""
+    return f"{column_letters(col)}{row}"
 
 
 def column_number(letters: str) -> int:

@@ -21,7 +21,7 @@ from datetime import datetime
 from xml.etree.ElementTree import ParseError
 from xml.parsers import expat
 
-from fieldcal.cellref import COLUMN_NUMBERS, column_number
+from fieldcal.cellref import COLUMN_NUMBERS, column_letters, column_number
 from fieldcal.errors import FormatError, InputError
 from fieldcal.io.xlsx_scan import proven_clean
 
@@ -159,7 +159,7 @@ def _check_sheet(events, where: str, n_shared: int | None) -> None:
             cell = ref.replace("$", "")
             next_col = column_number(m.group(1)) + 1
         else:
-            cell = f"{_letters(next_col)}{row_number}"
+            cell = f"{column_letters(next_col)}{row_number}"
             next_col += 1
         t = el.get("t")
         if t not in TYPES:
@@ -252,7 +252,7 @@ def _check_cell(ref, t, text, where: str, n_shared: int | None, state: dict) -> 
         cell = ref.replace("$", "") if "$" in ref else ref
         state["next"] = col + 1
     else:
-        cell = f"{_letters(state['next'])}{state['row']}"
+        cell = f"{column_letters(state['next'])}{state['row']}"
         state["next"] += 1
     if t not in TYPES:
         raise FormatError(f"unknown cell type {t[:20]!r}", context=f"{where}!{cell}")
@@ -279,11 +279,3 @@ def _check_value(t: str | None, text: str, where: str, n_shared: int | None) -> 
             datetime.fromisoformat(text.strip().replace("Z", "+00:00"))
         except ValueError:
             raise FormatError(f"a date cell holds {shown!r}, not an ISO 8601 date", context=where) from None
-
-
-def _letters(col: int) -> str:
-    out = ""
-    while col:
-        col, rem = divmod(col - 1, 26)
-        out = chr(65 + rem) + out
-    return out

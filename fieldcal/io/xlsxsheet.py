@@ -24,7 +24,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 
-from fieldcal.cellref import COLUMN_NUMBERS, column_number
+from fieldcal.cellref import COLUMN_NUMBERS, column_letters, column_number
 from fieldcal.errors import InputError
 
 _NS_MAIN = "http://schemas.openxmlformats.org/spreadsheetml/2006/main"
@@ -264,7 +264,7 @@ def _layout(row: str):
             groups += 1
         pos = m.end()
     parts.append(re.escape(row[pos:]))
-    if [c[0] for c in cells] != [_letters(j) for j in range(1, len(cells) + 1)]:
+    if [c[0] for c in cells] != [column_letters(j) for j in range(1, len(cells) + 1)]:
         return None  # a gap (an empty cell not written) or disorder
     if groups != len(cells) or any((kind == "inlineStr") != bool(inline) for _, _, kind, _, inline in cells):
         return None  # each cell one value (not <v/>, not an empty cell), of its kind's form
@@ -332,14 +332,6 @@ def _column(kind: str, vs: tuple, strings: list[str]) -> list:
     if kind == "inlineStr":
         return [_unescape(x) for x in vs]
     return [_value(kind, v, "", strings) for v in vs]
-
-
-def _letters(col: int) -> str:
-    out = ""
-    while col:
-        col, rem = divmod(col - 1, 26)
-        out = chr(65 + rem) + out
-    return out
 
 
 def open_book(raw: bytes) -> Book:
