@@ -507,7 +507,7 @@ def auto_p(value):
     return None if m is None else FALSE_FAIL if m.group(1) is None else float(m.group(1)) / 100
 
 
-def decide(est, values, defaults):
+def decide(est, values, defaults, share=1):
     """The limits (mm) of a step's tolerances (numbers or auto) and their risk. One auto limit:
     P(step fails) = p with the others as given; several: each its statistic's own (1 - p)
     quantile times a common factor, so that the step fails with p."""
@@ -517,6 +517,7 @@ def decide(est, values, defaults):
     limits = list(fixed)
     if auto:
         (target,) = ps
+        target = 1.0 - (1.0 - target) ** (1.0 / share)  # the step's p over its `share` auto decisions
         inf = float("inf")
         base, start = [1.0] * len(fixed), 3.0 * est.sigma
         if len(auto) > 1:
@@ -619,9 +620,9 @@ class Campaign:
         self.step(run, sid, "level", "pass", f"level of {st}: tilt {tilt:.1f} arcsec")
         return self.model.up(up, f"{run}/{st}/level")
 
-    def risk(self, key, tolerance, names, est, values, defaults):
+    def risk(self, key, tolerance, names, est, values, defaults, share=1):
         """Decide a step's limits (numbers or auto) and keep their risk under key."""
-        r = decide(est, values, defaults)
+        r = decide(est, values, defaults, share)
         self.risks[key] = {"tolerance": tolerance, **r}
         if r["auto"]:
             self.auto_limits[key] = {n: lim for n, lim, v in zip(names, r["limits"], values) if auto_p(v) is not None}
@@ -657,12 +658,12 @@ class Campaign:
                   f"uncertainty {w[1]:.4f} mm ({w[0]}; U = {2 * w[1]:.4f} mm, k = 2)")
         return stored(pts)
 
-    def fit_limits(self, key, p, rounds, fits):
+    def fit_limits(self, key, p, rounds, fits, share=1):
         """rms_tol, max_tol of best fits over their rounds (numbers or auto) and their risk."""
         r = self.risk(key, "rms_tol, max_tol", ["rms_tol", "max_tol"],
                       Radial(stack([f.residuals() for f in fits]).cov(), rounds),
                       [p["fit_rms_tol_mm"], p["fit_max_tol_mm"]],
-                      [DEFAULTS["fit_rms_tol_mm"], DEFAULTS["fit_max_tol_mm"]])
+                      [DEFAULTS["fit_rms_tol_mm"], DEFAULTS["fit_max_tol_mm"]], share)
         return r["limits"][0], r["limits"][1], r["false_fail"]
 
     def located(self, run, sid, rounds, nominal, fit_names, targets, p, contain=True):
@@ -748,6 +749,10 @@ class Campaign:
     def consist(self, run, p, ri, out_pts, out_rounds, inner):
         checks, ref = p["check_points"], p["inner_ers"]
         outcomes, parts = [], []
+        # the step's auto decisions (per method: means, inside fit) share its p, as fieldcal does
+        share = len(p["methods"]) * ((auto_p(p["mean_tol_mm"]) is not None or auto_p(p["all_tol_mm"]) is not None)
+                                     + (auto_p(p["fit_rms_tol_mm"]) is not None
+                                        or auto_p(p["fit_max_tol_mm"]) is not None))
         for m in p["methods"]:
             nominal = inner[m]
             fits = [Fit([r[n] for n in ref], [nominal[n] for n in ref]) for r in ri]
@@ -758,9 +763,11 @@ class Campaign:
             # the limits first (each may be auto, from this method's field): means and all 2N, the inside fit
             c = self.risk(f"{run}:consistency:{m}", "mean_tol, all_tol", ["mean_tol", "all_tol"],
                           consistency_est(stack([*diffs, *values]), len(checks), len(out_rounds) + len(in_rounds)),
-                          [p["mean_tol_mm"], p["all_tol_mm"]], [DEFAULTS["mean_tol_mm"], DEFAULTS["all_tol_mm"]])
+                          [p["mean_tol_mm"], p["all_tol_mm"]], [DEFAULTS["mean_tol_mm"], DEFAULTS["all_tol_mm"]],
+                          max(share, 1))
             (mean_tol, all_tol), risk = c["limits"], c["false_fail"]
-            rms_tol, max_tol, fit_risk = self.fit_limits(f"{run}:consistency:{m}:fit", p, len(ri), fits)
+            rms_tol, max_tol, fit_risk = self.fit_limits(f"{run}:consistency:{m}:fit", p, len(ri), fits,
+                                                         max(share, 1))
             self.method_limits[m] = {"mean_tol": mean_tol, "all_tol": all_tol, "rms_tol": rms_tol, "max_tol": max_tol}
             fit_out = []
             for k, f in enumerate(fits, start=1):

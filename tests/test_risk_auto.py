@@ -26,7 +26,7 @@ def decisions(monkeypatch):
     out = []
     orig = risk.decide
 
-    def spy(ctx, step, keys, errors, estimator, check_number):
+    def spy(ctx, step, keys, errors, estimator, check_number, share=1):
         got = {}
 
         def errors_kept():
@@ -37,7 +37,7 @@ def decisions(monkeypatch):
             got["cov"] = cov
             return estimator(cov)
 
-        limits, info = orig(ctx, step, keys, errors_kept, estimator_kept, check_number)
+        limits, info = orig(ctx, step, keys, errors_kept, estimator_kept, check_number, share)
         if "cov" in got:
             out.append((step["id"], list(keys), got["cov"], limits, info, estimator.__name__))
         return limits, info
@@ -110,10 +110,16 @@ def test_auto_fit_and_consistency_limits_fail_one_percent_of_honest_campaigns(tm
     assert "at 2 % false-fail for the step" in msg[("inner-field-two-station", "transfer-a-to-b")]
     assert "mean_tol and all_tol: limits auto mean_tol = " in msg[("consistency-check", "consistency")]
     tol = report.risk["tolerances"]
+    # the consistency step makes 6 auto decisions (3 methods x means and inside fit): each is
+    # solved for 1 - 0.99^(1/6) (Sidak), so the step as a whole states 1 %
+    p_each = 1.0 - 0.99 ** (1.0 / 6.0)
+    assert "(1 % for the step over its 6 auto decisions)" in msg[("consistency-check", "consistency")]
     for key, p in [("inner-field-multipoint:locate-in", 0.01), ("inner-field-two-station:transfer-a-to-b", 0.02),
-                   ("consistency-check:consistency:multipoint", 0.01),
-                   ("consistency-check:consistency:two-station:fit", 0.01)]:
-        assert tol[key]["auto"] and abs(tol[key]["false_fail"] - p) < 1e-12, key
+                   ("consistency-check:consistency:multipoint", p_each),
+                   ("consistency-check:consistency:two-station:fit", p_each)]:
+        assert tol[key]["auto"] and abs(tol[key]["false_fail"] - p) < 1e-6, key
+    cc = [v["false_fail"] for k, v in tol.items() if k.startswith("consistency-check:consistency:")]
+    assert len(cc) == 6 and abs(risk.campaign_risk(cc) - 0.01) < 1e-6
     auto = [d for d in decisions if d[4]["auto"]]
     assert len(auto) == 1 + 1 + 1 + 6  # locate-in, transfer, locate-out; per method: means and fit
     for sid, kk, cov, limits, info, _ in auto:
@@ -124,7 +130,7 @@ def test_auto_fit_and_consistency_limits_fail_one_percent_of_honest_campaigns(tm
     values = report.details["consistency-check"]["consistency"]
     for m, res in values["methods"].items():
         each = res["uncertainty"]["risk"]["false_fail_each"]
-        assert 0.002 < each["mean_tol"] < 0.01 and 0.002 < each["all_tol"] < 0.01, (m, each)
+        assert 0.2 * p_each < each["mean_tol"] < p_each and 0.2 * p_each < each["all_tol"] < p_each, (m, each)
         assert res["mean_tol"] > 0 and res["all_tol"] > res["mean_tol"]
 
 

@@ -194,8 +194,12 @@ def campaign_risk(ps) -> float:
 
 # --------------------------------------------------------------------------- per step kind
 
-def decide(ctx, step, keys, errors, estimator, check_number) -> tuple[list[float], dict]:
+def decide(ctx, step, keys, errors, estimator, check_number, share: int = 1) -> tuple[list[float], dict]:
     """The limits (mm) of a step's tolerances ``keys`` (numbers or auto) and their risk.
+
+    ``share``: the number of auto decisions the step makes (the consistency check: each method's
+    means and its inside fit); each then solves for 1 - (1 - p)^(1/share) (Sidak), so that the
+    step as a whole fails an honest campaign with at most the stated p.
 
     errors()        -> the Linear zero-mean errors the statistics read, or their covariance (may
                        raise NotPropagated)
@@ -218,12 +222,16 @@ def decide(ctx, step, keys, errors, estimator, check_number) -> tuple[list[float
                          f"for the step, got {', '.join(f'{100 * t:g} %' for t in targets)}")
     fixed = [None if a else check_number(v) for v, a in zip(values, autos)]
     est = estimator(q if isinstance(q, np.ndarray) else q.cov())
-    target = targets[0] if targets else None
+    step_target = targets[0] if targets else None
+    share = max(int(share), 1)
+    target = None if step_target is None else (
+        step_target if share == 1 else float(-np.expm1(np.log1p(-step_target) / share)))
     limits = limits_for(est, fixed, target, list(keys)) if target is not None else fixed
     p, se = _sig(*est.p(limits))
     if target is not None:
         p = target  # the limits solve P = target (to a relative 1e-4 of the limit)
     info = {"stated": True, "tolerance": ", ".join(keys), "auto": bool(auto_keys), "target": target,
+            **({"step_target": step_target, "shared_by": share} if target is not None and share > 1 else {}),
             "false_fail": p, "false_fail_se": se, "method": METHOD[est.kind], "statement": statement(p)}
     if len(keys) == 1:
         info["limit_mm"] = limits[0]
@@ -282,14 +290,14 @@ def residual_tolerance(ctx, step, key: str, cov, check_number) -> tuple[float, d
     return limits[0], _rule(ctx, info)
 
 
-def fit_tolerance(ctx, step, errors, names, excl, check_number) -> tuple[float, float, dict]:
+def fit_tolerance(ctx, step, errors, names, excl, check_number, share: int = 1) -> tuple[float, float, dict]:
     """(rms limit, max limit, risk) of a best fit's ``rms_tol`` and ``max_tol`` over all its rounds:
     the largest RMS of a round and the largest residual norm. ``errors()``: the residuals, stacked
     rounds x points x 3 (fieldcal.procedure.uncertainty.fit_errors)."""
 
     used = np.array([n not in set(excl) for n in names])
     (rms, mx), info = decide(ctx, step, ["rms_tol", "max_tol"], errors,
-                             lambda cov: _fit(cov, len(cov) // (3 * len(names)), used), check_number)
+                             lambda cov: _fit(cov, len(cov) // (3 * len(names)), used), check_number, share)
     return rms, mx, _rule(ctx, info)
 
 
@@ -345,7 +353,8 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
                                                        "values": len(out_rounds) + len(in_rounds)}}
 
 
-def consistency_tolerance(ctx, step, method: str, en: dict, check_number) -> tuple[float, float, dict]:
+def consistency_tolerance(ctx, step, method: str, en: dict, check_number,
+                          share: int = 1) -> tuple[float, float, dict]:
     """(mean_tol, all_tol, risk) of one method of the consistency check: the largest |mean inside
     - mean outside| and the largest difference among all 2N values, per check point and axis,
     sampled together. ``en``: :func:`consistency_en` of the method."""
@@ -357,7 +366,7 @@ def consistency_tolerance(ctx, step, method: str, en: dict, check_number) -> tup
 
     n_checks, n_values = (en["errors"]["checks"], en["errors"]["values"]) if en.get("stated") else (0, 0)
     (mean_tol, all_tol), info = decide(ctx, step, ["mean_tol", "all_tol"], errors,
-                                       lambda cov: _consistency(cov, n_checks, n_values), check_number)
+                                       lambda cov: _consistency(cov, n_checks, n_values), check_number, share)
     if info.get("stated"):
         info["false_fail_mean_tol"] = info["false_fail_each"]["mean_tol"]
         info["false_fail_all_tol"] = info["false_fail_each"]["all_tol"]
@@ -375,6 +384,14 @@ def _recipe_default(ctx, step, key: str) -> float | None:
     return float(d) if isinstance(d, (int, float)) and not isinstance(d, bool) else None
 
 
+def _at(info: dict) -> str:
+    """The false-fail probability an auto limit was solved for, and the step's when shared."""
+    if info.get("shared_by", 1) > 1:
+        return (f"{100 * info['target']:.3g} % ({100 * info['step_target']:g} % for the step over its "
+                f"{info['shared_by']} auto decisions)")
+    return f"{100 * info['target']:g} %"
+
+
 def words(info: dict) -> str:
     s = _words(info)
     return f"{s}; {info['rule']}" if info.get("rule") else s
@@ -385,11 +402,11 @@ def _words(info: dict) -> str:
         return f"risk not stated: {info.get('note')}"
     if info.get("auto"):
         if "limit_mm" in info:
-            s = (f"limit auto = {info['limit_mm']:.4f} mm at {100 * info['target']:g} % false-fail "
+            s = (f"limit auto = {info['limit_mm']:.4f} mm at {_at(info)} false-fail "
                  f"(instrument model, this geometry)")
         else:
             lims = ", ".join(f"{k} = {info['limits_mm'][k]:.4f} mm" for k in info["auto_keys"])
-            s = (f"limit{'s' if len(info['auto_keys']) > 1 else ''} auto {lims} at {100 * info['target']:g} % "
+            s = (f"limit{'s' if len(info['auto_keys']) > 1 else ''} auto {lims} at {_at(info)} "
                  f"false-fail for the step (instrument model, this geometry)")
         d = info.get("recipe_default")
         if d:

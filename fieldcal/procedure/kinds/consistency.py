@@ -109,6 +109,11 @@ def run(ctx, step) -> kb.StepOutput:
     inside = kb.rounds_of(ctx, step["inside"])
     methods, skipped, outcomes, parts, limits = {}, [], [], [], {}
     excl = kb.excluded(step, ref)
+    present = [m for m in step["methods"] if ctx.field(FIELD_PREFIX + m, required=False) is not None]
+    # the step's auto decisions (per method: the means, the inside fit) share its false-fail
+    # probability, so that the whole step states p (docs/uncertainty.md, section 4)
+    share = len(present) * (any(risk.is_auto(step[k]) for k in ("mean_tol", "all_tol"))
+                            + any(risk.is_auto(step[k]) for k in ("rms_tol", "max_tol")))
     for m in step["methods"]:
         name = FIELD_PREFIX + m
         field = ctx.field(name, required=False)
@@ -117,11 +122,12 @@ def run(ctx, step) -> kb.StepOutput:
             continue
         # the limits first: a limit may be auto, from this method's field and geometry
         en = risk.consistency_en(ctx, step, m, ref, checks, kb.dof_of(step), excl)
-        mean_tol, all_tol, c_risk = risk.consistency_tolerance(ctx, step, m, en, kb.tol_mm)
+        mean_tol, all_tol, c_risk = risk.consistency_tolerance(ctx, step, m, en, kb.tol_mm, share)
         en.pop("errors", None)
         en["risk"] = c_risk
         rms_tol, max_tol, fit_risk = risk.fit_tolerance(
-            ctx, step, risk.inside_fit_errors(ctx, step, m, ref, kb.dof_of(step), excl), ref, excl, kb.tol_mm)
+            ctx, step, risk.inside_fit_errors(ctx, step, m, ref, kb.dof_of(step), excl), ref, excl, kb.tol_mm,
+            share)
         fit_tol = Tolerance(rms_tol, max_tol)
         limits[m] = (mean_tol, all_tol)
         fits, in_rounds, fit_outcomes = [], [], []
