@@ -103,6 +103,14 @@ def test_bad_cell_values(tmp_path, value, t):
     assert e.context == f"{p}[Round 1]!C3", e
 
 
+@pytest.mark.parametrize("cell, value", [("B3", "1e400"), ("D4", "-1e999")])
+def test_an_infinite_coordinate_is_refused_with_its_cell(tmp_path, cell, value):
+    """As a delimited export does: 'expected a finite number', never an imported null."""
+    p = write(tmp_path, rezip(GOOD, SHEET, lambda d: _set_value(d, cell, value, "n")))
+    e = import_err(p)
+    assert e.context == f"{p}[Round 1]!{cell}" and "expected a finite number" in e.message, e
+
+
 def test_unknown_cell_type(tmp_path):
     p = write(tmp_path, rezip(GOOD, SHEET, lambda d: d.decode().replace(
         '<c r="B3" t="n"', '<c r="B3" t="zz"', 1).encode()))

@@ -192,7 +192,12 @@ def _fast_columns(data, index):
             vals = np.array([np.nan if v is None else v for v in col] if type(None) in kinds else col, dtype=float)
         except OverflowError:  # an integer too large for a double: the row check reports it
             return None
-        vals[~np.isfinite(vals)] = np.nan
+        bad = ~np.isfinite(vals)
+        if k < 3 and bad.any():  # an infinite coordinate: the row check names its cell
+            return None
+        if bad.any() and any(v is not None and not np.isfinite(float(v)) for v in col):
+            return None  # an infinite sigma (not an empty cell): the row check names it
+        vals[bad] = np.nan
         nums[:, k] = vals
     return names, nums, get
 
@@ -254,7 +259,10 @@ def _row_by_row(data, index, sheet: str, path: str, opts: ImportOptions):
             v = get.get(role)
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 fv = float(v)  # a Python int may exceed int64: numpy needs the float
-                out.append(fv if np.isfinite(fv) else np.nan)
+                if not np.isfinite(fv):  # e.g. <v>1e400</v>: as a delimited export says it
+                    raise FormatError(f"expected a finite number for '{role}', found {_text(v)!r}",
+                                      context=where(role))
+                out.append(fv)
             elif role in ("sx", "sy", "sz") and (v is None or _text(v).strip() == ""):
                 out.append(np.nan)
             else:
