@@ -207,3 +207,47 @@ def test_date_formatted_cells_are_left_to_openpyxl(tmp_path):
         list(xlsxsheet.open_book(buf.getvalue()).rows("Sheet"))
     assert xlsxsheet._is_date_format("yyyy-mm-dd") and xlsxsheet._is_date_format("[h]:mm")
     assert not xlsxsheet._is_date_format("0.000") and not xlsxsheet._is_date_format('0.0" mm"')
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                HealthCheck.function_scoped_fixture])
+@given(title=st.booleans(), blank_after_header=st.booleans(), skip=st.sets(st.integers(0, 6)),
+       empty=st.booleans(), columns=st.booleans(), n=st.integers(1, 8))
+def test_columns_handed_to_the_table_equal_the_row_lists(tmp_path, monkeypatch, title, blank_after_header,
+                                                         skip, empty, columns, n):
+    """Where the sheet is read column-wise the table builder takes the columns as they are;
+    rows missing in the file, a title row, a blank row after the header, empty values and
+    --columns give exactly what the same rows handed over as row lists give."""
+    from fieldcal.errors import FieldcalError
+
+    wb = openpyxl.Workbook()
+    ws = wb.active
+    r = 1
+    if title:
+        ws.cell(r, 1, "Survey"); r += 1  # noqa: E702
+    if not columns:
+        for j, h in enumerate(["Point", "X (mm)", "Y (mm)", "Z (mm)"], 1):
+            ws.cell(r, j, h)
+        r += 1
+    r += blank_after_header
+    for k in range(n):
+        r += k in skip  # a row the file does not hold
+        for j, v in enumerate([f"P{k}", k + 0.5, None if empty and k == n - 1 else 2 * k, 3], 1):
+            ws.cell(r, j, v)
+        r += 1
+    path = tmp_path / "c.xlsx"
+    wb.save(path)
+    opts = ImportOptions(units="mm", columns=("name", "x", "y", "z") if columns else None)
+
+    def outcome():
+        try:
+            res = read_export(str(path), opts)
+        except FieldcalError as exc:
+            return ("error", exc.one_line())
+        return ("ok", res.names, res.xyz.tobytes(), [res.observation(i).provenance("y") for i in range(len(res))])
+
+    handed = outcome()
+    real = xlsxsheet._regular_rows
+    monkeypatch.setattr(xlsxsheet, "_regular_rows",  # the same rows, as a list: read_sheet hands row lists
+                        lambda body, strings: None if (got := real(body, strings)) is None else list(got))
+    assert outcome() == handed

@@ -133,7 +133,7 @@ def test_the_usual_layout_takes_the_fast_paths(kinds):
     assert xlsxsheet._BODY_RE.fullmatch(rows)  # the proven form is inside the reader's simple form
     body = rows
     values = xlsxsheet._regular_rows(body, ["a", "b"])
-    assert values is not None and values == [list(r) for r in xlsxsheet._row_values(body, ["a", "b"])]
+    assert values is not None and list(values) == [list(r) for r in xlsxsheet._row_values(body, ["a", "b"])]
 
 
 def test_unknown_encoding_is_bad_input_naming_the_sheet(monkeypatch):

@@ -71,10 +71,26 @@ def _text(v) -> str:
     return str(v)
 
 
+class Columns:
+    """A sheet's data rows as columns (from :class:`fieldcal.io.xlsxsheet.Regular`): their row
+    numbers and one list of values per sheet column, every row as long as the others."""
+
+    def __init__(self, numbers: list[int], columns: list[list]):
+        self.numbers, self.columns = numbers, columns
+
+    def __len__(self) -> int:
+        return len(self.numbers)
+
+    def pairs(self) -> list:
+        """The rows as read_sheet gives them otherwise: [(row_number, [values])]."""
+        return list(zip(self.numbers, map(list, zip(*self.columns))))
+
+
 def read_sheet(rows, sheet: str, path: str, opts: ImportOptions):
-    """One sheet's rows (from row 1, as ``iter_rows(values_only=True)`` gives them):
-    (roles, unit, rows as [(row_number, [values])]) or None without a header."""
-    rows = iter(rows)
+    """One sheet's rows (from row 1, as ``iter_rows(values_only=True)`` gives them, or a
+    :class:`fieldcal.io.xlsxsheet.Regular`): (roles, unit, rows as [(row_number, [values])]
+    or the same rows as :class:`Columns`) or None without a header."""
+    regular, rows = rows, iter(rows)
     for number, values in enumerate(rows, 1):
         if number > HEADER_SEARCH_ROWS:
             return None
@@ -83,6 +99,11 @@ def read_sheet(rows, sheet: str, path: str, opts: ImportOptions):
         if head is not None or (opts.columns is not None and any(cells)):
             roles = opts.columns or head[0]
             start = number + 1 if head or opts.header == "yes" else number
+            if type(regular) is xlsxsheet.Regular and start > number and number <= len(regular.head) \
+                    and all(v.count(None) == len(v) for v in regular.head[number:]) \
+                    and not any(None in c for c in regular.columns):
+                # every data row is one of the rows read column-wise, none of them empty
+                return roles, head[1] if head else None, Columns(regular.numbers, regular.columns)
             data = [] if start > number else [(number, list(values))]
             data += [(n, v if type(v) is list else list(v)) for n, v in enumerate(rows, number + 1)
                      if v.count(None) != len(v)]
@@ -163,11 +184,15 @@ _NAME_TYPES = frozenset((str, int, float, bool))
 def _fast_columns(data, index):
     """(names, numbers (n, 6) with NaN for absent sigmas) of a clean sheet in one pass per
     column, or None when some cell needs the row-by-row check (which names it)."""
-    rows = list(map(itemgetter(1), data))
-    try:  # every row long enough: each column in one C-level pass
-        get = {r: list(map(itemgetter(i), rows)) for r, i in index.items()}
-    except IndexError:
-        get = {r: [values[i] if i < len(values) else None for values in rows] for r, i in index.items()}
+    if type(data) is Columns:  # the columns as the sheet reader gave them
+        width, none = len(data.columns), [None] * len(data)
+        get = {r: data.columns[i] if i < width else none for r, i in index.items()}
+    else:
+        rows = list(map(itemgetter(1), data))
+        try:  # every row long enough: each column in one C-level pass
+            get = {r: list(map(itemgetter(i), rows)) for r, i in index.items()}
+        except IndexError:
+            get = {r: [values[i] if i < len(values) else None for values in rows] for r, i in index.items()}
     names = get["name"]
     kinds = set(map(type, names))
     if kinds == {str}:
@@ -208,6 +233,7 @@ def _table(found, path: str, opts: ImportOptions, factor: float) -> Table:
         any_sigma |= any(r in index for r in ("sx", "sy", "sz"))
         fast = _fast_columns(data, index)
         if fast is None:
+            data = data.pairs() if type(data) is Columns else data
             sheet_names, nums, get = _row_by_row(data, index, sheet, path, opts)
         else:
             sheet_names, nums, get = fast
@@ -215,7 +241,7 @@ def _table(found, path: str, opts: ImportOptions, factor: float) -> Table:
         names.extend(sheet_names)
         xyz.append(nums[:, :3])
         sig.append(nums[:, 3:])
-        lines.extend(row for row, _ in data)
+        lines.extend(data.numbers if type(data) is Columns else (row for row, _ in data))
         sheets.extend([sheet] * n)
         stations.extend([opts.station or (sheet if opts.sheets_as == "station" else _stem(path))] * n)
         rounds.extend([k if opts.sheets_as == "round" and len(found) > 1 else 1] * n)

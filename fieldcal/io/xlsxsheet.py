@@ -271,7 +271,31 @@ def _layout(row: str):
     return re.compile("".join(parts)), cells
 
 
-def _regular_rows(body: str, strings: list[str]) -> list | None:
+@dataclass
+class Regular:
+    """A sheet read column-wise by :func:`_regular_rows`: the first few rows (``head``, from
+    row 1), then the row numbers and the columns of the rows laid out alike. Iterating gives
+    the rows exactly as :meth:`Book.rows` gives them (a missing row as an empty list); a reader
+    that wants columns takes ``numbers`` and ``columns`` as they are."""
+
+    head: list
+    numbers: list[int]
+    columns: list[list]
+
+    def __iter__(self):
+        yield from self.head
+        expected = len(self.head) + 1
+        if self.numbers[-1] - self.numbers[0] == len(self.numbers) - 1:  # no row missing
+            yield from ([] for _ in range(self.numbers[0] - expected))
+            yield from map(list, zip(*self.columns))
+            return
+        for number, row in zip(self.numbers, map(list, zip(*self.columns))):
+            yield from ([] for _ in range(number - expected))
+            yield row
+            expected = number + 1
+
+
+def _regular_rows(body: str, strings: list[str]) -> Regular | None:
     """The rows of a body (already in the simple form) whose rows after the first few are all
     laid out as its last row (the usual export: a header, then rows of the same cells): those
     read by one pattern, column by column, the first few by :meth:`Book._rows` rules; None for
@@ -299,17 +323,7 @@ def _regular_rows(body: str, strings: list[str]) -> list | None:
     if any(a >= b for a, b in zip(numbers, numbers[1:])) or numbers[-1] > MAX_ROWS \
             or numbers[0] <= len(head):
         return None
-    out = head
-    out.extend([] for _ in range(numbers[0] - 1 - len(head)))
-    if numbers[-1] - numbers[0] == len(numbers) - 1:  # no row missing
-        out.extend(map(list, zip(*values)))
-        return out
-    expected = numbers[0]
-    for number, row in zip(numbers, map(list, zip(*values))):
-        out.extend([] for _ in range(number - expected))
-        out.append(row)
-        expected = number + 1
-    return out
+    return Regular(head, numbers, values)
 
 
 def _column(kind: str, vs: tuple, strings: list[str]) -> list:
