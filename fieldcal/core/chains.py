@@ -142,7 +142,8 @@ class Linear:
         """``sens`` without the sources whose sensitivities are all zero (same order)."""
         lay = self._layout
         nz = self._cols[np.any(self._S != 0.0, axis=0)]
-        which = np.unique(np.searchsorted(lay.offsets, nz, side="right") - 1)
+        # (np.unique would import numpy.ma, about 30 ms of a fresh run: docs/startup-and-import.md)
+        which = sorted(set((np.searchsorted(lay.offsets, nz, side="right") - 1).tolist()))
         if len(which) == len(lay.keys):
             return dict(self.sens)
         full = np.zeros((len(self.value), lay.size))
