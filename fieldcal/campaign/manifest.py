@@ -34,14 +34,16 @@ from pydantic import (
     model_validator,
 )
 
-from fieldcal import yamlfile
+from fieldcal import plainvalid, yamlfile
 from fieldcal.campaign.folder import MANIFEST, STORE, read_manifest
 from fieldcal.procedure.kinds.level import tilt_rad
 from fieldcal.procedure.uncertainty import instrument_model
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # defer_build: the validators are built when pydantic first judges a manifest; a plainly
+    # valid one is checked by fieldcal.plainvalid (docs/startup-and-import.md)
+    model_config = ConfigDict(extra="forbid", frozen=True, defer_build=True)
 
 
 def _text(v):
@@ -71,7 +73,7 @@ class _InstrumentModel(_Strict):
     sigma_level_arcsec: Optional[float] = None
 
     def mapping(self) -> dict:
-        return {k: v for k, v in self.model_dump().items() if v is not None}
+        return {k: v for k, v in plainvalid.dump(self).items() if v is not None}
 
 
 class Instrument(_InstrumentModel):
@@ -179,10 +181,12 @@ class Campaign:
 def load_campaign(folder) -> Campaign:
     folder = Path(folder)
     path, data, lines = read_manifest(folder)
-    try:
-        manifest = Manifest.model_validate(data)
-    except ValidationError as exc:
-        raise yamlfile.pydantic_error(exc, str(path), lines) from None
+    manifest = plainvalid.validate(Manifest, data)
+    if manifest is None:  # not plainly valid: pydantic judges it, and names what is wrong
+        try:
+            manifest = Manifest.model_validate(data)
+        except ValidationError as exc:
+            raise yamlfile.pydantic_error(exc, str(path), lines) from None
     campaign = Campaign(folder, manifest, lines)
     for i, proc in enumerate(manifest.procedures):  # bad sigma keys are bad input, said now
         for name in proc.stations:

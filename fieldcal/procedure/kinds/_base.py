@@ -23,7 +23,9 @@ Names = Union[list[str], str]     # a list of point names (items may be "$param"
 ALL_DOF = ("tx", "ty", "tz", "rx", "ry", "rz")
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # defer_build: the validators are built when pydantic first judges a recipe; a plainly
+    # valid one is checked by fieldcal.plainvalid (docs/startup-and-import.md)
+    model_config = ConfigDict(extra="forbid", frozen=True, defer_build=True)
 
 
 class StepModel(Strict):
