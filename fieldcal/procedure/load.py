@@ -14,11 +14,11 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from fieldcal import yamlfile
+from fieldcal import plainvalid, yamlfile
 from fieldcal.errors import InputError, RecipeError
 from fieldcal.procedure import kinds, yamlsrc
 from fieldcal.procedure.risk import auto_false_fail, is_auto
-from fieldcal.procedure.schema import recipe_model
+from fieldcal.procedure.schema import recipe_model, recipe_model_of
 from fieldcal.resources import data_dir
 
 
@@ -91,13 +91,24 @@ def _load_recipe(path: Path, raw: bytes) -> LoadedRecipe:
     data, lines, sha256 = yamlfile.load_bytes(raw, str(path))
     if not isinstance(data, dict):
         raise RecipeError("a recipe is a YAML mapping (name, version, title, stations, steps)", context=f"{path}:1")
-    try:
-        recipe = recipe_model().model_validate(data)
-    except ValidationError as exc:
-        raise _step_error(exc, str(path), lines, data) from None
+    recipe = _plain_recipe(data)
+    if recipe is None:  # not plainly valid: pydantic judges it, and names what is wrong
+        try:
+            recipe = recipe_model().model_validate(data)
+        except ValidationError as exc:
+            raise _step_error(exc, str(path), lines, data) from None
     loaded = LoadedRecipe(recipe, str(path), sha256, lines)
     check_semantics(loaded)
     return loaded
+
+
+def _plain_recipe(data: dict):
+    """The recipe when it plainly conforms to the schema of the kinds it names, else None."""
+    steps = data.get("steps")
+    if type(steps) is not list or not all(type(s) is dict and type(s.get("kind")) is str for s in steps):
+        return None
+    model = recipe_model_of({s["kind"] for s in steps})
+    return None if model is None else plainvalid.validate(model, data)
 
 
 def _step_error(exc: ValidationError, name: str, lines: dict, data: dict) -> RecipeError:
@@ -112,7 +123,7 @@ def _step_error(exc: ValidationError, name: str, lines: dict, data: dict) -> Rec
         # drop ('steps', i, <kind tag>) from the key shown
         err = exc.errors()[0]
         rest = list(err["loc"][2:])
-        key_loc = rest[1:] if rest and rest[0] in kinds.kinds() else rest  # drop the union's kind tag only
+        key_loc = rest[1:] if rest and rest[0] in kinds.names() else rest  # drop the union's kind tag only
         line = yamlsrc.line_of(lines, ("steps", loc[1]) + tuple(key_loc))
         msg = "unknown key" if err["type"] == "extra_forbidden" else err["msg"]
         key = ".".join(str(x) for x in key_loc) or "kind"
@@ -229,7 +240,7 @@ def resolved_steps(loaded: LoadedRecipe, params: dict) -> list[dict]:
     """The steps as plain dicts with every ``$param`` substituted."""
     out = []
     for i, step in enumerate(loaded.recipe.steps):
-        raw = step.model_dump()
+        raw = plainvalid.dump(step)  # step.model_dump(), without building its serializer
         res = {}
         for key, value in raw.items():
             res[key] = resolve_value(value, params, loaded.where(i, key), f"step '{step.id}': {key}")

@@ -65,6 +65,29 @@ def recipe_model() -> type:
     return _built[v]
 
 
+_of_kinds: dict[tuple, type] = {}
+
+
+def recipe_model_of(names) -> type | None:
+    """A Recipe model like recipe_model() whose steps are of the named kinds only (None when
+    one is not registered): for the plain check of a recipe (fieldcal.plainvalid), which so
+    imports only the kind modules the recipe uses (docs/startup-and-import.md). A recipe it
+    accepts holds the values recipe_model() gives it; recipe_model() judges every other."""
+    order = kinds.names()
+    if not set(names) <= set(order):
+        return None
+    key = (kinds.version(),) + tuple(n for n in order if n in set(names))
+    if key not in _of_kinds:
+        models = tuple(kinds.kind(n).model for n in key[1:])
+        if not models:
+            return None
+        union = Annotated[Union[models], Field(discriminator="kind")] if len(models) > 1 else models[0]
+        if len(_of_kinds) >= 64:
+            _of_kinds.clear()
+        _of_kinds[key] = _recipe_model(union)
+    return _of_kinds[key]
+
+
 def __getattr__(name: str):
     if name == "Recipe":  # the model of the registered kinds, as a module attribute
         return recipe_model()

@@ -97,29 +97,51 @@ class Kind:
         )
 
 
+# Shipped kinds are imported when first asked for by name (a kind module imports its own
+# computations: a run of the seed methods needs neither the network adjustment nor the
+# self-calibration, docs/startup-and-import.md); ``kinds()`` imports them all.
+_BY_NAME = {path.rsplit(".", 1)[1]: path for path in SHIPPED}  # a shipped module is named as its kind
 _KINDS: dict[str, Kind] = {}
+_PLUGINS: dict[str, Kind] = {}
 _version = [0]
 
 
+def _shipped(name: str) -> Kind | None:
+    k = _KINDS.get(name)
+    if k is None and name in _BY_NAME:
+        k = Kind.of(importlib.import_module(_BY_NAME[name]))
+        if k.name != name:
+            raise TypeError(f"{_BY_NAME[name]}: KIND must be {name!r}, not {k.name!r}")
+        _KINDS[name] = k
+    return k
+
+
 def _load() -> dict[str, Kind]:
-    if not _KINDS:
-        for path in SHIPPED:
-            k = Kind.of(importlib.import_module(path))
-            _KINDS[k.name] = k
-    return _KINDS
+    """Every kind, shipped ones first in SHIPPED order."""
+    table = {name: _shipped(name) for name in _BY_NAME}
+    table.update(_PLUGINS)
+    return table
 
 
 def kinds() -> dict[str, Kind]:
     """Every registered kind by name, in registry order."""
-    return dict(_load())
+    return _load()
+
+
+def names() -> tuple[str, ...]:
+    """The names of every registered kind, in registry order, without importing any."""
+    return tuple(_BY_NAME) + tuple(_PLUGINS)
 
 
 def kind(name: str) -> Kind:
-    return _load()[name]
+    k = get(name)
+    if k is None:
+        raise KeyError(name)
+    return k
 
 
 def get(name: str) -> Kind | None:
-    return _load().get(name)
+    return _PLUGINS.get(name) or _shipped(name)
 
 
 def version() -> int:
@@ -130,17 +152,16 @@ def version() -> int:
 def register(module: ModuleType) -> Kind:
     """Add a kind module that is not in SHIPPED (a plug-in, or a test's toy kind)."""
     k = Kind.of(module)
-    table = _load()
-    if k.name in table and table[k.name].module is not module:
+    old = get(k.name)
+    if old is not None and old.module is not module:
         raise ValueError(f"a step kind {k.name!r} is already registered")
-    table[k.name] = k
+    _PLUGINS[k.name] = k
     _version[0] += 1
     return k
 
 
 def unregister(name: str) -> None:
     """Remove a kind added with :func:`register` (shipped kinds stay)."""
-    table = _load()
-    if table.get(name) is not None and table[name].module.__name__ not in SHIPPED:
-        del table[name]
+    if name in _PLUGINS:
+        del _PLUGINS[name]
         _version[0] += 1
