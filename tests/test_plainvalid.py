@@ -140,3 +140,29 @@ def test_what_is_not_plain_goes_to_pydantic():
                 {**MANIFEST, "procedures": [{**MANIFEST["procedures"][0], "stations": {"A": {
                     "level": {"up": [0.5, 0.0, 0.5]}}}}]}):  # 45 deg: the model validator refuses it
         assert plainvalid.validate(Manifest, bad) is None
+
+
+def test_a_fresh_run_of_the_seed_methods_builds_no_validator_and_imports_only_its_kinds(tmp_path):
+    # start-up (docs/startup-and-import.md): no timings here, what is imported and built
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from tests.campaign_helpers import make_campaign, seed_site
+
+    folder = make_campaign(tmp_path, seed_site(seed=3))
+    code = ("import io, json, sys, contextlib\nfrom pydantic import BaseModel\nfrom fieldcal.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()):\n    rc = main(['run', {str(folder)!r}, '--json'])\n"
+            "def subs(c):\n    for s in c.__subclasses__():\n        yield s\n        yield from subs(s)\n"
+            "built = sorted(s.__qualname__ for s in subs(BaseModel) if s.__module__.startswith('fieldcal') "
+            "and s.__pydantic_complete__)\n"
+            "print(json.dumps({'rc': rc, 'built': built, 'modules': sorted(sys.modules)}))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ))
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["rc"] in (0, 1) and out["built"] == []
+    kinds = {m.rsplit(".", 1)[1] for m in out["modules"] if m.startswith("fieldcal.procedure.kinds.")}
+    assert {"measure", "locate", "consistency"} <= kinds and not kinds & {"selfcal", "adjust", "distances"}
+    assert "numpy.ma" not in out["modules"]
