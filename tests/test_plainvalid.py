@@ -16,6 +16,7 @@ from pydantic import ValidationError
 
 from fieldcal import plainvalid, yamlfile
 from fieldcal.campaign.manifest import Manifest
+from fieldcal.procedure.load import _plain_recipe
 from fieldcal.procedure.schema import recipe_model
 from fieldcal.resources import data_dir, shipped
 
@@ -37,6 +38,7 @@ MANIFEST = {
 VALUES = st.sampled_from([
     None, True, False, 0, 1, 3, -2, 2**60, 10**400, 0.0, 1.5, -0.25, math.inf, math.nan, "", "x", "ERS1",
     "1.5", "3", "$rounds", "auto", "mm", "mrad", "sa", "guarded", "a\n", "ab-1", "Ab", "external",
+    "measure", "locate", "station", "average", "selfcal",
     [], [1, 2, 3], [0.0, 0.0, 1.0], [1.0, 2.0], ["ERS1", "ERS2"], ["a", 1], [None], {}, {"a": 1}, {"x": "y"},
     {1: "a"}, {"up": [0, 0, 1]}, {"tilt_x": 1.0, "tilt_y": 2.0, "unit": "deg"}, {"id": "a", "name": "b"},
 ]).map(copy.deepcopy)
@@ -89,9 +91,10 @@ def typed(v):
     return (type(v).__name__, v)
 
 
-def agrees(model, data) -> bool:
-    """plainvalid and pydantic agree on ``data``; True when the plain check took it."""
-    fast = plainvalid.validate(model, data)
+def agrees(model, data, plain=None) -> bool:
+    """plainvalid and pydantic agree on ``data``; True when the plain check took it.
+    ``plain(data)`` is the plain check (default: plainvalid.validate on ``model``)."""
+    fast = plain(data) if plain else plainvalid.validate(model, data)
     try:
         slow = model.model_validate(data)
     except ValidationError:
@@ -113,6 +116,8 @@ def recipe_data(path):
 @pytest.mark.parametrize("path", RECIPES, ids=lambda p: p.stem)
 def test_every_shipped_recipe_takes_the_plain_path_with_pydantics_values(path):
     assert agrees(recipe_model(), recipe_data(path))
+    # as load_recipe checks it: with the Recipe model of the kinds the recipe names
+    assert agrees(recipe_model(), recipe_data(path), _plain_recipe)
 
 
 def test_campaigns_take_the_plain_path_with_pydantics_values():
@@ -131,7 +136,9 @@ def test_a_mutated_campaign_is_judged_as_pydantic_judges_it(data):
 @given(st.data())
 def test_a_mutated_recipe_is_judged_as_pydantic_judges_it(data):
     base = recipe_data(data.draw(st.sampled_from(RECIPES)))
-    agrees(recipe_model(), data.draw(mutated(base)))
+    edited = data.draw(mutated(base))
+    agrees(recipe_model(), edited)
+    agrees(recipe_model(), edited, lambda d: _plain_recipe(d) if isinstance(d, dict) else None)
 
 
 def test_what_is_not_plain_goes_to_pydantic():
