@@ -55,6 +55,8 @@ def dump(obj):
 
 def _model_check(model: type) -> Callable | None:
     if model not in _checks:
+        if len(_checks) >= 512:  # models made on the fly (schema.recipe_model_of): bounded
+            _checks.clear()
         _checks[model] = None  # a model that refers to itself is not plain
         _checks[model] = _build_model_check(model)
     return _checks[model]
