@@ -28,32 +28,41 @@ from fieldcal import __version__  # noqa: E402
 from fieldcal.cli._output import guard_stdout, unguard_stdout  # noqa: E402
 from fieldcal.errors import FieldcalError  # noqa: E402
 
+# Every top-level command -> the module whose ``register(app)`` adds it; the modules' order is
+# the order of --help. The one index of names: a single command (``fieldcal verify R``) imports
+# and builds only its own module's command (docs/startup-and-import.md), and
+# tests/test_cli_lazy.py checks that each module registers exactly the names given here.
+COMMANDS = {
+    "demo": "fieldcal.cli.demo",
+    "campaign": "fieldcal.cli.campaign",
+    "run": "fieldcal.cli.campaign",
+    "batch": "fieldcal.cli.campaign",
+    "guide": "fieldcal.cli.guide",
+    "simulate": "fieldcal.cli.simulate",
+    "procedures": "fieldcal.cli.procedures",
+    "fit": "fieldcal.cli.fit",
+    "import": "fieldcal.cli.imports",
+    "selfcal": "fieldcal.cli.multilat",
+    "multilaterate": "fieldcal.cli.multilat",
+    "layout": "fieldcal.cli.multilat",
+    "adjust": "fieldcal.cli.network",
+    "export": "fieldcal.cli.network",
+    "report": "fieldcal.cli.report",
+    "sign": "fieldcal.cli.report",
+    "verify": "fieldcal.cli.report",
+    "drop-unrecorded": "fieldcal.cli.report",
+    "keys": "fieldcal.cli.report",
+}
 # Command modules, each exposing ``register(app)``. Order is the order in --help.
-COMMAND_MODULES = (
-    "fieldcal.cli.demo",
-    "fieldcal.cli.campaign",
-    "fieldcal.cli.guide",
-    "fieldcal.cli.simulate",
-    "fieldcal.cli.procedures",
-    "fieldcal.cli.fit",
-    "fieldcal.cli.imports",
-    "fieldcal.cli.multilat",
-    "fieldcal.cli.network",
-    "fieldcal.cli.report",
-)
+COMMAND_MODULES = tuple(dict.fromkeys(COMMANDS.values()))
 
-app = typer.Typer(
-    name="fieldcal",
-    help=(
-        "fieldcal: laser-tracker accuracy fields (external and internal), inside/outside "
-        "consistency checks and multilateration self-calibration.\n\n"
-        "Example: fieldcal demo"
-    ),
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,
+_ROOT_HELP = (
+    "fieldcal: laser-tracker accuracy fields (external and internal), inside/outside "
+    "consistency checks and multilateration self-calibration.\n\n"
+    "Example: fieldcal demo"
 )
+# the root's own flags; none takes a value, so the first other word is the command's name
+_ROOT_FLAGS = ("--debug", "--version")
 
 _state = {"debug": False}
 
@@ -64,7 +73,6 @@ def _version_callback(value: bool) -> None:
         raise typer.Exit(0)
 
 
-@app.callback()
 def _root(
     version: bool = typer.Option(
         False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."
@@ -75,8 +83,30 @@ def _root(
     _state["debug"] = debug
 
 
-for _name in COMMAND_MODULES:
-    importlib.import_module(_name).register(app)
+def build_app(names: tuple[str, ...] | None = None) -> typer.Typer:
+    """The typer app of fieldcal: every command (``names`` None), or only the top-level
+    commands ``names`` (keys of :data:`COMMANDS`), importing only their modules.
+
+    A module's ``register`` may add several commands; with ``names`` it registers into a
+    scratch app and only the named ones are kept, so only they are built into click commands.
+    """
+    app = typer.Typer(name="fieldcal", help=_ROOT_HELP, no_args_is_help=True, add_completion=False,
+                      pretty_exceptions_enable=False, rich_markup_mode=None)
+    app.callback()(_root)
+    if names is None:
+        for module in COMMAND_MODULES:
+            importlib.import_module(module).register(app)
+    else:
+        for module in dict.fromkeys(COMMANDS[n] for n in names):
+            scratch = typer.Typer()
+            importlib.import_module(module).register(scratch)
+            app.registered_commands += [c for c in scratch.registered_commands if c.name in names]
+            app.registered_groups += [g for g in scratch.registered_groups if g.name in names]
+    _examples_last(app)
+    app.info.help, app.info.epilog = _split_example(app.info.help)
+    if app.registered_callback is not None:
+        app.registered_callback.help, app.registered_callback.epilog = app.info.help, app.info.epilog
+    return app
 
 
 def _split_example(text: str | None) -> tuple[str | None, str | None]:
@@ -90,7 +120,10 @@ def _split_example(text: str | None) -> tuple[str | None, str | None]:
 
 
 def _examples_last(group: typer.Typer) -> None:
-    """Every command's --help ends with its example (typer prints the epilog after the options)."""
+    """Every command's --help ends with its example (typer prints the epilog after the options).
+
+    Building the app again (a second :func:`build_app` in one process) changes nothing more:
+    a group's help that was split once has no example left to move."""
     for cmd in group.registered_commands:
         if cmd.epilog is None:
             cmd.help, cmd.epilog = _split_example(cmd.help or (cmd.callback.__doc__ if cmd.callback else None))
@@ -104,10 +137,34 @@ def _examples_last(group: typer.Typer) -> None:
         _examples_last(sub.typer_instance)
 
 
-_examples_last(app)
-app.info.help, app.info.epilog = _split_example(app.info.help)
-if app.registered_callback is not None:
-    app.registered_callback.help, app.registered_callback.epilog = app.info.help, app.info.epilog
+_full_app = None
+
+
+def __getattr__(name: str):
+    # ``fieldcal.cli.app``: the app with every command, built on first use (PEP 562), so that
+    # importing this module imports no command module
+    global _full_app
+    if name == "app":
+        if _full_app is None:
+            _full_app = build_app()
+        return _full_app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def needed_commands(args: list[str]) -> tuple[str, ...] | None:
+    """The top-level commands that ``fieldcal ARGS`` can reach, or None for all of them.
+
+    The first word that is not one of the root's flags names the command: when it is a known
+    one, only it is needed; with ``--version`` and no such word, none (the flag exits before
+    any command is looked up). Anything else (``--help``, no arguments, an unknown or
+    misspelt name, which click answers with its suggestions, an unknown option, ``--``)
+    needs the whole tree, exactly as before.
+    """
+    for word in args:
+        if word in _ROOT_FLAGS:
+            continue
+        return (word,) if word in COMMANDS else None
+    return () if "--version" in args else None
 
 
 def _crash_log(exc: BaseException) -> str:
@@ -129,20 +186,20 @@ def report_error(exc: FieldcalError) -> int:
     return exc.exit_code
 
 
-_click_command = None
+_click_commands: dict = {}
 
 
-def _command():
-    """The click command tree of ``app``, built once per process.
+def _command(names: tuple[str, ...] | None = None):
+    """The click command tree of :func:`build_app` ``(names)``, built once per process.
 
     Start-up (docs/startup-and-import.md): every ``--help`` flag that was not given would
     otherwise reach the command with the value None, and typer builds a pydantic validator
     for it (importing pydantic, about 60 ms) just to coerce that None; with a default of False
     a ``--help`` of any subcommand needs no pydantic at all.
     """
-    global _click_command
-    if _click_command is None:
-        cmd = typer.main.get_command(app)
+    cmd = _click_commands.get(names)
+    if cmd is None:
+        cmd = typer.main.get_command(build_app(names) if names is not None else __getattr__("app"))
         plain = _plain_text_coercion()
         stack = [cmd]
         while stack:
@@ -153,8 +210,8 @@ def _command():
             if plain is not None:
                 plain(c.params)
             stack.extend(getattr(c, "commands", {}).values())
-        _click_command = cmd
-    return _click_command
+        _click_commands[names] = cmd
+    return cmd
 
 
 def _plain_text_coercion():
@@ -211,7 +268,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args: list[str]) -> int:
     debug = "--debug" in args
     try:
-        rc = _command().main(args=args, prog_name="fieldcal", standalone_mode=False)
+        rc = _command(needed_commands(args)).main(args=args, prog_name="fieldcal", standalone_mode=False)
     except FieldcalError as exc:
         if debug:
             traceback.print_exc()
