@@ -6,7 +6,11 @@ Measured as processes (wall clock median and CPU seconds, user + system, of the 
 - ``fieldcal verify`` of the demo's signed report with its keyring (target <= 0.15 s);
 - a fresh ``fieldcal run`` of the demo campaign (exports and campaign.yaml copied into an empty
   folder each time; target <= 0.35 s);
-- beside them, in the same run, ``python -c "import typer"`` and ``python -c pass``.
+- ``fieldcal import FILE --units mm --csv OUT`` of a 3-row CSV: the start-up part of the import
+  target (200,000 rows in at most 0.6 s; bench/bench_import.py times the rows);
+- beside them, in the same run, ``python -c "import typer"``, ``python -c "import fieldcal.cli"``
+  (typer and the root of the CLI: what every command costs before its own module) and
+  ``python -c pass``.
 
 Python's bytecode cache is used as an installed package uses it: ``PYTHONDONTWRITEBYTECODE`` is
 removed from the children's environment and every command runs once before it is timed. On a
@@ -86,6 +90,7 @@ def main() -> None:
         "env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")},
         "reference_python_pass": measure([sys.executable, "-c", "pass"], args.repeat),
         "reference_import_typer": measure([sys.executable, "-c", "import typer"], args.repeat),
+        "reference_import_fieldcal_cli": measure([sys.executable, "-c", "import fieldcal.cli"], args.repeat),
         "fieldcal_help": measure(fc + ["--help"], args.repeat),
         "fieldcal_version": measure(fc + ["--version"], args.repeat),
         "heavy_modules_loaded_by_run_help": [m for m in heavy if m in HEAVY],
@@ -111,6 +116,11 @@ def main() -> None:
             shutil.copy(os.path.join(demo, "campaign.yaml"), fresh)
 
         result["run_fresh_demo"] = measure(fc + ["run", fresh], args.repeat, prepare, ok=(0, 1))
+        small = os.path.join(tmp, "small.csv")
+        with open(small, "w", encoding="utf-8") as fh:
+            fh.write("name,x,y,z\nP1,1,2,3\nP2,4,5,6\nP3,7,8,10\n")
+        result["import_3_rows_csv"] = measure(
+            fc + ["import", small, "--units", "mm", "--csv", os.path.join(tmp, "out.csv")], args.repeat)
     result["targets_s"] = {"help": 0.15, "verify": 0.15, "run_fresh_demo": 0.35}
     result["pass"] = {"help": result["help_worst"]["median_s"] <= 0.15,
                       "verify": result["verify"]["median_s"] <= 0.15,
