@@ -16,7 +16,11 @@ Python's bytecode cache is used as an installed package uses it: ``PYTHONDONTWRI
 removed from the children's environment and every command runs once before it is timed. On a
 shared machine figures are inflated; compare with the references of the same run.
 
-Usage: python bench/bench_cli_startup.py [--repeat 11] [--quick]
+With ``--instructions`` (needs valgrind) it also counts the instructions each of a few of
+these commands executes (callgrind, ``PYTHONHASHSEED=0``): unlike times these do not move
+with the load of a shared machine, so two versions can be compared run by run.
+
+Usage: python bench/bench_cli_startup.py [--repeat 11] [--quick] [--instructions]
 """
 
 from __future__ import annotations
@@ -61,6 +65,20 @@ def measure(cmd: list[str], repeat: int, prepare=None, ok=(0,)) -> dict:
             "cpu_median_s": round(statistics.median(cpus), 4), "n": repeat}
 
 
+def instructions(cmd: list[str]) -> int | None:
+    """Instructions executed by ``cmd`` (valgrind's callgrind), or None without valgrind."""
+    vg = shutil.which("valgrind")
+    if vg is None:
+        return None
+    e = env()
+    e["PYTHONHASHSEED"] = "0"
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=e)  # warm the caches
+    res = subprocess.run([vg, "--tool=callgrind", "--callgrind-out-file=/dev/null", *cmd],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=e)
+    counts = [int(line.split(":")[-1]) for line in res.stderr.splitlines() if "Collected :" in line]
+    return counts[-1] if counts else None
+
+
 def command_paths(fc_py: list[str]) -> list[list[str]]:
     code = ("import typer\nfrom fieldcal.cli import app\ncmd = typer.main.get_command(app)\n"
             "out = []\ndef walk(c, path):\n    for name, sub in sorted(getattr(c, 'commands', {}).items()):\n"
@@ -74,6 +92,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=11)
     ap.add_argument("--quick", action="store_true", help="time only a few --help pages")
+    ap.add_argument("--instructions", action="store_true",
+                    help="also count instructions of a few commands (valgrind; slow)")
     args = ap.parse_args()
     exe = shutil.which("fieldcal", path=os.path.dirname(sys.executable))
     fc = [exe] if exe else [sys.executable, "-m", "fieldcal"]
@@ -119,8 +139,19 @@ def main() -> None:
         small = os.path.join(tmp, "small.csv")
         with open(small, "w", encoding="utf-8") as fh:
             fh.write("name,x,y,z\nP1,1,2,3\nP2,4,5,6\nP3,7,8,10\n")
-        result["import_3_rows_csv"] = measure(
-            fc + ["import", small, "--units", "mm", "--csv", os.path.join(tmp, "out.csv")], args.repeat)
+        import_cmd = fc + ["import", small, "--units", "mm", "--csv", os.path.join(tmp, "out.csv")]
+        result["import_3_rows_csv"] = measure(import_cmd, args.repeat)
+        if args.instructions:
+            counted = {"python_pass": [sys.executable, "-c", "pass"],
+                       "import_typer": [sys.executable, "-c", "import typer"],
+                       "fieldcal_help": fc + ["--help"], "fieldcal_version": fc + ["--version"],
+                       "verify_help": fc + ["verify", "--help"],
+                       "campaign_status_help": fc + ["campaign", "status", "--help"],
+                       "verify": fc + ["verify", report, "--keyring", os.path.join(demo, "keyring.yaml")],
+                       "import_3_rows_csv": import_cmd}
+            result["instructions_millions"] = {
+                k: None if n is None else round(n / 1e6, 1)
+                for k, n in ((k, instructions(c)) for k, c in counted.items())}
     result["targets_s"] = {"help": 0.15, "verify": 0.15, "run_fresh_demo": 0.35}
     result["pass"] = {"help": result["help_worst"]["median_s"] <= 0.15,
                       "verify": result["verify"]["median_s"] <= 0.15,
