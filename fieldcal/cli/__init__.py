@@ -137,17 +137,23 @@ def _examples_last(group: typer.Typer) -> None:
         _examples_last(sub.typer_instance)
 
 
-_full_app = None
+_whole_app = None
+
+
+def whole_app() -> typer.Typer:
+    """The app with every command, built once per process (``fieldcal --help`` and anything
+    :func:`needed_commands` cannot narrow down)."""
+    global _whole_app
+    if _whole_app is None:
+        _whole_app = build_app()
+    return _whole_app
 
 
 def __getattr__(name: str):
-    # ``fieldcal.cli.app``: the app with every command, built on first use (PEP 562), so that
-    # importing this module imports no command module
-    global _full_app
+    # ``fieldcal.cli.app`` is the whole app, built on first use (PEP 562): importing this
+    # module imports no command module
     if name == "app":
-        if _full_app is None:
-            _full_app = build_app()
-        return _full_app
+        return whole_app()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
@@ -199,7 +205,7 @@ def _command(names: tuple[str, ...] | None = None):
     """
     cmd = _click_commands.get(names)
     if cmd is None:
-        cmd = typer.main.get_command(build_app(names) if names is not None else __getattr__("app"))
+        cmd = typer.main.get_command(whole_app() if names is None else build_app(names))
         plain = _plain_text_coercion()
         stack = [cmd]
         while stack:
