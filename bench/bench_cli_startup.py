@@ -122,8 +122,11 @@ def main() -> None:
     result["help_worst"] = {"command": next(k for k, v in result["help"].items() if v is worst), **worst}
     with tempfile.TemporaryDirectory() as tmp:
         demo = os.path.join(tmp, "demo")
-        subprocess.run(fc + ["demo", "--out", demo], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       check=True, env=env())
+        # exit 1 when the simulated campaign fails a tolerance: its signed report is written all the same
+        rc = subprocess.run(fc + ["demo", "--out", demo], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=env()).returncode
+        if rc not in (0, 1):
+            raise SystemExit(f"fieldcal demo exited {rc}")
         report = os.path.join(demo, "report.xlsx")
         result["verify"] = measure(fc + ["verify", report, "--keyring", os.path.join(demo, "keyring.yaml")],
                                    args.repeat)
