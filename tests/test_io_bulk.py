@@ -66,6 +66,33 @@ def test_text_column_gives_the_cells():
     assert bulk.text_column(buf, starts, ends) == cells
 
 
+@settings(max_examples=500, deadline=None)
+@given(cells=st.lists(st.text(alphabet=" \t\x0b\x0c\x1c\x1f\ra'=", min_size=0, max_size=12), min_size=1,
+                      max_size=8))
+def test_stripped_cells_are_what_str_strip_gives(cells):
+    buf, starts, ends = cut(cells)
+    got = bulk.stripped(buf, starts, ends)
+    if got is None:  # more than MAX_STRIP to cut at an end: the caller strips per cell
+        assert any(len(c) - len(c.lstrip()) > bulk.MAX_STRIP or len(c) - len(c.rstrip()) > bulk.MAX_STRIP
+                   for c in cells)
+        return
+    assert bulk.text_column(buf, *got) == [c.strip() for c in cells]
+
+
+def test_sa_names_and_prefixed_names_read_alike_on_both_paths(tmp_path):
+    head = "// AXES = CARTESIAN: X,  Y,  Z (mm)\n// Collection,  Group,  Point,  X,  Y,  Z\n"
+    rows = [f"C,  G,  {'  ' * (i % 3)}{chr(39) + '=P' if i % 7 == 0 else 'P'}{i} \t,  {i}.25,  {-i}.5,  1.0\n"
+            for i in range(30000)]
+    fast = tmp_path / "fast.txt"
+    fast.write_text(head + "".join(rows))
+    slow = tmp_path / "slow.txt"  # a comment line in every chunk: the line path throughout
+    slow.write_text(head + "".join(r if i % 5000 else "// note\n" + r for i, r in enumerate(rows)))
+    a = read_export(str(fast), ImportOptions())
+    b = read_export(str(slow), ImportOptions())
+    assert a.names == b.names and a.xyz.tobytes() == b.xyz.tobytes()
+    assert a.names[:3] == ("=P0", "P1", "P2") and a.names[7] == "=P7"
+
+
 @settings(max_examples=300, deadline=None)
 @given(values=st.lists(st.one_of(st.integers(-10**12, 10**12).map(lambda i: i / 10 ** 4),
                                  st.integers(-10**9, 10**9).map(lambda i: i / 10 ** 8),

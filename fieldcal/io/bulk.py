@@ -56,6 +56,34 @@ def text_column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> list[s
     return out[:-1].tobytes().decode("ascii").split("\n")
 
 
+_SPACE = np.zeros(256, dtype=bool)
+_SPACE[[9, 10, 11, 12, 13, 28, 29, 30, 31, 32]] = True  # what str.strip() strips of ASCII text
+MAX_STRIP = 8
+
+
+def stripped(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+    """``(starts, ends)`` of the cells with what ``str.strip()`` strips (ASCII whitespace)
+    cut from both sides, one place per pass over the column; None when some cell has more
+    than MAX_STRIP such characters at an end (then ``str.strip`` per cell)."""
+    starts = starts.copy()
+    ends = ends.copy()
+    for _ in range(MAX_STRIP + 1):
+        lead = _SPACE[buf[starts]]
+        lead &= starts < ends
+        if not lead.any():
+            break
+        starts += lead
+    else:
+        return None
+    for _ in range(MAX_STRIP + 1):
+        trail = _SPACE[buf[ends - 1]]
+        trail &= starts < ends
+        if not trail.any():
+            return starts, ends
+        ends -= trail
+    return None
+
+
 def same_text(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bool:
     """Whether every cell ``buf[starts[i]:ends[i]]`` holds the same bytes (a station column
     of one instrument position: one string for all, not one per row)."""

@@ -163,6 +163,7 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     texts: dict[str, list[str]] = {r: [] for r in TEXT_ROLES if r in index}
     nums: dict[str, list[np.ndarray]] = {r: [] for r in NUMBER_ROLES if r in index}
     line_parts = []
+    odd = False  # whether some name is empty or begins with "'"
     for numbers, lines, block, buf in chunks(tf, layout):
         bounds = None if buf is None else _bounds(block, buf, len(numbers), layout, index)
         if bounds is None:
@@ -181,12 +182,22 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
             sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
             decimal = choose_decimal(sample, layout.sep, opts.decimal, tf.path)
         for role, out in texts.items():
-            if role == "station" and bounds is not None and bulk.same_text(
-                    buf, starts[:, index[role]], ends[:, index[role]]):
+            cut = None
+            if bounds is not None:
                 j = index[role]
-                out.extend([block[starts[0, j]:ends[0, j]].strip()] * len(numbers))
+                if role == "station" and bulk.same_text(buf, starts[:, j], ends[:, j]):
+                    out.extend([block[starts[0, j]:ends[0, j]].strip()] * len(numbers))
+                    continue
+                cut = bulk.stripped(buf, starts[:, j], ends[:, j])  # str.strip on the bytes
+            if cut is None:
+                cells = list(map(str.strip, get(role)))
+                if role == "name":
+                    odd = odd or "" in cells or "'" in "".join(map(str.__getitem__, cells, repeat(_FIRST)))
             else:
-                out.extend(map(str.strip, get(role)))
+                cells = bulk.text_column(buf, *cut)
+                if role == "name":  # an empty name, or one that may carry the OWASP prefix
+                    odd = odd or bool((cut[0] == cut[1]).any() or (buf[cut[0]] == 39).any())
+            out.extend(cells)
         for role, out in nums.items():
             col = index[role] + 1
             def where(i, nb=numbers, col=col):
@@ -210,10 +221,10 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     # fieldcal's own CSV exports prefix formula-like names with ' (OWASP); reading them back
     # gives the original name, so a name round-trips exactly
     names = texts["name"]
-    if "'" in "".join(map(str.__getitem__, names, repeat(_FIRST))):
+    if odd:
         names = [t[1:] if t[:1] == "'" and t[1:2] in UNPREFIX else t for t in names]
     texts["name"] = names
-    if "" in names:
+    if odd and "" in names:
         i = names.index("")
         raise FormatError("empty point name", context=f"{tf.path}:{lines_all[i]}:{index['name'] + 1}",
                           hint="every row needs a name")
