@@ -24,14 +24,27 @@ def safe_cell(text: str) -> str:
 
 def _text_column(cells) -> list[str]:
     """Text cells as CSV fields: OWASP prefix where needed, quoted by the csv rules where they
-    hold a separator, quote or line end. Checked on the joined column first, so a plain
-    column (the usual case) costs no per-cell work."""
+    hold a separator, quote or line end. Checked on the bytes of the joined column first, so a
+    plain column (the usual case) costs no per-cell work."""
     cells = list(cells)
-    joined = "\n" + "\n".join(cells)
-    plain = (not any(c in joined for c in ',"\r\t') and joined.count("\n") == len(cells)
-             and not any("\n" + p in joined for p in FORMULA_PREFIXES[:4]))
-    if plain:
+    buf = np.frombuffer(("\n".join(cells) + "\n").encode("utf-8"), dtype=np.uint8)
+    ends = np.flatnonzero(buf == 10)
+    if len(ends) == len(cells) and not _special(buf, ends):
         return cells
+    return _csv_fields(cells)
+
+
+def _special(buf: np.ndarray, ends: np.ndarray) -> bool:
+    """Whether some of the cells ``buf`` holds (each ended by ``ends``, a line end) must be
+    quoted or prefixed."""
+    starts = np.empty_like(ends)
+    starts[:1] = 0
+    np.add(ends[:-1], 1, out=starts[1:])
+    return bool(_SPECIAL[buf].any() or _FORMULA[buf[starts]].any())
+
+
+def _csv_fields(cells: list[str]) -> list[str]:
+    """Each cell as the csv module writes it, with the OWASP prefix where needed."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     out = []
@@ -53,30 +66,42 @@ def points_csv(names, xyz_mm, rounds=None, stations=None) -> str:
 
 
 def points_csv_bytes(names, xyz_mm, rounds=None, stations=None) -> bytes:
-    """:func:`points_csv` as UTF-8 bytes.
+    """:func:`points_csv` as UTF-8 bytes."""
+    out = io.BytesIO()
+    _write(out.write, names, xyz_mm, rounds, stations)
+    return out.getvalue()
 
-    Built as one byte matrix per block of rows when every coordinate column of the block is
-    made of short decimals (below); else a column at a time from Python floats (not a row list
-    of numpy scalars), which costs about as much as the csv module's own loop."""
+
+def _write(write, names, xyz_mm, rounds=None, stations=None) -> None:
+    """Hand the CSV bytes to ``write`` a block of BLOCK_ROWS rows at a time (the byte matrices
+    of a block stay small, and no copy of the whole text is made).
+
+    A block is one byte matrix when every coordinate column of it is made of short decimals
+    (below); else a column at a time from Python floats (not a row list of numpy scalars),
+    which costs about as much as the csv module's own loop."""
     xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
     head = "name,x,y,z" + (",station,round" if rounds is not None else "")
-    texts = [_text_column(names)]
+    texts = [names if isinstance(names, (list, tuple)) else list(names)]
     if rounds is not None:
-        texts += [_text_column(stations), list(map(str, np.asarray(rounds, dtype=np.int64).tolist()))]
-    out = [(head + "\n").encode("utf-8")]
-    for a in range(0, len(texts[0]), BLOCK_ROWS):  # blocks: the matrices stay small
-        out.append(_block([t[a:a + BLOCK_ROWS] for t in texts], xyz[a:a + BLOCK_ROWS]))
-    return b"".join(out)
+        texts += [stations if isinstance(stations, (list, tuple)) else list(stations),
+                  np.asarray(rounds, dtype=np.int64)]
+    write((head + "\n").encode("utf-8"))
+    for a in range(0, len(texts[0]), BLOCK_ROWS):
+        b = a + BLOCK_ROWS
+        cols = [t[a:b] for t in texts[:2]] + ([list(map(str, texts[2][a:b].tolist()))] if len(texts) > 2 else [])
+        write(_block(cols, xyz[a:b]))
 
 
-BLOCK_ROWS = 250_000
+BLOCK_ROWS = 50_000  # (not a power of two: the transposed pass of _rows would thrash the cache)
 
 
-def _block(texts: list[list[str]], xyz: np.ndarray) -> bytes:
+def _block(texts: list[list[str]], xyz: np.ndarray):
+    """The bytes of one block of rows (an array of bytes, or bytes)."""
     fields = [_text_field(texts[0])] + [_number_field(c) for c in xyz.T] + [_text_field(t) for t in texts[1:]]
     if all(f is not None for f in fields):
-        return _rows([(*f, texts[0]) for f in fields])
-    cols = texts[:1] + [list(map(repr, c)) for c in xyz.T.tolist()] + texts[1:]
+        return _rows(fields, len(xyz))
+    cols = [_text_column(t) for t in texts[:1]] + [list(map(repr, c)) for c in xyz.T.tolist()] + \
+        [_text_column(t) for t in texts[1:]]
     return ("\n".join(map(",".join, zip(*cols))) + "\n").encode("utf-8")
 
 
@@ -104,8 +129,6 @@ def _number_field(col: np.ndarray):
     places = None if places is None else _places(a, places)
     if places is None:
         return None
-    # the rounding is exact to +-0.25 where the decimal exists (below 10**15), and the division
-    # back is correctly rounded: equality means m / 10**places reads as the value
     # the rounding is exact to +-0.25 where the decimal exists (below 10**15), and the division
     # back is correctly rounded: equality means m / 10**places reads as the value
     digits_left = np.rint(a * _F10[places]).astype(np.int64)
@@ -150,15 +173,26 @@ def _places(a: np.ndarray, start: int) -> int | None:
     return None
 
 
-def _text_field(cells: list[str]):
-    """``(width, fill)`` (as :func:`_number_field`) for the UTF-8 bytes of each cell, or None
-    for a cell with a line end (quoted) or longer than MAX_FIELD_BYTES."""
-    joined = "\n".join(cells)
-    if joined.count("\n") != len(cells) - 1:
-        return None
-    buf = np.frombuffer(joined.encode("utf-8") + b"\n", dtype=np.uint8)
+_SPECIAL = np.zeros(256, dtype=bool)
+_SPECIAL[[ord(c) for c in ',"\r\t']] = True  # a field with one of these is quoted
+_FORMULA = np.zeros(256, dtype=bool)
+_FORMULA[[ord(c) for c in FORMULA_PREFIXES]] = True  # a field beginning with one is prefixed
+
+
+def _text_field(cells: list[str], prepared: bool = False):
+    """``(width, fill)`` (as :func:`_number_field`) for the UTF-8 bytes of each cell as a CSV
+    field, or None for a field with a line end (quoted) or longer than MAX_FIELD_BYTES.
+    Plain cells (the usual case) are their own fields, told from the bytes of the whole
+    column; otherwise the cells are made fields by the csv module first (:func:`_text_column`)."""
+    buf = np.frombuffer(("\n".join(cells) + "\n").encode("utf-8"), dtype=np.uint8)
     ends = np.flatnonzero(buf == 10)
-    starts = np.concatenate(([0], ends[:-1] + 1))
+    if len(ends) != len(cells):
+        return None if prepared else _text_field(_csv_fields(cells), True)
+    if not prepared and _special(buf, ends):
+        return _text_field(_csv_fields(cells), True)
+    starts = np.empty_like(ends)
+    starts[:1] = 0
+    np.add(ends[:-1], 1, out=starts[1:])
     lengths = ends - starts
     width = max(int(lengths.max()), 1)
     if width > MAX_FIELD_BYTES:
@@ -172,24 +206,24 @@ def _text_field(cells: list[str]):
     return width, fill
 
 
-def _rows(fields) -> bytes:
-    """The CSV lines of ``fields`` (separated by ',', each line ended by '\n'): one byte
-    matrix, a column per line (each field fills whole rows), and one pass over its transpose
-    that keeps the bytes that are part of the text."""
-    n = len(fields[0][2])
-    total = sum(width + 1 for width, _, _ in fields)
+def _rows(fields, n: int) -> np.ndarray:
+    """The CSV lines of ``fields`` (separated by ',', each line ended by '\n'), as an array of
+    bytes: one byte matrix, a column per line (each field fills whole rows), and one pass over
+    its transpose that keeps the bytes that are part of the text."""
+    total = sum(width + 1 for width, _ in fields)
     chars = np.empty((total, n), dtype=np.uint8)
     valid = np.empty((total, n), dtype=bool)
     at = 0
-    for width, fill, _ in fields:
+    for width, fill in fields:
         fill(chars[at:at + width], valid[at:at + width])
         at += width
         chars[at] = 44
         valid[at] = True
         at += 1
     chars[-1] = 10
-    return chars.T[valid.T].tobytes()
+    return chars.T[valid.T]
 
 
 def write_points_csv(path: str, names, xyz_mm, rounds=None, stations=None) -> None:
-    atomic_write(path, points_csv_bytes(names, xyz_mm, rounds, stations))
+    """:func:`points_csv` written to ``path`` (atomically), a block at a time."""
+    atomic_write(path, lambda fh: _write(fh.write, names, xyz_mm, rounds, stations))
