@@ -135,6 +135,8 @@ class ImportResult:
         return self.files[0].raw
 
     def round_numbers(self) -> list[int]:
+        if len(self.rounds) and self.rounds.min() == self.rounds.max():  # one round: no set of 200,000
+            return [int(self.rounds[0])]
         return sorted(set(self.rounds.tolist()))  # (np.unique would import numpy.ma: start-up)
 
     def station_names(self) -> list[str]:
@@ -274,21 +276,23 @@ def build_result(fmt: str, units: str, reason: str, parts, warnings=(), frame: s
     any_sigma = any(t.sigma is not None for t in tables)
     sig = None
     if any_sigma:
-        sig = np.concatenate([t.sigma if t.sigma is not None else np.full((len(t.names), 3), np.nan)
-                              for t in tables]) if tables else np.zeros((0, 3))
+        sig = [t.sigma if t.sigma is not None else np.full((len(t.names), 3), np.nan) for t in tables]
+        sig = sig[0] if len(sig) == 1 else np.concatenate(sig)
     names: list[str] = []
     stations: list[str] = []
     for t in tables:
         names.extend(t.names)
         stations.extend(t.stations)
-    def cat(arrs, shape):
-        return np.concatenate(arrs) if arrs else np.zeros(shape)
+    def cat(arrs, shape, dtype=float):  # one file (the usual case): its arrays, not copies
+        if len(arrs) == 1:
+            return np.asarray(arrs[0]).astype(dtype, copy=False)
+        return np.concatenate(arrs).astype(dtype, copy=False) if arrs else np.zeros(shape, dtype)
     result = ImportResult(
         format=fmt, units=units, reason=reason, files=tuple(files), names=tuple(names),
         xyz=cat([t.xyz for t in tables], (0, 3)), sigma=sig, stations=tuple(stations),
-        rounds=cat(rounds, (0,)).astype(np.int64),
-        lines=cat([np.asarray(t.lines) for t in tables], (0,)).astype(np.int64),
-        file_index=cat([np.full(len(t.names), k) for k, t in enumerate(tables)], (0,)).astype(np.int64),
+        rounds=cat(rounds, (0,), np.int64),
+        lines=cat([t.lines for t in tables], (0,), np.int64),
+        file_index=cat([np.full(len(t.names), k, dtype=np.int64) for k, t in enumerate(tables)], (0,), np.int64),
         warnings=tuple(warnings), frame=frame, tables=tuple(tables))
     if count is not None:
         result.__dict__["point_count"] = count  # the cached_property's value, already known

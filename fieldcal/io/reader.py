@@ -130,14 +130,16 @@ def _plausibility(result: ImportResult) -> list[str]:
     out = []
     stations = result.station_names()
     if len(stations) == 1:  # the usual case: no per-row work
-        groups = {stations[0]: np.arange(len(result))}
+        groups = {stations[0]: slice(None)}
     else:
         labels = np.array(result.stations)
         groups = {st: np.flatnonzero(labels == st) for st in stations}
     for station, idx in groups.items():
-        if len(idx) < 3:
+        if (len(result) if isinstance(idx, slice) else len(idx)) < 3:
             continue
-        span = float(np.ptp(result.xyz[idx], axis=0).max())
+        xyz = result.xyz[idx]
+        # per coordinate: a reduction along the rows of an (N, 3) array costs 20x more
+        span = float(np.max([np.ptp(xyz[:, j]) for j in range(3)]))
         if 0 < span < SMALL_SPAN_MM:
             out.append(f"station {station!r}: the points span only {span:.3g} mm, read as {result.units}: "
                        f"were the values in metres or inches? (--units)")
