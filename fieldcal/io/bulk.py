@@ -19,12 +19,6 @@ import numpy as np
 MAX_WIDTH = 32
 MAX_DIGITS = 15  # an integer of 15 digits and its partial sums are exact doubles (< 2**53)
 _PAD = 32
-_CLASS = np.full(256, 5, dtype=np.uint8)  # 0 digit, 1 pad, 2 sign, 3 '.', 4 ',', 5 other
-_CLASS[48:58] = 0
-_CLASS[[32, 9]] = 1
-_CLASS[[43, 45]] = 2
-_CLASS[46] = 3
-_CLASS[44] = 4
 _POW10 = 10.0 ** np.arange(64)  # exact up to 10**22; larger ones only weigh empty places
 
 
@@ -101,22 +95,10 @@ def _right_aligned(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, width:
     (rows of a sliding window over the bytes: one copy of ``width`` bytes per cell)."""
     padded = np.concatenate((np.full(width, _PAD, dtype=np.uint8), buf))
     out = np.lib.stride_tricks.sliding_window_view(padded, width)[ends].T.copy()
-    out[np.arange(width, 0, -1)[:, None] > ends - starts] = _PAD
+    lengths = ends - starts
+    for r in range(width - int(lengths.min())):  # only the places some cell does not reach
+        np.putmask(out[r], lengths < width - r, _PAD)
     return out
-
-
-def _classes(cells: np.ndarray) -> np.ndarray:
-    """The class (``_CLASS``) of every byte."""
-    return np.take(_CLASS, cells)
-
-
-# allowed neighbours in the integer part (pad* sign? digit+, thousands commas between digits),
-# as (class of the character, class of the next one); the mark or the end follows the last
-_PAIRS = np.zeros(64, dtype=bool)
-for _a, _b in ((1, 1), (1, 2), (1, 0), (2, 0), (0, 0), (0, 4), (4, 0)):
-    _PAIRS[_a * 8 + _b] = True
-_START = np.zeros(8, dtype=bool)
-_START[[0, 1, 2]] = True
 
 
 def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) -> np.ndarray | None:
@@ -129,51 +111,61 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
     if width == 0 or width > MAX_WIDTH:
         return None
     cells = _right_aligned(buf, starts, ends, width)
-    cls = _classes(cells)
-    if (cls[-1] == 1).any():  # trailing spaces (padded cells): cut them and look again
-        nonpad = cls != 1
+    last = cells[-1]
+    if ((last == 32) | (last == 9)).any():  # trailing spaces (padded cells): cut them and look again
+        nonpad = (cells != 32) & (cells != 9)
         if not nonpad.any(axis=0).all():
             return None  # a blank cell
         ends = ends - np.argmax(nonpad[::-1], axis=0)
         width = int((ends - starts).max())
         cells = _right_aligned(buf, starts, ends, width)
-        cls = _classes(cells)
-    mark = 4 if decimal == "comma" else 3
-    where = np.flatnonzero(cls[:, 0] == mark)
+    # the checks are on masks of the bytes (comparisons: many times cheaper than a table look-up)
+    mark = 44 if decimal == "comma" else 46
+    where = np.flatnonzero(cells[:, 0] == mark)
     if len(where) > 1:
         return None
     q = width - 1 - int(where[0]) if len(where) else -1  # decimals; -1: no mark (integers)
     left = width - 1 - q if q >= 0 else width  # the integer part: rows [0, left)
-    if q > 0 and not (cls[left + 1:] == 0).all():
+    digits = cells - 48
+    isdigit = digits < 10
+    if q > 0 and not isdigit[left + 1:].all():
         return None
-    if q >= 0 and not (cls[left] == mark).all():
+    if q >= 0 and not (cells[left] == mark).all():
         return None
-    head = cls[:left]
-    if left and not (head[0] <= 2).all():
+    head = cells[:left]
+    # the integer part: pad* sign? digit+, thousands commas between digits: the allowed
+    # neighbours are pad -> pad|sign|digit, sign -> digit, digit -> digit|comma, comma -> digit
+    # (the mark or the end follows the last)
+    dig = isdigit[:left]
+    pad = (head == 32) | (head == 9)
+    comma = head == 44
+    has_comma = bool(comma.any())
+    if has_comma and (decimal != "thousands" or comma[0].any()):
         return None
-    if left > 1:
-        pairs = head[:-1] * 8
-        pairs += head[1:]
-        if not _PAIRS[pairs].all():
+    if left:
+        if not (pad | dig | comma | (head == 45) | (head == 43)).all():
             return None
-    if left and q <= 0 and not (head[-1] == 0).all():
-        return None  # the last place before the mark (or the end) must be a digit, unless decimals follow
+        if left > 1:
+            bad = ~(pad[:-1] | dig[1:])
+            if has_comma:
+                bad &= ~(dig[:-1] & comma[1:])
+                bad |= pad[:-1] & comma[1:]
+            if bad.any():
+                return None
+        if q <= 0 and not dig[-1].all():
+            return None  # the last place before the mark (or the end) must be a digit, unless decimals follow
     k = np.arange(left - 1, -1, -1)  # the place of each row counted from the mark, 0 next to it
-    comma = head == 4
-    if comma.any():
-        if decimal != "thousands":
-            return None
+    if has_comma:
         slot = k % 4 == 3
         # commas at every fourth place and only there; a digit at such a place would be a
         # number of four or more digits without separators, weighted otherwise: per cell
-        if comma[~slot].any() or (head[slot] == 0).any():
+        if comma[~slot].any() or dig[slot].any():
             return None
         places = k - k // 4
     else:
         places = k
-    isdigit = cls == 0
     used = isdigit.any(axis=1)
-    if q <= 0 and not isdigit[:left].any(axis=0).all():
+    if q <= 0 and not dig.any(axis=0).all():
         return None  # "-", "+." and the like: no digit
     nq = max(q, 0)
     if int(places[used[:left]].max(initial=-1)) + 1 + nq > MAX_DIGITS:
@@ -182,14 +174,14 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
     weights[:left] = _POW10[places + nq]
     if q > 0:
         weights[left + 1:] = _POW10[q - 1::-1]
-    digits = cells - 48
+    weights[~used] = 0.0  # (no digit there in any cell)
     digits *= isdigit
-    values = np.zeros(n)
-    for j in np.flatnonzero(used):  # exact: whole numbers below 2**53 all along
-        values += digits[j] * weights[j]
+    # exact in any order of summation: every product and partial sum is a whole number below
+    # 10**15 < 2**53 (MAX_DIGITS)
+    values = weights @ digits.astype(np.float64)
     if q > 0:
         values /= _POW10[q]
-    negative = (cells == 45).any(axis=0)
+    negative = (head == 45).any(axis=0)
     if negative.any():
-        np.negative(values, out=values, where=negative)
+        values = np.where(negative, -values, values)
     return values
