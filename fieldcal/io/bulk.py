@@ -92,12 +92,18 @@ def same_text(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bool:
 
 def _right_aligned(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, width: int) -> np.ndarray:
     """(width, n) bytes: column i is cell i right-aligned, padded with spaces on the left
-    (rows of a sliding window over the bytes: one copy of ``width`` bytes per cell)."""
-    padded = np.concatenate((np.full(width, _PAD, dtype=np.uint8), buf))
-    out = np.lib.stride_tricks.sliding_window_view(padded, width)[ends].T.copy()
-    lengths = ends - starts
-    for r in range(width - int(lengths.min())):  # only the places some cell does not reach
-        np.putmask(out[r], lengths < width - r, _PAD)
+    (the ``wide`` bytes before each cell's end taken as one element of a window over the
+    bytes, one fixed-size copy per cell, then transposed)."""
+    wide = -(-width // 8) * 8
+    padded = np.concatenate((np.full(wide, _PAD, dtype=np.uint8), buf))
+    windows = np.ndarray((len(padded) - wide + 1,), dtype=f"V{wide}", buffer=padded, strides=(1,))
+    out = windows[ends].view(np.uint8).reshape(len(ends), wide)[:, wide - width:].T.copy()
+    lengths = (ends - starts).astype(np.uint8)  # (<= MAX_WIDTH: bytes compute fastest)
+    k = width - int(lengths.min())  # the places some cell does not reach: there, the pad
+    if k:
+        short = lengths < np.arange(width, width - k, -1, dtype=np.uint8)[:, None]
+        block = out[:k]
+        block -= (block - np.uint8(_PAD)) * short  # (arithmetic on bytes: no masked write)
     return out
 
 
