@@ -92,3 +92,18 @@ def test_point_table_delegates_plain_tables_are_mm(tmp_path):
     with pytest.raises(InputError, match="does not state its units"):
         load_point_table(str(f), default_units=None)
     np.testing.assert_array_equal(load_point_table(str(f), units="m").xyz[0], [1000.0, 2000.0, 3000.0])
+
+
+def test_a_text_export_does_not_load_the_xlsx_reader():
+    # docs/startup-and-import.md: fieldcal.io.xlsx (zipfile, the XML checks) loads with the
+    # first workbook; a fresh interpreter shows what a text import loads
+    import subprocess
+    import sys
+
+    code = ("import sys; from fieldcal.io import ImportOptions, read_export; "
+            f"r = read_export({str(DATA / 'sa_cartesian.txt')!r}, ImportOptions()); "
+            "print(len(r), sorted(m for m in ('fieldcal.io.xlsx', 'fieldcal.io.xlsxsheet', "
+            "'fieldcal.io.xlsx_check', 'zipfile', 'xml.etree.ElementTree') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split(" ", 1)[1].strip() == "[]"
+    assert int(out.split(" ", 1)[0]) > 0

@@ -16,6 +16,7 @@ The file bytes are read once; nothing from a file is imported if any cell is bad
 from __future__ import annotations
 
 import hashlib
+import importlib
 from dataclasses import fields, replace
 
 import numpy as np
@@ -25,7 +26,6 @@ from fieldcal.io import delimited, faro, sa, sniff, text
 from fieldcal.io.faro import read_alignment_matrix as _read
 from fieldcal.io.observations import ImportResult, SourceFile, Table, build_result, with_warnings
 from fieldcal.io.profiles import PRESETS, ImportOptions, check
-from fieldcal.io.xlsx import read_xlsx
 
 _PRESET_FOR = {"faro": "faro", "xyz": "metrolog"}
 SMALL_SPAN_MM = 20.0
@@ -67,8 +67,7 @@ def _read_one(path: str, opts: ImportOptions):
         opts = _fill(opts, PRESETS[_PRESET_FOR[fmt]])
     opts = replace(opts, format=fmt)
     if fmt == "xlsx":
-
-        table, units, reason = read_xlsx(raw, str(path), opts)
+        table, units, reason = _read_xlsx(raw, str(path), opts)
     else:
         reader = _reader(fmt)
         table, units, reason = reader(tf, opts)
@@ -76,6 +75,13 @@ def _read_one(path: str, opts: ImportOptions):
         _, cut, vert = reason.partition("; vertical angle:")
         why += f"{cut}{vert}"
     return SourceFile(str(path), _sha(raw, tf), raw), table, units, fmt, why or reason
+
+
+def _read_xlsx(raw: bytes, path: str, opts: ImportOptions):
+    # fieldcal.io.xlsx (zipfile, the XML checks and their compiled patterns) is loaded with the
+    # first workbook, as fieldcal.store loads its classes: a text export does not need it
+    # (docs/startup-and-import.md)
+    return importlib.import_module("fieldcal.io.xlsx").read_xlsx(raw, path, opts)
 
 
 def _sha(raw: bytes, tf) -> str:
