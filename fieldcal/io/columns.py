@@ -213,7 +213,10 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
         line_parts.append(numbers)
     if "station" in texts:  # one object per station name: later sets and groupings hash each once
         same = {s: s for s in dict.fromkeys(texts["station"])}
-        texts["station"] = list(map(same.__getitem__, texts["station"]))
+        if len(same) == 1:  # (one instrument position: the usual case)
+            texts["station"] = [next(iter(same))] * len(texts["station"])
+        else:
+            texts["station"] = list(map(same.__getitem__, texts["station"]))
     if not line_parts:
         raise FormatError("no points in the file: no data rows", context=tf.path,
                           hint="is the file empty or all comments?")
