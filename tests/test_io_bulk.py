@@ -175,3 +175,19 @@ def test_writer_blocks_mix_both_ways_and_keep_the_text(monkeypatch):
         f"{csvout._text_column([n])[0]},{x!r},{y!r},{z!r},{s},{r}\n"
         for n, (x, y, z), s, r in zip(names, xyz.tolist(), stations, rounds.tolist()))
     assert points_csv(names, xyz, rounds, stations) == want
+
+
+def test_the_written_file_is_the_text_block_by_block(tmp_path, monkeypatch):
+    from fieldcal.io import csvout
+
+    monkeypatch.setattr(csvout, "BLOCK_ROWS", 11)
+    rng = np.random.default_rng(4)
+    xyz = np.round(rng.uniform(-1000, 1000, (100, 3)), 4)
+    xyz[40:45] = rng.normal(size=(5, 3))  # a block through repr
+    names = [f"@P{i}" if i % 9 == 0 else f'P"{i}' if i % 13 == 0 else f"P{i}" for i in range(100)]
+    rounds, stations = np.arange(100) % 2 + 1, ["S,1" if i % 3 else "S2" for i in range(100)]
+    out = tmp_path / "out.csv"
+    csvout.write_points_csv(str(out), names, xyz, rounds, stations)
+    assert out.read_bytes() == csvout.points_csv(names, xyz, rounds, stations).encode("utf-8")
+    monkeypatch.setattr(csvout, "BLOCK_ROWS", 1000)
+    assert out.read_bytes() == csvout.points_csv(names, xyz, rounds, stations).encode("utf-8")
