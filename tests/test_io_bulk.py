@@ -191,3 +191,13 @@ def test_the_written_file_is_the_text_block_by_block(tmp_path, monkeypatch):
     assert out.read_bytes() == csvout.points_csv(names, xyz, rounds, stations).encode("utf-8")
     monkeypatch.setattr(csvout, "BLOCK_ROWS", 1000)
     assert out.read_bytes() == csvout.points_csv(names, xyz, rounds, stations).encode("utf-8")
+
+
+@settings(max_examples=300, deadline=None)
+@given(cells=st.lists(st.sampled_from(["Device Position 1", "Device Position 2", "", "x" * 40, "x" * 41]),
+                      min_size=1, max_size=6))
+def test_same_text_tells_a_column_of_one_value(cells):
+    buf, starts, ends = cut(cells)
+    assert bulk.same_text(buf, starts, ends) == (len(set(cells)) == 1)
+    buf2, starts2, ends2 = cut(cells + ["tail"])  # cells not at the end of the bytes too
+    assert bulk.same_text(buf2, starts2[:-1], ends2[:-1]) == (len(set(cells)) == 1)

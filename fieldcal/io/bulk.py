@@ -86,7 +86,14 @@ def same_text(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> bool:
         return False
     if width == 0:
         return True
-    rows = np.lib.stride_tricks.sliding_window_view(buf, width)[starts]
+    if width > MAX_WIDTH:
+        rows = np.lib.stride_tricks.sliding_window_view(buf, width)[starts]
+        return bool((rows == rows[0]).all())
+    wide = -(-width // 8) * 8  # each cell as one fixed-size element (as _right_aligned)
+    if int(starts.max()) + wide > len(buf):
+        buf = np.concatenate((buf, np.zeros(wide, dtype=np.uint8)))
+    windows = np.ndarray((len(buf) - wide + 1,), dtype=f"V{wide}", buffer=buf, strides=(1,))
+    rows = windows[starts].view(np.uint8).reshape(len(starts), wide)[:, :width]
     return bool((rows == rows[0]).all())
 
 
