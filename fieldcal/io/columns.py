@@ -148,6 +148,15 @@ def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: st
     return lambda role: [row[index[role]] if index[role] < len(row) else "" for row in rows]
 
 
+def _scaled(values: np.ndarray, factor: float) -> np.ndarray:
+    """``values * factor``; in mm already (the usual case) the values themselves, as x * 1.0 is
+    x bit for bit (signed zeros too), without another array of them."""
+    if factor == 1.0:
+        return values
+    values *= factor
+    return values
+
+
 def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) -> tuple[Table, str]:
     """Read every data row from ``layout.start``; return the table (mm) and the units used."""
     index = {role: i for i, role in enumerate(layout.columns) if role != "skip"}
@@ -245,11 +254,11 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
                                opts.merged(angles=opts.angles or layout.angles), tf.path)
         fields: tuple[str, ...] = ("hz", "v" if "v" in index else "el", "d")
     else:
-        xyz = np.column_stack([num["x"], num["y"], num["z"]]) * factor
+        xyz = _scaled(np.column_stack([num["x"], num["y"], num["z"]]), factor)
         fields = ("x", "y", "z")
     sigma = None
     if any(r in num for r in SIGMA_ROLES):
-        sigma = np.column_stack([num.get(r, np.full(n, np.nan)) for r in SIGMA_ROLES]) * factor
+        sigma = _scaled(np.column_stack([num.get(r, np.full(n, np.nan)) for r in SIGMA_ROLES]), factor)
     rounds = None
     if "round" in num:
         rnd = num["round"]
