@@ -190,8 +190,9 @@ def column(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, decimal: str) 
     weights[~used] = 0.0  # (no digit there in any cell)
     digits *= isdigit
     # exact in any order of summation: every product and partial sum is a whole number below
-    # 10**15 < 2**53 (MAX_DIGITS)
-    values = weights @ digits.astype(np.float64)
+    # 10**15 < 2**53 (MAX_DIGITS); einsum's own loop, not BLAS (no threads spun for it when a
+    # library caller has not capped them, docs/startup-and-import.md)
+    values = np.einsum("i,ij->j", weights, digits)
     if q > 0:
         values /= _POW10[q]
     negative = (head == 45).any(axis=0)
