@@ -66,6 +66,33 @@ def test_text_column_gives_the_cells():
     assert bulk.text_column(buf, starts, ends) == cells
 
 
+@settings(max_examples=500, deadline=None)
+@given(cells=st.lists(st.text(alphabet=" \t\x0b\x0c\x1c\x1f\ra'=", min_size=0, max_size=12), min_size=1,
+                      max_size=8))
+def test_stripped_cells_are_what_str_strip_gives(cells):
+    buf, starts, ends = cut(cells)
+    got = bulk.stripped(buf, starts, ends)
+    if got is None:  # more than MAX_STRIP to cut at an end: the caller strips per cell
+        assert any(len(c) - len(c.lstrip()) > bulk.MAX_STRIP or len(c) - len(c.rstrip()) > bulk.MAX_STRIP
+                   for c in cells)
+        return
+    assert bulk.text_column(buf, *got) == [c.strip() for c in cells]
+
+
+def test_sa_names_and_prefixed_names_read_alike_on_both_paths(tmp_path):
+    head = "// AXES = CARTESIAN: X,  Y,  Z (mm)\n// Collection,  Group,  Point,  X,  Y,  Z\n"
+    rows = [f"C,  G,  {'  ' * (i % 3)}{chr(39) + '=P' if i % 7 == 0 else 'P'}{i} \t,  {i}.25,  {-i}.5,  1.0\n"
+            for i in range(30000)]
+    fast = tmp_path / "fast.txt"
+    fast.write_text(head + "".join(rows))
+    slow = tmp_path / "slow.txt"  # a comment line in every chunk: the line path throughout
+    slow.write_text(head + "".join(r if i % 5000 else "// note\n" + r for i, r in enumerate(rows)))
+    a = read_export(str(fast), ImportOptions())
+    b = read_export(str(slow), ImportOptions())
+    assert a.names == b.names and a.xyz.tobytes() == b.xyz.tobytes()
+    assert a.names[:3] == ("=P0", "P1", "P2") and a.names[7] == "=P7"
+
+
 @settings(max_examples=300, deadline=None)
 @given(values=st.lists(st.one_of(st.integers(-10**12, 10**12).map(lambda i: i / 10 ** 4),
                                  st.integers(-10**9, 10**9).map(lambda i: i / 10 ** 8),
@@ -148,3 +175,29 @@ def test_writer_blocks_mix_both_ways_and_keep_the_text(monkeypatch):
         f"{csvout._text_column([n])[0]},{x!r},{y!r},{z!r},{s},{r}\n"
         for n, (x, y, z), s, r in zip(names, xyz.tolist(), stations, rounds.tolist()))
     assert points_csv(names, xyz, rounds, stations) == want
+
+
+def test_the_written_file_is_the_text_block_by_block(tmp_path, monkeypatch):
+    from fieldcal.io import csvout
+
+    monkeypatch.setattr(csvout, "BLOCK_ROWS", 11)
+    rng = np.random.default_rng(4)
+    xyz = np.round(rng.uniform(-1000, 1000, (100, 3)), 4)
+    xyz[40:45] = rng.normal(size=(5, 3))  # a block through repr
+    names = [f"@P{i}" if i % 9 == 0 else f'P"{i}' if i % 13 == 0 else f"P{i}" for i in range(100)]
+    rounds, stations = np.arange(100) % 2 + 1, ["S,1" if i % 3 else "S2" for i in range(100)]
+    out = tmp_path / "out.csv"
+    csvout.write_points_csv(str(out), names, xyz, rounds, stations)
+    assert out.read_bytes() == csvout.points_csv(names, xyz, rounds, stations).encode("utf-8")
+    monkeypatch.setattr(csvout, "BLOCK_ROWS", 1000)
+    assert out.read_bytes() == csvout.points_csv(names, xyz, rounds, stations).encode("utf-8")
+
+
+@settings(max_examples=300, deadline=None)
+@given(cells=st.lists(st.sampled_from(["Device Position 1", "Device Position 2", "", "x" * 40, "x" * 41]),
+                      min_size=1, max_size=6))
+def test_same_text_tells_a_column_of_one_value(cells):
+    buf, starts, ends = cut(cells)
+    assert bulk.same_text(buf, starts, ends) == (len(set(cells)) == 1)
+    buf2, starts2, ends2 = cut(cells + ["tail"])  # cells not at the end of the bytes too
+    assert bulk.same_text(buf2, starts2[:-1], ends2[:-1]) == (len(set(cells)) == 1)

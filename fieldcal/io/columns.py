@@ -148,6 +148,15 @@ def _cells(lines: list[str], layout: Layout, width: int, needed, index, path: st
     return lambda role: [row[index[role]] if index[role] < len(row) else "" for row in rows]
 
 
+def _scaled(values: np.ndarray, factor: float) -> np.ndarray:
+    """``values * factor``; in mm already (the usual case) the values themselves, as x * 1.0 is
+    x bit for bit (signed zeros too), without another array of them."""
+    if factor == 1.0:
+        return values
+    values *= factor
+    return values
+
+
 def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) -> tuple[Table, str]:
     """Read every data row from ``layout.start``; return the table (mm) and the units used."""
     index = {role: i for i, role in enumerate(layout.columns) if role != "skip"}
@@ -163,6 +172,7 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     texts: dict[str, list[str]] = {r: [] for r in TEXT_ROLES if r in index}
     nums: dict[str, list[np.ndarray]] = {r: [] for r in NUMBER_ROLES if r in index}
     line_parts = []
+    odd = False  # whether some name is empty or begins with "'"
     for numbers, lines, block, buf in chunks(tf, layout):
         bounds = None if buf is None else _bounds(block, buf, len(numbers), layout, index)
         if bounds is None:
@@ -181,12 +191,22 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
             sample = [c for r in (("hz", "d") if polar else ("x", "y", "z")) for c in get(r)[:200]]
             decimal = choose_decimal(sample, layout.sep, opts.decimal, tf.path)
         for role, out in texts.items():
-            if role == "station" and bounds is not None and bulk.same_text(
-                    buf, starts[:, index[role]], ends[:, index[role]]):
+            cut = None
+            if bounds is not None:
                 j = index[role]
-                out.extend([block[starts[0, j]:ends[0, j]].strip()] * len(numbers))
+                if role == "station" and bulk.same_text(buf, starts[:, j], ends[:, j]):
+                    out.extend([block[starts[0, j]:ends[0, j]].strip()] * len(numbers))
+                    continue
+                cut = bulk.stripped(buf, starts[:, j], ends[:, j])  # str.strip on the bytes
+            if cut is None:
+                cells = list(map(str.strip, get(role)))
+                if role == "name":
+                    odd = odd or "" in cells or "'" in "".join(map(str.__getitem__, cells, repeat(_FIRST)))
             else:
-                out.extend(map(str.strip, get(role)))
+                cells = bulk.text_column(buf, *cut)
+                if role == "name":  # an empty name, or one that may carry the OWASP prefix
+                    odd = odd or bool((cut[0] == cut[1]).any() or (buf[cut[0]] == 39).any())
+            out.extend(cells)
         for role, out in nums.items():
             col = index[role] + 1
             def where(i, nb=numbers, col=col):
@@ -202,7 +222,10 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
         line_parts.append(numbers)
     if "station" in texts:  # one object per station name: later sets and groupings hash each once
         same = {s: s for s in dict.fromkeys(texts["station"])}
-        texts["station"] = list(map(same.__getitem__, texts["station"]))
+        if len(same) == 1:  # (one instrument position: the usual case)
+            texts["station"] = [next(iter(same))] * len(texts["station"])
+        else:
+            texts["station"] = list(map(same.__getitem__, texts["station"]))
     if not line_parts:
         raise FormatError("no points in the file: no data rows", context=tf.path,
                           hint="is the file empty or all comments?")
@@ -210,10 +233,10 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
     # fieldcal's own CSV exports prefix formula-like names with ' (OWASP); reading them back
     # gives the original name, so a name round-trips exactly
     names = texts["name"]
-    if "'" in "".join(map(str.__getitem__, names, repeat(_FIRST))):
+    if odd:
         names = [t[1:] if t[:1] == "'" and t[1:2] in UNPREFIX else t for t in names]
     texts["name"] = names
-    if "" in names:
+    if odd and "" in names:
         i = names.index("")
         raise FormatError("empty point name", context=f"{tf.path}:{lines_all[i]}:{index['name'] + 1}",
                           hint="every row needs a name")
@@ -231,11 +254,11 @@ def read_table(tf: TextFile, layout: Layout, opts: ImportOptions, station: str) 
                                opts.merged(angles=opts.angles or layout.angles), tf.path)
         fields: tuple[str, ...] = ("hz", "v" if "v" in index else "el", "d")
     else:
-        xyz = np.column_stack([num["x"], num["y"], num["z"]]) * factor
+        xyz = _scaled(np.column_stack([num["x"], num["y"], num["z"]]), factor)
         fields = ("x", "y", "z")
     sigma = None
     if any(r in num for r in SIGMA_ROLES):
-        sigma = np.column_stack([num.get(r, np.full(n, np.nan)) for r in SIGMA_ROLES]) * factor
+        sigma = _scaled(np.column_stack([num.get(r, np.full(n, np.nan)) for r in SIGMA_ROLES]), factor)
     rounds = None
     if "round" in num:
         rnd = num["round"]

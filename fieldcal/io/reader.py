@@ -16,6 +16,7 @@ The file bytes are read once; nothing from a file is imported if any cell is bad
 from __future__ import annotations
 
 import hashlib
+import importlib
 from dataclasses import fields, replace
 
 import numpy as np
@@ -25,7 +26,6 @@ from fieldcal.io import delimited, faro, sa, sniff, text
 from fieldcal.io.faro import read_alignment_matrix as _read
 from fieldcal.io.observations import ImportResult, SourceFile, Table, build_result, with_warnings
 from fieldcal.io.profiles import PRESETS, ImportOptions, check
-from fieldcal.io.xlsx import read_xlsx
 
 _PRESET_FOR = {"faro": "faro", "xyz": "metrolog"}
 SMALL_SPAN_MM = 20.0
@@ -67,8 +67,7 @@ def _read_one(path: str, opts: ImportOptions):
         opts = _fill(opts, PRESETS[_PRESET_FOR[fmt]])
     opts = replace(opts, format=fmt)
     if fmt == "xlsx":
-
-        table, units, reason = read_xlsx(raw, str(path), opts)
+        table, units, reason = _read_xlsx(raw, str(path), opts)
     else:
         reader = _reader(fmt)
         table, units, reason = reader(tf, opts)
@@ -76,6 +75,13 @@ def _read_one(path: str, opts: ImportOptions):
         _, cut, vert = reason.partition("; vertical angle:")
         why += f"{cut}{vert}"
     return SourceFile(str(path), _sha(raw, tf), raw), table, units, fmt, why or reason
+
+
+def _read_xlsx(raw: bytes, path: str, opts: ImportOptions):
+    # fieldcal.io.xlsx (zipfile, the XML checks and their compiled patterns) is loaded with the
+    # first workbook, as fieldcal.store loads its classes: a text export does not need it
+    # (docs/startup-and-import.md)
+    return importlib.import_module("fieldcal.io.xlsx").read_xlsx(raw, path, opts)
 
 
 def _sha(raw: bytes, tf) -> str:
@@ -130,14 +136,16 @@ def _plausibility(result: ImportResult) -> list[str]:
     out = []
     stations = result.station_names()
     if len(stations) == 1:  # the usual case: no per-row work
-        groups = {stations[0]: np.arange(len(result))}
+        groups = {stations[0]: slice(None)}
     else:
         labels = np.array(result.stations)
         groups = {st: np.flatnonzero(labels == st) for st in stations}
     for station, idx in groups.items():
-        if len(idx) < 3:
+        if (len(result) if isinstance(idx, slice) else len(idx)) < 3:
             continue
-        span = float(np.ptp(result.xyz[idx], axis=0).max())
+        xyz = result.xyz[idx]
+        # per coordinate: a reduction along the rows of an (N, 3) array costs 20x more
+        span = float(np.max([np.ptp(xyz[:, j]) for j in range(3)]))
         if 0 < span < SMALL_SPAN_MM:
             out.append(f"station {station!r}: the points span only {span:.3g} mm, read as {result.units}: "
                        f"were the values in metres or inches? (--units)")
