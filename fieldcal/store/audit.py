@@ -59,10 +59,16 @@ def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
     StoreError.
     """
     try:
+        if default is None:  # json.dumps would build this encoder anew on every call
+            return _CANONICAL[ascii_only].encode(obj)
         return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=ascii_only, default=default)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"value is not JSON-serialisable: {exc}",
                          hint="pass dicts, lists, str, int, float, bool or None") from exc
+
+
+# what json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=...) encodes with
+_CANONICAL = {a: json.JSONEncoder(sort_keys=True, separators=(",", ":"), ensure_ascii=a) for a in (False, True)}
 
 
 def round_trips(obj: Any) -> bool:
@@ -82,8 +88,13 @@ def round_trips(obj: Any) -> bool:
             values = o
         else:
             return False
+        if _SCALARS.issuperset(map(type, values)):  # the common case (rows of floats), at C speed
+            continue
         stack.extend(v for v in values if not (v is None or isinstance(v, (str, int, float))))
     return True
+
+
+_SCALARS = frozenset((str, int, float, bool, type(None)))
 
 
 def digest(obj: Any) -> str:

@@ -273,8 +273,11 @@ class Store(Connection):
         return cache[row[0]]
 
     def fields(self) -> dict[str, dict[str, list[float]]]:
+        """The current publish of every field: name -> points (their provenance, tens of kB
+        each, is not decoded: field_provenance reads it)."""
         with self._read() as c:
-            return {r.name: r.points for r in rec.read_fields(c, f"WHERE {rec.CURRENT_FIELDS}", ())}
+            return {r.name: r.points for r in rec.read_fields(c, f"WHERE {rec.CURRENT_FIELDS}", (),
+                                                               decode=False)}
 
     def meta_set(self, key: str, value: Any, actor: str = "batch") -> None:
         """Set a campaign property (JSON-able value); a new row, the latest wins."""
