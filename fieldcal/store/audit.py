@@ -59,8 +59,9 @@ def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
     StoreError.
     """
     try:
-        if default is None:  # json.dumps would build this encoder anew on every call
-            return _CANONICAL[ascii_only].encode(obj)
+        enc = _CANONICAL.get((bool(ascii_only), default))  # json.dumps would build it anew each call
+        if enc is not None:
+            return enc.encode(obj)
         return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=ascii_only, default=default)
     except (TypeError, ValueError) as exc:
         raise StoreError(f"value is not JSON-serialisable: {exc}",
@@ -68,7 +69,9 @@ def canonical_json(obj: Any, *, ascii_only: bool = False, default=None) -> str:
 
 
 # what json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=...) encodes with
-_CANONICAL = {a: json.JSONEncoder(sort_keys=True, separators=(",", ":"), ensure_ascii=a) for a in (False, True)}
+# (the defaults in use: none, and str for the step digests)
+_CANONICAL = {(a, d): json.JSONEncoder(sort_keys=True, separators=(",", ":"), ensure_ascii=a, default=d)
+              for a in (False, True) for d in (None, str)}
 
 
 def round_trips(obj: Any) -> bool:
