@@ -13,13 +13,20 @@ from fieldcal.errors import FieldcalError
 KINDS = ("procedures", "templates")
 
 
+_found: dict[str, Path] = {}  # kept per process: the installation does not move under it
+
+
 def data_dir(kind: str) -> Path:
     """The folder of shipped ``procedures`` or ``templates``."""
+    got = _found.get(kind)
+    if got is not None:
+        return got
     if kind not in KINDS:
         raise ValueError(kind)
     here = Path(__file__).resolve().parent
     for candidate in (here / "_data" / kind, here.parent / kind):
         if candidate.is_dir():
+            _found[kind] = candidate
             return candidate
     raise FieldcalError(
         f"the shipped {kind}/ folder is missing from this installation",

@@ -9,6 +9,8 @@ that set different values are an error naming both lines.
 
 from __future__ import annotations
 
+import pickle
+
 from fieldcal.errors import RecipeError
 from fieldcal.procedure import kinds
 from fieldcal.procedure.load import (
@@ -52,14 +54,12 @@ def plan(campaign) -> list[tuple[LoadedRecipe, dict, list[dict]]]:
                 shared.setdefault(name, (overrides[name], here))
             elif name in shared:
                 overrides[name] = shared[name][0]
-        params = parameter_values(loaded, overrides, campaign.where("procedures", i, "parameters"))
-        check_semantics(loaded, params)
+        params, steps = _checked(loaded, overrides, campaign.where("procedures", i, "parameters"))
         for st in entry.stations:
             if st not in loaded.recipe.stations:
                 raise RecipeError(
                     f"station {st!r} is not a station of {loaded.name} ({', '.join(loaded.recipe.stations)})",
                     context=campaign.where("procedures", i, "stations", st))
-        steps = resolved_steps(loaded, params)
         for k, s in enumerate(steps):
             kind = kinds.kind(s["kind"])
             for key, name in kind.fields_required(s):
@@ -71,3 +71,31 @@ def plan(campaign) -> list[tuple[LoadedRecipe, dict, list[dict]]]:
             published.update(kind.fields_published(s))
         out.append((loaded, params, steps))
     return out
+
+
+# A recipe's checked parameters and resolved steps, kept per process by the loaded recipe
+# (itself kept per file content: load.py) and the campaign's parameters for it: a batch
+# worker plans every campaign twice (its run, its report) with the same recipes and mostly
+# the same parameters (docs/performance.md). Kept pickled, so every plan gets its own copy.
+_checked_cache: dict[tuple, tuple[LoadedRecipe, bytes]] = {}
+_CHECKED_MAX = 64
+
+
+def _checked(loaded: LoadedRecipe, overrides: dict, where: str) -> tuple[dict, list[dict]]:
+    """parameter_values, check_semantics and resolved_steps of one procedure (errors are
+    raised, never kept)."""
+    try:
+        key = (id(loaded), pickle.dumps(overrides, protocol=5))
+    except Exception:  # noqa: BLE001 - a value pickle cannot take: not kept
+        key = None
+    hit = _checked_cache.get(key) if key is not None else None
+    if hit is not None and hit[0] is loaded:
+        return pickle.loads(hit[1])
+    params = parameter_values(loaded, overrides, where)
+    check_semantics(loaded, params)
+    steps = resolved_steps(loaded, params)
+    if key is not None:
+        if len(_checked_cache) >= _CHECKED_MAX:
+            _checked_cache.pop(next(iter(_checked_cache)))
+        _checked_cache[key] = (loaded, pickle.dumps((params, steps), protocol=5))
+    return params, steps
