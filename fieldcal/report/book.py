@@ -182,6 +182,7 @@ class _Rows:
         self.raw = not LXML
         self.column_letter = get_column_letter
         self.letters: list[str] = [""]
+        self._sids: dict[int, tuple] = {}  # id(style) -> (style, its cell-style index)
         if self.raw:
             ws._get_writer()
             ws._writer.write_merged_cells = _merge_writer(ws._writer, list(merges))
@@ -201,28 +202,33 @@ class _Rows:
     def row(self, r: int, row: dict | None, height: float | None = None) -> None:
         if not self.raw:
             return self._cells(r, row, height)
-        sid, add = self.book.styles.sid, self.sink.add
+        sids = self._sids
         letters = self.letters
-        ht = f' ht="{height:g}" customHeight="1"' if height else ""
-        parts = [f'<row r="{r}"{ht}>']
+        rs = str(r)
+        parts = [f'<row r="{rs}" ht="{height:g}" customHeight="1">' if height else f'<row r="{rs}">']
+        dig = []  # what the digest reads of each cell, in column order
         for c in sorted(row or ()):
             value, kind, st = row[c]
-            ref = f"{letters[c] if c < len(letters) else self._letter(c)}{r}"
-            s = sid(st)
-            s_attr = f' s="{s}"' if s else ""
+            ref = (letters[c] if c < len(letters) else self._letter(c)) + rs
+            got = sids.get(id(st))  # keyed by identity (the style kept alive with it): cheaper than its hash
+            if got is None or got[0] is not st:
+                got = sids[id(st)] = (st, self.book.styles.sid(st))
+            s_attr = f' s="{got[1]}"' if got[1] else ""
             if value is None or value == "":
                 parts.append(f'<c r="{ref}"{s_attr}/>')
             elif kind == "n":
                 txt = f"{value:.16g}"  # openpyxl's safe_string
                 parts.append(f'<c r="{ref}"{s_attr} t="n"><v>{txt}</v></c>')
-                add(r, c, "n", repr(float(txt)))
+                dig.append((ref, c, "n", repr(float(txt))))
             else:
                 sp = ' xml:space="preserve"' if value != value.strip() else ""
                 parts.append(f'<c r="{ref}"{s_attr} t="inlineStr"><is><t{sp}>{_xml_text(value)}'
                              '</t></is></c>')
-                add(r, c, "s", value)
+                dig.append((ref, c, "s", value))
         parts.append("</row>")
         self.g.send("".join(parts))
+        if dig:
+            self.sink.add_row(r, dig)
 
     def _cells(self, r: int, row: dict | None, height: float | None) -> None:
         from openpyxl.cell import WriteOnlyCell

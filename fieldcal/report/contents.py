@@ -184,6 +184,17 @@ class CellSink:
                 self.sig.setdefault(self._first, str(val))
 
 
+    def add_row(self, row: int, cells: list[tuple[str, int, str, str]]) -> None:
+        """The cells of one row, in column order, as (A1 reference, column, typ, value) with
+        a text value: the digest of as many :meth:`add` calls, its lines hashed together."""
+        if self.sig is not None:  # the Signature sheet keeps its cells too: one at a time
+            for _ref, col, typ, val in cells:
+                self.add(row, col, typ, val)
+            return
+        t = self.title_js
+        self.h.update("".join([f'[{t},"{ref}","{typ}",{_js(val)}]\n' for ref, _c, typ, val in cells]).encode())
+
+
 def content_of(sinks: list[CellSink]) -> Content:
     """The Content of a workbook whose sheets, in workbook order, were fed to ``sinks``."""
     sheets = {s.title: s.h.hexdigest() for s in sinks}
