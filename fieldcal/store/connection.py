@@ -148,8 +148,9 @@ class Connection:
             st.readonly = False
             st._head_of = None  # the temp file has no head file; open() writes it
             try:
+                migrations.schema_template().backup(conn)  # the schema, as migrate() makes it
                 with st._write() as c:
-                    st._migrate(c)
+                    st._migrate(c, fresh=True)
             finally:
                 conn.close()
             _fsync(tmp)
@@ -199,9 +200,11 @@ class Connection:
                 self._migrate(c)
         self._update_head()
 
-    def _migrate(self, c: sqlite3.Connection) -> None:
+    def _migrate(self, c: sqlite3.Connection, fresh: bool = False) -> None:
+        """Bring the schema to LATEST; ``fresh``: a copy of migrations.schema_template()
+        gets the rows migrate() would write on an empty database."""
         now = au.utc_now()
-        for v in migrations.migrate(c, now, __version__):
+        for v in (migrations.created if fresh else migrations.migrate)(c, now, __version__):
             self._audit_tx(c, "fieldcal", "schema_migrated",
                            {"version": v, "tool_version": __version__, "applied_at": now})
 

@@ -13,6 +13,7 @@ database to ``LATEST``; the versions applied are rows of ``schema_version``.
 
 from __future__ import annotations
 
+import os
 import sqlite3
 
 from fieldcal.errors import IntegrityError, StoreError
@@ -197,4 +198,34 @@ def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
             conn.execute(stmt)
         conn.execute("INSERT INTO schema_version VALUES (?, ?, ?)", (v, now, tool_version))
         applied.append(v)
+    return applied
+
+
+_TEMPLATE: dict[int, sqlite3.Connection] = {}  # process id -> its template (never used across a fork)
+
+
+def schema_template() -> sqlite3.Connection:
+    """An in-memory database holding every version's statements and no rows, built once per
+    process: a new store is a copy of it (the backup API) plus the rows of :func:`created`,
+    the same schema (sqlite_master SQL, application id) as running migrate() on an empty
+    file, without parsing some fifty statements again for every campaign (docs/performance.md)."""
+    mem = _TEMPLATE.get(os.getpid())
+    if mem is None:
+        _TEMPLATE.clear()
+        mem = sqlite3.connect(":memory:", isolation_level=None)
+        for v in range(1, LATEST + 1):
+            for stmt in MIGRATIONS[v]:
+                mem.execute(stmt)
+        _TEMPLATE[os.getpid()] = mem
+    return mem
+
+
+def created(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
+    """In a fresh copy of :func:`schema_template`, inside the caller's transaction: the
+    schema_version rows migrate() writes on an empty database; returns the versions."""
+    if current_version(conn) != 0 or schema_of(conn) != expected_schema(LATEST):
+        raise StoreError("the new store's schema was not copied whole")
+    applied = list(range(1, LATEST + 1))
+    for v in applied:
+        conn.execute("INSERT INTO schema_version VALUES (?, ?, ?)", (v, now, tool_version))
     return applied
