@@ -4,6 +4,7 @@ it is stored."""
 
 from __future__ import annotations
 
+import io
 import math
 from copy import copy
 from dataclasses import replace
@@ -50,7 +51,7 @@ class Book:
             ws.add_image(img, anchor)
         sink = CellSink(sh.name)
         self.sinks.append(sink)
-        rows = _Rows(self, ws, sink, merges)
+        rows = _Rows(self, ws, sink, merges, in_memory=not keep_open)
         last = max(sh.cells, default=0)
         for r in range(1, last + 1):
             rows.row(r, sh.cells.get(r), sh.heights.get(r))
@@ -174,8 +175,9 @@ class _Rows:
     cells are used. Either way a cell is ``<c r s t><v>`` or an inline string, as openpyxl
     writes it, and the digest sees exactly the text stored."""
 
-    def __init__(self, book: Book, ws, sink, merges=()) -> None:
+    def __init__(self, book: Book, ws, sink, merges=(), in_memory: bool = False) -> None:
         from openpyxl.utils import get_column_letter
+        from openpyxl.worksheet._writer import WorksheetWriter
         from openpyxl.xml import LXML
 
         self.book, self.ws, self.sink = book, ws, sink
@@ -184,7 +186,11 @@ class _Rows:
         self.letters: list[str] = [""]
         self._sids: dict[int, tuple] = {}  # id(style) -> (style, its cell-style index)
         if self.raw:
-            ws._get_writer()
+            if in_memory:  # a composed sheet (in memory already): its XML too, zipped by workbook.save
+                ws._writer = WorksheetWriter(ws, out=io.BytesIO())
+                ws._writer.write_top()
+            else:  # a streamed one, however long: openpyxl's temporary file
+                ws._get_writer()
             ws._writer.write_merged_cells = _merge_writer(ws._writer, list(merges))
             self.g = _sheet_data(ws._writer)
             next(self.g)

@@ -15,8 +15,11 @@ over ``path``. How it prints: layout.py and docs/report.md.
 
 from __future__ import annotations
 
+import datetime
 import io
 import math
+import time
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Iterable
@@ -329,6 +332,43 @@ def save(book, path) -> Path:
 
 
     buf = io.BytesIO()
-    getattr(book, "wb", book).save(buf)
+    wb = getattr(book, "wb", book)
+    if wb.write_only:
+        _save_write_only(wb, buf)
+    else:
+        wb.save(buf)
     return atomic_write(path, buf.getvalue())
+
+
+def _save_write_only(wb, buf) -> None:
+    """openpyxl's save_workbook, zipping the sheets whose XML was written to memory
+    (book._Rows) from there: the same zip members as from openpyxl's temporary files,
+    without creating, reading back and removing one per sheet (docs/performance.md)."""
+    # lazy import: openpyxl, as everywhere in the report (loaded once per batch worker)
+    from openpyxl.drawing.spreadsheet_drawing import SpreadsheetDrawing
+    from openpyxl.writer.excel import ExcelWriter
+
+    archive = zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED, allowZip64=True)
+    wb.properties.modified = datetime.datetime.now(tz=datetime.UTC).replace(tzinfo=None)
+    writer = ExcelWriter(wb, archive)
+    on_disk = writer.write_worksheet
+
+    def write_worksheet(ws) -> None:
+        out = getattr(getattr(ws, "_writer", None), "out", None)
+        if not isinstance(out, io.BytesIO):
+            return on_disk(ws)
+        ws._drawing = SpreadsheetDrawing()  # as ExcelWriter.write_worksheet does
+        ws._drawing.charts = ws._charts
+        ws._drawing.images = ws._images
+        if not ws.closed:
+            ws.close()
+        ws._rels = ws._writer._rels
+        info = zipfile.ZipInfo(ws.path[1:], time.localtime()[:6])  # what ZipInfo.from_file makes
+        info.external_attr = 0o100600 << 16  # of a temporary file: a regular file, rw-------
+        info.compress_type = zipfile.ZIP_DEFLATED
+        archive.writestr(info, out.getvalue())
+        writer.manifest.append(ws)
+
+    writer.write_worksheet = write_worksheet
+    writer.save()
 
