@@ -184,8 +184,7 @@ def gather(folder, supersedes: str | None = None, reason: str | None = None) -> 
     plans = plan(campaign)  # the run's own loader: shared parameters, duplicates, stations
     # one read snapshot: everything shown is as of one moment, checked first (records.md)
     with Store.open(campaign.store_path, readonly=True) as st, st.snapshot():
-        st.require_intact()
-        entries = st.audit_entries()
+        entries = st.require_intact()  # the trail it checked, in this snapshot
         if supersedes is not None:
             written = {e.detail.get("report_id") for e in entries if e.action == "report_written"}
             if supersedes not in written:

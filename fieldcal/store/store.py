@@ -300,27 +300,34 @@ class Store(Connection):
         (tables, indexes and triggers, by their SQL), raw blobs re-hashed, the audit chain and
         its anchors (head file, checkpoints), and every record, every column, against its
         audit entry. Damage that cannot even be read is one problem, never an exception."""
+        return self._verified()[0]
+
+    def _verified(self) -> tuple[list[str], list[au.AuditEntry]]:
+        """verify()'s problems, and the audit entries it read (in its read snapshot)."""
         try:
             with self._read() as c:
                 entries = self._audit_entries(c)
-                return self._base_checks(c, entries) + self._record_checks(c, entries)
+                return self._base_checks(c, entries) + self._record_checks(c, entries), entries
         except StoreError as exc:
-            return [str(exc)]
+            return [str(exc)], []
         except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError,
                 RecursionError) as exc:  # bit flips that pass quick_check
             return [f"the store cannot be read: {type(exc).__name__}: {exc} (it is damaged; "
-                    "restore it from a backup)"]
+                    "restore it from a backup)"], []
 
-    def require_intact(self) -> None:
+    def require_intact(self) -> list[au.AuditEntry]:
         """Raise IntegrityError (exit 1) naming what is altered unless verify() is clean:
-        run, report, sign and verify --campaign call it before relying on the store."""
-        problems = self.verify()
+        run, report, sign and verify --campaign call it before relying on the store.
+        Returns the audit entries it checked (inside a snapshot(): the trail as of it, as
+        audit_entries() would read it again)."""
+        problems, entries = self._verified()
         if problems:
             more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
             raise IntegrityError("the store was altered or damaged: " + "; ".join(problems[:3])
                                  + more, context=str(self.path),
                                  hint="fieldcal campaign verify lists every problem; restore "
                                       "fieldcal.db from a backup")
+        return entries
 
     def accept_history(self, actor: str, reason: str) -> dict:
         """After an older copy of the store was restored on purpose: record that the lost
