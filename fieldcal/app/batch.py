@@ -5,6 +5,7 @@ that ran it, so this sits above both the campaign operations and the report pack
 
 from __future__ import annotations
 
+import gc
 import signal
 import time
 from dataclasses import dataclass, field
@@ -66,7 +67,14 @@ def prepare_workers(folders: list[str], report: BatchReport | None):
 
 
 def _inherited(state):
-    """A forked worker's state: what prepare_workers made in the parent."""
+    """A forked worker's state: what prepare_workers made in the parent.
+
+    What the worker inherited (modules, recipes, the key) is frozen out of the cyclic garbage
+    collector's passes, and its youngest generation is collected every 10,000 allocations
+    instead of 700: a campaign allocates some 10^5 short-lived containers, nearly all freed by
+    reference counting, and the default passes cost about 1 % of its CPU, these about 0.4 % (docs/performance.md)."""
+    gc.freeze()
+    gc.set_threshold(10_000, *gc.get_threshold()[1:])
     return state
 
 
