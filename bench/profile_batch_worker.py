@@ -25,6 +25,11 @@ import tempfile
 import time
 from pathlib import Path
 
+# as `fieldcal` itself does before numpy is imported (fieldcal/cli/__init__.py): without the
+# cap, numpy's BLAS threads spin on the 3x3 algebra and the uncertainty phases cost 2-3x more
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 PASS = "bench-batch-passphrase"
 
 
@@ -57,6 +62,7 @@ def main() -> None:
 
     # the uncertainty work, wherever a step kind calls it (none of these calls another)
     for mod, name in ((risk, "round_tolerance"), (risk, "fit_tolerance"), (risk, "consistency_en"),
+                      (risk, "consistency_tolerance"),
                       (uq, "pose_covariances"), (uq, "level_check"), (uq, "method_agreement"),
                       (publish, "published_uncertainty")):
         timed(mod, name, f"run: uncertainty and risk: {name}")
