@@ -148,7 +148,7 @@ class Connection:
             st.readonly = False
             st._head_of = None  # the temp file has no head file; open() writes it
             try:
-                migrations.schema_template().backup(conn)  # the schema, as migrate() makes it
+                migrations.copy_schema(conn)  # the schema, as migrate() makes it
                 with st._write() as c:
                     st._migrate(c, fresh=True)
             finally:
@@ -201,8 +201,8 @@ class Connection:
         self._update_head()
 
     def _migrate(self, c: sqlite3.Connection, fresh: bool = False) -> None:
-        """Bring the schema to LATEST; ``fresh``: a copy of migrations.schema_template()
-        gets the rows migrate() would write on an empty database."""
+        """Bring the schema to LATEST; ``fresh``: a database migrations.copy_schema() filled
+        gets the rows migrate() would write on an empty one."""
         now = au.utc_now()
         for v in (migrations.created if fresh else migrations.migrate)(c, now, __version__):
             self._audit_tx(c, "fieldcal", "schema_migrated",

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import threading
 
 from fieldcal.errors import IntegrityError, StoreError
 
@@ -202,26 +203,29 @@ def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
 
 
 _TEMPLATE: dict[int, sqlite3.Connection] = {}  # process id -> its template (never used across a fork)
+_TEMPLATE_LOCK = threading.Lock()
 
 
-def schema_template() -> sqlite3.Connection:
-    """An in-memory database holding every version's statements and no rows, built once per
-    process: a new store is a copy of it (the backup API) plus the rows of :func:`created`,
-    the same schema (sqlite_master SQL, application id) as running migrate() on an empty
-    file, without parsing some fifty statements again for every campaign (docs/performance.md)."""
-    mem = _TEMPLATE.get(os.getpid())
-    if mem is None:
-        _TEMPLATE.clear()
-        mem = sqlite3.connect(":memory:", isolation_level=None)
-        for v in range(1, LATEST + 1):
-            for stmt in MIGRATIONS[v]:
-                mem.execute(stmt)
-        _TEMPLATE[os.getpid()] = mem
-    return mem
+def copy_schema(target: sqlite3.Connection) -> None:
+    """Copy into the empty database ``target`` (SQLite's backup API) an in-memory database
+    holding every version's statements and no rows, built once per process: with the rows
+    of :func:`created`, the same schema (sqlite_master SQL, application id) as running
+    migrate() on an empty file, without parsing some fifty statements again for every
+    campaign (docs/performance.md)."""
+    with _TEMPLATE_LOCK:  # one copy at a time, from whichever thread
+        mem = _TEMPLATE.get(os.getpid())
+        if mem is None:
+            _TEMPLATE.clear()
+            mem = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
+            for v in range(1, LATEST + 1):
+                for stmt in MIGRATIONS[v]:
+                    mem.execute(stmt)
+            _TEMPLATE[os.getpid()] = mem
+        mem.backup(target)
 
 
 def created(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
-    """In a fresh copy of :func:`schema_template`, inside the caller's transaction: the
+    """In a database :func:`copy_schema` just filled, inside the caller's transaction: the
     schema_version rows migrate() writes on an empty database; returns the versions."""
     if current_version(conn) != 0 or schema_of(conn) != expected_schema(LATEST):
         raise StoreError("the new store's schema was not copied whole")
