@@ -380,3 +380,32 @@ def test_text_with_nul_round_trips(st):
 def test_meta_nan_does_not_fool_verify(st):
     st.meta_set("odd", {"v": math.nan})
     assert math.isnan(st.meta_get("odd")["v"]) and st.verify() == []
+
+
+def test_new_store_schema_is_what_the_migrations_make(db, tmp_path):
+    """A new store's schema is copied from a template built once per process: the same
+    sqlite_master, application id and schema_version rows as migrating an empty file."""
+    from fieldcal.store import migrations
+
+    Store.open(db, create=True).close()
+    plain = sqlite3.connect(tmp_path / "migrated.db", isolation_level=None)
+    plain.execute("BEGIN IMMEDIATE")
+    assert migrations.migrate(plain, "2026-01-01T00:00:00.000000Z", "x") == [1, 2]
+    plain.execute("COMMIT")
+    new = sqlite3.connect(db)
+    assert migrations.schema_of(new) == migrations.schema_of(plain) == migrations.expected_schema(2)
+    for pragma in ("application_id", "page_size", "user_version"):
+        assert new.execute(f"PRAGMA {pragma}").fetchone() == plain.execute(f"PRAGMA {pragma}").fetchone()
+    assert [r[0] for r in new.execute("SELECT version FROM schema_version ORDER BY version")] == [1, 2]
+    with Store.open(db, readonly=True) as s:
+        assert [(e.action, e.detail["version"]) for e in s.audit_entries()] == [
+            ("schema_migrated", 1), ("schema_migrated", 2)]
+        assert s.verify() == []
+    new.close()
+    plain.close()
+
+
+def test_require_intact_returns_the_entries_it_checked(filled):
+    with Store.open(filled, readonly=True) as s, s.snapshot():
+        assert s.require_intact() == s.audit_entries()
+        assert [e.action for e in s.require_intact()][-1] == "note"
