@@ -30,3 +30,23 @@ def test_report_steps_carry_the_shared_origin_and_refuse_a_contradiction(tmp_pat
     with pytest.raises(RecipeError) as exc:
         gather(folder)
     assert "is listed twice" in exc.value.message
+
+
+def test_a_plan_kept_per_process_is_a_fresh_copy_each_time(tmp_path):
+    """plan() keeps each recipe's checked parameters and resolved steps per process: a second
+    plan of the same campaign is equal to the first and shares nothing with it."""
+    from fieldcal.campaign.manifest import load_campaign
+    from fieldcal.procedure import plan as plan_mod
+
+    folder = make_campaign(tmp_path / "c", seed_site())
+    first = plan_mod.plan(load_campaign(folder))
+    assert plan_mod._checked_cache
+    second = plan_mod.plan(load_campaign(folder))
+    assert [(a[0], a[1], a[2]) for a in first] == [(b[0], b[1], b[2]) for b in second]
+    first[0][2][0]["id"] = "changed"  # whatever a caller does to its copy
+    first[0][1].clear()
+    third = plan_mod.plan(load_campaign(folder))
+    assert third[0][2][0]["id"] == second[0][2][0]["id"] != "changed"
+    assert third[0][1] == second[0][1] != {}
+    plan_mod._checked_cache.clear()
+    assert [(a[1], a[2]) for a in plan_mod.plan(load_campaign(folder))] == [(b[1], b[2]) for b in second]
