@@ -184,7 +184,7 @@ def main() -> None:
         shares = [min_dirs[j::args.jobs] for j in range(args.jobs)]
         t0 = time.perf_counter()
         # BLAS threads capped as fieldcal caps its own (fieldcal/cli/__init__.py): uncapped, they
-        # spin on the script's 3x3 algebra for about as much CPU again (the user may still set them)
+        # spin on the script's 3x3 algebra: it took twice the CPU (the user may still set them)
         blas1 = {v: os.environ.get(v, "1") for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
         procs = [subprocess.Popen([sys.executable, str(HERE / "minimal_campaign.py"), *share],
                                   stdout=subprocess.PIPE, text=True, env=dict(os.environ, **blas1))
