@@ -4,6 +4,7 @@ it is stored."""
 
 from __future__ import annotations
 
+import io
 import math
 from copy import copy
 from dataclasses import replace
@@ -50,7 +51,7 @@ class Book:
             ws.add_image(img, anchor)
         sink = CellSink(sh.name)
         self.sinks.append(sink)
-        rows = _Rows(self, ws, sink, merges)
+        rows = _Rows(self, ws, sink, merges, in_memory=not keep_open)
         last = max(sh.cells, default=0)
         for r in range(1, last + 1):
             rows.row(r, sh.cells.get(r), sh.heights.get(r))
@@ -174,16 +175,22 @@ class _Rows:
     cells are used. Either way a cell is ``<c r s t><v>`` or an inline string, as openpyxl
     writes it, and the digest sees exactly the text stored."""
 
-    def __init__(self, book: Book, ws, sink, merges=()) -> None:
+    def __init__(self, book: Book, ws, sink, merges=(), in_memory: bool = False) -> None:
         from openpyxl.utils import get_column_letter
+        from openpyxl.worksheet._writer import WorksheetWriter
         from openpyxl.xml import LXML
 
         self.book, self.ws, self.sink = book, ws, sink
         self.raw = not LXML
         self.column_letter = get_column_letter
         self.letters: list[str] = [""]
+        self._sids: dict[int, tuple] = {}  # id(style) -> (style, its cell-style index)
         if self.raw:
-            ws._get_writer()
+            if in_memory:  # a composed sheet (in memory already): its XML too, zipped by workbook.save
+                ws._writer = WorksheetWriter(ws, out=io.BytesIO())
+                ws._writer.write_top()
+            else:  # a streamed one, however long: openpyxl's temporary file
+                ws._get_writer()
             ws._writer.write_merged_cells = _merge_writer(ws._writer, list(merges))
             self.g = _sheet_data(ws._writer)
             next(self.g)
@@ -201,28 +208,33 @@ class _Rows:
     def row(self, r: int, row: dict | None, height: float | None = None) -> None:
         if not self.raw:
             return self._cells(r, row, height)
-        sid, add = self.book.styles.sid, self.sink.add
+        sids = self._sids
         letters = self.letters
-        ht = f' ht="{height:g}" customHeight="1"' if height else ""
-        parts = [f'<row r="{r}"{ht}>']
+        rs = str(r)
+        parts = [f'<row r="{rs}" ht="{height:g}" customHeight="1">' if height else f'<row r="{rs}">']
+        dig = []  # what the digest reads of each cell, in column order
         for c in sorted(row or ()):
             value, kind, st = row[c]
-            ref = f"{letters[c] if c < len(letters) else self._letter(c)}{r}"
-            s = sid(st)
-            s_attr = f' s="{s}"' if s else ""
+            ref = (letters[c] if c < len(letters) else self._letter(c)) + rs
+            got = sids.get(id(st))  # keyed by identity (the style kept alive with it): cheaper than its hash
+            if got is None or got[0] is not st:
+                got = sids[id(st)] = (st, self.book.styles.sid(st))
+            s_attr = f' s="{got[1]}"' if got[1] else ""
             if value is None or value == "":
                 parts.append(f'<c r="{ref}"{s_attr}/>')
             elif kind == "n":
                 txt = f"{value:.16g}"  # openpyxl's safe_string
                 parts.append(f'<c r="{ref}"{s_attr} t="n"><v>{txt}</v></c>')
-                add(r, c, "n", repr(float(txt)))
+                dig.append((ref, c, "n", repr(float(txt))))
             else:
                 sp = ' xml:space="preserve"' if value != value.strip() else ""
                 parts.append(f'<c r="{ref}"{s_attr} t="inlineStr"><is><t{sp}>{_xml_text(value)}'
                              '</t></is></c>')
-                add(r, c, "s", value)
+                dig.append((ref, c, "s", value))
         parts.append("</row>")
         self.g.send("".join(parts))
+        if dig:
+            self.sink.add_row(r, dig)
 
     def _cells(self, r: int, row: dict | None, height: float | None) -> None:
         from openpyxl.cell import WriteOnlyCell

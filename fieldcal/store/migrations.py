@@ -13,7 +13,9 @@ database to ``LATEST``; the versions applied are rows of ``schema_version``.
 
 from __future__ import annotations
 
+import os
 import sqlite3
+import threading
 
 from fieldcal.errors import IntegrityError, StoreError
 
@@ -197,4 +199,37 @@ def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
             conn.execute(stmt)
         conn.execute("INSERT INTO schema_version VALUES (?, ?, ?)", (v, now, tool_version))
         applied.append(v)
+    return applied
+
+
+_TEMPLATE: dict[int, sqlite3.Connection] = {}  # process id -> its template (never used across a fork)
+_TEMPLATE_LOCK = threading.Lock()
+
+
+def copy_schema(target: sqlite3.Connection) -> None:
+    """Copy into the empty database ``target`` (SQLite's backup API) an in-memory database
+    holding every version's statements and no rows, built once per process: with the rows
+    of :func:`created`, the same schema (sqlite_master SQL, application id) as running
+    migrate() on an empty file, without parsing some fifty statements again for every
+    campaign (docs/performance.md)."""
+    with _TEMPLATE_LOCK:  # one copy at a time, from whichever thread
+        mem = _TEMPLATE.get(os.getpid())
+        if mem is None:
+            _TEMPLATE.clear()
+            mem = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
+            for v in range(1, LATEST + 1):
+                for stmt in MIGRATIONS[v]:
+                    mem.execute(stmt)
+            _TEMPLATE[os.getpid()] = mem
+        mem.backup(target)
+
+
+def created(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
+    """In a database :func:`copy_schema` just filled, inside the caller's transaction: the
+    schema_version rows migrate() writes on an empty database; returns the versions."""
+    if current_version(conn) != 0 or schema_of(conn) != expected_schema(LATEST):
+        raise StoreError("the new store's schema was not copied whole")
+    applied = list(range(1, LATEST + 1))
+    for v in applied:
+        conn.execute("INSERT INTO schema_version VALUES (?, ?, ?)", (v, now, tool_version))
     return applied
