@@ -241,3 +241,26 @@ def test_split_monte_carlo_counts_failed_trials_and_needs_a_seed():
     assert 0 < mc.n_valid < mc.n
     with pytest.raises(InputError):
         pr.mc_closed_form(d, SD, 10_000, None, workers=2)
+
+
+def _failing_model(z):  # module level (pickled by the split Monte Carlo): no trial has a result
+    return np.full((2, z.shape[1]), np.nan)
+
+
+def _one_valid_model(z):  # only the very first trial of each part is finite
+    y = np.full((2, z.shape[1]), np.nan)
+    y[:, 0] = z[:2, 0]
+    return y
+
+
+@pytest.mark.parametrize(("model", "workers"), [(_failing_model, 1), (_failing_model, 2), (_one_valid_model, 1)])
+def test_monte_carlo_where_every_trial_fails_says_so(model, workers):
+    # a split Monte Carlo whose trials all failed raised a TypeError (exit 3); one process
+    # returned a NaN mean and a zero covariance (and one valid trial has no covariance). Both
+    # are now a geometry error (exit 2)
+    from fieldcal.errors import GeometryError
+
+    rng = np.random.default_rng(3) if workers == 1 else None
+    with pytest.raises(GeometryError, match="had no real solution: no Monte Carlo uncertainty") as exc:
+        pr.monte_carlo(model, np.zeros(3), np.ones(3), 500, rng, seed=3, workers=workers, chunk=1_000)
+    assert exc.value.hint

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fieldcal.core import selfcal as sc
-from fieldcal.errors import InputError
+from fieldcal.errors import GeometryError, InputError
 
 METHODS = ("sequential", "rigorous", "monte_carlo")
 DISAGREE_REL = 0.05
@@ -207,6 +207,7 @@ def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.
     if workers > 1:
         return _monte_carlo_split(model, x, s, n, chunk, coverage, seed, workers)
     valid, shift, s1, s2, kept = _accumulate(model, x, s, n, rng, chunk, coverage is not None)
+    _check_valid(valid, n)
     mean_c = s1 / valid
     cov = (s2 - valid * np.outer(mean_c, mean_c)) / (valid - 1)
     interval = None
@@ -216,6 +217,16 @@ def monte_carlo(model, x: np.ndarray, sigma: np.ndarray, n: int, rng: np.random.
         interval = np.quantile(allv, [p, 1 - p], axis=1).T
     gen = type(rng.bit_generator).__name__
     return MonteCarloResult(mean_c + shift, cov, n, valid, seed, gen, interval)
+
+
+def _check_valid(valid: int, n: int) -> None:
+    """A Monte Carlo states a mean and a covariance only from at least 2 finite trials: when
+    (nearly) every trial failed (no real solution), that is said, not a NaN or a zero sigma."""
+    if valid < 2:
+        raise GeometryError(f"{n - valid} of {n} Monte Carlo trials had no real solution: no Monte Carlo "
+                            "uncertainty can be stated (the geometry is too close to degenerate for these "
+                            "uncertainties)", hint="state the rigorous propagation without --mc, or improve the "
+                                                   "geometry (longer baselines, a station off the plane)")
 
 
 def _monte_carlo_split(model, x, s, n, chunk, coverage, seed, workers) -> MonteCarloResult:
@@ -241,6 +252,7 @@ def _monte_carlo_split(model, x, s, n, chunk, coverage, seed, workers) -> MonteC
         mean = mean + delta * (valid / both)
         m2 = m2 + m2_k + np.outer(delta, delta) * (total * valid / both)
         total = both
+    _check_valid(total, n)
     interval = None
     if keep:
         allv = np.concatenate([p[3] for p in parts if p[3] is not None], axis=1)
