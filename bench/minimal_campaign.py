@@ -447,6 +447,32 @@ class Union:
         est = S / np.maximum(np.count_nonzero(np.abs(y) > t, axis=1), 1)
         return float(min(est.mean(), 1.0)), float(est.std() / np.sqrt(self.n))
 
+    def bracket(self, scale, fixed, p):
+        """(lo, hi, slope) of the lam with P = p, limit g being lam * scale[g] (> 0) or fixed[g]:
+        max P_j <= P <= sum P_j; hi where the sum is p (Newton on logs), slope d log sum / d log lam."""
+        scale, fixed = np.asarray(scale, float)[self.groups], np.asarray(fixed, float)[self.groups]
+        on = scale > 0
+        q = p - float(erfc(fixed[~on] / self.s[~on] / np.sqrt(2)).sum())
+        if not on.any() or not q > 0:
+            return None
+        k = scale[on] / self.s[on]
+        lo = -ndtri(p / 2) / k.min()
+        hi = -ndtri(q / (2 * len(k))) / k.min()
+        ll, best = np.log(hi), (hi, None)
+        for _ in range(8):
+            xk = np.exp(ll) * k
+            tot = float(erfc(xk / np.sqrt(2)).sum())
+            slope = -float((xk * np.exp(-0.5 * xk * xk)).sum()) * np.sqrt(2 / np.pi) / tot if tot > 0 else 0.0
+            if not (tot > 0 and slope < 0):
+                break
+            if tot <= q and (best[1] is None or np.exp(ll) <= best[0]):
+                best = (float(np.exp(ll)), slope)
+            step = (np.log(tot) - np.log(q)) / slope
+            if abs(step) < 1e-9:
+                break
+            ll -= step
+        return min(lo, best[0]), best[0], best[1]
+
 
 class Radial:
     """P(rms > limits[0] or max > limits[1]) of a best fit's residuals y ~ N(0, cov), stacked
@@ -473,12 +499,33 @@ class Radial:
         return float(q.mean()), float(q.std() / np.sqrt(self.n))
 
 
-def solve(prob, p, start, rtol=1e-4):
-    """lam with prob(lam) = p (prob decreasing): bracket by factors of 2 from start, then
-    false position (Illinois) on log prob against log lam."""
+def solve(prob, p, start, rtol=1e-4, bracket=None):
+    """lam with prob(lam) = p (prob decreasing): from a bracket (lo, hi, slope) by steps down
+    from hi along the slope, else by factors of 2 from start; then false position (Illinois) on
+    log prob against log lam, until the bracket is under rtol or the secant puts the root within
+    rtol / 4 of the last point."""
     f = lambda x: np.log(max(prob(float(np.exp(x))), 1e-300)) - np.log(p)  # noqa: E731
-    a = b = float(np.log(start))
-    fa = fb = f(a)
+    a = None
+    if bracket is not None:
+        lo, hi, slope = bracket
+        b = float(np.log(hi))
+        fb = f(b)
+        if fb <= 0 and slope is not None and slope < 0:
+            for _ in range(3):
+                x = b - 1.25 * fb / slope - rtol
+                fx = f(x)
+                if fx >= 0:
+                    a, fa = x, fx
+                    break
+                b, fb = x, fx
+        if a is None and fb <= 0:
+            a = min(float(np.log(lo)), b)
+            fa = f(a) if a < b else fb
+    if a is None:
+        if bracket is None:
+            b = float(np.log(start))
+            fb = f(b)
+        a, fa = b, fb
     while fb > 0:
         a, fa, b = b, fb, b + np.log(2.0)
         fb = f(b)
@@ -489,9 +536,10 @@ def solve(prob, p, start, rtol=1e-4):
     for _ in range(60):
         if b - a < rtol or fa == fb:
             break
-        x = b - fb * (b - a) / (fb - fa)
+        secant = (fb - fa) / (b - a)
+        x = b - fb / secant
         fx = f(x)
-        if fx == 0:
+        if fx == 0 or abs(fx / secant) < 0.25 * rtol:
             return float(np.exp(x))
         if fx > 0:
             a, fa, fb, side = x, fx, fb / 2 if side == 1 else fb, 1
@@ -519,14 +567,20 @@ def decide(est, values, defaults, share=1):
         (target,) = ps
         target = 1.0 - (1.0 - target) ** (1.0 / share)  # the step's p over its `share` auto decisions
         inf = float("inf")
-        base, start = [1.0] * len(fixed), 3.0 * est.sigma
+
+        def factor(scale, given, start):  # lam: limit i is lam * scale[i] (> 0) or given[i]
+            lims = lambda lam: [lam * c if c > 0 else g for c, g in zip(scale, given)]  # noqa: E731
+            br = est.bracket(scale, [g if c == 0 else 0.0 for c, g in zip(scale, given)], target) \
+                if hasattr(est, "bracket") else None
+            return solve(lambda lam: est.p(lims(lam))[0], target, start, bracket=br)
+
+        base, start = [1.0 if f is None else 0.0 for f in fixed], 3.0 * est.sigma
         if len(auto) > 1:
             for i in auto:
-                base[i] = solve(lambda lam, i=i: est.p([lam if j == i else inf for j in range(len(fixed))])[0],
-                                target, start)
+                base[i] = factor([1.0 if j == i else 0.0 for j in range(len(fixed))], [inf] * len(fixed), start)
             start = 1.0
-        with_ = lambda lam: [lam * base[i] if f is None else f for i, f in enumerate(fixed)]  # noqa: E731
-        limits = with_(solve(lambda lam: est.p(with_(lam))[0], target, start))
+        lam = factor(base, [inf if f is None else f for f in fixed], start)
+        limits = [lam * base[i] if f is None else f for i, f in enumerate(fixed)]
     p, se = est.p(limits)
     r = {"false_fail": target if auto else sig6(p), "se": sig6(se), "limits": limits, "auto": bool(auto)}
     if auto:

@@ -92,6 +92,12 @@ class _Linear:
     def p(self, limits) -> tuple[float, float]:
         return _memo(self, limits, lambda: self.union.p(np.asarray(limits, dtype=float)[self.groups]))
 
+    def bracket(self, scale, fixed, p: float):
+        """(lo, hi) of the factor lam with P = p, limit i being ``lam * scale[i]`` (scale > 0)
+        or ``fixed[i]``: from the events' exact probabilities (fieldcal.core.exceedance.Union)."""
+        return self.union.bracket(np.asarray(scale, dtype=float)[self.groups],
+                                  np.asarray(fixed, dtype=float)[self.groups], p)
+
 
 class _Fit:
     """A best fit's largest RMS over its rounds and largest residual norm (limits rms, max)."""
@@ -99,10 +105,13 @@ class _Fit:
     kind = "radial"
 
     def __init__(self, cov, rounds: int, used: np.ndarray):
+        npts, n_used = len(used), int(np.count_nonzero(used))
+        cols = (np.arange(rounds)[:, None] * npts + np.flatnonzero(used)[None, :]).ravel()  # the used points
+
         def stats(y):
-            e = y.reshape(len(y), rounds, -1, 3)[:, :, used, :]
-            sq = np.einsum("nrpa,nrpa->nrp", e, e)  # squared residual norms
-            return np.sqrt(sq.mean(axis=2).max(axis=1)), np.sqrt(sq.max(axis=(1, 2)))
+            v = (y * y).reshape(len(y), rounds * npts, 3)
+            sq = (v[:, :, 0] + v[:, :, 1] + v[:, :, 2])[:, cols]  # squared residual norms, rounds x used
+            return np.sqrt(sq.reshape(len(y), rounds, n_used).mean(axis=2).max(axis=1)), np.sqrt(sq.max(axis=1))
 
         self.radial = ex.Radial(ex.factor(cov), stats, ex.seed_of(cov, used, rounds, "fit"))
         self.sigma = float(np.sqrt(max(np.diag(cov).max(), 0.0))) if len(cov) else 0.0
@@ -161,19 +170,23 @@ def limits_for(est, fixed: list, p: float, names: list[str]) -> list[float]:
         raise InputError(f"{', '.join(names[i] for i in auto)}: auto: this statistic does not vary for an honest "
                          f"campaign here (no redundancy), so no limit has a {100 * p:g} % risk",
                          hint="give a number in mm")
+    bracket = getattr(est, "bracket", None)
+
+    def factor(scale, given, start):
+        """lam with P(the step fails) = p, limit i being lam * scale[i] where scale[i] > 0, else
+        given[i]; bracketed from the events' exact probabilities where the estimator has them."""
+        limits = lambda lam: [lam * c if c > 0 else g for c, g in zip(scale, given)]  # noqa: E731
+        br = bracket(scale, [g if c == 0 else 0.0 for c, g in zip(scale, given)], p) if bracket else None
+        return ex.solve(lambda lam: est.p(limits(lam))[0], p, start, bracket=br)
+
+    base = [1.0 if f is None else 0.0 for f in fixed]
     start = 3.0 * est.sigma
-
-    def with_(lam, base):
-        return [lam * base[i] if f is None else f for i, f in enumerate(fixed)]
-
-    base = [1.0] * len(fixed)
     if len(auto) > 1:
         for i in auto:  # each auto statistic's own (1 - p) quantile
-            base[i] = ex.solve(lambda lam, i=i: est.p([lam if j == i else inf for j in range(len(fixed))])[0],
-                               p, start)
+            base[i] = factor([1.0 if j == i else 0.0 for j in range(len(fixed))], [inf] * len(fixed), start)
         start = 1.0
-    lam = ex.solve(lambda lam: est.p(with_(lam, base))[0], p, start)
-    return with_(lam, base)
+    lam = factor(base, rest, start)
+    return [lam * base[i] if f is None else f for i, f in enumerate(fixed)]
 
 
 def statement(p: float) -> str:
