@@ -23,6 +23,7 @@ Lengths mm, angles rad.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from functools import lru_cache
 from typing import Callable, Mapping, Sequence
 
@@ -401,6 +402,48 @@ def _rotvec(R) -> np.ndarray:
     return v * (a / s) if s > 1e-300 else v
 
 
+_FITS: OrderedDict = OrderedDict()  # a best fit's inputs (their bytes) -> (result, pose Jacobian)
+_FITS_MAX = 128
+
+
+_UNKEYED = object()
+
+
+def _key_part(v):
+    """A hashable, exact key of a fit argument (its bytes for an array), or _UNKEYED."""
+    if v is None or isinstance(v, (str, int, float, bool)):
+        return v
+    if isinstance(v, np.ndarray):
+        return (v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, (list, tuple)):
+        parts = tuple(_key_part(x) for x in v)
+        return _UNKEYED if any(x is _UNKEYED for x in parts) else parts
+    return _UNKEYED
+
+
+def _fit_jacobian(names, a, b, u, fit_kw):
+    """(bestfit.fit of these inputs, its pose Jacobian (7, inputs)): the chain of one step asks
+    for the same fit several times (a locate's targets, its residuals, its pose covariance and
+    level check; a consistency method's points, its inside fit), so the answer is kept, keyed by
+    the exact bytes of the inputs (the same inputs, the same bits; read-only Jacobian)."""
+    key = (tuple(names), _key_part(a), _key_part(b), _key_part(u),
+           tuple((k, _key_part(fit_kw[k])) for k in sorted(fit_kw)))
+    if any(x is _UNKEYED for x in key[1:4]) or any(v is _UNKEYED for _, v in key[4]):
+        key = None
+    hit = _FITS.get(key) if key is not None else None
+    if hit is not None:
+        _FITS.move_to_end(key)
+        return hit
+    res = fit(list(names), a, b, up=u, **fit_kw)
+    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)
+    Jp.flags.writeable = False
+    if key is not None:
+        _FITS[key] = (res, Jp)
+        if len(_FITS) > _FITS_MAX:
+            _FITS.popitem(last=False)
+    return res, Jp
+
+
 def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets: Sequence[Linear],
                   names: Sequence[str], up: Linear | None = None, **fit_kw) -> tuple[list[Linear], Linear]:
     """Locate a station by best fit of ``measured`` onto ``nominal``, apply it to ``targets``.
@@ -420,10 +463,9 @@ def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets
     k_t = 6 * n  # first row of the targets in the stacked input
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:k_t].reshape(n, 3)
     u = x[k_t + 3 * m:] if up is not None else None
-    res = fit(list(names), a, b, up=u, **fit_kw)
+    res, Jp = _fit_jacobian(names, a, b, u, fit_kw)  # Jp: (7, fit inputs)
     T = res.transform
     tg = x[k_t:k_t + 3 * m].reshape(m, 3)
-    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)  # (7, fit inputs)
     fit_rows = np.r_[0:k_t, k_t + 3 * m:len(x)]
     P = Jp @ S[fit_rows]  # the pose's sensitivities (7, c)
     Rtg = tg @ T.R.T
@@ -446,8 +488,7 @@ def _fit_of(measured, nominal, names, up, fit_kw):
     x = inp.value
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
     u = x[6 * n:] if up is not None else None
-    res = fit(list(names), a, b, up=u, **fit_kw)
-    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)
+    res, Jp = _fit_jacobian(names, a, b, u, fit_kw)
     return inp, res, Jp @ inp.matrix()
 
 
@@ -466,7 +507,7 @@ def fit_residuals(measured: Sequence[Linear], nominal: Sequence[Linear], names: 
     A[:, :, 6] = Ra
     E = (np.einsum("jap,pc->jac", A, P) + np.einsum("ab,jbc->jac", T.scale * T.R, S[:3 * n].reshape(n, 3, S.shape[1]))
          - S[3 * n:6 * n].reshape(n, 3, S.shape[1]))
-    return Linear._packed(res.residuals.reshape(-1), inp._layout, inp._cols, E.reshape(3 * n, S.shape[1]))
+    return Linear._packed(res.residuals.reshape(-1).copy(), inp._layout, inp._cols, E.reshape(3 * n, S.shape[1]))
 
 
 def fitted_direction(measured: Sequence[Linear], nominal: Sequence[Linear], direction: Linear,
@@ -477,8 +518,8 @@ def fitted_direction(measured: Sequence[Linear], nominal: Sequence[Linear], dire
     inp = stack([*measured, *nominal, direction])
     x, S = inp.value, inp.matrix()
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
-    res = fit(list(names), a, b, **fit_kw)
-    P = pose_jacobian(res, a, b, weights=fit_kw.get("weights")) @ S[:6 * n]
+    res, Jp = _fit_jacobian(names, a, b, None, fit_kw)
+    P = Jp @ S[:6 * n]
     d = x[6 * n:]
     nd = float(np.linalg.norm(d))
     dh = d / nd
