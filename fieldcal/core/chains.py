@@ -187,6 +187,26 @@ def _pruned(value, layout, cols, S) -> Linear:
     return Linear._packed(value, layout, cols, S)
 
 
+_COLUMNS: dict = {}  # (id(layout), id(merged layout)) -> (layout, merged, its columns there)
+_COLUMNS_MAX = 8192
+
+
+def _columns_in(lay: _Layout, other: _Layout) -> np.ndarray:
+    """``lay.columns_in(other)``, kept per pair of layouts (a merged layout is met again and
+    again: each point of a field against the same other field, each round of a step). The
+    entry holds both layouts, so an id is never taken for another object's."""
+    key = (id(lay), id(other))
+    hit = _COLUMNS.get(key)
+    if hit is not None and hit[0] is lay and hit[1] is other:
+        return hit[2]
+    cols = lay.columns_in(other)
+    cols.flags.writeable = False
+    if len(_COLUMNS) >= _COLUMNS_MAX:
+        _COLUMNS.clear()
+    _COLUMNS[key] = (lay, other, cols)
+    return cols
+
+
 def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndarray]]:
     """(merged layout, the union of the parts' columns in it, each part's positions in the union)."""
     layout = _merged([p._layout for p in parts])
@@ -194,17 +214,21 @@ def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndar
     if all(p._layout is layout and p._cols is first._cols for p in parts):
         pos = np.arange(len(first._cols))
         return layout, first._cols, [pos] * len(parts)
-    maps, cache = [], {}
+    maps = []
     for p in parts:
-        cm = cache.get(id(p._layout))
-        if cm is None:
-            cm = cache[id(p._layout)] = p._layout.columns_in(layout)
-        maps.append(cm[p._cols])
+        lay = p._layout
+        cm = p._cols if lay is layout else _columns_in(lay, layout)
+        # a part's columns are a sorted subset of its layout's: all of them when as many
+        maps.append(cm if lay is layout or len(p._cols) == lay.size else cm[p._cols])
+    every = np.concatenate(maps) if len(maps) > 1 else maps[0]
     mask = np.zeros(layout.size, dtype=bool)
-    for m in maps:
-        mask[m] = True
+    mask[every] = True
     union = np.flatnonzero(mask)  # sorted, each column once
-    return layout, union, [np.searchsorted(union, m) for m in maps]
+    where = np.empty(layout.size, dtype=np.intp)
+    where[union] = np.arange(len(union))
+    pos = where[every]
+    ends = np.cumsum([len(m) for m in maps]).tolist()
+    return layout, union, [pos[a:b] for a, b in zip([0, *ends[:-1]], ends)]
 
 
 def exact(value) -> Linear:
