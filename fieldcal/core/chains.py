@@ -46,12 +46,14 @@ class _Layout:
     looking at their sources one by one.
     """
 
-    __slots__ = ("keys", "widths", "offsets", "index", "size")
+    __slots__ = ("keys", "widths", "wl", "offsets", "index", "size")
 
     def __init__(self, keys, widths):
         self.keys = tuple(keys)
-        self.widths = np.asarray(widths, dtype=np.intp).reshape(-1)
-        self.offsets = np.concatenate([[0], np.cumsum(self.widths)]).astype(np.intp)
+        self.wl = tuple(int(w) for w in widths)  # the widths as ints (merging reads them one by one)
+        self.widths = np.array(self.wl, dtype=np.intp)
+        self.offsets = np.zeros(len(self.wl) + 1, dtype=np.intp)
+        np.cumsum(self.widths, out=self.offsets[1:])
         self.index = {k: i for i, k in enumerate(self.keys)}
         self.size = int(self.offsets[-1])
 
@@ -80,12 +82,17 @@ def _merged(layouts: Sequence[_Layout]) -> _Layout:
 def _merged_distinct(layouts: tuple[_Layout, ...]) -> _Layout:
     # layouts hash by identity: a combination met again (each check point of a field against
     # the same other field) is merged once; set arithmetic finds the new sources
-    keys, widths = list(layouts[0].keys), list(layouts[0].widths)
+    keys, widths = list(layouts[0].keys), list(layouts[0].wl)
     seen = set(keys)
     for lay in layouts[1:]:
-        if set(lay.keys) <= seen:
+        if seen.isdisjoint(lay.keys):  # all new (a shot's, a level's own source)
+            keys.extend(lay.keys)
+            widths.extend(lay.wl)
+            seen.update(lay.keys)
             continue
-        for k, w in zip(lay.keys, lay.widths):
+        if seen.issuperset(lay.keys):
+            continue
+        for k, w in zip(lay.keys, lay.wl):
             if k not in seen:
                 seen.add(k)
                 keys.append(k)
@@ -111,6 +118,13 @@ class Linear:
 
     def __init__(self, value, sens: Mapping[str, np.ndarray] | None = None):
         v = np.asarray(value, dtype=float).reshape(-1)
+        if sens is not None and len(sens) == 1:  # one source (a shot, a level): no stacking
+            ((key, m),) = sens.items()
+            m = np.array(m, dtype=float)
+            if m.ndim != 2 or m.shape[0] != len(v):
+                m = m.reshape(len(v), -1)
+            self._set(v, _Layout((key,), (m.shape[1],)), np.arange(m.shape[1]), m)
+            return
         mats = []
         for m in (sens or {}).values():
             m = np.asarray(m, dtype=float)
