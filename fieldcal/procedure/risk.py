@@ -136,14 +136,13 @@ def _consistency(cov, n_checks: int, n_values: int) -> _Linear:
 
     def build():
         k = 3 * n_checks
-        rows = [np.eye(len(cov))[:k]]
-        pairs = [(a, b) for a in range(n_values) for b in range(a + 1, n_values)]
-        for c in range(k):  # value v of point-axis c sits at k + v k + c
-            for a, b in pairs:
-                w = np.zeros(len(cov))
-                w[k + a * k + c], w[k + b * k + c] = 1.0, -1.0
-                rows.append(w[None])
-        rows = np.vstack(rows)
+        a, b = np.triu_indices(n_values, 1)  # every pair a < b, in order
+        m = k * len(a)
+        rows = np.zeros((k + m, len(cov)))
+        rows[np.arange(k), np.arange(k)] = 1.0
+        c = np.repeat(np.arange(k), len(a))  # per point-axis c its pairs; value v of c sits at k + v k + c
+        rows[k + np.arange(m), k + np.tile(a, k) * k + c] = 1.0
+        rows[k + np.arange(m), k + np.tile(b, k) * k + c] = -1.0
         return _Linear(cov, rows, np.r_[np.zeros(k, dtype=int), np.ones(len(rows) - k, dtype=int)])
 
     return _cached(("consistency", ex.digest_of(cov), n_checks, n_values), build)
