@@ -96,7 +96,10 @@ class Chain:
             linear = getattr(kinds.kind(spec["kind"]).module, "linear", None)
             if linear is None:
                 raise NotPropagated(f"no propagation through a {spec['kind']!r} step ({sid})")
-            self.memo[sid] = linear(self, spec, self.ctx.values[sid])
+            out = linear(self, spec, self.ctx.values[sid])
+            if callable(out.get("apply")):
+                out = dict(out, apply=_kept_apply(out["apply"]))
+            self.memo[sid] = out
         return self.memo[sid]
 
     def rounds(self, refs) -> list[dict]:
@@ -109,6 +112,24 @@ class Chain:
             raise NotPropagated(f"instrument {getattr(model, 'name', None)!r} of station {station} has no known "
                                 "uncertainty model (give a shipped model or the sigma_* keys in campaign.yaml)")
         return model
+
+
+def _kept_apply(apply):
+    """A transforms step's ``apply(k, points)`` answering again for the same round and the same
+    point objects (a round tolerance's deviations and the average after it carry the same points
+    of the same round): kept with the step's chain, holding the points, so an id is never
+    another object's."""
+    kept = {}
+
+    def again(k, points):
+        points = list(points)
+        key = (k, tuple(id(q) for q in points))
+        hit = kept.get(key)
+        if hit is None or any(a is not b for a, b in zip(hit[0], points)):
+            hit = kept[key] = (points, list(apply(k, points)))
+        return list(hit[1])
+
+    return again
 
 
 def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
