@@ -503,7 +503,7 @@ def solve(prob, p, start, rtol=1e-4, bracket=None):
     """lam with prob(lam) = p (prob decreasing): from a bracket (lo, hi, slope) by steps down
     from hi along the slope, else by factors of 2 from start; then false position (Illinois) on
     log prob against log lam, until the bracket is under rtol or the secant puts the root within
-    rtol / 4 of the last point."""
+    rtol / 4 of the last point; the root of the secant through the final bracket."""
     f = lambda x: np.log(max(prob(float(np.exp(x))), 1e-300)) - np.log(p)  # noqa: E731
     a = None
     if bracket is not None:
@@ -532,20 +532,22 @@ def solve(prob, p, start, rtol=1e-4, bracket=None):
     while fa < 0:
         b, fb, a = a, fa, a - np.log(2.0)
         fa = f(a)
-    side = 0
+    side, wa, wb = 0, fa, fb  # wa, wb: the values false position steers by (Illinois)
     for _ in range(60):
         if b - a < rtol or fa == fb:
             break
-        secant = (fb - fa) / (b - a)
-        x = b - fb / secant
+        x = b - wb * (b - a) / (wb - wa)
         fx = f(x)
-        if fx == 0 or abs(fx / secant) < 0.25 * rtol:
+        if fx == 0:
             return float(np.exp(x))
+        near = abs(fx) * (b - a) < 0.25 * rtol * abs(fb - fa)
         if fx > 0:
-            a, fa, fb, side = x, fx, fb / 2 if side == 1 else fb, 1
+            a, fa, wa, wb, side = x, fx, fx, wb / 2 if side == 1 else wb, 1
         else:
-            b, fb, fa, side = x, fx, fa / 2 if side == -1 else fa, -1
-    return float(np.exp(0.5 * (a + b)))
+            b, fb, wb, wa, side = x, fx, fx, wa / 2 if side == -1 else wa, -1
+        if near:
+            break
+    return float(np.exp(b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)))
 
 
 def auto_p(value):

@@ -335,7 +335,9 @@ def solve(prob, p: float, start: float, rtol: float = 1e-4,
     at hi and steps down by the slope (a quarter further than it says) until prob passes p,
     which brackets the root tightly in two or three evaluations; lo (and factors of 2 below it)
     only when that does not. It stops where the bracket is narrower than rtol or where the
-    secant puts the root within rtol / 4 of the point just evaluated."""
+    secant puts the root within rtol / 4 of the point just evaluated, and returns the root of
+    the secant through the final bracket (so that stopping one evaluation earlier or later
+    changes the answer to second order only: a covariance's last digits do not move it)."""
     f = lambda x: np.log(max(prob(float(np.exp(x))), 1e-300)) - np.log(p)  # noqa: E731
     a = b = None
     if bracket is not None:
@@ -372,22 +374,27 @@ def solve(prob, p: float, start: float, rtol: float = 1e-4,
     if fb > 0 or fa < 0:
         raise ValueError(f"no limit with probability {p}: from {prob(float(np.exp(a)))} to {prob(float(np.exp(b)))}")
     side = 0
+    wa, wb = fa, fb  # the values false position steers by (Illinois halves the stale one)
     for _ in range(60):
         if b - a < rtol or fa == fb:
             break
-        secant = (fb - fa) / (b - a)
-        x = b - fb / secant
+        x = b - wb * (b - a) / (wb - wa)
         fx = f(x)
-        if fx == 0 or abs(fx / secant) < 0.25 * rtol:  # the root within a quarter of rtol of x
+        if fx == 0:
             return float(np.exp(x))
+        near = abs(fx) * (b - a) < 0.25 * rtol * abs(fb - fa)  # the secant puts the root within rtol / 4 of x
         if fx > 0:
-            a, fa = x, fx
+            a, fa, wa = x, fx, fx
             if side == 1:
-                fb /= 2
+                wb /= 2
             side = 1
         else:
-            b, fb = x, fx
+            b, fb, wb = x, fx, fx
             if side == -1:
-                fa /= 2
+                wa /= 2
             side = -1
-    return float(np.exp(0.5 * (a + b)))
+        if near:
+            break
+    # the root of the secant through the bracket's own values: where the search stops (one
+    # evaluation more or less, as a covariance's last digits may decide) moves it to second order
+    return float(np.exp(b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)))
