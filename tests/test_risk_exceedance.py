@@ -141,3 +141,38 @@ def test_the_stdlib_distributions_are_scipys():
         live = ref > 1e-290
         assert np.allclose(got[live], ref[live], rtol=1e-11, atol=0), r
         assert got[0] == 1.0 and got[-1] == 0.0
+
+
+def test_an_auto_limit_moves_smoothly_with_the_covariance():
+    """The bracketed solve answers the root of the secant through its final bracket: where it
+    stops (one evaluation more or less, which the last digits of a covariance may decide) moves
+    a limit to second order only (docs/uncertainty.md §4, solving an auto limit)."""
+    worst = 0.0
+    for seed in range(16):
+        rng = np.random.default_rng(200 + seed)
+        S = rng.standard_normal((12, 8)) * rng.uniform(0.2, 2.0, size=(12, 1))
+        cov = S @ S.T
+        lims = []
+        for k in range(4):
+            E = rng.standard_normal(cov.shape) * 1e-8
+            c = cov * (1 + (E + E.T) / 2) if k else cov
+            est = risk._Linear(c, np.eye(12), np.zeros(12, dtype=int))
+            calls = []
+            p = est.p
+            est.p = lambda lim, p=p, calls=calls: calls.append(lim) or p(lim)
+            lims.append(risk.limits_for(est, [None], 0.01, ["tol"])[0])
+            assert len(calls) <= 7, calls  # bracketed from the events' exact probabilities
+        worst = max(worst, max(abs(x / lims[0] - 1) for x in lims))
+    assert worst < 1e-7, worst  # stopping at the last point evaluated: up to 7e-7 here
+
+
+def test_the_union_bracket_holds_the_root():
+    rng = np.random.default_rng(4)
+    S = rng.standard_normal((10, 6))
+    cov = S @ S.T
+    est = risk._Linear(cov, np.eye(10), np.zeros(10, dtype=int))
+    lo, hi, slope = est.bracket([1.0], [0.0], 0.01)
+    assert lo <= hi and slope < 0
+    assert est.p([hi])[0] <= 0.01  # the estimate never exceeds the sum of the events' probabilities
+    lim = risk.limits_for(est, [None], 0.01, ["tol"])[0]
+    assert lo * 0.9 < lim <= hi
