@@ -212,3 +212,26 @@ def test_rotvec_log_map_matches_scipy(axis, angle):
         w = ax / np.linalg.norm(ax) * a
         R = Rotation.from_rotvec(w).as_matrix()
         assert np.allclose(_rotvec(R), Rotation.from_matrix(R).as_rotvec(), rtol=1e-9, atol=1e-15)
+
+
+def test_a_best_fit_is_kept_per_exact_inputs():
+    """The chain asks for one fit several times (docs/uncertainty.md): the same inputs give the
+    very same result and pose Jacobian, other inputs (a last digit, another exclusion) their own."""
+    rng = np.random.default_rng(21)
+    rounds = draw_rounds(rng, T_IN1, OUTER + INNER)
+    lin = ch.measured_rounds(MODEL, rounds, OUTER + INNER, "IN")
+    nominal = {n: ch.exact(TRUTH[n]) for n in OUTER}
+    args = ([lin[0][n] for n in OUTER], [nominal[n] for n in OUTER], [lin[0][n] for n in INNER], OUTER)
+    (pts_a, pose_a), (pts_b, pose_b) = ch.fitted_points(*args), ch.fitted_points(*args)
+    assert all(np.array_equal(a.matrix(), b.matrix()) and np.array_equal(a.value, b.value)
+               for a, b in zip([*pts_a, pose_a], [*pts_b, pose_b]))
+    res = ch.fit_residuals(args[0], args[1], OUTER)
+    assert np.array_equal(res.value, fit(OUTER, np.array([lin[0][n].value for n in OUTER]),
+                                         np.array([TRUTH[n] for n in OUTER])).residuals.ravel())
+    moved = [ch.Linear(q.value + [1e-9, 0.0, 0.0], {"m": q.matrix()}) for q in args[0]]
+    other = ch.fit_residuals(moved, args[1], OUTER)
+    assert not np.array_equal(other.value, res.value)
+    excl = ch.fit_residuals(args[0], args[1], OUTER, exclude=[OUTER[0]])
+    assert not np.allclose(excl.value, res.value)
+    res.value[:] = 0.0  # a caller's own copy: the kept fit is not changed by it
+    assert np.any(ch.fit_residuals(args[0], args[1], OUTER).value)
