@@ -23,6 +23,7 @@ Lengths mm, angles rad.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from functools import lru_cache
 from typing import Callable, Mapping, Sequence
 
@@ -45,12 +46,14 @@ class _Layout:
     looking at their sources one by one.
     """
 
-    __slots__ = ("keys", "widths", "offsets", "index", "size")
+    __slots__ = ("keys", "widths", "wl", "offsets", "index", "size")
 
     def __init__(self, keys, widths):
         self.keys = tuple(keys)
-        self.widths = np.asarray(widths, dtype=np.intp).reshape(-1)
-        self.offsets = np.concatenate([[0], np.cumsum(self.widths)]).astype(np.intp)
+        self.wl = tuple(int(w) for w in widths)  # the widths as ints (merging reads them one by one)
+        self.widths = np.array(self.wl, dtype=np.intp)
+        self.offsets = np.zeros(len(self.wl) + 1, dtype=np.intp)
+        np.cumsum(self.widths, out=self.offsets[1:])
         self.index = {k: i for i, k in enumerate(self.keys)}
         self.size = int(self.offsets[-1])
 
@@ -79,12 +82,17 @@ def _merged(layouts: Sequence[_Layout]) -> _Layout:
 def _merged_distinct(layouts: tuple[_Layout, ...]) -> _Layout:
     # layouts hash by identity: a combination met again (each check point of a field against
     # the same other field) is merged once; set arithmetic finds the new sources
-    keys, widths = list(layouts[0].keys), list(layouts[0].widths)
+    keys, widths = list(layouts[0].keys), list(layouts[0].wl)
     seen = set(keys)
     for lay in layouts[1:]:
-        if set(lay.keys) <= seen:
+        if seen.isdisjoint(lay.keys):  # all new (a shot's, a level's own source)
+            keys.extend(lay.keys)
+            widths.extend(lay.wl)
+            seen.update(lay.keys)
             continue
-        for k, w in zip(lay.keys, lay.widths):
+        if seen.issuperset(lay.keys):
+            continue
+        for k, w in zip(lay.keys, lay.wl):
             if k not in seen:
                 seen.add(k)
                 keys.append(k)
@@ -110,6 +118,13 @@ class Linear:
 
     def __init__(self, value, sens: Mapping[str, np.ndarray] | None = None):
         v = np.asarray(value, dtype=float).reshape(-1)
+        if sens is not None and len(sens) == 1:  # one source (a shot, a level): no stacking
+            ((key, m),) = sens.items()
+            m = np.array(m, dtype=float)
+            if m.ndim != 2 or m.shape[0] != len(v):
+                m = m.reshape(len(v), -1)
+            self._set(v, _Layout((key,), (m.shape[1],)), np.arange(m.shape[1]), m)
+            return
         mats = []
         for m in (sens or {}).values():
             m = np.asarray(m, dtype=float)
@@ -186,6 +201,26 @@ def _pruned(value, layout, cols, S) -> Linear:
     return Linear._packed(value, layout, cols, S)
 
 
+_COLUMNS: dict = {}  # (id(layout), id(merged layout)) -> (layout, merged, its columns there)
+_COLUMNS_MAX = 8192
+
+
+def _columns_in(lay: _Layout, other: _Layout) -> np.ndarray:
+    """``lay.columns_in(other)``, kept per pair of layouts (a merged layout is met again and
+    again: each point of a field against the same other field, each round of a step). The
+    entry holds both layouts, so an id is never taken for another object's."""
+    key = (id(lay), id(other))
+    hit = _COLUMNS.get(key)
+    if hit is not None and hit[0] is lay and hit[1] is other:
+        return hit[2]
+    cols = lay.columns_in(other)
+    cols.flags.writeable = False
+    if len(_COLUMNS) >= _COLUMNS_MAX:
+        _COLUMNS.clear()
+    _COLUMNS[key] = (lay, other, cols)
+    return cols
+
+
 def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndarray]]:
     """(merged layout, the union of the parts' columns in it, each part's positions in the union)."""
     layout = _merged([p._layout for p in parts])
@@ -193,17 +228,21 @@ def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndar
     if all(p._layout is layout and p._cols is first._cols for p in parts):
         pos = np.arange(len(first._cols))
         return layout, first._cols, [pos] * len(parts)
-    maps, cache = [], {}
+    maps = []
     for p in parts:
-        cm = cache.get(id(p._layout))
-        if cm is None:
-            cm = cache[id(p._layout)] = p._layout.columns_in(layout)
-        maps.append(cm[p._cols])
+        lay = p._layout
+        cm = p._cols if lay is layout else _columns_in(lay, layout)
+        # a part's columns are a sorted subset of its layout's: all of them when as many
+        maps.append(cm if lay is layout or len(p._cols) == lay.size else cm[p._cols])
+    every = np.concatenate(maps) if len(maps) > 1 else maps[0]
     mask = np.zeros(layout.size, dtype=bool)
-    for m in maps:
-        mask[m] = True
+    mask[every] = True
     union = np.flatnonzero(mask)  # sorted, each column once
-    return layout, union, [np.searchsorted(union, m) for m in maps]
+    where = np.empty(layout.size, dtype=np.intp)
+    where[union] = np.arange(len(union))
+    pos = where[every]
+    ends = np.cumsum([len(m) for m in maps]).tolist()
+    return layout, union, [pos[a:b] for a, b in zip([0, *ends[:-1]], ends)]
 
 
 def exact(value) -> Linear:
@@ -401,6 +440,48 @@ def _rotvec(R) -> np.ndarray:
     return v * (a / s) if s > 1e-300 else v
 
 
+_FITS: OrderedDict = OrderedDict()  # a best fit's inputs (their bytes) -> (result, pose Jacobian)
+_FITS_MAX = 128
+
+
+_UNKEYED = object()
+
+
+def _key_part(v):
+    """A hashable, exact key of a fit argument (its bytes for an array), or _UNKEYED."""
+    if v is None or isinstance(v, (str, int, float, bool)):
+        return v
+    if isinstance(v, np.ndarray):
+        return (v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, (list, tuple)):
+        parts = tuple(_key_part(x) for x in v)
+        return _UNKEYED if any(x is _UNKEYED for x in parts) else parts
+    return _UNKEYED
+
+
+def _fit_jacobian(names, a, b, u, fit_kw):
+    """(bestfit.fit of these inputs, its pose Jacobian (7, inputs)): the chain of one step asks
+    for the same fit several times (a locate's targets, its residuals, its pose covariance and
+    level check; a consistency method's points, its inside fit), so the answer is kept, keyed by
+    the exact bytes of the inputs (the same inputs, the same bits; read-only Jacobian)."""
+    key = (tuple(names), _key_part(a), _key_part(b), _key_part(u),
+           tuple((k, _key_part(fit_kw[k])) for k in sorted(fit_kw)))
+    if any(x is _UNKEYED for x in key[1:4]) or any(v is _UNKEYED for _, v in key[4]):
+        key = None
+    hit = _FITS.get(key) if key is not None else None
+    if hit is not None:
+        _FITS.move_to_end(key)
+        return hit
+    res = fit(list(names), a, b, up=u, **fit_kw)
+    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)
+    Jp.flags.writeable = False
+    if key is not None:
+        _FITS[key] = (res, Jp)
+        if len(_FITS) > _FITS_MAX:
+            _FITS.popitem(last=False)
+    return res, Jp
+
+
 def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets: Sequence[Linear],
                   names: Sequence[str], up: Linear | None = None, **fit_kw) -> tuple[list[Linear], Linear]:
     """Locate a station by best fit of ``measured`` onto ``nominal``, apply it to ``targets``.
@@ -420,10 +501,9 @@ def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets
     k_t = 6 * n  # first row of the targets in the stacked input
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:k_t].reshape(n, 3)
     u = x[k_t + 3 * m:] if up is not None else None
-    res = fit(list(names), a, b, up=u, **fit_kw)
+    res, Jp = _fit_jacobian(names, a, b, u, fit_kw)  # Jp: (7, fit inputs)
     T = res.transform
     tg = x[k_t:k_t + 3 * m].reshape(m, 3)
-    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)  # (7, fit inputs)
     fit_rows = np.r_[0:k_t, k_t + 3 * m:len(x)]
     P = Jp @ S[fit_rows]  # the pose's sensitivities (7, c)
     Rtg = tg @ T.R.T
@@ -446,8 +526,7 @@ def _fit_of(measured, nominal, names, up, fit_kw):
     x = inp.value
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
     u = x[6 * n:] if up is not None else None
-    res = fit(list(names), a, b, up=u, **fit_kw)
-    Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)
+    res, Jp = _fit_jacobian(names, a, b, u, fit_kw)
     return inp, res, Jp @ inp.matrix()
 
 
@@ -466,7 +545,7 @@ def fit_residuals(measured: Sequence[Linear], nominal: Sequence[Linear], names: 
     A[:, :, 6] = Ra
     E = (np.einsum("jap,pc->jac", A, P) + np.einsum("ab,jbc->jac", T.scale * T.R, S[:3 * n].reshape(n, 3, S.shape[1]))
          - S[3 * n:6 * n].reshape(n, 3, S.shape[1]))
-    return Linear._packed(res.residuals.reshape(-1), inp._layout, inp._cols, E.reshape(3 * n, S.shape[1]))
+    return Linear._packed(res.residuals.reshape(-1).copy(), inp._layout, inp._cols, E.reshape(3 * n, S.shape[1]))
 
 
 def fitted_direction(measured: Sequence[Linear], nominal: Sequence[Linear], direction: Linear,
@@ -477,8 +556,8 @@ def fitted_direction(measured: Sequence[Linear], nominal: Sequence[Linear], dire
     inp = stack([*measured, *nominal, direction])
     x, S = inp.value, inp.matrix()
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
-    res = fit(list(names), a, b, **fit_kw)
-    P = pose_jacobian(res, a, b, weights=fit_kw.get("weights")) @ S[:6 * n]
+    res, Jp = _fit_jacobian(names, a, b, None, fit_kw)
+    P = Jp @ S[:6 * n]
     d = x[6 * n:]
     nd = float(np.linalg.norm(d))
     dh = d / nd
