@@ -133,12 +133,13 @@ def shots(rng, names, prefix, spread=3000.0):
 
 
 def assert_same_quantity(q, r, rtol=1e-4):
-    """Same value, same sources in the same order with the same widths, the same covariance to
-    the accuracy of the old differences (about 1e-7; 1e-5 for the residuals of a 3-point fit,
-    where the closed form still meets the extrapolated differences to 2e-9)."""
+    """Same value, the same sources with the same widths (in any order, and a source
+    whose sensitivities are zero may be left out: the risk reads covariances only), the same
+    covariance to the accuracy of the old differences (about 1e-7; 1e-5 for the residuals of a
+    3-point fit, where the closed form still meets the extrapolated differences to 2e-9)."""
     assert np.allclose(q.value, r.value, rtol=0, atol=1e-9)
-    assert list(q.sens) == list(r.sens)
-    for k in q.sens:
+    assert set(q.nonzero_sens()) <= set(r.sens)  # a pose need not list the targets' sources (zero)
+    for k in set(q.sens) & set(r.sens):
         assert q.sens[k].shape == r.sens[k].shape, k
     c1, c2 = q.cov(), r.cov()
     # relative to the element's scale, floored at 1e-3 of the largest variance: the residuals
@@ -272,7 +273,7 @@ def test_an_excluded_point_keeps_its_source_with_zero_sensitivity():
     (p,), _ = ch.fitted_points([meas[n] for n in names], [nominal[n] for n in names], [meas["T"]], names,
                                exclude=["F0"])
     assert "st/F0" in p.sens and not np.any(p.sens["st/F0"])
-    assert list(p.sens) == [f"st/{n}" for n in names] + ["st/T"]
+    assert sorted(p.sens) == sorted([f"st/{n}" for n in names] + ["st/T"])
 
 
 @pytest.mark.parametrize("label", list(FREE))

@@ -23,6 +23,7 @@ Lengths mm, angles rad.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from functools import lru_cache
 from typing import Callable, Mapping, Sequence
 
@@ -106,7 +107,7 @@ class Linear:
     number of sources. ``sens`` unpacks it, every source of the layout in order.
     """
 
-    __slots__ = ("value", "_layout", "_cols", "_S", "_sens")
+    __slots__ = ("value", "_layout", "_cols", "_S", "_sens", "_via", "_memo")
 
     def __init__(self, value, sens: Mapping[str, np.ndarray] | None = None):
         v = np.asarray(value, dtype=float).reshape(-1)
@@ -120,8 +121,9 @@ class Linear:
         S = np.hstack(mats) if mats else np.zeros((len(v), 0))
         self._set(v, layout, np.arange(layout.size), S)
 
-    def _set(self, v, layout, cols, S):
+    def _set(self, v, layout, cols, S, via=()):
         self.value, self._layout, self._cols, self._S, self._sens = v, layout, cols, S, None
+        self._via, self._memo = via, None
 
     @classmethod
     def _packed(cls, value, layout: _Layout, cols: np.ndarray, S: np.ndarray) -> Linear:
@@ -130,7 +132,14 @@ class Linear:
         return q
 
     @property
+    def factored(self) -> bool:
+        """True when part of the sensitivities is held through shared nodes (``via``)."""
+        return bool(self._via)
+
+    @property
     def sens(self) -> dict[str, np.ndarray]:
+        if self._via:
+            return _expanded(self).sens
         if self._sens is None:
             lay = self._layout
             full = np.zeros((len(self.value), lay.size))
@@ -140,6 +149,8 @@ class Linear:
 
     def nonzero_sens(self) -> dict[str, np.ndarray]:
         """``sens`` without the sources whose sensitivities are all zero (same order)."""
+        if self._via:
+            return _expanded(self).nonzero_sens()
         lay = self._layout
         nz = self._cols[np.any(self._S != 0.0, axis=0)]
         # (np.unique would import numpy.ma, about 30 ms of a fresh run: docs/startup-and-import.md)
@@ -152,23 +163,33 @@ class Linear:
 
     def matrix(self) -> np.ndarray:
         """(k, c) the non-zero columns of the sensitivities (whatever their sources)."""
-        return self._S
+        return _expanded(self)._S
 
     def cov(self) -> np.ndarray:
         """(k, k) covariance, mm^2 (or the units of value squared)."""
+        if self._via:
+            return _factored_cross(self, self)
         return self._S @ self._S.T
 
     def sigma(self) -> np.ndarray:
+        if self._via:
+            return np.sqrt(np.clip(np.diag(self.cov()), 0.0, None))
         return np.sqrt(np.einsum("ij,ij->i", self._S, self._S))
 
     def part(self, rows) -> Linear:
         """The sub-vector ``value[rows]`` with its sensitivities."""
         idx = np.asarray(rows, dtype=int)
-        return _pruned(self.value[idx], self._layout, self._cols, self._S[idx])
+        own = _pruned(self.value[idx], self._layout, self._cols, self._S[idx])
+        return _with_via(own, [(n, B[idx]) for n, B in self._via]) if self._via else own
 
     def linear_map(self, A: np.ndarray, value=None) -> Linear:
         """``A @ self`` (A (j, k)); the value ``A @ value`` unless given."""
-        return Linear._packed(A @ self.value if value is None else value, self._layout, self._cols, A @ self._S)
+        own = Linear._packed(A @ self.value if value is None else value, self._layout, self._cols, A @ self._S)
+        return _with_via(own, [(n, A @ B) for n, B in self._via]) if self._via else own
+
+    def local(self) -> Linear:
+        """The quantity's own part (its sensitivities not held through nodes), plain."""
+        return Linear._packed(self.value, self._layout, self._cols, self._S) if self._via else self
 
     def to_json(self) -> dict:
         return {"value": self.value.tolist(), "sens": {k: m.tolist() for k, m in self.sens.items()}}
@@ -206,6 +227,107 @@ def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndar
     return layout, union, [np.searchsorted(union, m) for m in maps]
 
 
+# --------------------------------------------------------------------------- factored form
+#
+# A quantity may hold part of its sensitivities through shared *nodes*: q = own + sum_n B_n eta_n,
+# eta_n a plain Linear of a few rows (a best fit's pose, a level frame's inputs) expanded over
+# the elementary sources, shared by every point that depends on it. A field of N points then
+# carries N small own parts and a few nodes of O(N) columns, not N x N numbers (docs/
+# uncertainty.md, "Factored form"). Every result is the same as the expanded (dense) one: the
+# covariances are sums over the elementary sources either way; the nodes are never treated
+# as independent sources, so two copies of one node (a field read back from the store) agree.
+
+def _with_via(own: Linear, via) -> Linear:
+    """``own`` plus ``sum B node`` (same nodes merged by identity); plain when via is empty."""
+    merged: dict[int, list] = {}
+    for node, B in via:
+        hit = merged.get(id(node))
+        if hit is None:
+            merged[id(node)] = [node, np.asarray(B, dtype=float)]
+        else:
+            hit[1] = hit[1] + B
+    q = Linear._packed(own.value, own._layout, own._cols, own._S)
+    q._via = tuple((n, B) for n, B in merged.values())
+    return q
+
+
+def _plain_sum(value, parts: Sequence[Linear]) -> Linear:
+    """The sum of plain quantities of one size, with the given value."""
+    layout, union, pos = _aligned(parts)
+    S = np.zeros((len(value), len(union)))
+    for p, q in zip(parts, pos):
+        S[:, q] += p._S
+    return Linear._packed(value, layout, union, S)
+
+
+def _expanded(q: Linear) -> Linear:
+    """The plain (dense) form of a quantity: own + sum B node over the elementary sources."""
+    if not q._via:
+        return q
+    memo = q._memo if q._memo is not None else {}
+    q._memo = memo
+    if "dense" not in memo:
+        own = q.local()
+        memo["dense"] = _plain_sum(q.value, [own] + [Linear._packed(q.value, n._layout, n._cols, B @ n._S)
+                                                     for n, B in q._via])
+    return memo["dense"]
+
+
+def _positions(small: Linear, big: Linear) -> tuple[np.ndarray, np.ndarray]:
+    """(columns of ``small._S``, columns of ``big._S``) that are the same source column."""
+    memo = big._memo if big._memo is not None else {}
+    big._memo = memo
+    inv = memo.get("inv")
+    if inv is None:
+        inv = memo["inv"] = np.full(big._layout.size + 1, -1, dtype=np.intp)
+        inv[big._cols] = np.arange(len(big._cols))
+    maps = memo.setdefault("maps", {})
+    hit = maps.get(id(small._layout))
+    if hit is None or hit[0] is not small._layout:
+        lay, blay = small._layout, big._layout
+        cm = np.full(lay.size, blay.size, dtype=np.intp)  # blay.size: absent (inv says -1 there)
+        for i, k in enumerate(lay.keys):
+            j = blay.index.get(k)
+            if j is not None:
+                cm[lay.offsets[i]:lay.offsets[i + 1]] = blay.offsets[j] + np.arange(lay.widths[i])
+        hit = maps[id(small._layout)] = (small._layout, cm)
+    pos = inv[hit[1][small._cols]]
+    keep = np.flatnonzero(pos >= 0)
+    return keep, pos[keep]
+
+
+def _cross_plain(a: Linear, b: Linear) -> np.ndarray:
+    """cov(a, b) of plain quantities; a node (b) looked up by the columns of a (few)."""
+    if not a._S.shape[1] or not b._S.shape[1]:
+        return np.zeros((len(a.value), len(b.value)))
+    ia, ib = _positions(a, b)
+    return a._S[:, ia] @ b._S[:, ib].T
+
+
+def _node_cross(m: Linear, n: Linear) -> np.ndarray:
+    """cov(node m, node n), kept with m (nodes are few; each pair computed once)."""
+    memo = m._memo if m._memo is not None else {}
+    m._memo = memo
+    cache = memo.setdefault("cross", {})
+    hit = cache.get(id(n))
+    if hit is None or hit[0] is not n:
+        hit = cache[id(n)] = (n, cross_cov(m, n) if m is not n else m._S @ m._S.T)
+    return hit[1]
+
+
+def _factored_cross(a: Linear, b: Linear) -> np.ndarray:
+    """cov(a, b) = cov(own a, own b) + own-node terms + node-node terms (docs/uncertainty.md)."""
+    la, lb = a.local(), b.local()
+    C = _plain_cross(la, lb)
+    for n, B in b._via:
+        C = C + _cross_plain(la, n) @ B.T
+    for n, B in a._via:
+        C = C + B @ _cross_plain(lb, n).T
+        for m, Bm in b._via:
+            C = C + B @ _node_cross(n, m) @ Bm.T
+    return C
+
+
 def exact(value) -> Linear:
     """A quantity without uncertainty (an assigned value)."""
     return Linear(np.asarray(value, dtype=float))
@@ -215,6 +337,8 @@ def stack(parts: Sequence[Linear]) -> Linear:
     """Concatenate quantities (their common sources stay shared)."""
     if not parts:
         return Linear(np.zeros(0))
+    if any(p._via for p in parts):
+        parts = [_expanded(p) for p in parts]  # the joint form: dense (docs/uncertainty.md, "Size")
     value = np.concatenate([p.value for p in parts])
     layout, union, pos = _aligned(parts)
     if all(q is pos[0] for q in pos):
@@ -229,6 +353,8 @@ def stack(parts: Sequence[Linear]) -> Linear:
 
 def difference(a: Linear, b: Linear) -> Linear:
     """a - b, their shared sources cancelling."""
+    if a._via or b._via:
+        return _with_via(difference(a.local(), b.local()), [*a._via, *((n, -B) for n, B in b._via)])
     layout, union, (qa, qb) = _aligned([a, b])
     S = np.zeros((len(a.value), len(union)))
     S[:, qa] = a._S
@@ -239,6 +365,8 @@ def difference(a: Linear, b: Linear) -> Linear:
 def split(q: Linear, size: int = 3) -> list[Linear]:
     """A stacked quantity back into parts of ``size`` (points)."""
     n = len(q.value) // size
+    if q._via:
+        return [q.part(range(i * size, (i + 1) * size)) for i in range(n)]
     S = q._S.reshape(n, size, q._S.shape[1])
     nz = np.any(S != 0.0, axis=1)
     out = []
@@ -253,6 +381,12 @@ def split(q: Linear, size: int = 3) -> list[Linear]:
 
 def cross_cov(a: Linear, b: Linear) -> np.ndarray:
     """(ka, kb) covariance between two quantities through their shared sources."""
+    if a._via or b._via:
+        return _factored_cross(a, b)
+    return _plain_cross(a, b)
+
+
+def _plain_cross(a: Linear, b: Linear) -> np.ndarray:
     layout, union, (qa, qb) = _aligned([a, b])
     Sa = np.zeros((len(a.value), len(union)))
     Sb = np.zeros((len(b.value), len(union)))
@@ -280,9 +414,15 @@ def propagate(fn: Callable[[np.ndarray], np.ndarray], inp: Linear) -> Linear:
     """``fn(inp)`` to first order by central differences: value fn(x), sensitivities J @ sens
     (JCGM 100 eq. 13). The reference the closed forms below are tested against."""
     y = np.asarray(fn(inp.value), dtype=float).reshape(-1)
+    inp = _expanded(inp)
     if not inp._S.shape[1]:
         return Linear._packed(y, inp._layout, inp._cols, np.zeros((len(y), inp._S.shape[1])))
     return inp.linear_map(jacobian(fn, inp.value), value=y)
+
+
+def mean_of_rounds(per_round: Sequence[Sequence[Linear]]) -> list[Linear]:
+    """Point by point, the mean over rounds of lists of points (the same points in each round)."""
+    return [mean(list(q)) for q in zip(*per_round)]
 
 
 def mean(parts: Sequence[Linear]) -> Linear:
@@ -290,6 +430,8 @@ def mean(parts: Sequence[Linear]) -> Linear:
     n = len(parts)
     if n == 0:
         raise InputError("a mean needs at least one round")
+    if any(p._via for p in parts):
+        return _with_via(mean([p.local() for p in parts]), [(nd, B / n) for p in parts for nd, B in p._via])
     layout, union, pos = _aligned(parts)
     S = np.zeros((len(parts[0].value), len(union)))
     for p, q in zip(parts, pos):
@@ -373,13 +515,71 @@ def from_covariance(value, cov, source: str) -> Linear:
 
 # --------------------------------------------------------------------------- chain blocks
 
+_DENSE_REFERENCE = [False]  # True inside dense_reference(): the blocks expand every sensitivity
+
+
+@contextmanager
+def dense_reference():
+    """Within it the chain blocks build the expanded (dense) sensitivities, as before the
+    factored form: the reference the factored results are tested against (its cost grows with
+    the square of the points)."""
+    old = _DENSE_REFERENCE[0]
+    _DENSE_REFERENCE[0] = True
+    try:
+        yield
+    finally:
+        _DENSE_REFERENCE[0] = old
+
+
+def _apply_jacobian(J: np.ndarray, parts: Sequence[Linear], value) -> Linear:
+    """``J @ stack(parts)``, plain, without stacking: each part's own columns added in place and
+    each node's share summed over the parts first (linear in the parts)."""
+    owns = [p.local() for p in parts]
+    layout, union, pos = _aligned(owns)
+    S = np.zeros((J.shape[0], len(union)))
+    acc: dict[int, list] = {}
+    r = 0
+    for p, own, q in zip(parts, owns, pos):
+        k = len(p.value)
+        Jk = J[:, r:r + k]
+        if own._S.shape[1]:
+            S[:, q] += Jk @ own._S
+        for nd, B in p._via:
+            hit = acc.get(id(nd))
+            if hit is None:
+                acc[id(nd)] = [nd, Jk @ B]
+            else:
+                hit[1] += Jk @ B
+        r += k
+    base = Linear._packed(value, layout, union, S)
+    if not acc:
+        return base
+    return _plain_sum(value, [base] + [Linear._packed(value, nd._layout, nd._cols, M @ nd._S)
+                                       for nd, M in acc.values()])
+
+
+def _values(parts: Sequence[Linear]) -> np.ndarray:
+    return np.array([q.value for q in parts], dtype=float).reshape(-1, 3)
+
+
 def level_frame_points(up: Linear, tb1: Linear, tb2: Linear, points: Sequence[Linear], origin) -> list[Linear]:
     """Points in the assembly frame built from a level and TB1/TB2 (docs/methods.md §4), one round.
 
     Closed form (fieldcal.core.frames.frame_points_jacobian): each point's sensitivities are the
-    frame's share, the same 9 inputs for all, and its own shot turned by R.
+    frame's share, the same 9 inputs for all, and its own shot turned by R. Factored: the
+    frame's inputs are one node shared by the points (docs/uncertainty.md, "Factored form").
     """
     n = len(points)
+    if not _DENSE_REFERENCE[0]:
+        frame = stack([_expanded(up), _expanded(tb1), _expanded(tb2)])  # the node (9, c)
+        fx = frame.value
+        p, Jf, R = frame_points_jacobian(fx[0:3], fx[3:6], fx[6:9], _values(points), np.asarray(origin, dtype=float))
+        out = []
+        for i, q in enumerate(points):
+            own = q.local()
+            loc = Linear._packed(p[i], own._layout, own._cols, R @ own._S)
+            out.append(_with_via(loc, [(frame, Jf[i]), *((nd, R @ B) for nd, B in q._via)]))
+        return out
     inp = stack([up, tb1, tb2, *points])
     x = inp.value
     p, Jf, R = frame_points_jacobian(x[0:3], x[3:6], x[6:9], x[9:].reshape(n, 3), np.asarray(origin, dtype=float))
@@ -411,9 +611,32 @@ def fitted_points(measured: Sequence[Linear], nominal: Sequence[Linear], targets
     ``fit_kw`` are passed to bestfit.fit (free, exclude, weights): the same estimator as the step.
     The fit's sensitivity is closed form (fieldcal.core.fit_sensitivity); the targets enter
     linearly (y = s R tg + t), with R = Exp(w) R0 at w = 0: dy = dt - [s R tg]x dw + R tg ds
-    + s R dtg (docs/uncertainty.md).
+    + s R dtg (docs/uncertainty.md). Factored: the pose (7 rows) is one node shared by the
+    targets, each holding A_j and its own part (docs/uncertainty.md, "Factored form").
     """
     n, m = len(measured), len(targets)
+    if not _DENSE_REFERENCE[0]:
+        a, b = _values(measured), _values(nominal)
+        u = up.value if up is not None else None
+        res = fit(list(names), a, b, up=u, **fit_kw)
+        T = res.transform
+        Jp = pose_jacobian(res, a, b, weights=fit_kw.get("weights"), up=u)
+        P = _apply_jacobian(Jp, [*measured, *nominal] + ([up] if up is not None else []), np.zeros(7))
+        tg = _values(targets) if m else np.zeros((0, 3))
+        Rtg = tg @ T.R.T
+        A = np.zeros((m, 3, 7))
+        A[:, :, 0:3] = np.eye(3)
+        A[:, :, 3:6] = -skew(T.scale * Rtg)
+        A[:, :, 6] = Rtg
+        sR = T.scale * T.R
+        Ttg = T.apply(tg) if m else tg
+        out = []
+        for j, q in enumerate(targets):
+            own = q.local()
+            loc = Linear._packed(Ttg[j], own._layout, own._cols, sR @ own._S)
+            out.append(_with_via(loc, [(P, A[j]), *((nd, sR @ B) for nd, B in q._via)]))
+        pose = _pruned(np.concatenate([T.t, np.zeros(3)]), P._layout, P._cols, P._S[:6])
+        return out, pose
     parts = [*measured, *nominal, *targets] + ([up] if up is not None else [])
     inp = stack(parts)
     x, S = inp.value, inp.matrix()
@@ -474,6 +697,20 @@ def fitted_direction(measured: Sequence[Linear], nominal: Sequence[Linear], dire
     """A direction of the station (normalised) turned into the nominal frame by the best fit of
     ``measured`` onto ``nominal``: q = R d / |d|, dq = -[q]x dw + R (I - dh dh^T) dd / |d|."""
     n = len(measured)
+    if not _DENSE_REFERENCE[0]:
+        a, b = _values(measured), _values(nominal)
+        res = fit(list(names), a, b, **fit_kw)
+        P = _apply_jacobian(pose_jacobian(res, a, b, weights=fit_kw.get("weights")), [*measured, *nominal],
+                            np.zeros(7))
+        dl = _expanded(direction)
+        d = dl.value
+        nd = float(np.linalg.norm(d))
+        dh = d / nd
+        R = res.transform.R
+        q = R @ dh
+        M = R @ ((np.eye(3) - np.outer(dh, dh)) / nd)
+        return _plain_sum(q, [Linear._packed(q, P._layout, P._cols, -skew(q) @ P._S[3:6]),
+                              Linear._packed(q, dl._layout, dl._cols, M @ dl._S)])
     inp = stack([*measured, *nominal, direction])
     x, S = inp.value, inp.matrix()
     a, b = x[:3 * n].reshape(n, 3), x[3 * n:6 * n].reshape(n, 3)
@@ -520,7 +757,7 @@ def level_frame_field(up: Linear, rounds: Sequence[Mapping[str, Linear]], tb1: s
                       names: Sequence[str], origin) -> dict[str, Linear]:
     """External field (and method 2): per round the level frame, then the mean of rounds."""
     per_round = [level_frame_points(up, r[tb1], r[tb2], [r[n] for n in names], origin) for r in rounds]
-    return dict(zip(names, split(mean([stack(pts) for pts in per_round]))))
+    return dict(zip(names, mean_of_rounds(per_round)))
 
 
 def fitted_field(rounds: Sequence[Mapping[str, Linear]], nominal: Mapping[str, Linear], fit_names: Sequence[str],
@@ -531,9 +768,9 @@ def fitted_field(rounds: Sequence[Mapping[str, Linear]], nominal: Mapping[str, L
     for r in rounds:
         pts, pose = fitted_points([r[n] for n in fit_names], [nominal[n] for n in fit_names],
                                   [r[n] for n in names], fit_names, up=up, **fit_kw)
-        per_round.append(stack(pts))
+        per_round.append(pts)
         poses.append(pose)
-    return dict(zip(names, split(mean(per_round)))), poses
+    return dict(zip(names, mean_of_rounds(per_round))), poses
 
 
 def two_station_field(up_b: Linear, rounds_a: Sequence[Mapping[str, Linear]], rounds_b: Sequence[Mapping[str, Linear]],
@@ -544,8 +781,42 @@ def two_station_field(up_b: Linear, rounds_a: Sequence[Mapping[str, Linear]], ro
     per_round = []
     for ra, rb in zip(rounds_a, rounds_b):
         (tb1_b,), _ = fitted_points([ra[n] for n in common], [rb[n] for n in common], [ra[tb1]], common, **fit_kw)
-        per_round.append(stack(level_frame_points(up_b, tb1_b, rb[tb2], [rb[n] for n in names], origin)))
-    return dict(zip(names, split(mean(per_round))))
+        per_round.append(level_frame_points(up_b, tb1_b, rb[tb2], [rb[n] for n in names], origin))
+    return dict(zip(names, mean_of_rounds(per_round)))
+
+
+def field_to_json(points: Mapping[str, Linear]) -> dict:
+    """A field's first-order form for storage: per point its own non-zero sensitivities
+    (``sensitivities``), and for factored points the matrices through the nodes (``via``: point
+    -> node key -> B) with each node once (``nodes``: key -> {rows, sens}); linear in the points."""
+    sens, via, nodes, keys = {}, {}, {}, {}
+    for name, q in points.items():
+        sens[name] = {k: m.tolist() for k, m in q.local().nonzero_sens().items()}
+        if q._via:
+            row = {}
+            for nd, B in q._via:
+                key = keys.get(id(nd))
+                if key is None:
+                    key = keys[id(nd)] = f"n{len(keys)}"
+                    nodes[key] = {"rows": len(nd.value), "sens": {k: m.tolist() for k, m in nd.nonzero_sens().items()}}
+                row[key] = np.asarray(B).tolist()
+            via[name] = row
+    return {"sensitivities": sens, **({"via": via, "nodes": nodes} if via else {})}
+
+
+def field_from_json(values: Mapping[str, Sequence[float]], stored: Mapping) -> dict[str, Linear]:
+    """The points of a stored field (field_to_json's form, or the older one without nodes) as
+    Linear quantities; each node is built once and shared by its points."""
+    sens, via = stored.get("sensitivities") or {}, stored.get("via") or {}
+    nodes = {k: Linear(np.zeros(int(v["rows"])), v["sens"]) for k, v in (stored.get("nodes") or {}).items()}
+    out = {}
+    for p in values:
+        if p not in sens:
+            continue
+        q = Linear(np.asarray(values[p], dtype=float), sens[p])
+        row = via.get(p)
+        out[p] = _with_via(q, [(nodes[k], np.asarray(B, dtype=float)) for k, B in row.items()]) if row else q
+    return out
 
 
 def joint_covariance(points: Mapping[str, Linear], names: Sequence[str] | None = None) -> np.ndarray:

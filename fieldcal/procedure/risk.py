@@ -333,7 +333,7 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
             pts_k, _ = ch.fitted_points([r[n] for n in ref], [nominal[n] for n in ref], [r[n] for n in checks], ref,
                                         free=free, exclude=excl)
             in_rounds.append(dict(zip(checks, pts_k)))
-        in_pts = dict(zip(checks, ch.split(ch.mean([ch.stack([rd[n] for n in checks]) for rd in in_rounds]))))
+        in_pts = dict(zip(checks, ch.mean_of_rounds([[rd[n] for n in checks] for rd in in_rounds])))
     except uq.NotPropagated as exc:
         return {"stated": False, "note": str(exc)}
     pts = {}
@@ -348,8 +348,14 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
                   "outcome_en_axes": ["pass" if x <= uq.EN_LIMIT else "fail" for x in e],
                   "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
     # the mean differences and all 2N individual values per point, which both tolerances read
+    # (their joint form: dense, so only up to uq.MAX_JOINT_POINTS check points)
     values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]
-    return {"stated": True, "points": pts, "errors": {"linear": ch.stack([*diffs, *values]), "checks": len(checks),
+    try:
+        uq.joint_size(checks, "the risk of the consistency tolerances")
+        errors = {"linear": ch.stack([*diffs, *values])}
+    except uq.NotPropagated as exc:
+        errors = {"not_stated": exc}
+    return {"stated": True, "points": pts, "errors": {**errors, "checks": len(checks),
                                                        "values": len(out_rounds) + len(in_rounds)}}
 
 
@@ -362,6 +368,8 @@ def consistency_tolerance(ctx, step, method: str, en: dict, check_number,
     def errors():
         if not en.get("stated"):
             raise uq.NotPropagated(en.get("note"))
+        if "not_stated" in en["errors"]:
+            raise en["errors"]["not_stated"]
         return en["errors"]["linear"]
 
     n_checks, n_values = (en["errors"]["checks"], en["errors"]["values"]) if en.get("stated") else (0, 0)

@@ -41,11 +41,13 @@ def instrument_model(campaign, index: int | None = None, station: str | None = N
                             campaign.where("procedures", index, "stations", station, "instrument"))
 
 
-# The seed methods' chains carry every target's sensitivity to every shot of its fit and of the
-# field it was fitted on: dense, so their cost grows with the square of the points (docs/
-# uncertainty.md, "Size"). Above this many points per station a measure step states no
-# uncertainty (and `auto` is refused) rather than run for minutes.
-MAX_PROPAGATED_POINTS = 60
+# A point's uncertainty is linear in the points (the factored form: a best fit's pose and a
+# level frame are shared nodes, docs/uncertainty.md, "Factored form"), at any size. The joint
+# statistics (the risk of a tolerance, the method agreement's joint test) read the dense joint
+# covariance of all their points and rounds, whose factorisation grows with the cube of the
+# points: above this many points they are not stated (and `auto` is refused) rather than run
+# for minutes.
+MAX_JOINT_POINTS = 60
 
 
 class NotPropagated(Exception):
@@ -55,6 +57,16 @@ class NotPropagated(Exception):
     def __init__(self, message: str, hint: str | None = None):
         super().__init__(message)
         self.hint = hint
+
+
+def joint_size(names, what: str) -> None:
+    """Raise NotPropagated when a joint statistic over ``names`` is above MAX_JOINT_POINTS."""
+    if len(names) > MAX_JOINT_POINTS:
+        raise NotPropagated(
+            f"{what} reads the joint covariance of its {len(names)} points, stated for at most "
+            f"{MAX_JOINT_POINTS} (its cost grows with the cube of the points; each point's own "
+            "uncertainty is stated at any size, docs/uncertainty.md)",
+            hint="state the tolerances in mm, or use the network-adjustment recipe")
 
 
 def station_model(ctx, station: str | None):
@@ -125,7 +137,7 @@ def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
         if not sens:
             raise NotPropagated(f"field {name!r} states no uncertainty"
                                 + (f" ({unc['note']})" if unc.get("note") else ""))
-        memo[key] = {p: ch.Linear.from_json({"value": pts[p], "sens": sens[p]}) for p in pts if p in sens}
+        memo[key] = ch.field_from_json(pts, unc)
     return dict(memo[key])
 
 
@@ -139,11 +151,11 @@ def published_uncertainty(ctx, source_step: str) -> dict:
     except NotPropagated as exc:
         return {"stated": False, "note": str(exc)}
     out = {"stated": True, "method": "first order (JCGM 100 sec. 5): shots, levels, fields and adjustments",
-           "units": "mm^2", "frame": "the field's frame", "points": {}, "sensitivities": {}}
+           "units": "mm^2", "frame": "the field's frame", "points": {}}
     for n, q in pts.items():
         c = q.cov()
         out["points"][n] = {"cov": c.tolist(), "sigma": np.sqrt(np.clip(np.diag(c), 0, None)).tolist()}
-        out["sensitivities"][n] = {k: m.tolist() for k, m in q.nonzero_sens().items()}
+    out.update(ch.field_to_json(pts))
     return out
 
 
@@ -264,6 +276,7 @@ def _joint_difference(ctx, a: str, b: str, names) -> dict:
     """All points of two fields at once: the squared Mahalanobis distance of their differences
     (correlations through shared sources kept) against chi-square at 1 - AGREEMENT_FALSE_FAIL."""
     try:
+        joint_size(names, "the joint test of two fields")
         la, lb = field_linear(ctx, "inner/" + a), field_linear(ctx, "inner/" + b)
     except NotPropagated as exc:
         return {"stated": False, "note": str(exc)}
@@ -335,6 +348,7 @@ def level_words(lc: dict) -> str:
 def round_errors(ctx, step, names, frame: bool = True) -> ch.Linear:
     """The deviations of each round from the mean of rounds (rounds x points x 3, stacked) as
     zero-mean errors: in the frame of the step's transforms (average) or the station's (check)."""
+    joint_size(names, "the risk of a round tolerance")
     chain = Chain(ctx)
     rounds = chain.rounds(step["measure"])
     if frame:
@@ -348,6 +362,7 @@ def round_errors(ctx, step, names, frame: bool = True) -> ch.Linear:
 
 def fit_errors(ctx, rounds_a, nominal_of, names, free, excl, up=None) -> ch.Linear:
     """Best-fit residuals of every round (rounds x points x 3, stacked), to first order."""
+    joint_size(names, "the risk of a best fit's tolerances")
     out = []
     for k, r in enumerate(rounds_a):
         nominal = nominal_of(k)

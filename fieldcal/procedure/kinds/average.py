@@ -81,9 +81,9 @@ def linear(chain, step, values) -> dict:
 
     names = list(step["points"])
     tf = chain.step(step["transforms"])
-    per_round = [ch.stack(tf["apply"](k, [r[n] for n in names])) for k, r in enumerate(chain.rounds(step["measure"]))]
-    pts = dict(zip(names, ch.split(ch.mean(per_round))))
+    per_round = [tf["apply"](k, [r[n] for n in names]) for k, r in enumerate(chain.rounds(step["measure"]))]
+    pts = dict(zip(names, ch.mean_of_rounds(per_round)))
     for n, q in pts.items():
         if np.abs(q.value - np.asarray(values["points"][n])).max() > 1e-6:
             raise NotPropagated(f"the linearised chain does not reproduce {n} of step {step['id']}")
-    return {"points": pts, "per_round": [dict(zip(names, ch.split(q))) for q in per_round]}
+    return {"points": pts, "per_round": [dict(zip(names, q)) for q in per_round]}

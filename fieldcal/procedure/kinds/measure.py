@@ -6,7 +6,6 @@ from typing import Literal, Union
 
 from fieldcal.core import chains as ch
 from fieldcal.procedure.kinds._base import Names, StationStepModel, StepOutput
-from fieldcal.procedure.uncertainty import MAX_PROPAGATED_POINTS, NotPropagated
 
 KIND = "measure"
 OPERATOR = True
@@ -50,11 +49,4 @@ def linear(chain, step, values) -> dict:
     model = chain.model(station)
     rounds = values["rounds"]
     names = sorted(set.intersection(*(set(r) for r in rounds))) if rounds else []
-    if len(names) > MAX_PROPAGATED_POINTS:
-        raise NotPropagated(
-            f"station {station} measured {len(names)} points: the seed methods' first-order propagation "
-            f"is stated for at most {MAX_PROPAGATED_POINTS} points per station (its cost grows with the "
-            "square of the points; docs/uncertainty.md)",
-            hint="state the tolerances in mm, or use the network-adjustment recipe, which states the "
-                 "uncertainty at any size")
     return {"rounds": ch.measured_rounds(model, rounds, names, f"{chain.ctx.procedure}/{station}/{step['id']}")}
