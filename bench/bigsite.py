@@ -3,9 +3,10 @@
 Every role of the seed hall (outer ERS, inner ERS, check points) grows to ``k`` points
 scattered within 250 mm of the demo's own points of that role, and every recipe parameter
 that lists the role's points lists them all. Each station sees what it sees in the demo,
-scaled the same way: a campaign with about ``points_per_station`` points per station. Above
-the points per station the seed methods propagate uncertainty for (MAX_PROPAGATED_POINTS), an
-``auto`` tolerance of the site takes its recipe's number instead (auto would be refused).
+scaled the same way: a campaign with about ``points_per_station`` points per station. Every
+published point states its uncertainty at any size (docs/uncertainty.md, "Factored form"); above
+the points the risk of a tolerance is stated for (MAX_JOINT_POINTS: its joint covariance is
+dense), an ``auto`` tolerance of the site takes its recipe's number instead (auto would be refused).
 
     python bench/bigsite.py OUT_DIR --points-per-station 1000 [--rounds 3] [--seed 6]
 """
@@ -26,7 +27,7 @@ STATION_ROLE_WEIGHT = 10 / 7
 
 def big_site(points_per_station: int, rounds: int = 3, seed: int = 6):
     from fieldcal.procedure.load import load_recipe, resolve_path
-    from fieldcal.procedure.uncertainty import MAX_PROPAGATED_POINTS
+    from fieldcal.procedure.uncertainty import MAX_JOINT_POINTS
     from fieldcal.resources import shipped
     from fieldcal.sim.site import load_site
 
@@ -61,7 +62,7 @@ def big_site(points_per_station: int, rounds: int = 3, seed: int = 6):
         known = load_recipe(resolve_path(proc.run)).recipe.parameters
         params = dict(proc.parameters)
         params.update({role: members[role] for role in ROLES if role in known})
-        if points_per_station > MAX_PROPAGATED_POINTS:  # no stated uncertainty: auto is refused there
+        if points_per_station > MAX_JOINT_POINTS:  # no stated risk: auto is refused there
             for key, value in list(params.items()):
                 if isinstance(value, str) and value.strip().lower().startswith("auto"):
                     params[key] = known[key].default  # the recipe's own number (docs/uncertainty.md)

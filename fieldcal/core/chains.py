@@ -168,7 +168,7 @@ class Linear:
     def cov(self) -> np.ndarray:
         """(k, k) covariance, mm^2 (or the units of value squared)."""
         if self._via:
-            return _factored_cross(self, self)
+            return covariances([self])[0]
         return self._S @ self._S.T
 
     def sigma(self) -> np.ndarray:
@@ -251,6 +251,18 @@ def _with_via(own: Linear, via) -> Linear:
     return q
 
 
+def _disjoint(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray] | None:
+    """(layout, packed columns) of plain parts side by side when no two share a source (the
+    own parts of distinct points, of one point's rounds): their layouts concatenated, cheaper
+    than merging; None when some source is shared."""
+    keys = [k for p in parts for k in p._layout.keys]
+    if len(set(keys)) != len(keys):
+        return None
+    layout = _Layout(keys, np.concatenate([p._layout.widths for p in parts]) if parts else [])
+    base = np.cumsum([0] + [p._layout.size for p in parts[:-1]])
+    return layout, np.concatenate([b + p._cols for b, p in zip(base, parts)]) if parts else np.zeros(0, np.intp)
+
+
 def _plain_sum(value, parts: Sequence[Linear]) -> Linear:
     """The sum of plain quantities of one size, with the given value."""
     layout, union, pos = _aligned(parts)
@@ -326,6 +338,40 @@ def _factored_cross(a: Linear, b: Linear) -> np.ndarray:
         for m, Bm in b._via:
             C = C + B @ _node_cross(n, m) @ Bm.T
     return C
+
+
+def covariances(qs: Sequence[Linear]) -> list[np.ndarray]:
+    """Each quantity's own covariance (the per-point 3x3 of a field), factored ones together:
+    their distinct nodes stacked once (D rows, covariance D x D), then per quantity
+    own own^T + X B^T + B X^T + B C B^T with X its own part's covariance with the nodes.
+    Linear in the quantities."""
+    nodes: dict[int, tuple[Linear, int]] = {}
+    D = 0
+    for q in qs:
+        for nd, _ in q._via:
+            if id(nd) not in nodes:
+                nodes[id(nd)] = (nd, D)
+                D += len(nd.value)
+    if not nodes:
+        return [q.cov() for q in qs]
+    Z = stack([nd for nd, _ in nodes.values()])
+    CZ = Z._S @ Z._S.T
+    out = []
+    for q in qs:
+        own = q.local()
+        C = own._S @ own._S.T
+        if q._via:
+            Bq = np.zeros((len(q.value), D))
+            for nd, B in q._via:
+                o = nodes[id(nd)][1]
+                Bq[:, o:o + len(nd.value)] += B
+            if own._S.shape[1]:
+                ia, iz = _positions(own, Z)
+                BX = Bq @ (own._S[:, ia] @ Z._S[:, iz].T).T
+                C = C + BX + BX.T
+            C = C + Bq @ CZ @ Bq.T
+        out.append(C)
+    return out
 
 
 def exact(value) -> Linear:
@@ -431,7 +477,14 @@ def mean(parts: Sequence[Linear]) -> Linear:
     if n == 0:
         raise InputError("a mean needs at least one round")
     if any(p._via for p in parts):
-        return _with_via(mean([p.local() for p in parts]), [(nd, B / n) for p in parts for nd, B in p._via])
+        owns = [p.local() for p in parts]
+        side = _disjoint(owns)
+        if side is not None:  # each round its own shots: side by side
+            own = Linear._packed(sum(p.value for p in parts) / n, side[0], side[1],
+                                 np.hstack([p._S for p in owns]) / n)
+        else:
+            own = mean(owns)
+        return _with_via(own, [(nd, B / n) for p in parts for nd, B in p._via])
     layout, union, pos = _aligned(parts)
     S = np.zeros((len(parts[0].value), len(union)))
     for p, q in zip(parts, pos):
@@ -535,15 +588,22 @@ def _apply_jacobian(J: np.ndarray, parts: Sequence[Linear], value) -> Linear:
     """``J @ stack(parts)``, plain, without stacking: each part's own columns added in place and
     each node's share summed over the parts first (linear in the parts)."""
     owns = [p.local() for p in parts]
-    layout, union, pos = _aligned(owns)
-    S = np.zeros((J.shape[0], len(union)))
+    side = _disjoint(owns)
+    if side is not None:  # distinct points: their own parts side by side
+        layout, union = side
+        ks = np.cumsum([0] + [len(p.value) for p in parts])
+        S = np.hstack([J[:, ks[i]:ks[i + 1]] @ own._S for i, own in enumerate(owns)])
+        pos = None
+    else:
+        layout, union, pos = _aligned(owns)
+        S = np.zeros((J.shape[0], len(union)))
     acc: dict[int, list] = {}
     r = 0
-    for p, own, q in zip(parts, owns, pos):
+    for i, (p, own) in enumerate(zip(parts, owns)):
         k = len(p.value)
         Jk = J[:, r:r + k]
-        if own._S.shape[1]:
-            S[:, q] += Jk @ own._S
+        if pos is not None and own._S.shape[1]:
+            S[:, pos[i]] += Jk @ own._S
         for nd, B in p._via:
             hit = acc.get(id(nd))
             if hit is None:

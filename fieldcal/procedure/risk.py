@@ -337,16 +337,18 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
     except uq.NotPropagated as exc:
         return {"stated": False, "note": str(exc)}
     pts = {}
-    diffs = []
-    for n in checks:
+    diffs = [ch.difference(in_pts[n], out_pts[n]) for n in checks]
+    # the per-point covariances of both sides and of their difference (correlations kept), all
+    # points at once (linear in the points, fieldcal.core.chains.covariances)
+    k = len(checks)
+    covs = ch.covariances([*(in_pts[n] for n in checks), *(out_pts[n] for n in checks), *diffs])
+    for j, n in enumerate(checks):
         o, i = out_pts[n], in_pts[n]
-        diffs.append(ch.difference(i, o))
-        diff = i.value - o.value
-        e = uq.en(diff, i.sigma(), o.sigma())
-        d_cov = i.cov() + o.cov() - ch.cross_cov(i, o) - ch.cross_cov(o, i)
-        pts[n] = {"u_out": o.sigma().tolist(), "u_in": i.sigma().tolist(), "En": e,
+        u_in, u_out = (np.sqrt(np.clip(np.diag(covs[j + s]), 0, None)) for s in (0, k))
+        e = uq.en(i.value - o.value, u_in, u_out)
+        pts[n] = {"u_out": u_out.tolist(), "u_in": u_in.tolist(), "En": e,
                   "outcome_en_axes": ["pass" if x <= uq.EN_LIMIT else "fail" for x in e],
-                  "u_diff_correlated": np.sqrt(np.clip(np.diag(d_cov), 0, None)).tolist()}
+                  "u_diff_correlated": np.sqrt(np.clip(np.diag(covs[j + 2 * k]), 0, None)).tolist()}
     # the mean differences and all 2N individual values per point, which both tolerances read
     # (their joint form: dense, so only up to uq.MAX_JOINT_POINTS check points)
     values = [rd[n] for rd in (*out_rounds, *in_rounds) for n in checks]

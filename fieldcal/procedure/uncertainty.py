@@ -152,8 +152,7 @@ def published_uncertainty(ctx, source_step: str) -> dict:
         return {"stated": False, "note": str(exc)}
     out = {"stated": True, "method": "first order (JCGM 100 sec. 5): shots, levels, fields and adjustments",
            "units": "mm^2", "frame": "the field's frame", "points": {}}
-    for n, q in pts.items():
-        c = q.cov()
+    for n, c in zip(pts, ch.covariances(list(pts.values()))):
         out["points"][n] = {"cov": c.tolist(), "sigma": np.sqrt(np.clip(np.diag(c), 0, None)).tolist()}
     out.update(ch.field_to_json(pts))
     return out
