@@ -104,7 +104,7 @@ def test_a_field_of_many_points_stays_linear_in_size():
     assert q.factored and q.local().matrix().shape[1] == 3 * 2  # its own two shots
     stored = ch.field_to_json(field)
     assert len(stored["nodes"]) == 2  # one pose per round, stored once
-    assert sum(len(v) for v in stored["sensitivities"].values()) == 2 * len(targets)
+    assert sum(len(v["keys"]) for v in stored["sensitivities"].values()) == 2 * len(targets)
 
 
 def _run(tmp, name, dense):

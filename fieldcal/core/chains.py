@@ -23,6 +23,7 @@ Lengths mm, angles rad.
 
 from __future__ import annotations
 
+import base64
 from contextlib import contextmanager
 from functools import lru_cache
 from typing import Callable, Mapping, Sequence
@@ -845,37 +846,65 @@ def two_station_field(up_b: Linear, rounds_a: Sequence[Mapping[str, Linear]], ro
     return dict(zip(names, mean_of_rounds(per_round)))
 
 
+FIRST_ORDER_ENCODING = "float64 little-endian, base64"  # the matrices of field_to_json
+
+
+def _b64(m) -> str:
+    return base64.b64encode(np.ascontiguousarray(m, dtype="<f8").tobytes()).decode("ascii")
+
+
+def _from_b64(text: str, rows: int) -> np.ndarray:
+    return np.frombuffer(base64.b64decode(text), dtype="<f8").reshape(rows, -1).astype(float)
+
+
+def _packed_json(q: Linear) -> dict:
+    """A plain quantity's non-zero sources: their keys, widths and one (k, sum widths) matrix."""
+    nz = q.nonzero_sens()
+    return {"keys": list(nz), "widths": [int(m.shape[1]) for m in nz.values()],
+            "S": _b64(np.hstack(list(nz.values())) if nz else np.zeros((len(q.value), 0)))}
+
+
+def _packed_from_json(d: dict, value) -> Linear:
+    S = _from_b64(d["S"], len(value))
+    offs = np.cumsum([0] + list(d["widths"]))
+    return Linear(value, {k: S[:, offs[i]:offs[i + 1]] for i, k in enumerate(d["keys"])})
+
+
 def field_to_json(points: Mapping[str, Linear]) -> dict:
-    """A field's first-order form for storage: per point its own non-zero sensitivities
-    (``sensitivities``), and for factored points the matrices through the nodes (``via``: point
-    -> node key -> B) with each node once (``nodes``: key -> {rows, sens}); linear in the points."""
+    """A field's first-order form for storage, linear in the points: per point its own non-zero
+    sensitivities (``sensitivities``: keys, widths, matrix), for factored points the matrices
+    through the nodes (``via``: point -> node key -> B), each node once (``nodes``: key -> rows,
+    keys, widths, matrix). Matrices as FIRST_ORDER_ENCODING: exact, and a few strings instead of
+    a number each in the store's JSON."""
     sens, via, nodes, keys = {}, {}, {}, {}
     for name, q in points.items():
-        sens[name] = {k: m.tolist() for k, m in q.local().nonzero_sens().items()}
+        sens[name] = _packed_json(q.local())
         if q._via:
             row = {}
             for nd, B in q._via:
                 key = keys.get(id(nd))
                 if key is None:
                     key = keys[id(nd)] = f"n{len(keys)}"
-                    nodes[key] = {"rows": len(nd.value), "sens": {k: m.tolist() for k, m in nd.nonzero_sens().items()}}
-                row[key] = np.asarray(B).tolist()
+                    nodes[key] = {"rows": len(nd.value), **_packed_json(nd)}
+                row[key] = _b64(B)
             via[name] = row
-    return {"sensitivities": sens, **({"via": via, "nodes": nodes} if via else {})}
+    return {"encoding": FIRST_ORDER_ENCODING, "sensitivities": sens, **({"via": via, "nodes": nodes} if via else {})}
 
 
 def field_from_json(values: Mapping[str, Sequence[float]], stored: Mapping) -> dict[str, Linear]:
-    """The points of a stored field (field_to_json's form, or the older one without nodes) as
-    Linear quantities; each node is built once and shared by its points."""
+    """The points of a stored field (field_to_json's form, or the older one: per point source ->
+    nested lists) as Linear quantities; each node is built once and shared by its points."""
     sens, via = stored.get("sensitivities") or {}, stored.get("via") or {}
-    nodes = {k: Linear(np.zeros(int(v["rows"])), v["sens"]) for k, v in (stored.get("nodes") or {}).items()}
+    nodes = {k: _packed_from_json(v, np.zeros(int(v["rows"]))) for k, v in (stored.get("nodes") or {}).items()}
     out = {}
     for p in values:
         if p not in sens:
             continue
-        q = Linear(np.asarray(values[p], dtype=float), sens[p])
+        value = np.asarray(values[p], dtype=float)
+        d = sens[p]
+        q = _packed_from_json(d, value) if "S" in d and "keys" in d else Linear(value, d)
         row = via.get(p)
-        out[p] = _with_via(q, [(nodes[k], np.asarray(B, dtype=float)) for k, B in row.items()]) if row else q
+        out[p] = _with_via(q, [(nodes[k], _from_b64(B, len(value))) for k, B in row.items()]) if row else q
     return out
 
 

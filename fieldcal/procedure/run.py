@@ -246,10 +246,14 @@ def _uncertainty_inputs(ctx, step, field_names) -> dict:
         out["instruments"] = {k: None if is_unknown(m) else m.as_dict() for k, m in models.items()}
     if ctx.campaign.manifest.decision_rule != "simple":
         out["decision_rule"] = ctx.campaign.manifest.decision_rule
+    memo = ctx.__dict__.setdefault("uncertainty_digests", {})  # a field's, once per publish read
     for n in field_names:
         unc = (ctx.store.field_provenance(n) or {}).get("uncertainty") or {}
         if unc.get("stated"):
-            out[n] = step_digest(unc)
+            hit = memo.get(n)
+            if hit is None or hit[0] is not unc:
+                hit = memo[n] = (unc, step_digest(unc))
+            out[n] = hit[1]
     refs = [r for key in ("measure", "inside") for r in (step.get(key) if isinstance(step.get(key), list)
                                                           else [step.get(key)]) if r]
     for r in refs:

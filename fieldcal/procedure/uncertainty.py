@@ -158,6 +158,18 @@ def published_uncertainty(ctx, source_step: str) -> dict:
     return out
 
 
+FIRST_ORDER_KEYS = ("sensitivities", "via", "nodes")  # what field_linear reads back, linear in the points
+
+
+def provenance_copy(prov: dict | None) -> dict | None:
+    """A field's provenance as a step's values keep it: its uncertainty without the first-order
+    form (FIRST_ORDER_KEYS: the chain reads that from the store), the per-point covariances kept."""
+    unc = (prov or {}).get("uncertainty")
+    if not isinstance(unc, dict) or not any(k in unc for k in FIRST_ORDER_KEYS):
+        return prov
+    return {**prov, "uncertainty": {k: v for k, v in unc.items() if k not in FIRST_ORDER_KEYS}}
+
+
 def from_point_covariances(points: dict, cov: dict, source: str, method: str) -> dict:
     """A field's stored uncertainty from per-point 3x3 covariances (an adjustment's); each point
     is its own source, so correlations between points are not carried downstream."""

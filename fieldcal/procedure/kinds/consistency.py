@@ -162,7 +162,8 @@ def run(ctx, step) -> kb.StepOutput:
                       "mean_tol": mean_tol, "all_tol": all_tol, "fit_risk": fit_risk,
                       "rms_tol": rms_tol, "max_tol": max_tol,
                       **({"level_check": lc} if lc else {}),
-                      "field_provenance": ctx.field_provenance(name), "inside_rounds": in_rounds}
+                      "field_provenance": uq.provenance_copy(ctx.field_provenance(name)),
+                      "inside_rounds": in_rounds}
     mean_tol, all_tol = _shown_limits(step, limits)
     rule = (f"per point and axis: |mean inside - mean outside| <= {_g(mean_tol)} mm and the largest difference "
             f"among all {2 * len(inside)} measurements <= {_g(all_tol)} mm passes; otherwise fails")

@@ -101,7 +101,8 @@ def run(ctx, step) -> kb.StepOutput:
                                         "risk": tol_risk, "rms_tol": tol.rms_mm, "max_tol": tol.max_mm,
                                         "pose_covariance": pose_cov,
                                         **({"level_check": level_check} if level_check else {}),
-                                        "field": step["field"], "field_provenance": ctx.field_provenance(step["field"]),
+                                        "field": step["field"],
+                                        "field_provenance": uq.provenance_copy(ctx.field_provenance(step["field"])),
                                         **({"excluded": excl} if excl else {})})
 
 
