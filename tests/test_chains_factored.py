@@ -85,6 +85,11 @@ def test_factored_chains_equal_the_dense_ones(seed, n_fit, n_tg, rounds, similar
         ref = chain(names, targets, data, free, False)
     assert not any(q.factored for q in ref)
     assert_same_joint(got, ref)
+    m, t = len(names) + len(targets), len(targets)
+    for lo, hi in [(0, m), (m, m + t), (m + t, m + 2 * t)]:  # one field's points: array-wise together
+        for c, r in zip(ch.covariances(got[lo:hi]), ref[lo:hi]):
+            d = np.sqrt(np.outer(np.diag(r.cov()), np.diag(r.cov()))) + 1e-300
+            assert (np.abs(c - r.cov()) / d).max() < RTOL
     # cross-covariances through the factored pairs, the other way round too
     for a, b in [(got[0], got[-1]), (got[len(names)], got[-2]), (got[-3], got[1])]:
         ia, ib = got.index(a), got.index(b)

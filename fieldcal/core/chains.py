@@ -52,9 +52,18 @@ class _Layout:
     def __init__(self, keys, widths):
         self.keys = tuple(keys)
         self.widths = np.asarray(widths, dtype=np.intp).reshape(-1)
-        self.offsets = np.concatenate([[0], np.cumsum(self.widths)]).astype(np.intp)
-        self.index = {k: i for i, k in enumerate(self.keys)}
+        self.offsets = np.zeros(len(self.widths) + 1, dtype=np.intp)
+        np.cumsum(self.widths, out=self.offsets[1:])
+        self.index = dict(zip(self.keys, range(len(self.keys))))
         self.size = int(self.offsets[-1])
+
+    @classmethod
+    def single(cls, key: str, width: int) -> _Layout:
+        """The layout of one source (a shot): built without the general bookkeeping."""
+        lay = cls.__new__(cls)
+        lay.keys, lay.index, lay.size = (key,), {key: 0}, width
+        lay.widths, lay.offsets = np.array([width], dtype=np.intp), np.array([0, width], dtype=np.intp)
+        return lay
 
     def columns_in(self, other: _Layout) -> np.ndarray:
         """Where each of this layout's columns lies in ``other`` (which holds all its keys)."""
@@ -240,6 +249,11 @@ def _aligned(parts: Sequence[Linear]) -> tuple[_Layout, np.ndarray, list[np.ndar
 
 def _with_via(own: Linear, via) -> Linear:
     """``own`` plus ``sum B node`` (same nodes merged by identity); plain when via is empty."""
+    q = Linear._packed(own.value, own._layout, own._cols, own._S)
+    via = tuple(via)
+    if len({id(n) for n, _ in via}) == len(via):  # the usual case: each node once
+        q._via = via
+        return q
     merged: dict[int, list] = {}
     for node, B in via:
         hit = merged.get(id(node))
@@ -247,7 +261,6 @@ def _with_via(own: Linear, via) -> Linear:
             merged[id(node)] = [node, np.asarray(B, dtype=float)]
         else:
             hit[1] = hit[1] + B
-    q = Linear._packed(own.value, own._layout, own._cols, own._S)
     q._via = tuple((n, B) for n, B in merged.values())
     return q
 
@@ -343,9 +356,10 @@ def _factored_cross(a: Linear, b: Linear) -> np.ndarray:
 
 def covariances(qs: Sequence[Linear]) -> list[np.ndarray]:
     """Each quantity's own covariance (the per-point 3x3 of a field), factored ones together:
-    their distinct nodes stacked once (D rows, covariance D x D), then per quantity
-    own own^T + X B^T + B X^T + B C B^T with X its own part's covariance with the nodes.
-    Linear in the quantities."""
+    their distinct nodes stacked once (D rows, covariance C, D x D), then per quantity
+    own own^T + X B^T + B X^T + B C B^T, X its own part's covariance with the nodes. Linear
+    in the quantities; array-wise over them when they have one size and their own parts share
+    no source (the points of one field)."""
     nodes: dict[int, tuple[Linear, int]] = {}
     D = 0
     for q in qs:
@@ -357,22 +371,46 @@ def covariances(qs: Sequence[Linear]) -> list[np.ndarray]:
         return [q.cov() for q in qs]
     Z = stack([nd for nd, _ in nodes.values()])
     CZ = Z._S @ Z._S.T
-    out = []
-    for q in qs:
-        own = q.local()
-        C = own._S @ own._S.T
-        if q._via:
-            Bq = np.zeros((len(q.value), D))
-            for nd, B in q._via:
-                o = nodes[id(nd)][1]
-                Bq[:, o:o + len(nd.value)] += B
-            if own._S.shape[1]:
-                ia, iz = _positions(own, Z)
-                BX = Bq @ (own._S[:, ia] @ Z._S[:, iz].T).T
-                C = C + BX + BX.T
-            C = C + Bq @ CZ @ Bq.T
-        out.append(C)
-    return out
+    owns = [q.local() for q in qs]
+    k = len(qs[0].value)
+    side = _disjoint(owns) if all(len(q.value) == k for q in qs) else None
+    if side is None:
+        return [_covariance_one(q, own, nodes, D, Z, CZ) for q, own in zip(qs, owns)]
+    n = len(qs)
+    Bq = np.zeros((n, k, D))
+    for i, q in enumerate(qs):
+        for nd, B in q._via:
+            o = nodes[id(nd)][1]
+            Bq[i, :, o:o + len(nd.value)] += B
+    widths = np.array([own._S.shape[1] for own in owns])
+    Sc = np.hstack([own._S for own in owns]).T  # (columns, k): every own column, point by point
+    point = np.repeat(np.arange(n), widths)
+    OO = np.zeros((n, k, k))
+    np.add.at(OO, point, Sc[:, :, None] * Sc[:, None, :])
+    own_all = Linear._packed(np.zeros(k), side[0], side[1], Sc.T)
+    ia, iz = _positions(own_all, Z)  # own columns that are node columns too (a fit point's shots)
+    X = np.zeros((n, k, D))
+    for c0 in range(0, len(ia), 4096):  # in chunks: (columns, k, D) products
+        a, z = ia[c0:c0 + 4096], iz[c0:c0 + 4096]
+        np.add.at(X, point[a], Sc[a][:, :, None] * Z._S[:, z].T[:, None, :])
+    BX = np.einsum("nkd,nld->nkl", Bq, X)
+    C = OO + BX + np.transpose(BX, (0, 2, 1)) + np.einsum("nkd,de,nle->nkl", Bq, CZ, Bq)
+    return list(C)
+
+
+def _covariance_one(q, own, nodes, D, Z, CZ) -> np.ndarray:
+    C = own._S @ own._S.T
+    if q._via:
+        Bq = np.zeros((len(q.value), D))
+        for nd, B in q._via:
+            o = nodes[id(nd)][1]
+            Bq[:, o:o + len(nd.value)] += B
+        if own._S.shape[1]:
+            ia, iz = _positions(own, Z)
+            BX = Bq @ (own._S[:, ia] @ Z._S[:, iz].T).T
+            C = C + BX + BX.T
+        C = C + Bq @ CZ @ Bq.T
+    return C
 
 
 def exact(value) -> Linear:
@@ -802,7 +840,9 @@ def measured_rounds(model, rounds: Sequence[Mapping[str, Sequence[float]]], name
         p = np.array([np.asarray(r[nm], dtype=float).reshape(3) for nm in names]).reshape(-1, 3)
         # all shots of a round at once: the same numbers as shot() one by one
         Js = spherical_jacobian(p) * reading_sigmas(model, p)[:, None, :]
-        out.append({nm: Linear(p[i], {f"{prefix}/r{k}/{nm}": Js[i]}) for i, nm in enumerate(names)})
+        cols = np.arange(3)
+        out.append({nm: Linear._packed(p[i], _Layout.single(f"{prefix}/r{k}/{nm}", 3), cols, Js[i])
+                    for i, nm in enumerate(names)})
     return out
 
 

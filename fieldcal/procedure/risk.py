@@ -341,7 +341,8 @@ def consistency_en(ctx, step, method: str, ref, checks, free, excl) -> dict:
     # the per-point covariances of both sides and of their difference (correlations kept), all
     # points at once (linear in the points, fieldcal.core.chains.covariances)
     k = len(checks)
-    covs = ch.covariances([*(in_pts[n] for n in checks), *(out_pts[n] for n in checks), *diffs])
+    covs = [*ch.covariances([in_pts[n] for n in checks]), *ch.covariances([out_pts[n] for n in checks]),
+            *ch.covariances(diffs)]
     for j, n in enumerate(checks):
         o, i = out_pts[n], in_pts[n]
         u_in, u_out = (np.sqrt(np.clip(np.diag(covs[j + s]), 0, None)) for s in (0, k))
