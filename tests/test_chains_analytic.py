@@ -102,12 +102,21 @@ def test_pose_jacobian_matches_finite_differences(case, n, seed, exclude_one, we
     # a locked fit is an iterative least-squares solve, converged to about 1e-12 of the
     # coordinates: small steps would difference its convergence noise, so larger ones
     locked_lm = not ({"tx", "ty", "tz", "rz"} <= set(free) if level else {"rx", "ry", "rz"} <= set(free))
-    Jr = richardson(pose, x, h_rel=1e-3 if locked_lm else 1e-4)
+    h_rel = 1e-3 if locked_lm else 1e-4
+    Jr = richardson(pose, x, h_rel=h_rel)
     # an ill-conditioned set (nearly collinear: random 3 to 9 points can be) has large higher
     # derivatives, and the differences converge only to about 1e-7 there
     sv = np.linalg.svd(a - a.mean(axis=0), compute_uv=False)
     tol = 1e-5 if locked_lm else 1e-6 if sv[1] < 0.2 * sv[0] else 1e-8
-    assert np.abs(Ja - Jr).max() <= tol * max(1.0, np.abs(Jr).max()), label
+    scale = max(1.0, np.abs(Jr).max())
+    err = np.abs(Ja - Jr).max()
+    if err > tol * scale:
+        # the differences of some random sets are noise-limited at this step (the fit's own
+        # rounding over 2h: 3 points, rigid, weighted, seed 7125 gives 7e-8 at h = 1e-4, 1.4e-8
+        # at 3e-4, 1e-8 at 1e-3): a four times larger step then; a wrong closed form is off
+        # at every step
+        err = min(err, np.abs(Ja - richardson(pose, x, h_rel=4 * h_rel)).max())
+    assert err <= tol * scale, (label, err / scale)
     if "exclude" in kw:  # an excluded point moves nothing
         assert not np.any(Ja[:, 3:6]) and not np.any(Ja[:, 3 * n + 3:3 * n + 6])
 
