@@ -130,3 +130,23 @@ def test_the_demo_states_the_same_with_and_without_the_factored_form(tmp_path):
     assert [s.outcome for s in got.steps] == [s.outcome for s in ref.steps]
     assert {k: v.get("false_fail") for k, v in got.risk["tolerances"].items()} == \
         {k: v.get("false_fail") for k, v in ref.risk["tolerances"].items()}
+
+
+def test_a_published_field_keeps_its_first_order_form_under_a_key_of_its_own(tmp_path):
+    # an older fieldcal reads only a top-level "sensitivities" (nested lists of numbers): under
+    # "first_order" the base64 form is not there for it to misread (it says the field states
+    # no uncertainty instead of failing with exit 3); this version reads the field back
+    from fieldcal.procedure import uncertainty as uq
+    from fieldcal.store import Store
+
+    folder = make_campaign(tmp_path, seed_site(seed=6), name="c")
+    result = run(folder)
+    assert result.fields
+    with Store.open(folder / "fieldcal.db") as store:
+        for name, pts in store.fields().items():
+            unc = store.field_provenance(name)["uncertainty"]
+            assert unc["stated"] and "sensitivities" not in unc and "via" not in unc
+            back = ch.field_from_json(pts, json.loads(json.dumps(unc["first_order"])))
+            for p, q in back.items():
+                assert np.allclose(q.cov(), unc["points"][p]["cov"], rtol=1e-12, atol=1e-18)
+            assert set(uq.FIRST_ORDER_KEYS) >= {"first_order", "sensitivities"}

@@ -154,11 +154,13 @@ def field_linear(ctx, name: str) -> dict[str, ch.Linear]:
         if pts is None:
             pts = ctx.field(name)  # not published: the context's own error
         unc = (prov or {}).get("uncertainty") or {}
-        sens = unc.get("sensitivities")
-        if not sens:
+        # "first_order": the factored form (chains.field_to_json); "sensitivities" at the top:
+        # the older dense form and an adjustment's per-point form (docs/uncertainty.md)
+        stored = unc.get("first_order") or (unc if unc.get("sensitivities") else None)
+        if not stored:
             raise NotPropagated(f"field {name!r} states no uncertainty"
                                 + (f" ({unc['note']})" if unc.get("note") else ""))
-        memo[key] = ch.field_from_json(pts, unc)
+        memo[key] = ch.field_from_json(pts, stored)
     return dict(memo[key])
 
 
@@ -175,11 +177,15 @@ def published_uncertainty(ctx, source_step: str) -> dict:
            "units": "mm^2", "frame": "the field's frame", "points": {}}
     for n, c in zip(pts, ch.covariances(list(pts.values()))):
         out["points"][n] = {"cov": c.tolist(), "sigma": np.sqrt(np.clip(np.diag(c), 0, None)).tolist()}
-    out.update(ch.field_to_json(pts))
+    # under a key of its own: a fieldcal that reads only the older top-level "sensitivities"
+    # then finds no first-order form (the field states no uncertainty to it) instead of
+    # misreading this one
+    out["first_order"] = ch.field_to_json(pts)
     return out
 
 
-FIRST_ORDER_KEYS = ("sensitivities", "via", "nodes")  # what field_linear reads back, linear in the points
+# what field_linear reads back (the factored form, and the older forms' keys)
+FIRST_ORDER_KEYS = ("first_order", "sensitivities", "via", "nodes")
 
 
 def provenance_copy(prov: dict | None) -> dict | None:
