@@ -201,3 +201,14 @@ def test_same_text_tells_a_column_of_one_value(cells):
     assert bulk.same_text(buf, starts, ends) == (len(set(cells)) == 1)
     buf2, starts2, ends2 = cut(cells + ["tail"])  # cells not at the end of the bytes too
     assert bulk.same_text(buf2, starts2[:-1], ends2[:-1]) == (len(set(cells)) == 1)
+
+
+def test_rounds_are_written_as_they_are_never_prefixed():
+    # the rounds column is integers (str of each): a negative one is not a formula to defuse
+    # (a library caller's; an import's rounds are >= 1); the stations still are
+    from fieldcal.io.csvout import points_csv_bytes
+
+    got = points_csv_bytes(["a", "b"], [[1, 2, 3], [4, 5, 6]], rounds=[-1, 2], stations=["S", "=S"])
+    assert got == b"name,x,y,z,station,round\na,1.0,2.0,3.0,S,-1\nb,4.0,5.0,6.0,'=S,2\n"
+    slow = points_csv_bytes(["a", "b,c"], [[1, 2, 3], [4, 5, 6]], rounds=[-1, 2], stations=["S", "S"])
+    assert slow.endswith(b"a,1.0,2.0,3.0,S,-1\n\"b,c\",4.0,5.0,6.0,S,2\n")

@@ -96,12 +96,15 @@ BLOCK_ROWS = 50_000  # (not a power of two: the transposed pass of _rows would t
 
 
 def _block(texts: list[list[str]], xyz: np.ndarray):
-    """The bytes of one block of rows (an array of bytes, or bytes)."""
-    fields = [_text_field(texts[0])] + [_number_field(c) for c in xyz.T] + [_text_field(t) for t in texts[1:]]
+    """The bytes of one block of rows (an array of bytes, or bytes). ``texts``: names, and
+    stations and rounds when given; the rounds (integers written by str) are fields as they are,
+    never prefixed or quoted."""
+    fields = [_text_field(texts[0])] + [_number_field(c) for c in xyz.T] + \
+        [_text_field(t) for t in texts[1:2]] + [_text_field(t, True) for t in texts[2:]]
     if all(f is not None for f in fields):
         return _rows(fields, len(xyz))
     cols = [_text_column(t) for t in texts[:1]] + [list(map(repr, c)) for c in xyz.T.tolist()] + \
-        [_text_column(t) for t in texts[1:]]
+        [_text_column(t) for t in texts[1:2]] + list(texts[2:])
     return ("\n".join(map(",".join, zip(*cols))) + "\n").encode("utf-8")
 
 
