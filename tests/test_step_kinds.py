@@ -115,3 +115,12 @@ def test_a_kind_module_must_declare_its_own_tag():
     bad.KIND, bad.Step, bad.run = "other", toy_kind.Step, toy_kind.run
     with pytest.raises(TypeError):
         kinds.register(bad)
+
+
+def test_registering_a_shipped_kind_module_again_lists_it_once():
+    import importlib
+
+    before = kinds.names()
+    module = importlib.import_module("fieldcal.procedure.kinds.check")
+    assert kinds.register(module).module is module
+    assert kinds.names() == before and kinds.names().count("check") == 1

@@ -155,6 +155,8 @@ def register(module: ModuleType) -> Kind:
     old = get(k.name)
     if old is not None and old.module is not module:
         raise ValueError(f"a step kind {k.name!r} is already registered")
+    if old is not None:  # the same module again (a shipped kind, or a plug-in): listed once
+        return old
     _PLUGINS[k.name] = k
     _version[0] += 1
     return k
