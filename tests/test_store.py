@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
 import sqlite3
 import struct
 import threading
@@ -409,3 +410,34 @@ def test_require_intact_returns_the_entries_it_checked(filled):
     with Store.open(filled, readonly=True) as s, s.snapshot():
         assert s.require_intact() == s.audit_entries()
         assert [e.action for e in s.require_intact()][-1] == "note"
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork only")
+def test_a_forked_child_makes_a_store_while_the_parent_holds_the_schema_lock(tmp_path):
+    # a batch worker is forked; had another thread of the parent held the template's lock at
+    # the fork, a child inheriting that lock would wait for ever on its first new store
+    from fieldcal.store import migrations
+
+    migrations.copy_schema(sqlite3.connect(":memory:"))  # the parent's template exists
+    with migrations._TEMPLATE_LOCK:
+        pid = os.fork()
+        if pid == 0:  # the child: a store of its own, then out without pytest's teardown
+            code = 1
+            try:
+                Store.open(tmp_path / "child.db", create=True).close()
+                code = 0
+            finally:
+                os._exit(code)
+    deadline = time.monotonic() + 300  # a guard against a hang, not a timing: it ends at once
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            break
+        if time.monotonic() > deadline:
+            os.kill(pid, 9)
+            os.waitpid(pid, 0)
+            pytest.fail("the forked child hung on the schema lock")
+        time.sleep(0.01)
+    assert os.waitstatus_to_exitcode(status) == 0
+    with Store.open(tmp_path / "child.db") as st:
+        assert st is not None

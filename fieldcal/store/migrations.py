@@ -204,6 +204,20 @@ def migrate(conn: sqlite3.Connection, now: str, tool_version: str) -> list[int]:
 
 _TEMPLATE: dict[int, sqlite3.Connection] = {}  # process id -> its template (never used across a fork)
 _TEMPLATE_LOCK = threading.Lock()
+_INHERITED: list[sqlite3.Connection] = []  # a forked child's copies of its parent's: kept, never used
+
+
+def _after_fork_in_child() -> None:
+    """A forked worker gets a lock of its own (the parent's may have been held by another of its
+    threads at the fork) and leaves the parent's template alone: SQLite says a connection must
+    not be used, or closed, across a fork; the child builds its own on first use."""
+    global _TEMPLATE_LOCK
+    _TEMPLATE_LOCK = threading.Lock()
+    _INHERITED.extend(_TEMPLATE.values())
+    _TEMPLATE.clear()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def copy_schema(target: sqlite3.Connection) -> None:
@@ -215,7 +229,6 @@ def copy_schema(target: sqlite3.Connection) -> None:
     with _TEMPLATE_LOCK:  # one copy at a time, from whichever thread
         mem = _TEMPLATE.get(os.getpid())
         if mem is None:
-            _TEMPLATE.clear()
             mem = sqlite3.connect(":memory:", isolation_level=None, check_same_thread=False)
             for v in range(1, LATEST + 1):
                 for stmt in MIGRATIONS[v]:
