@@ -122,18 +122,7 @@ def render_fields(fields: dict, out) -> None:
     heads, rows, right = _field_rows(fields)
     if sum(r is not None for r in rows) > PLAIN_ROWS:
         return _plain(out, FIELDS_TITLE, heads, [r for r in rows if r is not None], right=right)
-    # lazy import (start-up time): rich only when output is rendered for a person
-    from rich.table import Table
-
-    t = Table(title=FIELDS_TITLE)
-    for i, c in enumerate(heads):
-        t.add_column(c, justify="right" if i in right else "left")
-    for r in rows:
-        if r is None:
-            t.add_section()
-        else:
-            t.add_row(*r)
-    out.print(t)
+    out.print(_rich_table(FIELDS_TITLE, heads, rows, right))
 
 
 METHOD_LABELS = {"multipoint": "M1", "two-point-level": "M2", "two-station": "M3"}
@@ -156,23 +145,29 @@ def render_consistency(consistency: dict, out) -> None:
     if sum(r is not None for r in rows) > PLAIN_ROWS:
         _plain(out, CONSISTENCY_TITLE, heads, [r for r in rows if r is not None], right=right)
         return _consistency_legend(consistency, out)
-    # lazy import (start-up time): rich only when output is rendered for a person
-    from rich.table import Table
-
     # lazy import (start-up time): `fieldcal --help` loads only typer and fieldcal.errors
     from fieldcal.cli._output import outcome_style
 
-    t = Table(title=CONSISTENCY_TITLE)
+    styled = [r if r is None else (*r[:-1], f"[{outcome_style(r[-1])}]{r[-1]}[/{outcome_style(r[-1])}]")
+              for r in rows]
+    out.print(_rich_table(CONSISTENCY_TITLE, heads, styled, right))
+    _consistency_legend(consistency, out)
+
+
+def _rich_table(title: str, heads, rows, right):
+    """A rich Table of ``rows`` (None: a section line), the columns in ``right`` right-justified."""
+    # lazy import (start-up time): rich only when output is rendered for a person
+    from rich.table import Table
+
+    t = Table(title=title)
     for i, c in enumerate(heads):
         t.add_column(c, justify="right" if i in right else "left")
     for r in rows:
         if r is None:
             t.add_section()
         else:
-            st = outcome_style(r[-1])
-            t.add_row(*r[:-1], f"[{st}]{r[-1]}[/{st}]")
-    out.print(t)
-    _consistency_legend(consistency, out)
+            t.add_row(*r)
+    return t
 
 
 def _legend(consistency: dict) -> str:
